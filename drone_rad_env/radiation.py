@@ -1,0 +1,174 @@
+"""The radiation sensor: inverse-square law, attenuation through circular obstacles, noise.
+
+Units. A reading is the detector's count rate in counts per second (cps), which a calibration
+factor turns into a dose rate; the source strength ``k`` is the count rate the detector would
+see 1 m from the unshielded source (cps m^2). The expected reading at detector position ``p``
+for a source at ``p_s`` (paper eqs. 1, 6-10) is::
+
+    D(p) = k / max(|p - p_s|^2, r_min^2) * prod_j exp(-mu_j d_j(p, p_s)) + background
+
+where ``d_j`` is the length of the segment ``p -> p_s`` inside obstacle ``j`` (eqs. 7-9, in
+closed form) and ``r_min`` a stand-off that keeps the reading finite at the source.
+
+Obstacles are passed as an array ``[..., K, 4]`` of rows ``(center_x, center_y, radius, mu)``;
+a row of zeros is an absent obstacle (zero radius: no chord, no collision), which is how
+scenarios with different obstacle counts share one batch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "MIN_DISTANCE",
+    "NOISE_MODELS",
+    "chord_length",
+    "transmission",
+    "dose_rate",
+    "sample_reading",
+]
+
+MIN_DISTANCE = 0.1
+"""Default stand-off ``r_min`` [m] of the inverse-square law: readings saturate closer than this."""
+
+NOISE_MODELS = ("none", "poisson")
+"""``"none"``: the expected count rate, as in the paper. ``"poisson"``: counting statistics."""
+
+
+def chord_length(
+    detector: np.ndarray,
+    source: np.ndarray,
+    obstacles: np.ndarray,
+    *,
+    return_gradient: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Length of the segment ``detector -> source`` inside each circle (paper eqs. 7-9).
+
+    The segment ``p + t (p_s - p)``, ``t in [0, 1]``, meets the circle ``|q - c| = r`` where the
+    quadratic of eqs. 8-9 has real roots; the chord is the part of ``[t_1, t_2]`` that lies in
+    ``[0, 1]``, times the segment length. Imaginary roots (a miss) or a tangent give 0, and so do
+    the parts of the line beyond either end of the segment.
+
+    Args:
+        detector: detector positions ``[..., 2]``.
+        source: source positions ``[..., 2]``.
+        obstacles: circles ``[..., K, 4]`` (center x, center y, radius, mu); mu is ignored here.
+        return_gradient: also return the derivative of each chord with respect to the source
+            position, as the estimator's Jacobian needs it.
+
+    Returns:
+        Chord lengths ``[..., K]`` in metres, and with ``return_gradient`` their gradients
+        ``[..., K, 2]``.
+
+    Example:
+        >>> import numpy as np
+        >>> chord_length(np.array([0.0, 0.0]), np.array([4.0, 0.0]), np.array([[2.0, 0.0, 1.0, 0.0]]))
+        array([2.])
+    """
+    detector = np.asarray(detector, dtype=np.float64)[..., None, :]
+    source = np.asarray(source, dtype=np.float64)[..., None, :]
+    obstacles = np.asarray(obstacles, dtype=np.float64)
+    direction = source - detector
+    length = np.sqrt(np.sum(direction * direction, axis=-1))
+    safe_length = np.where(length > 0.0, length, 1.0)
+    unit = direction / safe_length[..., None]
+    to_center = obstacles[..., 0:2] - detector
+    along = np.sum(to_center * unit, axis=-1)  # distance along the ray to the foot of the perpendicular
+    offset_sq = np.sum(to_center * to_center, axis=-1) - along * along
+    half_sq = obstacles[..., 2] * obstacles[..., 2] - offset_sq
+    hit = (half_sq > 0.0) & (length > 0.0)
+    half = np.sqrt(np.where(hit, half_sq, 0.0))
+    entry, exit_ = along - half, along + half
+    chord = np.minimum(exit_, length) - np.maximum(entry, 0.0)
+    inside = hit & (chord > 0.0)
+    chord = np.where(inside, chord, 0.0)
+    if not return_gradient:
+        return chord
+    # d(along)/d(source) = perpendicular part of to_center / length; d(half) = (along/half) d(along);
+    # d(length)/d(source) = unit. The chord ends at min(exit, length) and starts at max(entry, 0).
+    perpendicular = (to_center - along[..., None] * unit) / safe_length[..., None]
+    ratio = along / np.where(inside, half, 1.0)
+    d_exit = np.where((exit_ < length)[..., None], (1.0 + ratio)[..., None] * perpendicular, unit)
+    d_entry = np.where((entry > 0.0)[..., None], (1.0 - ratio)[..., None] * perpendicular, 0.0)
+    gradient = np.where(inside[..., None], d_exit - d_entry, 0.0)
+    return chord, gradient
+
+
+def transmission(detector: np.ndarray, source: np.ndarray, obstacles: np.ndarray | None) -> np.ndarray:
+    """Fraction ``prod_j exp(-mu_j d_j)`` of the radiation that crosses the obstacles (eqs. 6, 10)."""
+    detector = np.asarray(detector, dtype=np.float64)
+    if obstacles is None or np.shape(obstacles)[-2] == 0:
+        return np.ones(np.broadcast_shapes(detector.shape[:-1], np.shape(source)[:-1]))
+    obstacles = np.asarray(obstacles, dtype=np.float64)
+    return np.exp(-np.sum(obstacles[..., 3] * chord_length(detector, source, obstacles), axis=-1))
+
+
+def dose_rate(
+    detector: np.ndarray,
+    source: np.ndarray,
+    strength: np.ndarray | float,
+    obstacles: np.ndarray | None = None,
+    background: np.ndarray | float = 0.0,
+    *,
+    min_distance: float = MIN_DISTANCE,
+    return_source_gradient: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Expected reading ``D(p)`` [cps] of the module docstring, batched over leading axes.
+
+    Args:
+        detector: detector positions ``[..., 2]`` [m].
+        source: source positions ``[..., 2]`` [m].
+        strength: source strength ``k`` ``[...]`` [cps m^2].
+        obstacles: circles ``[..., K, 4]`` (center x, center y, radius, mu [1/m]), or None.
+        background: background count rate ``[...]`` [cps], added to the source's contribution.
+        min_distance: the stand-off ``r_min`` [m].
+        return_source_gradient: also return ``dD/dp_s`` ``[..., 2]``, the derivative with respect
+            to the source position (the background and the strength held fixed).
+
+    Returns:
+        The expected reading ``[...]``, and with ``return_source_gradient`` its gradient.
+    """
+    detector = np.asarray(detector, dtype=np.float64)
+    source = np.asarray(source, dtype=np.float64)
+    dx = source[..., 0] - detector[..., 0]
+    dy = source[..., 1] - detector[..., 1]
+    distance_sq = dx * dx + dy * dy
+    clamped = distance_sq < min_distance * min_distance
+    inverse_square = 1.0 / np.maximum(distance_sq, min_distance * min_distance)
+    attenuating = obstacles is not None and np.shape(obstacles)[-2] > 0
+    if attenuating:
+        obstacles = np.asarray(obstacles, dtype=np.float64)
+        chords = chord_length(detector, source, obstacles, return_gradient=return_source_gradient)
+        if return_source_gradient:
+            chords, chord_gradient = chords
+        optical_depth = np.sum(obstacles[..., 3] * chords, axis=-1)
+        unscattered = strength * inverse_square * np.exp(-optical_depth)
+    else:
+        unscattered = strength * inverse_square
+    reading = unscattered + background
+    if not return_source_gradient:
+        return reading
+    # d/dp_s of k g T = k g T (dg / g + dT / T), with dg / g = -2 g (p_s - p) outside the
+    # stand-off (0 inside it) and dT / T = -sum_j mu_j dd_j.
+    factor = np.where(clamped, 0.0, -2.0 * inverse_square) * unscattered
+    gradient = np.empty(reading.shape + (2,))
+    gradient[..., 0] = factor * dx
+    gradient[..., 1] = factor * dy
+    if attenuating:
+        gradient -= unscattered[..., None] * np.sum(obstacles[..., 3, None] * chord_gradient, axis=-2)
+    return reading, gradient
+
+
+def sample_reading(
+    mean_rate: float, dwell: float, noise: str, rng: np.random.Generator
+) -> float:
+    """One detector reading [cps] over ``dwell`` seconds whose expected count rate is ``mean_rate``.
+
+    ``noise="poisson"`` draws ``counts ~ Poisson(mean_rate * dwell)`` and returns
+    ``counts / dwell``; ``noise="none"`` returns ``mean_rate`` itself.
+    """
+    if noise == "none":
+        return float(mean_rate)
+    if noise == "poisson":
+        return float(rng.poisson(mean_rate * dwell)) / dwell
+    raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
