@@ -95,6 +95,8 @@ class PlanarQuadrotor:
         self.params = QuadrotorParams() if params is None else params
         if not isinstance(self.params, QuadrotorParams):
             raise ValueError(f"params must be a QuadrotorParams, got {type(self.params).__name__}")
+        p = self.params
+        self._inv_mass, self._hover, self._neg_inv_inertia = 1.0 / p.mass, p.hover_thrust, -1.0 / p.inertia
 
     def __repr__(self) -> str:
         return f"PlanarQuadrotor({self.params!r})"
@@ -110,17 +112,16 @@ class PlanarQuadrotor:
 
     def derivative(self, state: np.ndarray, control: np.ndarray) -> np.ndarray:
         """Time derivative ``ds/dt = f(s, u)`` of eqs. 2-4, shape ``[..., 6]``."""
-        p = self.params
         state = np.asarray(state, dtype=np.float64)
         control = np.asarray(control, dtype=np.float64)
         theta = state[..., 2]
-        specific_thrust = control[..., 0] / p.mass
-        out = np.empty(_batch_shape(state, control) + (STATE_DIM,))
+        thrust = control[..., 0]
+        out = np.empty(state.shape if state.shape[:-1] == control.shape[:-1] else _batch_shape(state, control) + (STATE_DIM,))
         out[..., 0:3] = state[..., 3:6]
-        out[..., 3] = -specific_thrust * np.sin(theta)
+        out[..., 3] = thrust * np.sin(theta) * -self._inv_mass
         # (F cos - m g) / m, written so that it is exactly zero at hover thrust and theta = 0.
-        out[..., 4] = (control[..., 0] * np.cos(theta) - p.hover_thrust) / p.mass
-        out[..., 5] = control[..., 1] * (-1.0 / p.inertia)
+        out[..., 4] = (thrust * np.cos(theta) - self._hover) * self._inv_mass
+        out[..., 5] = control[..., 1] * self._neg_inv_inertia
         return out
 
     def jacobians(self, state: np.ndarray, control: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -144,7 +145,9 @@ class PlanarQuadrotor:
     def step(self, state: np.ndarray, control: np.ndarray, dt: float, substeps: int = 1) -> np.ndarray:
         """Advance ``dt`` seconds with the control held (zero-order hold), by ``substeps`` RK4 steps."""
         _check_step_args(dt, substeps)
+        state = np.asarray(state, dtype=np.float64)
         control = np.asarray(control, dtype=np.float64)
+        _batch_shape(state, control)  # validates the shapes once, not in every stage
         h = dt / substeps
         for _ in range(substeps):
             state = self._rk4(state, control, h)

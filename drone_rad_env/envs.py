@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -23,6 +22,7 @@ DEFAULT_ATTENUATION_RANGE = (0.5, 2.0)
 """``mu`` range [1/m] of random obstacles with ``attenuation=True``; presets then get its middle."""
 
 _RESET_OPTIONS = ("scenario",)
+_ALL = slice(None)
 
 
 class _SearchSetup:
@@ -138,6 +138,14 @@ def _attenuation_range(attenuation) -> tuple[float, float]:
     return (low, high)
 
 
+def _reject_unknown(cls, unknown: dict) -> None:
+    if unknown:
+        import inspect
+
+        known = [name for name in inspect.signature(cls.__init__).parameters if name not in ("self", "unknown")]
+        raise ValueError(f"unknown keyword argument(s) {sorted(unknown)} for {cls.__name__}; the arguments are {known}")
+
+
 def _check_actions(action, shape: tuple[int, ...]) -> np.ndarray:
     try:
         action = np.asarray(action, dtype=np.float64)
@@ -227,7 +235,12 @@ class DroneRadEnv(gym.Env[np.ndarray, np.ndarray]):
        below ``capture_speed`` (1 m/s); ``info["is_success"]`` is True.
     2. Termination: collision, the drone's center inside an obstacle.
     3. Termination: out of arena, beyond a wall, the ceiling, or below the ground (y < 0).
-    4. Truncation: the time limit, ``max_episode_steps`` steps (300, i.e. 30 s).
+    4. Truncation: the time limit, ``max_episode_steps`` steps (300, i.e. 30 s). The env keeps
+       its own clock (the time-left feature, the reading history) and truncates by itself;
+       ``gym.make``'s ``max_episode_steps`` parameter sets only Gymnasium's ``TimeLimit``
+       wrapper (registered at the same 300), so for another limit construct the env with
+       ``gym.make("DroneRad-v0", max_episode_steps=-1)`` replaced by
+       ``DroneRadEnv(max_episode_steps=N)``, or pass ``max_episode_steps=N`` to ``gym.make_vec``.
 
     ``info`` carries ``is_success``, ``cause`` (``"capture"``, ``"collision"``,
     ``"out_of_arena"``, ``"time_limit"`` or ``""`` while flying), ``distance`` to the source,
@@ -261,6 +274,7 @@ class DroneRadEnv(gym.Env[np.ndarray, np.ndarray]):
     | `capture_speed`        | float                        | `1.0`        | m/s below which a drone there is captured                 |
     | `physics_substeps`     | int                          | `2`          | RK4 steps per control period                              |
     | `arena`                | Arena                        | 15 m x 10 m  | flight area of random scenarios                           |
+    | `max_episode_steps`    | int                          | `300`        | the env's own time limit, in steps                        |
 
     ## Vectorized environment
 
@@ -298,7 +312,9 @@ class DroneRadEnv(gym.Env[np.ndarray, np.ndarray]):
         physics_substeps: int = 2,
         arena: Arena | None = None,
         max_episode_steps: int = 300,
+        **unknown,
     ):
+        _reject_unknown(type(self), unknown)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
@@ -351,20 +367,19 @@ class DroneRadEnv(gym.Env[np.ndarray, np.ndarray]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         requested = self._setup.parse_options(options, 1)
-        limit = self.spec.max_episode_steps if self.spec is not None and self.spec.max_episode_steps else None
-        if limit is not None and limit != self._sim.config.max_episode_steps:
-            self._sim = BatchSimulation(1, replace(self._sim.config, max_episode_steps=limit))
-        self._batch = self._setup.draw([self.np_random], np.zeros(1, dtype=np.int64), requested)
-        self._sim.load(np.zeros(1, dtype=np.int64), self._batch, [self.np_random])
+        self._rngs = [self.np_random]
+        self._batch = self._setup.draw(self._rngs, range(1), requested)
+        self._sim.load(_ALL, self._batch, self._rngs)
         self._trajectory = [self._sim.state[0, :2].copy()]
         if self.render_mode == "human":
             self.render()
         return self._sim.observe()[0], self._info(False, measured=True)
 
     def step(self, action):
+        if self._batch is None:
+            raise RuntimeError("call reset() before step()")
         action = _check_actions(action, (2,))[None]
-        index = np.zeros(1, dtype=np.int64)
-        reward, terminated, measured = self._sim.step(action, index, [self.np_random])
+        reward, terminated, measured = self._sim.step(action, _ALL, self._rngs)
         terminated = bool(terminated[0])
         truncated = not terminated and bool(self._sim.steps[0] >= self._sim.config.max_episode_steps)
         if self.render_mode is not None:
@@ -442,7 +457,9 @@ class DroneRadVectorEnv(VectorEnv):
         physics_substeps: int = 2,
         arena: Arena | None = None,
         max_episode_steps: int = 300,
+        **unknown,
     ):
+        _reject_unknown(type(self), unknown)
         if not (isinstance(num_envs, (int, np.integer)) and not isinstance(num_envs, bool) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -462,7 +479,6 @@ class DroneRadVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator] | None = None
         self._scenario_rows: list[tuple[ScenarioBatch, int] | None] = [None] * self.num_envs
         self._autoreset = np.zeros(self.num_envs, dtype=bool)
-        self._all = np.arange(self.num_envs)
         self._renderers = None
 
     @property
@@ -501,14 +517,14 @@ class DroneRadVectorEnv(VectorEnv):
             seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
         requested = self._setup.parse_options(options, self.num_envs)
         self._rngs = [seeding.np_random(s)[0] for s in seeds]
-        self._load(self._all, requested)
+        self._load(_ALL, requested)
         self._autoreset[:] = False
         return self._sim.observe(), self._info(np.zeros(self.num_envs, dtype=bool), np.ones(self.num_envs, dtype=bool))
 
     def _load(self, index: np.ndarray, requested=None) -> None:
-        batch = self._setup.draw(self._rngs, index, requested)
+        batch = self._setup.draw(self._rngs, range(self.num_envs)[index] if isinstance(index, slice) else index, requested)
         self._sim.load(index, batch, self._rngs)
-        for row, i in enumerate(index):
+        for row, i in enumerate(range(self.num_envs)[index] if isinstance(index, slice) else index):
             self._scenario_rows[i] = (batch, row)
 
     def step(self, actions):
@@ -521,8 +537,8 @@ class DroneRadVectorEnv(VectorEnv):
         truncated = np.zeros(n, dtype=bool)
         measured = np.zeros(n, dtype=bool)
         restart = self._autoreset
-        advance = self._all if not restart.any() else np.flatnonzero(~restart)
-        if advance.size:
+        advance = _ALL if not restart.any() else np.flatnonzero(~restart)
+        if not restart.all():
             r, term, meas = self._sim.step(actions[advance], advance, self._rngs)
             reward[advance], terminated[advance], measured[advance] = r, term, meas
             truncated[advance] = ~term & (self._sim.steps[advance] >= self._sim.config.max_episode_steps)

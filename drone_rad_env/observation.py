@@ -10,6 +10,7 @@ a learning agent sees.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -89,8 +90,9 @@ class ObservationLayout:
 
     obstacle_slots: int = 4
 
-    @property
+    @cached_property
     def features(self) -> tuple[tuple[str, float, float, str], ...]:
+        """``(name, low, high, description)`` of every feature, in order."""
         obstacle = tuple(
             (f"obstacle{i}_{name}", low, high, text)
             for i in range(self.obstacle_slots)
@@ -110,12 +112,16 @@ class ObservationLayout:
     def high(self) -> np.ndarray:
         return np.array([f[2] for f in self.features], dtype=np.float32)
 
+    @cached_property
+    def _index(self) -> dict[str, int]:
+        return {f[0]: i for i, f in enumerate(self.features)}
+
     def index(self, name: str) -> int:
         """Position of the feature called ``name``."""
-        for i, feature in enumerate(self.features):
-            if feature[0] == name:
-                return i
-        raise ValueError(f"no observation feature called {name!r}")
+        try:
+            return self._index[name]
+        except KeyError:
+            raise ValueError(f"no observation feature called {name!r}") from None
 
     @property
     def obstacle_start(self) -> int:
@@ -136,19 +142,19 @@ class ObservationLayout:
         n_obstacle = len(_OBSTACLE_FEATURES)
         start = self.obstacle_start
         block = obs[..., start : start + n_obstacle * self.obstacle_slots].reshape(obs.shape[:-1] + (self.obstacle_slots, n_obstacle))
-        tail = obs[..., start + n_obstacle * self.obstacle_slots :]
+        at = self.index
         return DecodedObservation(
-            walls=obs[..., 0:4] * LENGTH_SCALE,
-            theta=np.arctan2(obs[..., 4], obs[..., 5]),
-            velocity=obs[..., 6:8] * SPEED_SCALE,
-            angular_rate=obs[..., 8] * RATE_SCALE,
-            reading=10.0 ** (obs[..., 9] * READING_DECADES) - 1.0,
-            background=10.0 ** (obs[..., 10] * READING_DECADES) - 1.0,
-            estimate_offset=obs[..., 11:13] * LENGTH_SCALE,
-            estimate_reliable=obs[..., 15] > 0.5,
-            estimate_std=obs[..., 16] * LENGTH_SCALE,
+            walls=obs[..., at("wall_left") : at("ceiling") + 1] * LENGTH_SCALE,
+            theta=np.arctan2(obs[..., at("sin_theta")], obs[..., at("cos_theta")]),
+            velocity=obs[..., at("x_velocity") : at("y_velocity") + 1] * SPEED_SCALE,
+            angular_rate=obs[..., at("angular_rate")] * RATE_SCALE,
+            reading=10.0 ** (obs[..., at("reading")] * READING_DECADES) - 1.0,
+            background=10.0 ** (obs[..., at("background")] * READING_DECADES) - 1.0,
+            estimate_offset=obs[..., at("estimate_dx") : at("estimate_dy") + 1] * LENGTH_SCALE,
+            estimate_reliable=obs[..., at("estimate_reliable")] > 0.5,
+            estimate_std=obs[..., at("estimate_std")] * LENGTH_SCALE,
             obstacles=np.concatenate([block[..., 1:4] * LENGTH_SCALE, block[..., 5:6]], axis=-1),
             obstacle_present=block[..., 0] > 0.5,
-            time_left=tail[..., 0],
-            measurement_phase=tail[..., 1],
+            time_left=obs[..., at("time_left")],
+            measurement_phase=obs[..., at("measurement_phase")],
         )

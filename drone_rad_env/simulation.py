@@ -16,8 +16,8 @@ import numpy as np
 
 from drone_rad_env.dynamics import PlanarQuadrotor, QuadrotorParams
 from drone_rad_env.estimation import estimate_sources
-from drone_rad_env.observation import FINE_RANGE, LENGTH_SCALE, RATE_SCALE, READING_DECADES, SPEED_SCALE, ObservationLayout
-from drone_rad_env.radiation import MIN_DISTANCE, NOISE_MODELS, dose_rate
+from drone_rad_env.observation import LENGTH_SCALE, RATE_SCALE, READING_DECADES, SPEED_SCALE, ObservationLayout
+from drone_rad_env.radiation import MIN_DISTANCE, NOISE_MODELS, dose_rate, sample_reading
 from drone_rad_env.scenarios import ScenarioBatch
 
 __all__ = ["RewardWeights", "SimulationConfig", "BatchSimulation", "CAUSES"]
@@ -101,13 +101,16 @@ class BatchSimulation:
 
     State is held in arrays with a leading sub-environment axis. :meth:`load` starts new
     episodes from a :class:`~drone_rad_env.scenarios.ScenarioBatch`, :meth:`step` advances
-    them, :meth:`observe` and :meth:`info` report them.
+    them, :meth:`observe` and :meth:`info` report them. Methods take the sub-environments
+    to act on as ``index``: an integer array, or ``slice(None)`` for all of them (views rather
+    than copies, the fast path of the scalar env and of a vector env without resets).
     """
 
     def __init__(self, num_envs: int, config: SimulationConfig):
         self.num_envs, self.config = num_envs, config
         self.quad = PlanarQuadrotor(config.params)
         self.layout = ObservationLayout(config.obstacle_slots)
+        self._low, self._high = self.layout.low.astype(np.float64), self.layout.high.astype(np.float64)
         p = config.params
         self._thrust_scale = min(p.max_thrust - p.hover_thrust, p.hover_thrust)
         n, k, c = num_envs, config.obstacle_slots, config.history_capacity
@@ -116,11 +119,12 @@ class BatchSimulation:
         self.strength = np.ones(n)
         self.background = np.zeros(n)
         self.obstacles = np.zeros((n, k, 4))
+        self.attenuating = np.zeros(n, dtype=bool)
         self.arena = np.tile([-5.0, 10.0, 10.0], (n, 1))
         self.steps = np.zeros(n, dtype=np.int64)
         self.distance = np.zeros(n)
         self.clearance = np.full((n, k), np.inf)
-        self.dose_sum = np.zeros(n)  # expected dose integrated over the current interval
+        self.dose_sum = np.zeros(n)  # expected count rate summed over the current interval's steps
         self.position_sum = np.zeros((n, 2))
         self.history_positions = np.zeros((n, c, 2))
         self.history_readings = np.zeros((n, c))
@@ -155,32 +159,38 @@ class BatchSimulation:
 
     # -- episodes --------------------------------------------------------------------------------
 
-    def load(self, index: np.ndarray, batch: ScenarioBatch, rngs: list[np.random.Generator]) -> None:
-        """Start new episodes in sub-environments ``index`` from ``batch`` (row ``j`` into ``index[j]``).
+    def _ids(self, index) -> np.ndarray | range:
+        return range(self.num_envs)[index] if isinstance(index, slice) else index
+
+    def load(self, index, batch: ScenarioBatch, rngs: list[np.random.Generator]) -> None:
+        """Start new episodes in sub-environments ``index`` from ``batch`` (row ``j`` into the ``j``-th of ``index``).
 
         The drone takes its first reading while it rests at the start for one measurement
         interval; ``rngs[i]`` (sub-environment ``i``'s generator) draws its noise.
         """
-        index = np.asarray(index, dtype=np.int64)
-        if batch.obstacles.shape[1] > self.config.obstacle_slots:
+        slots = self.config.obstacle_slots
+        if batch.obstacles.shape[1] > slots:
             raise ValueError(
                 f"the scenario has {batch.obstacles.shape[1]} obstacle rows but the environment has "
-                f"{self.config.obstacle_slots} obstacle slots (max_obstacles)"
+                f"{slots} obstacle slots (max_obstacles)"
             )
         self.state[index] = batch.start
         self.source[index] = batch.source
         self.strength[index] = batch.strength
         self.background[index] = batch.background
-        self.obstacles[index] = 0.0
-        self.obstacles[index, : batch.obstacles.shape[1]] = batch.obstacles
+        obstacles = batch.obstacles
+        if obstacles.shape[1] < slots:
+            obstacles = np.concatenate([obstacles, np.zeros((len(batch), slots - obstacles.shape[1], 4))], axis=1)
+        self.obstacles[index] = obstacles
+        self.attenuating[index] = np.any(obstacles[..., 3] > 0.0, axis=1)
         self.arena[index] = batch.arena
         self.steps[index] = 0
         self.cause[index] = RUNNING
-        for j, i in enumerate(index):
+        for j, i in enumerate(self._ids(index)):
             self.names[i] = batch.names[j]
-        position = self.state[index, :2]
-        self.distance[index] = np.hypot(*(position - self.source[index]).T)
-        self.clearance[index] = self._clearance(position, self.obstacles[index])
+        position = batch.start[:, :2]
+        self.distance[index] = np.hypot(position[:, 0] - batch.source[:, 0], position[:, 1] - batch.source[:, 1])
+        self.clearance[index] = self._clearance(position, obstacles)
         self.history_count[index] = 0
         self.history_readings[index] = 0.0
         self.history_positions[index] = 0.0
@@ -188,12 +198,13 @@ class BatchSimulation:
         self.estimate_strength[index] = 0.0
         self.estimate_std[index] = np.inf
         self.estimate_reliable[index] = False
-        self.dose_sum[index] = self._expected_reading(index, position) * self.config.steps_per_measurement
-        self.position_sum[index] = position * self.config.steps_per_measurement
+        samples = self.config.steps_per_measurement
+        self.dose_sum[index] = self._expected_reading(index, position) * samples
+        self.position_sum[index] = position * samples
         self._record_readings(index, rngs)
 
-    def step(self, action: np.ndarray, index: np.ndarray, rngs: list[np.random.Generator]):
-        """Advance sub-environments ``index`` by one control period under normalised ``action`` ``[len(index), 2]``.
+    def step(self, action: np.ndarray, index, rngs: list[np.random.Generator]):
+        """Advance sub-environments ``index`` by one control period under normalised ``action``.
 
         Returns:
             ``(reward, terminated, measured)`` arrays over ``index``; ``measured`` marks the
@@ -203,87 +214,93 @@ class BatchSimulation:
         cfg = self.config
         weights = cfg.reward
         action = np.clip(action, -1.0, 1.0)
-        control = self.action_to_control(action)
-        state = self.quad.step(self.state[index], control, cfg.control_period, cfg.physics_substeps)
+        state = self.quad.step(self.state[index], self.action_to_control(action), cfg.control_period, cfg.physics_substeps)
         self.state[index] = state
         self.steps[index] += 1
-        position = state[:, :2]
-        previous_distance = self.distance[index]
-        distance = np.hypot(position[:, 0] - self.source[index, 0], position[:, 1] - self.source[index, 1])
+        x, y = state[:, 0], state[:, 1]
+        source = self.source[index]
+        previous_distance = self.distance[index].copy()  # a view when index is a slice
+        distance = np.hypot(x - source[:, 0], y - source[:, 1])
         self.distance[index] = distance
-        clearance = self._clearance(position, self.obstacles[index])
+        clearance = self._clearance(state[:, :2], self.obstacles[index])
         self.clearance[index] = clearance
 
-        self.dose_sum[index] += self._expected_reading(index, position)
-        self.position_sum[index] += position
+        self.dose_sum[index] += self._expected_reading(index, state[:, :2])
+        self.position_sum[index] += state[:, :2]
         measured = self.steps[index] % cfg.steps_per_measurement == 0
-        if measured.any():
-            which = np.flatnonzero(measured)
-            self._record_readings(index[which], rngs)
+        if measured.all():
+            self._record_readings(index, rngs)
+        elif measured.any():
+            self._record_readings(np.asarray(self._ids(index))[measured], rngs)
 
         arena = self.arena[index]
         collided = np.any(clearance < 0.0, axis=1)
-        outside = (position[:, 0] < arena[:, 0]) | (position[:, 0] > arena[:, 1]) | (position[:, 1] < 0.0) | (position[:, 1] > arena[:, 2])
-        speed = np.hypot(state[:, 3], state[:, 4])
-        captured = (distance <= cfg.capture_radius) & (speed <= cfg.capture_speed)
+        outside = (x < arena[:, 0]) | (x > arena[:, 1]) | (y < 0.0) | (y > arena[:, 2])
+        captured = (distance <= cfg.capture_radius) & (np.hypot(state[:, 3], state[:, 4]) <= cfg.capture_speed)
         cause = np.where(collided, COLLISION, np.where(outside, OUT_OF_ARENA, np.where(captured, CAPTURE, RUNNING)))
         self.cause[index] = cause
+        crashed = collided | outside
         reward = (
             weights.progress * (previous_distance - distance)
             - weights.time
-            - weights.control * 0.5 * np.sum(action * action, axis=1)
-            + weights.capture * (cause == CAPTURE)
-            - weights.crash * ((cause == COLLISION) | (cause == OUT_OF_ARENA))
+            - (0.5 * weights.control) * (action[:, 0] * action[:, 0] + action[:, 1] * action[:, 1])
+            + weights.capture * (captured & ~crashed)
+            - weights.crash * crashed
         )
         return reward, cause != RUNNING, measured
 
-    def _expected_reading(self, index: np.ndarray, position: np.ndarray) -> np.ndarray:
+    def _expected_reading(self, index, position: np.ndarray) -> np.ndarray:
+        # Chords through obstacles matter only where one attenuates: skip them otherwise.
+        obstacles = self.obstacles[index] if self.attenuating[index].any() else None
         return dose_rate(
-            position, self.source[index], self.strength[index], self.obstacles[index],
+            position, self.source[index], self.strength[index], obstacles,
             self.background[index], min_distance=self.config.min_distance,
         )
 
     @staticmethod
     def _clearance(position: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
         """Distance ``[n, K]`` from each drone to each obstacle's surface; empty slots are +inf."""
-        gap = np.hypot(position[:, None, 0] - obstacles[..., 0], position[:, None, 1] - obstacles[..., 1]) - obstacles[..., 2]
+        gap = np.hypot(position[:, 0:1] - obstacles[..., 0], position[:, 1:2] - obstacles[..., 1]) - obstacles[..., 2]
         return np.where(obstacles[..., 2] > 0.0, gap, np.inf)
 
-    def _record_readings(self, index: np.ndarray, rngs: list[np.random.Generator]) -> None:
+    def _record_readings(self, index, rngs: list[np.random.Generator]) -> None:
         """Close the measurement interval of ``index``: draw the readings, refit the estimate."""
         cfg = self.config
         samples = cfg.steps_per_measurement
         mean_rate = self.dose_sum[index] / samples
-        if cfg.noise == "poisson":
-            # One draw from each sub-environment's own generator keeps them independent.
-            counts = [rngs[i].poisson(rate * cfg.measurement_interval) for i, rate in zip(index, mean_rate)]
-            reading = np.asarray(counts, dtype=np.float64) / cfg.measurement_interval
-        else:
+        if cfg.noise == "none":
             reading = mean_rate
+        else:  # one draw from each sub-environment's own generator keeps them independent
+            dwell = cfg.measurement_interval
+            reading = np.array([sample_reading(r, dwell, cfg.noise, rngs[i]) for i, r in zip(self._ids(index), mean_rate)])
         position = self.position_sum[index] / samples
         self.dose_sum[index] = 0.0
         self.position_sum[index] = 0.0
         self.reading[index] = reading
 
-        full = self.history_count[index] >= cfg.history_capacity
+        ids = np.asarray(self._ids(index))
+        full = self.history_count[ids] >= cfg.history_capacity
         if full.any():  # past the time limit (no TimeLimit): keep the most recent readings
-            rows = index[full]
+            rows = ids[full]
             self.history_readings[rows] = np.roll(self.history_readings[rows], -1, axis=1)
             self.history_positions[rows] = np.roll(self.history_positions[rows], -1, axis=1)
             self.history_count[rows] -= 1
-        slot = self.history_count[index]
-        self.history_readings[index, slot] = reading
-        self.history_positions[index, slot] = position
-        self.history_count[index] += 1
+        slot = self.history_count[ids]
+        self.history_readings[ids, slot] = reading
+        self.history_positions[ids, slot] = position
+        self.history_count[ids] += 1
 
-        fit = index[self.history_count[index] >= 3]
+        # The estimator runs from the third reading on; before that it has nothing to fit.
+        fit = ids[self.history_count[ids] >= 3]
         if fit.size:
             valid = np.arange(cfg.history_capacity) < self.history_count[fit, None]
             previous = np.where(np.isfinite(self.estimate_std[fit])[:, None], self.estimate[fit], np.nan)
             arena = self.arena[fit]
             result = estimate_sources(
                 self.history_positions[fit], self.history_readings[fit], valid,
-                background=self.background[fit], obstacles=self.obstacles[fit], initial=previous,
+                background=self.background[fit],
+                obstacles=self.obstacles[fit] if self.attenuating[fit].any() else None,
+                initial=previous,
                 bounds=np.stack([arena[:, 0], arena[:, 1], np.zeros(fit.size), arena[:, 2]], axis=1),
                 dwell=cfg.measurement_interval, min_distance=cfg.min_distance,
             )
@@ -307,51 +324,56 @@ class BatchSimulation:
             reading=float(self.reading[i]),
         )
 
-    def observe(self, index: np.ndarray | None = None) -> np.ndarray:
-        """Observations ``[len(index), D]`` (float32, a fresh array) of :class:`ObservationLayout`."""
-        idx = slice(None) if index is None else index
+    def observe(self, index=slice(None)) -> np.ndarray:
+        """Observations ``[n, D]`` (float32, a fresh array) of :class:`ObservationLayout`."""
         layout, cfg = self.layout, self.config
-        state, arena = self.state[idx], self.arena[idx]
+        state, arena = self.state[index], self.arena[index]
         n = state.shape[0]
         obs = np.empty((n, layout.size))
         x, y = state[:, 0], state[:, 1]
-        obs[:, 0] = (x - arena[:, 0]) / LENGTH_SCALE
-        obs[:, 1] = (arena[:, 1] - x) / LENGTH_SCALE
-        obs[:, 2] = y / LENGTH_SCALE
-        obs[:, 3] = (arena[:, 2] - y) / LENGTH_SCALE
+        obs[:, 0] = x - arena[:, 0]
+        obs[:, 1] = arena[:, 1] - x
+        obs[:, 2] = y
+        obs[:, 3] = arena[:, 2] - y
         obs[:, 4] = np.sin(state[:, 2])
         obs[:, 5] = np.cos(state[:, 2])
-        obs[:, 6:8] = state[:, 3:5] / SPEED_SCALE
-        obs[:, 8] = state[:, 5] / RATE_SCALE
-        obs[:, 9] = np.log10(1.0 + self.reading[idx]) / READING_DECADES
-        obs[:, 10] = np.log10(1.0 + self.background[idx]) / READING_DECADES
-        offset = self.estimate[idx] - state[:, :2]
-        obs[:, 11:13] = offset / LENGTH_SCALE
-        obs[:, 13:15] = np.clip(offset, -FINE_RANGE, FINE_RANGE)
-        obs[:, 15] = self.estimate_reliable[idx]
-        obs[:, 16] = np.minimum(self.estimate_std[idx] / LENGTH_SCALE, 1.0)
+        obs[:, 6:8] = state[:, 3:5] * (1.0 / SPEED_SCALE)
+        obs[:, 8] = state[:, 5] * (1.0 / RATE_SCALE)
+        obs[:, 9] = self.reading[index]
+        obs[:, 10] = self.background[index]
+        offset = self.estimate[index] - state[:, :2]
+        obs[:, 11:13] = offset
+        obs[:, 13:15] = offset
+        obs[:, 15] = self.estimate_reliable[index]
+        obs[:, 16] = self.estimate_std[index]
+        obs[:, (0, 1, 2, 3, 11, 12, 16)] *= 1.0 / LENGTH_SCALE
+        obs[:, 9:11] = np.log10(1.0 + obs[:, 9:11]) * (1.0 / READING_DECADES)
         k = cfg.obstacle_slots
         if k:
-            clearance = self.clearance[idx]
-            order = np.argsort(clearance, axis=1, kind="stable")
-            obstacles = np.take_along_axis(self.obstacles[idx], order[..., None], axis=1)
+            clearance = self.clearance[index]
+            obstacles = self.obstacles[index]
             present = obstacles[..., 2] > 0.0
             block = np.empty((n, k, layout.obstacle_width))
             block[..., 0] = present
-            block[..., 1] = (obstacles[..., 0] - x[:, None]) / LENGTH_SCALE
-            block[..., 2] = (obstacles[..., 1] - y[:, None]) / LENGTH_SCALE
-            block[..., 3] = obstacles[..., 2] / LENGTH_SCALE
-            block[..., 4] = np.take_along_axis(clearance, order, axis=1) / LENGTH_SCALE
+            block[..., 1] = obstacles[..., 0] - x[:, None]
+            block[..., 2] = obstacles[..., 1] - y[:, None]
+            block[..., 3] = obstacles[..., 2]
+            block[..., 4] = np.where(present, clearance, 0.0)
+            block[..., 1:5] *= (1.0 / LENGTH_SCALE) * present[..., None]
             block[..., 5] = obstacles[..., 3]
+            order = np.argsort(clearance, axis=1, kind="stable")  # nearest first, empty slots (inf) last
             start = layout.obstacle_start
-            obs[:, start : start + k * layout.obstacle_width] = np.where(present[..., None], block, 0.0).reshape(n, -1)
-        obs[:, -2] = 1.0 - self.steps[idx] / cfg.max_episode_steps
-        obs[:, -1] = (self.steps[idx] % cfg.steps_per_measurement) / cfg.steps_per_measurement
-        return np.clip(obs, layout.low, layout.high).astype(np.float32)
+            obs[:, start : start + k * layout.obstacle_width] = block[np.arange(n)[:, None], order].reshape(n, -1)
+        steps = self.steps[index]
+        obs[:, -2] = 1.0 - steps * (1.0 / cfg.max_episode_steps)
+        obs[:, -1] = (steps % cfg.steps_per_measurement) * (1.0 / cfg.steps_per_measurement)
+        np.maximum(obs, self._low, out=obs)
+        np.minimum(obs, self._high, out=obs)  # also clips the fine offset to +-FINE_RANGE
+        return obs.astype(np.float32)
 
-    def info(self, index: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    def info(self, index=slice(None)) -> dict[str, np.ndarray]:
         """Per-sub-environment diagnostics as fresh arrays over ``index``."""
-        idx = slice(None) if index is None else index
+        idx = index
         cause = self.cause[idx]
         return {
             "is_success": cause == CAPTURE,
