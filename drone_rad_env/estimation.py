@@ -45,8 +45,9 @@ class SourceEstimate:
         converged: the iteration met its tolerance (rather than its iteration limit).
         reliable: converged, at least four readings, a reading clearly above background,
             measurement points that are not collinear (which would leave the mirror image of
-            the source equally likely), the estimate not pinned to the search bounds, and
-            ``position_std`` below the ``max_position_std`` given to the estimator.
+            the source equally likely), a chi-square consistent with counting noise (far above
+            it means a wrong local minimum), the estimate not pinned to the search bounds, and
+            ``position_std`` small enough (see ``max_position_std`` of :func:`estimate_sources`).
         iterations: Levenberg-Marquardt iterations taken.
         cost: the weighted sum of squared residuals at the estimate (a chi-square).
         n_readings: readings used.
@@ -88,7 +89,8 @@ def estimate_source(
     readings = np.asarray(readings, dtype=np.float64)
     batched = {}
     for name, value in kwargs.items():
-        if value is None or name in ("dwell", "min_distance", "max_iterations", "max_position_std", "min_spread"):
+        if value is None or name in ("dwell", "relative_error", "min_distance", "max_iterations", "max_position_std",
+                                     "max_relative_std", "min_spread"):
             batched[name] = value
         else:
             batched[name] = np.asarray(value, dtype=np.float64)[None]
@@ -105,10 +107,12 @@ def estimate_sources(
     initial: np.ndarray | None = None,
     bounds: np.ndarray | None = None,
     dwell: float = 1.0,
-    relative_error: float = 0.05,
+    path_variance: np.ndarray | None = None,
+    relative_error: float = 0.01,
     min_distance: float = MIN_DISTANCE,
-    max_iterations: int = 30,
+    max_iterations: int = 20,
     max_position_std: float = 1.0,
+    max_relative_std: float = 0.25,
     min_spread: float = 0.25,
 ) -> SourceEstimate:
     """Estimate ``B`` sources at once, each from its own readings.
@@ -131,12 +135,18 @@ def estimate_sources(
             default the measurements' bounding box widened by 20 m.
         dwell: integration time of one reading [s], which sets its counting uncertainty
             ``sqrt(D / dwell)``.
-        relative_error: a fractional uncertainty added in quadrature to the counting one: the
-            model's own error (a reading averages the dose along a moving path but is placed at
-            the path's mean position).
+        path_variance: for readings that average the dose along a path, the variance
+            ``[B, n]`` [m^2] of that path's points about the reading's position (their mean);
+            it adds the model error of that placement, ``2 Var / r^2`` of the reading, to its
+            uncertainty.
+        relative_error: a fractional uncertainty added in quadrature to the counting one
+            (the detector's calibration).
         min_distance: the sensor's stand-off ``r_min`` [m].
         max_iterations: Levenberg-Marquardt iteration limit.
-        max_position_std: largest ``position_std`` [m] that still counts as reliable.
+        max_position_std, max_relative_std: an estimate is precise enough to count as reliable
+            when ``position_std <= max(max_position_std, max_relative_std * distance)``, the
+            distance being from the latest reading's position to the estimate: far from the
+            source a rough bearing suffices to steer by, near it a metre does.
         min_spread: measurement points whose spread across their best-fit line is below this
             [m] count as collinear.
 
@@ -178,6 +188,16 @@ def estimate_sources(
         guesses.append(_clip_to_bounds(initial, bounds))
     candidates = guesses + [_clip_to_bounds(_mirror(g, *line), bounds) for g in guesses]
     params, cost = _best_candidate(problem, candidates)
+    if path_variance is not None:
+        # A reading averages the dose along the interval's path but the model places it at the
+        # path's mean position; to second order the relative error is about 2 Var / r^2. The
+        # distances come from the best starting point (one reweighting), then stay fixed.
+        offset = positions - params[:, None, :2]
+        distance_sq = np.maximum(np.sum(offset * offset, axis=-1), min_distance * min_distance)
+        path_error = 2.0 * np.asarray(path_variance, dtype=np.float64) * valid / distance_sq * readings
+        variance = variance + path_error * path_error
+        problem = _Problem(positions, net, np.where(valid, 1.0 / variance, 0.0), obstacles, min_distance)
+        params, cost = _best_candidate(problem, [params[:, :2]])
     poor = np.flatnonzero(solvable & ~_consistent(cost, n_readings))
     if poor.size:  # no candidate fits: try a coarse lattice over the bounds as well
         sub = problem.subset(poor)
@@ -195,10 +215,13 @@ def estimate_sources(
     unambiguous = (spread >= min_spread) | (off_line <= np.maximum(position_std, min_spread))
     consistent = _consistent(cost, n_readings)
     pinned = np.any(np.abs(params[:, :2, None] - bounds.reshape(-1, 2, 2)) <= 1e-6, axis=(1, 2))
-    reliable = (
-        solvable & converged & (n_readings >= 4) & unambiguous & consistent & ~pinned
-        & (position_std <= max_position_std)
-    )
+    if positions.shape[1]:
+        last = positions.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)  # index of the latest valid reading
+        to_go = np.linalg.norm(params[:, :2] - positions[np.arange(n_problems), last], axis=1)
+    else:
+        to_go = np.zeros(n_problems)
+    precise = position_std <= np.maximum(max_position_std, max_relative_std * to_go)
+    reliable = solvable & converged & (n_readings >= 4) & unambiguous & consistent & ~pinned & precise
     return SourceEstimate(
         position=params[:, :2],
         strength=np.exp(params[:, 2]),
@@ -368,13 +391,26 @@ def _levenberg_marquardt(problem, params, cost, bounds, active, max_iterations):
         hessian, gradient = sub.normal_equations(p)
         diagonal = np.maximum(np.diagonal(hessian, axis1=1, axis2=2), 1e-12 * (1.0 + np.max(np.abs(hessian), axis=(1, 2)))[:, None])
         step = _solve(hessian + (lam[:, None] * diagonal)[:, :, None] * np.eye(3), gradient)
+        # Bounds as an active set: a parameter on its bound whose step points outward is held
+        # there, and the step is solved again for the others (projection alone would crawl).
+        held = ((p <= low[index]) & (step < 0.0)) | ((p >= high[index]) & (step > 0.0))
+        if held.any():
+            free = ~held
+            mask = free[:, :, None] & free[:, None, :]
+            reduced = np.where(mask, hessian, 0.0) + np.where(mask, 0.0, 1.0) * np.eye(3)
+            step = _solve(reduced + (lam[:, None] * diagonal * free)[:, :, None] * np.eye(3), gradient * free) * free
+            hessian = np.where(mask, hessian, 0.0)
+            gradient = gradient * free
+        # The Gauss-Newton model's predicted decrease of the cost, 2 g.step - step.H.step. A
+        # chi-square decrease of 1e-8 is statistically nothing (noiseless fits are then within
+        # ~1e-5 m); testing the prediction stops at the minimum without the rejected steps
+        # that rounding would otherwise cause there.
+        predicted = 2.0 * np.sum(gradient * step, axis=1) - np.einsum("bi,bij,bj->b", step, hessian, step)
         trial = np.clip(p + step, low[index], high[index])
         trial_cost = sub.cost(trial)
         improved = trial_cost < c
-        moved = np.abs(trial - p)
-        small_step = np.all(moved <= 1e-6 * (1.0 + np.abs(p)), axis=1)
-        # A chi-square gain of 1e-8 is statistically nothing; noiseless fits reach ~1e-5 m by then.
-        small_gain = improved & (c - trial_cost <= 1e-8 * (1.0 + c))
+        small_step = np.all(np.abs(trial - p) <= 1e-6 * (1.0 + np.abs(p)), axis=1)
+        small_gain = (predicted <= 1e-8 * (1.0 + c)) | (improved & (c - trial_cost <= 1e-8 * (1.0 + c)))
         params[index] = np.where(improved[:, None], trial, p)
         cost[index] = np.where(improved, trial_cost, c)
         damping[index] = np.where(improved, np.maximum(lam / 3.0, 1e-9), lam * 4.0)

@@ -20,7 +20,7 @@ from drone_rad_env.observation import LENGTH_SCALE, RATE_SCALE, READING_DECADES,
 from drone_rad_env.radiation import MIN_DISTANCE, NOISE_MODELS, dose_rate, sample_reading
 from drone_rad_env.scenarios import ScenarioBatch
 
-__all__ = ["RewardWeights", "SimulationConfig", "BatchSimulation", "CAUSES"]
+__all__ = ["RewardWeights", "SimulationConfig", "BatchSimulation", "CAUSES", "action_to_control", "control_to_action"]
 
 CAUSES = ("", "capture", "collision", "out_of_arena")
 """Why an episode terminated, by code: 0 still flying, then capture, collision, out of arena."""
@@ -96,6 +96,31 @@ class SimulationConfig:
         return self.max_episode_steps // self.steps_per_measurement + 1
 
 
+def _thrust_scale(params: QuadrotorParams) -> float:
+    return min(params.max_thrust - params.hover_thrust, params.hover_thrust)
+
+
+def action_to_control(action: np.ndarray, params: QuadrotorParams) -> np.ndarray:
+    """Affine map of normalised actions ``[..., 2]`` in [-1, 1] to ``[F, M]``; the action 0 is hover.
+
+    ``F = m g + s a_0`` with ``s = min(F_max - m g, m g)`` and ``M = M_max a_1``.
+    """
+    action = np.asarray(action, dtype=np.float64)
+    control = np.empty(action.shape)
+    control[..., 0] = params.hover_thrust + _thrust_scale(params) * action[..., 0]
+    control[..., 1] = params.max_moment * action[..., 1]
+    return control
+
+
+def control_to_action(control: np.ndarray, params: QuadrotorParams) -> np.ndarray:
+    """The inverse of :func:`action_to_control`, clipped to [-1, 1]."""
+    control = np.asarray(control, dtype=np.float64)
+    action = np.empty(control.shape)
+    action[..., 0] = (control[..., 0] - params.hover_thrust) / _thrust_scale(params)
+    action[..., 1] = control[..., 1] / params.max_moment
+    return np.clip(action, -1.0, 1.0)
+
+
 class BatchSimulation:
     """``num_envs`` independent searches stepped together.
 
@@ -111,8 +136,6 @@ class BatchSimulation:
         self.quad = PlanarQuadrotor(config.params)
         self.layout = ObservationLayout(config.obstacle_slots)
         self._low, self._high = self.layout.low.astype(np.float64), self.layout.high.astype(np.float64)
-        p = config.params
-        self._thrust_scale = min(p.max_thrust - p.hover_thrust, p.hover_thrust)
         n, k, c = num_envs, config.obstacle_slots, config.history_capacity
         self.state = np.zeros((n, 6))
         self.source = np.zeros((n, 2))
@@ -126,8 +149,10 @@ class BatchSimulation:
         self.clearance = np.full((n, k), np.inf)
         self.dose_sum = np.zeros(n)  # expected count rate summed over the current interval's steps
         self.position_sum = np.zeros((n, 2))
+        self.square_sum = np.zeros(n)  # of |position|^2, for the spread of the interval's path
         self.history_positions = np.zeros((n, c, 2))
         self.history_readings = np.zeros((n, c))
+        self.history_path_variance = np.zeros((n, c))
         self.history_count = np.zeros(n, dtype=np.int64)
         self.reading = np.zeros(n)
         self.estimate = np.zeros((n, 2))
@@ -140,22 +165,12 @@ class BatchSimulation:
     # -- actions -------------------------------------------------------------------------------
 
     def action_to_control(self, action: np.ndarray) -> np.ndarray:
-        """Affine map of a normalised action ``[..., 2]`` in [-1, 1] to ``[F, M]``; 0 is hover."""
-        action = np.asarray(action, dtype=np.float64)
-        p = self.config.params
-        control = np.empty(action.shape)
-        control[..., 0] = p.hover_thrust + self._thrust_scale * action[..., 0]
-        control[..., 1] = p.max_moment * action[..., 1]
-        return control
+        """Thrust and moment ``[..., 2]`` for normalised actions; see :func:`action_to_control`."""
+        return action_to_control(action, self.config.params)
 
     def control_to_action(self, control: np.ndarray) -> np.ndarray:
-        """The inverse of :meth:`action_to_control`, clipped to [-1, 1]."""
-        control = np.asarray(control, dtype=np.float64)
-        p = self.config.params
-        action = np.empty(control.shape)
-        action[..., 0] = (control[..., 0] - p.hover_thrust) / self._thrust_scale
-        action[..., 1] = control[..., 1] / p.max_moment
-        return np.clip(action, -1.0, 1.0)
+        """Normalised actions for ``[F, M]``; see :func:`control_to_action`."""
+        return control_to_action(control, self.config.params)
 
     # -- episodes --------------------------------------------------------------------------------
 
@@ -194,6 +209,7 @@ class BatchSimulation:
         self.history_count[index] = 0
         self.history_readings[index] = 0.0
         self.history_positions[index] = 0.0
+        self.history_path_variance[index] = 0.0
         self.estimate[index] = position
         self.estimate_strength[index] = 0.0
         self.estimate_std[index] = np.inf
@@ -201,6 +217,7 @@ class BatchSimulation:
         samples = self.config.steps_per_measurement
         self.dose_sum[index] = self._expected_reading(index, position) * samples
         self.position_sum[index] = position * samples
+        self.square_sum[index] = np.sum(position * position, axis=1) * samples
         self._record_readings(index, rngs)
 
     def step(self, action: np.ndarray, index, rngs: list[np.random.Generator]):
@@ -227,6 +244,7 @@ class BatchSimulation:
 
         self.dose_sum[index] += self._expected_reading(index, state[:, :2])
         self.position_sum[index] += state[:, :2]
+        self.square_sum[index] += x * x + y * y
         measured = self.steps[index] % cfg.steps_per_measurement == 0
         if measured.all():
             self._record_readings(index, rngs)
@@ -274,8 +292,10 @@ class BatchSimulation:
             dwell = cfg.measurement_interval
             reading = np.array([sample_reading(r, dwell, cfg.noise, rngs[i]) for i, r in zip(self._ids(index), mean_rate)])
         position = self.position_sum[index] / samples
+        path_variance = np.maximum(self.square_sum[index] / samples - np.sum(position * position, axis=1), 0.0)
         self.dose_sum[index] = 0.0
         self.position_sum[index] = 0.0
+        self.square_sum[index] = 0.0
         self.reading[index] = reading
 
         ids = np.asarray(self._ids(index))
@@ -284,10 +304,12 @@ class BatchSimulation:
             rows = ids[full]
             self.history_readings[rows] = np.roll(self.history_readings[rows], -1, axis=1)
             self.history_positions[rows] = np.roll(self.history_positions[rows], -1, axis=1)
+            self.history_path_variance[rows] = np.roll(self.history_path_variance[rows], -1, axis=1)
             self.history_count[rows] -= 1
         slot = self.history_count[ids]
         self.history_readings[ids, slot] = reading
         self.history_positions[ids, slot] = position
+        self.history_path_variance[ids, slot] = path_variance
         self.history_count[ids] += 1
 
         # The estimator runs from the third reading on; before that it has nothing to fit.
@@ -302,7 +324,8 @@ class BatchSimulation:
                 obstacles=self.obstacles[fit] if self.attenuating[fit].any() else None,
                 initial=previous,
                 bounds=np.stack([arena[:, 0], arena[:, 1], np.zeros(fit.size), arena[:, 2]], axis=1),
-                dwell=cfg.measurement_interval, min_distance=cfg.min_distance,
+                dwell=cfg.measurement_interval, path_variance=self.history_path_variance[fit],
+                min_distance=cfg.min_distance,
             )
             self.estimate[fit] = result.position
             self.estimate_strength[fit] = result.strength

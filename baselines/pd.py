@@ -1,0 +1,86 @@
+"""The paper's PD controller (eqs. 11-13), made consistent with the moment sign of eq. 4.
+
+Eq. 13 turns the horizontal position error into a commanded roll angle ``theta_c``, eq. 11
+sets the thrust from the vertical error, and eq. 12 drives ``theta`` to ``theta_c``. With the
+dynamics of eq. 4, ``J thetadd = -M``, eq. 12 as printed (``M = k (theta_c - theta) + ...``)
+pushes ``theta`` *away* from ``theta_c``; the law here is its negative,
+``M = -J (k_p,theta (theta_c - theta) + k_v,theta (thetadot_c - thetadot))``, which gives the
+closed loop ``thetadd = k_p (theta_c - theta) - k_v thetadot``. The gains are written per unit
+inertia, so the attitude loop's natural frequency is ``sqrt(k_p,theta)`` whatever ``J`` is.
+
+Two practical additions, both inactive near the goal: the thrust of eq. 11 is divided by
+``cos(theta)`` (tilt compensation, so that a banked drone keeps its height), and the commanded
+tilt and vertical acceleration are saturated, so that a far goal gives a bounded, flyable
+command instead of a flip.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from drone_rad_env.dynamics import QuadrotorParams
+
+__all__ = ["PDGains", "pd_control"]
+
+
+@dataclass(frozen=True)
+class PDGains:
+    """Gains of eqs. 11-13 and the saturations that keep far goals flyable.
+
+    The position loops are critically damped at 1.2 rad/s (``k_p = 1.44 /s^2``,
+    ``k_v = 2.4 /s``), the attitude loop at 6 rad/s with damping 0.8, five times faster, as a
+    cascade needs; both are stable under the environment's 0.1 s zero-order hold.
+
+    Args:
+        kp_x, kv_x: horizontal position and velocity gains of eq. 13 [1/s^2, 1/s].
+        kp_y, kv_y: vertical gains of eq. 11 (``k_p,z``, ``k_v,z`` in the paper).
+        kp_theta, kv_theta: attitude gains of eq. 12 per unit inertia [1/s^2, 1/s].
+        max_tilt: bound on the commanded roll ``|theta_c|`` [rad].
+        max_climb_accel, max_sink_accel: bounds on the commanded vertical acceleration [m/s^2].
+        max_speed: the position error is clipped to ``max_speed * kv / kp`` so that the commanded
+            approach speed stays near ``max_speed`` [m/s].
+    """
+
+    kp_x: float = 1.44
+    kv_x: float = 2.4
+    kp_y: float = 1.44
+    kv_y: float = 2.4
+    kp_theta: float = 36.0
+    kv_theta: float = 9.6
+    max_tilt: float = 0.5
+    max_climb_accel: float = 6.0
+    max_sink_accel: float = 4.0
+    max_speed: float = 3.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"PDGains.{f.name} must be a finite positive number, got {value!r}")
+
+
+def pd_control(state: np.ndarray, goal: np.ndarray, params: QuadrotorParams, gains: PDGains = PDGains()) -> np.ndarray:
+    """Thrust and moment ``[..., 2]`` that drive ``state`` ``[..., 6]`` to rest at ``goal`` ``[..., 2]``.
+
+    The desired trajectory is the set point itself (``xdot_des = xdd_des = 0``), as in
+    Algorithm 1 where each new estimate becomes the next set point.
+    """
+    state = np.asarray(state, dtype=np.float64)
+    goal = np.asarray(goal, dtype=np.float64)
+    g = params.gravity
+    error = goal - state[..., 0:2]
+    limit_x = gains.max_speed * gains.kv_x / gains.kp_x
+    limit_y = gains.max_speed * gains.kv_y / gains.kp_y
+    accel_x = gains.kp_x * np.clip(error[..., 0], -limit_x, limit_x) - gains.kv_x * state[..., 3]
+    accel_y = gains.kp_y * np.clip(error[..., 1], -limit_y, limit_y) - gains.kv_y * state[..., 4]
+    theta_c = np.clip(-accel_x / g, -gains.max_tilt, gains.max_tilt)  # eq. 13
+    accel_y = np.clip(accel_y, -gains.max_sink_accel, gains.max_climb_accel)
+    cos_theta = np.maximum(np.cos(state[..., 2]), 0.5)
+    control = np.empty(state.shape[:-1] + (2,))
+    control[..., 0] = params.mass * (g + accel_y) / cos_theta  # eq. 11, tilt-compensated
+    # eq. 12 with the sign that eq. 4 needs (thetadot_c = 0)
+    control[..., 1] = -params.inertia * (gains.kp_theta * (theta_c - state[..., 2]) - gains.kv_theta * state[..., 5])
+    return np.clip(control, params.control_low, params.control_high)

@@ -1,0 +1,228 @@
+"""Algorithm 1 of the paper as a policy: estimate, set the goal, replan, hold the plan.
+
+Every time a reading arrives (the observation's measurement phase is 0), the expert takes the
+environment's Levenberg-Marquardt estimate from the observation, sets the goal
+``s_g = [x_est, y_est, 0, 0, 0, 0]``, checks the paper's stop criterion and replans; between
+readings it follows the plan. The experts see exactly what a learning agent sees: they decode
+the observation (:meth:`ObservationLayout.decode`) and read nothing else from the environment,
+so they run unchanged on the scalar env, the vector env and SB3's vectorised wrappers.
+
+Exploration. A fit needs three readings and a trustworthy one more, taken at points that are
+not on one line (collinear points leave the source's mirror image equally likely). Until the
+estimate is flagged reliable the goal is an exploration waypoint: up from the start for the
+first interval, then sideways toward the middle of the arena for the second (three readings at
+the corners of a triangle), then steps of at most ``exploration_step`` toward the current,
+unreliable estimate, 45 degrees off the line of sight and alternating sides: a zig-zag whose
+readings see the source from changing bearings, which is what pins its position down.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from drone_rad_env.dynamics import PlanarQuadrotor
+from drone_rad_env.observation import ObservationLayout
+from drone_rad_env.simulation import SimulationConfig, control_to_action
+
+__all__ = ["Frame", "ReplanningExpert", "env_description"]
+
+
+def env_description(env) -> tuple[SimulationConfig, ObservationLayout]:
+    """The simulation config and observation layout of a DroneRad env, vector env or SB3 VecEnv."""
+    if hasattr(env, "get_attr") and hasattr(env, "env_method"):  # a stable-baselines3 VecEnv
+        return env.get_attr("config", [0])[0], env.get_attr("layout", [0])[0]
+    unwrapped = getattr(env, "unwrapped", env)
+    try:
+        return unwrapped.config, unwrapped.layout
+    except AttributeError:
+        raise ValueError(f"the experts need a DroneRad environment, got {env!r}") from None
+
+
+@dataclass
+class Frame:
+    """One batch of observations in SI units, in the arena frame of the drone's own view.
+
+    The frame's origin is the left wall at ground level: the observation gives the drone's
+    distances to the walls, hence its position in this frame, and every other position
+    relative to the drone.
+    """
+
+    state: np.ndarray  # [n, 6] x from the left wall, altitude, theta, velocities
+    bounds: np.ndarray  # [n, 4] (0, width, 0, ceiling)
+    estimate: np.ndarray  # [n, 2]
+    estimate_reliable: np.ndarray  # [n]
+    estimate_std: np.ndarray  # [n]
+    obstacles: np.ndarray  # [n, K, 4] (x, y, radius, mu), rows of empty slots are zero
+    obstacle_present: np.ndarray  # [n, K]
+    new_reading: np.ndarray  # [n] a reading arrived with this observation
+    episode_start: np.ndarray  # [n] the first observation of an episode
+
+    @classmethod
+    def decode(cls, layout: ObservationLayout, observation: np.ndarray) -> Frame:
+        d = layout.decode(observation)
+        position = np.stack([d.walls[:, 0], d.walls[:, 2]], axis=1)
+        state = np.concatenate([position, d.theta[:, None], d.velocity, d.angular_rate[:, None]], axis=1)
+        bounds = np.stack([np.zeros(len(state)), d.walls[:, 0] + d.walls[:, 1], np.zeros(len(state)), d.walls[:, 2] + d.walls[:, 3]], axis=1)
+        obstacles = d.obstacles.copy()
+        obstacles[..., 0:2] += position[:, None, :]
+        obstacles *= d.obstacle_present[..., None]
+        return cls(
+            state=state, bounds=bounds, estimate=position + d.estimate_offset, estimate_reliable=d.estimate_reliable,
+            estimate_std=d.estimate_std, obstacles=obstacles, obstacle_present=d.obstacle_present,
+            new_reading=d.measurement_phase <= 1e-6, episode_start=d.time_left >= 1.0 - 1e-6,
+        )
+
+
+class ReplanningExpert:
+    """The replanning loop of Algorithm 1, shared by the PD and the iLQR expert.
+
+    A policy in the sense of stable-baselines3: :meth:`predict` takes a batch of observations
+    and returns a batch of actions, keeping one memory slot per batch row and clearing the slots
+    where ``episode_start`` is true (or where the observation is an episode's first).
+
+    Args:
+        env: the DroneRad environment (scalar, vector or SB3 VecEnv) the expert will act in;
+            only its configuration and observation layout are read.
+        epsilon: the stop criterion's distance [m] from the drone to the goal.
+        delta: the stop criterion's distance [m] between successive goals.
+        exploration_step: the longest step [m] toward an unreliable estimate.
+        climb: height [m] of the first exploration waypoint above the start.
+        wall_margin: goals keep this distance [m] from the walls, the ground and the ceiling.
+        obstacle_margin: goals keep this distance [m] from every obstacle's surface.
+
+    Attributes:
+        goal: the current goal positions ``[n, 2]`` in the arena frame.
+        stop_criterion_met: per slot, whether the paper's stop test held at the last reading:
+            ``|x_cur - x_g| <= epsilon`` and ``|x_g - x_gp| <= delta`` with a reliable estimate.
+            The expert then holds the goal, as the paper's loop ends there.
+    """
+
+    def __init__(
+        self,
+        env,
+        *,
+        epsilon: float = 0.3,
+        delta: float = 0.1,
+        exploration_step: float = 2.0,
+        climb: float = 1.5,
+        wall_margin: float = 0.8,
+        obstacle_margin: float = 0.7,
+    ):
+        self.config, self.layout = env_description(env)
+        self.params = self.config.params
+        self.model = PlanarQuadrotor(self.params)
+        for name, value in (("epsilon", epsilon), ("delta", delta), ("exploration_step", exploration_step), ("climb", climb),
+                            ("wall_margin", wall_margin), ("obstacle_margin", obstacle_margin)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
+        self.epsilon, self.delta = epsilon, delta
+        self.exploration_step, self.climb = exploration_step, climb
+        self.wall_margin, self.obstacle_margin = wall_margin, obstacle_margin
+        self._slots = 0
+
+    # -- the policy interface -------------------------------------------------------------------
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        """Actions ``[n, 2]`` (or ``[2]`` for one observation) and the unchanged recurrent ``state``."""
+        obs = np.asarray(observation, dtype=np.float64)
+        single = obs.ndim == 1
+        obs = obs[None] if single else obs
+        if obs.ndim != 2 or obs.shape[1] != self.layout.size:
+            raise ValueError(f"observations must have shape [n, {self.layout.size}], got {np.shape(observation)}")
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("observations must be finite")
+        frame = Frame.decode(self.layout, obs)
+        n = len(obs)
+        if n != self._slots:
+            self._allocate(n)
+        restart = frame.episode_start.copy()
+        if episode_start is not None:
+            restart |= np.asarray(episode_start, dtype=bool).reshape(n)
+        if restart.any():
+            self._restart(np.flatnonzero(restart), frame)
+        due = np.flatnonzero(frame.new_reading | restart)
+        if due.size:
+            self._update_goal(due, frame)
+            self._replan(due, frame)
+        control = self._control(frame)
+        self._steps += 1
+        action = control_to_action(control, self.params).astype(np.float32)
+        return (action[0] if single else action), state
+
+    def reset(self) -> None:
+        """Forget every episode in progress."""
+        self._slots = 0
+
+    # -- Algorithm 1 ---------------------------------------------------------------------------
+
+    def _allocate(self, n: int) -> None:
+        self._slots = n
+        self.goal = np.zeros((n, 2))
+        self.previous_goal = np.full((n, 2), np.nan)
+        self.stop_criterion_met = np.zeros(n, dtype=bool)
+        self._readings = np.zeros(n, dtype=np.int64)
+        self._start = np.zeros((n, 2))
+        self._steps = np.zeros(n, dtype=np.int64)  # control steps since the last replan
+
+    def _restart(self, slots: np.ndarray, frame: Frame) -> None:
+        self.previous_goal[slots] = np.nan
+        self.stop_criterion_met[slots] = False
+        self._readings[slots] = 0
+        self._start[slots] = frame.state[slots, :2]
+
+    def _update_goal(self, slots: np.ndarray, frame: Frame) -> None:
+        """Read the new estimate, set the goal (or the exploration waypoint), test the stop criterion."""
+        self._readings[slots] += 1
+        position = frame.state[slots, :2]
+        reliable = frame.estimate_reliable[slots]
+        goal = np.where(reliable[:, None], frame.estimate[slots], self._exploration_goal(slots, frame))
+        goal = self._safe_goal(goal, frame.bounds[slots], frame.obstacles[slots])
+        self.previous_goal[slots] = np.where(reliable[:, None], self.goal[slots], np.nan)
+        self.goal[slots] = goal
+        settled = np.linalg.norm(goal - self.previous_goal[slots], axis=1) <= self.delta  # False when NaN
+        self.stop_criterion_met[slots] = reliable & settled & (np.linalg.norm(position - goal, axis=1) <= self.epsilon)
+
+    def _exploration_goal(self, slots: np.ndarray, frame: Frame) -> np.ndarray:
+        start, position = self._start[slots], frame.state[slots, :2]
+        bounds = frame.bounds[slots]
+        count = self._readings[slots]
+        up = start + [0.0, self.climb]
+        toward_middle = np.sign(0.5 * (bounds[:, 0] + bounds[:, 1]) - start[:, 0])
+        side = up + np.stack([toward_middle * self.climb, np.zeros(len(slots))], axis=1)
+        # Toward the unreliable estimate, 45 degrees off the line of sight, alternating sides at
+        # each reading: a zig-zag whose readings see the source from changing bearings.
+        offset = frame.estimate[slots] - position
+        length = np.maximum(np.linalg.norm(offset, axis=1, keepdims=True), 1e-9)
+        along = offset / length
+        across = np.stack([-along[:, 1], along[:, 0]], axis=1) * np.where(count % 2 == 0, 1.0, -1.0)[:, None]
+        step = np.minimum(self.exploration_step, length)
+        zigzag = position + step * math.sqrt(0.5) * (along + across)
+        # The environment's estimator runs from the third reading on.
+        return np.where((count <= 1)[:, None], up, np.where((count == 2)[:, None], side, zigzag))
+
+    def _safe_goal(self, goal: np.ndarray, bounds: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+        """The goal moved inside the arena's margins and out of every obstacle's safety disc."""
+        margin = self.wall_margin
+        goal = np.clip(goal, bounds[:, 0::2] + margin, bounds[:, 1::2] - margin)
+        for k in range(obstacles.shape[1]):
+            center, radius = obstacles[:, k, 0:2], obstacles[:, k, 2]
+            offset = goal - center
+            distance = np.linalg.norm(offset, axis=1)
+            safe = radius + self.obstacle_margin
+            inside = (radius > 0) & (distance < safe)
+            direction = np.where(distance[:, None] > 1e-9, offset / np.maximum(distance, 1e-9)[:, None], [0.0, 1.0])
+            goal = np.where(inside[:, None], center + safe[:, None] * direction, goal)
+        return goal
+
+    # -- what a concrete expert provides -------------------------------------------------------
+
+    def _replan(self, slots: np.ndarray, frame: Frame) -> None:
+        """Plan toward ``self.goal[slots]`` from the current states; called at every reading."""
+        self._steps[slots] = 0
+
+    def _control(self, frame: Frame) -> np.ndarray:
+        """Thrust and moment ``[n, 2]`` for the current observations."""
+        raise NotImplementedError

@@ -1,0 +1,129 @@
+"""DroneRad performance, as ratios against references measured in the same run.
+
+    python benchmarks/bench.py                 # every section
+    python benchmarks/bench.py env estimator   # some of them
+
+Absolute timings on a shared machine drift; a ratio against a reference timed minutes apart in
+the same process does not drift as much, so every section prints both. Each measurement is the
+median of several repeats.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import gymnasium as gym
+import numpy as np
+
+import drone_rad_env  # noqa: F401  (registers DroneRad-v0)
+
+REPEATS = 5
+
+
+def median_rate(work: Callable[[], int], seconds: float = 1.0, repeats: int = REPEATS) -> float:
+    """Median over ``repeats`` of (units of work done) / (wall time), each repeat ~``seconds`` long."""
+    rates = []
+    for _ in range(repeats):
+        done, start = 0, time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            done += work()
+        rates.append(done / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def median_time(work: Callable[[], object], repeats: int = 30) -> float:
+    """Median wall time [s] of one call."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        work()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def scalar_steps_per_second(env_id: str, **kwargs) -> float:
+    """Steps/s with uniformly random actions, resets included (actions drawn ahead of time for both envs)."""
+    env = gym.make(env_id, **kwargs)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(1000)]
+
+    def work() -> int:
+        for action in actions:
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset()
+        return len(actions)
+
+    return median_rate(work)
+
+
+def vector_steps_per_second(env_id: str, num_envs: int) -> float:
+    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    envs.action_space.seed(0)
+    actions = [envs.action_space.sample() for _ in range(20)]
+
+    def work() -> int:
+        for action in actions:
+            envs.step(action)
+        return len(actions) * num_envs
+
+    return median_rate(work)
+
+
+def section_env() -> None:
+    cartpole = scalar_steps_per_second("CartPole-v1")
+    drone = scalar_steps_per_second("DroneRad-v0")
+    print(f"scalar env   DroneRad-v0 {drone:10.0f} steps/s   CartPole-v1 {cartpole:10.0f} steps/s   ratio {drone / cartpole:.3f}")
+    env = gym.make("DroneRad-v0")
+    env.reset(seed=0)
+    reset = median_time(env.reset, repeats=500)
+    cart = gym.make("CartPole-v1")
+    cart.reset(seed=0)
+    cart_reset = median_time(cart.reset, repeats=500)
+    print(f"reset        DroneRad-v0 {reset * 1e6:10.1f} us        CartPole-v1 {cart_reset * 1e6:10.1f} us        ratio {reset / cart_reset:.1f}")
+    for n in (1024,):
+        cv = vector_steps_per_second("CartPole-v1", n)
+        dv = vector_steps_per_second("DroneRad-v0", n)
+        print(f"vector env   num_envs={n}: DroneRad {dv:10.0f} steps/s   CartPole {cv:10.0f} steps/s   ratio {dv / cv:.3f}")
+
+
+def section_estimator() -> None:
+    from drone_rad_env.estimation import estimate_sources
+    from drone_rad_env.radiation import dose_rate
+
+    rng = np.random.default_rng(0)
+    n, m = 1024, 60
+    source = rng.uniform([0, 1], [10, 9], (n, 2))
+    strength = np.exp(rng.uniform(np.log(5e3), np.log(5e4), n))
+    background = rng.uniform(20, 80, n)
+    points = rng.uniform([-5, 0], [10, 10], (n, m, 2))
+    readings = rng.poisson(dose_rate(points, source[:, None], strength[:, None], None, background[:, None])).astype(float)
+    bounds = np.array([-5.0, 10.0, 0.0, 10.0])
+    cold = median_time(lambda: estimate_sources(points, readings, background=background, bounds=bounds), repeats=10)
+    first = estimate_sources(points, readings, background=background, bounds=bounds)
+    warm = median_time(lambda: estimate_sources(points, readings, background=background, bounds=bounds, initial=first.position), repeats=10)
+    error = np.linalg.norm(first.position - source, axis=1)
+    # reference in the same run: one vectorised pass of the model itself over the same arrays
+    model = median_time(lambda: dose_rate(points, source[:, None], strength[:, None], None, background[:, None]), repeats=30)
+    print(f"estimator    {n} problems x {m} readings: cold {cold * 1e3:.1f} ms, warm {warm * 1e3:.1f} ms "
+          f"(= {cold / model:.0f} and {warm / model:.0f} evaluations of the model); median error {np.median(error):.3f} m")
+
+
+SECTIONS = {"env": section_env, "estimator": section_estimator}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("sections", nargs="*", choices=list(SECTIONS), help="sections to run (default: all)")
+    args = parser.parse_args()
+    for name in args.sections or SECTIONS:
+        SECTIONS[name]()
+
+
+if __name__ == "__main__":
+    main()
