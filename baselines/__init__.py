@@ -7,8 +7,10 @@ Both are policies with stable-baselines3's ``predict`` interface::
     evaluate_policy(ILQRExpert(env), env, n_eval_episodes=10)
 """
 
-from baselines.pd import PDGains, pd_control
+from baselines.pd import PDGains, attitude_loop, pd_control, position_loop
+from baselines.ilqr import ILQRResult, ILQRSettings
+from baselines.ilqr_expert import ILQRExpert
 from baselines.pd_expert import PDExpert
 from baselines.replanning import ReplanningExpert
 
-__all__ = ["PDExpert", "PDGains", "ReplanningExpert", "pd_control"]
+__all__ = ["ILQRExpert", "ILQRResult", "ILQRSettings", "PDExpert", "PDGains", "ReplanningExpert", "attitude_loop", "pd_control", "position_loop"]

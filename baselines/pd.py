@@ -23,7 +23,7 @@ import numpy as np
 
 from drone_rad_env.dynamics import QuadrotorParams
 
-__all__ = ["PDGains", "pd_control"]
+__all__ = ["PDGains", "attitude_loop", "pd_control", "position_loop"]
 
 
 @dataclass(frozen=True)
@@ -62,25 +62,42 @@ class PDGains:
                 raise ValueError(f"PDGains.{f.name} must be a finite positive number, got {value!r}")
 
 
-def pd_control(state: np.ndarray, goal: np.ndarray, params: QuadrotorParams, gains: PDGains = PDGains()) -> np.ndarray:
-    """Thrust and moment ``[..., 2]`` that drive ``state`` ``[..., 6]`` to rest at ``goal`` ``[..., 2]``.
+def position_loop(state: np.ndarray, goal: np.ndarray, gains: PDGains = PDGains()) -> np.ndarray:
+    """The commanded acceleration ``[..., 2]`` of eqs. 11 and 13 toward a set point ``goal`` ``[..., 2]``.
 
     The desired trajectory is the set point itself (``xdot_des = xdd_des = 0``), as in
-    Algorithm 1 where each new estimate becomes the next set point.
+    Algorithm 1 where each new estimate becomes the next set point: ``a = k_p e - k_v v``, with
+    the position error ``e`` clipped so that the approach speed stays near ``max_speed``.
     """
     state = np.asarray(state, dtype=np.float64)
-    goal = np.asarray(goal, dtype=np.float64)
-    g = params.gravity
-    error = goal - state[..., 0:2]
+    error = np.asarray(goal, dtype=np.float64) - state[..., 0:2]
     limit_x = gains.max_speed * gains.kv_x / gains.kp_x
     limit_y = gains.max_speed * gains.kv_y / gains.kp_y
-    accel_x = gains.kp_x * np.clip(error[..., 0], -limit_x, limit_x) - gains.kv_x * state[..., 3]
-    accel_y = gains.kp_y * np.clip(error[..., 1], -limit_y, limit_y) - gains.kv_y * state[..., 4]
-    theta_c = np.clip(-accel_x / g, -gains.max_tilt, gains.max_tilt)  # eq. 13
-    accel_y = np.clip(accel_y, -gains.max_sink_accel, gains.max_climb_accel)
+    accel = np.empty(error.shape)
+    accel[..., 0] = gains.kp_x * np.clip(error[..., 0], -limit_x, limit_x) - gains.kv_x * state[..., 3]
+    accel[..., 1] = gains.kp_y * np.clip(error[..., 1], -limit_y, limit_y) - gains.kv_y * state[..., 4]
+    return accel
+
+
+def attitude_loop(state: np.ndarray, accel: np.ndarray, params: QuadrotorParams, gains: PDGains = PDGains()) -> np.ndarray:
+    """Thrust and moment ``[..., 2]`` that realise a commanded planar acceleration ``[..., 2]``.
+
+    Eq. 13 turns the horizontal acceleration into the roll command ``theta_c = -a_x / g``,
+    eq. 11 the vertical one into thrust (divided by ``cos(theta)``), and eq. 12, with the
+    sign eq. 4 needs, drives ``theta`` to ``theta_c`` (``thetadot_c = 0``).
+    """
+    state = np.asarray(state, dtype=np.float64)
+    accel = np.asarray(accel, dtype=np.float64)
+    g = params.gravity
+    theta_c = np.clip(-accel[..., 0] / g, -gains.max_tilt, gains.max_tilt)
+    accel_y = np.clip(accel[..., 1], -gains.max_sink_accel, gains.max_climb_accel)
     cos_theta = np.maximum(np.cos(state[..., 2]), 0.5)
-    control = np.empty(state.shape[:-1] + (2,))
-    control[..., 0] = params.mass * (g + accel_y) / cos_theta  # eq. 11, tilt-compensated
-    # eq. 12 with the sign that eq. 4 needs (thetadot_c = 0)
+    control = np.empty(accel.shape)
+    control[..., 0] = params.mass * (g + accel_y) / cos_theta
     control[..., 1] = -params.inertia * (gains.kp_theta * (theta_c - state[..., 2]) - gains.kv_theta * state[..., 5])
     return np.clip(control, params.control_low, params.control_high)
+
+
+def pd_control(state: np.ndarray, goal: np.ndarray, params: QuadrotorParams, gains: PDGains = PDGains()) -> np.ndarray:
+    """Thrust and moment ``[..., 2]`` of eqs. 11-13 that drive ``state`` ``[..., 6]`` to rest at ``goal`` ``[..., 2]``."""
+    return attitude_loop(state, position_loop(state, goal, gains), params, gains)

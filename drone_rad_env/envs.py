@@ -429,9 +429,10 @@ class DroneRadEnv(gym.Env[np.ndarray, np.ndarray]):
 class DroneRadVectorEnv(VectorEnv):
     """``num_envs`` copies of :class:`DroneRadEnv` stepped as one numpy batch.
 
-    Same keyword arguments as :class:`DroneRadEnv`, plus ``num_envs`` and ``max_episode_steps``
-    (the vector env truncates by itself). Sub-environments that end are reset on the next
-    step (``AutoresetMode.NEXT_STEP``). ``reset(seed=s)`` seeds sub-environment ``i`` with
+    Same keyword arguments as :class:`DroneRadEnv`, plus ``num_envs`` and ``autoreset_mode``.
+    Sub-environments that end are reset on the next step (``AutoresetMode.NEXT_STEP``, the
+    default) or at once (``AutoresetMode.SAME_STEP``: the returned observation is the new
+    episode's, the last one is in ``info["final_obs"]`` and its info in ``info["final_info"]``). ``reset(seed=s)`` seeds sub-environment ``i`` with
     ``s + i``, which makes it equal to a scalar env reset with that seed.
     ``reset(options={"scenario": s})`` takes one scenario for all or a list of ``num_envs``.
     ``info`` holds the scalar env's keys as arrays, each with its ``"_key"`` mask.
@@ -457,11 +458,15 @@ class DroneRadVectorEnv(VectorEnv):
         physics_substeps: int = 2,
         arena: Arena | None = None,
         max_episode_steps: int = 300,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **unknown,
     ):
         _reject_unknown(type(self), unknown)
         if not (isinstance(num_envs, (int, np.integer)) and not isinstance(num_envs, bool) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, "next_step", "same_step"):
+            raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
+        self.metadata = {**self.metadata, "autoreset_mode": AutoresetMode(autoreset_mode)}
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.num_envs = int(num_envs)
@@ -471,7 +476,7 @@ class DroneRadVectorEnv(VectorEnv):
             reward_weights, capture_radius, capture_speed, physics_substeps, arena, max_episode_steps,
         )
         self._sim = BatchSimulation(self.num_envs, self._setup.config)
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / control_period)}
+        self.metadata["render_fps"] = round(1.0 / control_period)
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.single_observation_space = self._sim.layout.space()
@@ -542,12 +547,26 @@ class DroneRadVectorEnv(VectorEnv):
             r, term, meas = self._sim.step(actions[advance], advance, self._rngs)
             reward[advance], terminated[advance], measured[advance] = r, term, meas
             truncated[advance] = ~term & (self._sim.steps[advance] >= self._sim.config.max_episode_steps)
+        ended = terminated | truncated
+        final = None
+        if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP and ended.any():
+            final = (self._sim.observe(), self._info(truncated, measured), ended)
+            restart = ended
+            ended = np.zeros(n, dtype=bool)
         if restart.any():
             index = np.flatnonzero(restart)
             self._load(index)
             measured[index] = True
-        self._autoreset = terminated | truncated
-        return self._sim.observe(), reward.astype(np.float32), terminated, truncated, self._info(truncated, measured)
+        self._autoreset = ended
+        info = self._info(truncated & ~restart, measured)
+        if final is not None:
+            final_obs, final_info, done = final
+            info["final_obs"] = np.array([final_obs[i] if d else None for i, d in enumerate(done)], dtype=object)
+            info["_final_obs"] = done
+            info["final_info"] = {key: value for key, value in final_info.items() if not key.startswith("_")}
+            info["final_info"].update({f"_{key}": done for key in list(info["final_info"])})
+            info["_final_info"] = done
+        return self._sim.observe(), reward.astype(np.float32), terminated, truncated, info
 
     def _info(self, truncated: np.ndarray, measured: np.ndarray) -> dict[str, np.ndarray]:
         info = self._sim.info()
