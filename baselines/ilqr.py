@@ -34,6 +34,13 @@ The core is batched over a leading axis of problems: several initial guesses are
 the same numpy calls, each with its own regularisation, step size and termination, so the
 result for one guess does not depend on the others. :func:`solve` returns the best guess.
 
+Initial guesses: :func:`tracking_guess` (the default) flies the hover LQR towards the goal and
+is a far better cold start than :func:`hover_guess` (4-5 instead of 16-17 iterations for the
+paper's take-off); in receding-horizon use, :func:`warm_start` tracks the previous plan,
+advanced by the elapsed steps, with its own gains from the current state (1-2 iterations), which
+stays robust when the state has drifted off the plan, unlike the open-loop
+:func:`shift_controls`.
+
 The solver uses only ``model.step``, ``model.step_jacobians``, ``model.hover_control`` and
 ``model.params.control_low`` / ``control_high``, so any object with that interface (a linear
 test model, a quadrotor with other parameters) can be planned for.
@@ -57,6 +64,7 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import numpy as np
+import scipy.linalg
 
 __all__ = [
     "ILQRSettings",
@@ -67,25 +75,30 @@ __all__ = [
     "trajectory_cost",
     "rollout",
     "hover_guess",
+    "tracking_guess",
+    "warm_start",
+    "hover_lqr_gain",
     "shift_controls",
 ]
 
 _NX = 6  # state dimension
 _NU = 2  # control dimension
-_NZ = _NX + _NU + 1  # augmented [x; u; 1]
-_NA = _NX + 1  # augmented [x; 1]
+_NA = _NX + 1  # augmented state [x; 1]
+_NZ = _NA + _NU  # augmented state and control [x; 1; u]
+_U = slice(_NA, _NZ)  # the control block of [x; 1; u]
 _TINY = 1e-300
 _PD_RTOL = 1e-12  # Q_uu + mu I counts as positive definite when det > _PD_RTOL * h00 * h11
 _CENTER_EPS = 1e-12  # below this distance to an obstacle centre the push direction is +y
 
 # Status codes of the batched core, and their names in ILQRResult.status.
-_RUNNING, _CONVERGED, _MAX_ITER, _REG_LIMIT, _NONFINITE = 0, 1, 2, 3, 4
+_RUNNING, _CONVERGED, _MAX_ITER, _REG_LIMIT, _NONFINITE, _PRUNED = 0, 1, 2, 3, 4, 5
 _STATUS_NAMES = {
     _RUNNING: "running",
     _CONVERGED: "converged",
     _MAX_ITER: "max_iterations",
     _REG_LIMIT: "regularization_limit",
     _NONFINITE: "non_finite",
+    _PRUNED: "pruned",
 }
 
 
@@ -167,6 +180,10 @@ class ILQRSettings:
         regularization_max: the optimisation of a guess stops when ``mu`` exceeds this.
         regularization_factor: ``mu`` is multiplied by this after a failure and divided by it
             after a success, ``> 1``.
+        prune_guesses: with several initial guesses, stop optimising a guess once its cost
+            exceeds that of a converged guess (it could still end lower, but rarely does), so a
+            batch does not wait for its slowest guess. The returned guess is unaffected: it is
+            always one that ran to its own end. False optimises every guess to its end.
     """
 
     Q: np.ndarray = field(default_factory=lambda: np.diag([10.0, 10.0, 10.0, 2.0, 2.0, 2.0]))
@@ -180,12 +197,13 @@ class ILQRSettings:
     wall_margin: float = 0.5
     max_iterations: int = 50
     tolerance: float = 1.0e-4
-    line_search_steps: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01, 0.001)
+    line_search_steps: tuple[float, ...] = (1.0, 0.8, 0.65, 0.5, 0.4, 0.3, 0.2, 0.1, 0.03, 0.01, 0.001)
     armijo: float = 0.1
     regularization_init: float = 0.0
     regularization_min: float = 1.0e-6
     regularization_max: float = 1.0e10
     regularization_factor: float = 10.0
+    prune_guesses: bool = True
 
     def __post_init__(self) -> None:
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -214,6 +232,9 @@ class ILQRSettings:
         put("regularization_min", _number(self.regularization_min, "regularization_min", low=0.0, strict=True))
         put("regularization_max", _number(self.regularization_max, "regularization_max", low=self.regularization_min, strict=True))
         put("regularization_factor", _number(self.regularization_factor, "regularization_factor", low=1.0, strict=True))
+        if not isinstance(self.prune_guesses, (bool, np.bool_)):
+            raise ValueError(f"ILQRSettings.prune_guesses must be a bool, got {self.prune_guesses!r}")
+        put("prune_guesses", bool(self.prune_guesses))
 
     @classmethod
     def paper_high_cost(cls, **overrides: Any) -> "ILQRSettings":
@@ -247,7 +268,7 @@ class ILQRResult:
     """The plan of the best initial guess. All arrays are read-only and finite.
 
     Attributes:
-        states: planned states ``[T+1, 6]``, ``states[0] = x0``.
+        states: planned states ``[T+1, 6]``, ``states[0] = x0`` (for a valid ``x0``).
         controls: planned controls ``[T, 2]``, within the control limits.
         gains: feedback gains ``[T, 2, 6]``: apply ``clip(controls[k] + gains[k] @ (s - states[k]))``
             to track the plan. They come from the last backward pass (at the final plan when
@@ -267,7 +288,8 @@ class ILQRResult:
             was replaced by the hover guess before optimising).
         regularization: the final ``mu`` of this guess.
         guess_index: index of the returned guess among the initial guesses.
-        guess_costs: final cost of every guess ``[G]`` (``inf`` for guesses that overflowed).
+        guess_costs: final cost of every guess ``[G]`` (``inf`` for guesses that overflowed; for
+            a guess stopped by ``settings.prune_guesses``, its cost when stopped).
         max_penetration: largest depth [m] of a planned position into a safety disc
             (obstacle radius plus margin), i.e. ``sqrt(max alpha_jk)``; 0 when none is entered.
         min_obstacle_clearance: smallest distance [m] from a planned position to an obstacle's
@@ -313,7 +335,7 @@ class CostDerivatives(NamedTuple):
 class _Cost:
     """Precomputed cost data of one planning problem (shared by every guess)."""
 
-    __slots__ = ("goal", "u_ref", "weights", "R", "gamma", "centers", "radii", "safe_radii", "bounds", "wall_margin")
+    __slots__ = ("goal", "u_ref", "weights", "R", "gamma", "centers", "radii", "safe_radii", "bounds", "wall_margin", "penalize")
 
     def __init__(self, settings: ILQRSettings, goal: np.ndarray, u_ref: np.ndarray,
                  obstacles: np.ndarray | None, bounds: np.ndarray | None):
@@ -326,14 +348,15 @@ class _Cost:
         self.weights = weights
         self.R = settings.R
         self.gamma = settings.gamma
-        if obstacles is None or len(obstacles) == 0 or settings.gamma == 0.0:
+        if obstacles is None or len(obstacles) == 0:
             self.centers = self.radii = self.safe_radii = None
         else:
             self.centers = obstacles[:, :2].copy()
             self.radii = obstacles[:, 2].copy()
             self.safe_radii = self.radii + settings.obstacle_margin
-        self.bounds = None if bounds is None or settings.gamma == 0.0 else bounds
+        self.bounds = bounds
         self.wall_margin = settings.wall_margin
+        self.penalize = settings.gamma > 0.0  # with gamma = 0 obstacles and bounds only enter the metrics
 
     def evaluate(self, states: np.ndarray, controls: np.ndarray, derivatives: bool):
         """Cost ``[...]`` of ``states [..., T+1, 6]``, ``controls [..., T, 2]``, and optionally
@@ -347,7 +370,7 @@ class _Cost:
             lx, lxx = werr, np.broadcast_to(self.weights, err.shape + (_NX,)).copy()
         pos = states[..., :2]
         gamma = self.gamma
-        if self.centers is not None:
+        if self.centers is not None and self.penalize:
             diff = pos[..., None, :] - self.centers  # [..., T+1, K, 2]
             dist = np.sqrt(np.einsum("...i,...i->...", diff, diff))
             depth = np.maximum(self.safe_radii - dist, 0.0)
@@ -359,7 +382,7 @@ class _Cost:
                     unit = np.where(near[..., None], np.array([0.0, 1.0]), unit)
                 lx[..., :2] -= gamma * np.einsum("...k,...ki->...i", depth, unit)
                 lxx[..., :2, :2] += gamma * np.einsum("...k,...ki,...kj->...ij", (depth > 0.0).astype(np.float64), unit, unit)
-        if self.bounds is not None:
+        if self.bounds is not None and self.penalize:
             x_min, x_max, y_min, y_max = self.bounds
             margin = self.wall_margin
             x, y = pos[..., 0], pos[..., 1]
@@ -442,10 +465,8 @@ def _as_vector(value: Any, name: str) -> np.ndarray:
     return array
 
 
-def _as_guesses(initial_controls: Any, model: Any, settings: ILQRSettings) -> np.ndarray:
+def _as_guesses(initial_controls: Any, settings: ILQRSettings) -> np.ndarray:
     horizon = settings.horizon
-    if initial_controls is None:
-        return hover_guess(model, settings)[None]
     guesses = np.array(initial_controls, dtype=np.float64)
     if guesses.ndim == 2:
         guesses = guesses[None]
@@ -476,6 +497,102 @@ def shift_controls(controls: np.ndarray, steps: int, model: Any) -> np.ndarray:
     out[..., :keep, :] = controls[..., horizon - keep:, :]
     out[..., keep:, :] = _hover(model)
     return out
+
+
+def hover_lqr_gain(model: Any, settings: ILQRSettings) -> np.ndarray:
+    """Infinite-horizon discrete LQR gain ``K [2, 6]`` of the hover (weights ``Q``, ``R``).
+
+    ``u = hover + K (s - s_hover)`` stabilises the hover at any position: the dynamics do not
+    depend on where the drone is, so neither does the gain, and callers compute it once.
+    Zeros when the Riccati equation has no stabilising solution for this model.
+    """
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        _, a, b = model.step_jacobians(np.zeros(_NX), _hover(model), settings.dt, settings.substeps)
+        a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+        try:
+            p = scipy.linalg.solve_discrete_are(a, b, settings.Q, settings.R)
+            gain = -np.linalg.solve(settings.R + b.T @ p @ b, b.T @ p @ a)
+        except (np.linalg.LinAlgError, ValueError):
+            return np.zeros((_NU, _NX))
+    return gain if np.all(np.isfinite(gain)) else np.zeros((_NU, _NX))
+
+
+def _closed_loop_controls(model: Any, settings: ILQRSettings, x0: np.ndarray, ref_states: np.ndarray,
+                          ref_controls: np.ndarray, gains: np.ndarray, max_position_error: float) -> np.ndarray:
+    """Controls ``[T, 2]`` of the rollout of ``u_k = clip(ref_u_k + K_k (s_k - ref_s_k))`` from ``x0``.
+
+    The position part of ``s_k - ref_s_k`` is shortened to at most ``max_position_error``.
+    Returns the hover guess if the rollout is not finite.
+    """
+    low, high = _control_box(model)
+    controls = np.empty((settings.horizon, _NU))
+    state = np.asarray(x0, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(settings.horizon):
+            error = state - ref_states[k]
+            distance = math.hypot(error[0], error[1])
+            if distance > max_position_error:
+                error[:2] *= max_position_error / distance
+            controls[k] = np.clip(ref_controls[k] + gains[k] @ error, low, high)
+            state = model.step(state, controls[k], settings.dt, settings.substeps)
+        if not (np.all(np.isfinite(controls)) and np.all(np.isfinite(state))):
+            return hover_guess(model, settings)
+    return controls
+
+
+def tracking_guess(model: Any, x0: np.ndarray, goal: np.ndarray, settings: ILQRSettings,
+                   max_position_error: float = 3.0, gain: np.ndarray | None = None) -> np.ndarray:
+    """A cold-start guess ``[T, 2]``: the controls of the hover LQR about ``goal`` flown from ``x0``.
+
+    The law ``u = clip(hover + K (s - goal))`` with :func:`hover_lqr_gain` at the goal position,
+    the position error shortened to ``max_position_error`` [m] so that far goals do not ask for
+    a flip. Much closer to the optimum than :func:`hover_guess` when the drone is moving or the
+    goal is far, so iLQR needs fewer iterations from it. Non-finite inputs give the hover guess.
+    ``gain`` is :func:`hover_lqr_gain`, computed here when not given.
+    """
+    x0 = _as_vector(x0, "x0")
+    goal = _as_vector(goal, "goal")
+    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal))):
+        return hover_guess(model, settings)
+    horizon = settings.horizon
+    gain = hover_lqr_gain(model, settings) if gain is None else gain
+    return _closed_loop_controls(model, settings, x0, np.broadcast_to(goal, (horizon, _NX)),
+                                 np.broadcast_to(_hover(model), (horizon, _NU)),
+                                 np.broadcast_to(gain, (horizon, _NU, _NX)), max_position_error)
+
+
+def warm_start(model: Any, x0: np.ndarray, previous: "ILQRResult", steps: int, settings: ILQRSettings,
+               max_position_error: float = 3.0, gain: np.ndarray | None = None) -> np.ndarray:
+    """A warm-start guess ``[T, 2]``: the previous plan, advanced by ``steps``, tracked from ``x0`` by its gains.
+
+    Stage ``k`` applies ``clip(controls[k+steps] + gains[k+steps] (s - states[k+steps]))`` of
+    ``previous``; past the previous horizon the hover LQR holds its final planned position.
+    Unlike :func:`shift_controls` (open loop), a state that drifted off the plan is steered back
+    instead of diverging, which keeps the iteration count low. Non-finite inputs give the hover guess.
+    ``gain`` is :func:`hover_lqr_gain`, computed here when not given.
+    """
+    x0 = _as_vector(x0, "x0")
+    steps = int(steps)
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    horizon = settings.horizon
+    if previous.controls.shape[0] != horizon:
+        raise ValueError(f"previous plan has {previous.controls.shape[0]} steps, settings.horizon is {horizon}")
+    if not np.all(np.isfinite(x0)):
+        return hover_guess(model, settings)
+    keep = max(horizon - steps, 0)
+    ref_states = np.empty((horizon, _NX))
+    ref_controls = np.empty((horizon, _NU))
+    gains = np.empty((horizon, _NU, _NX))
+    ref_states[:keep] = previous.states[steps:steps + keep]
+    ref_controls[:keep] = previous.controls[steps:steps + keep]
+    gains[:keep] = previous.gains[steps:steps + keep]
+    final = previous.states[-1].copy()
+    final[2:] = 0.0
+    ref_states[keep:] = final
+    ref_controls[keep:] = _hover(model)
+    gains[keep:] = hover_lqr_gain(model, settings) if gain is None else gain
+    return _closed_loop_controls(model, settings, x0, ref_states, ref_controls, gains, max_position_error)
 
 
 def rollout(model: Any, x0: np.ndarray, controls: np.ndarray, dt: float, substeps: int = 1) -> np.ndarray:
@@ -521,7 +638,8 @@ def trajectory_cost(
     states = np.asarray(states, dtype=np.float64)
     controls = np.asarray(controls, dtype=np.float64)
     if states.shape[-2:] != (settings.horizon + 1, _NX) or controls.shape[-2:] != (settings.horizon, _NU):
-        raise ValueError(f"states must be [..., {settings.horizon + 1}, 6] and controls [..., {settings.horizon}, 2], got {states.shape}, {controls.shape}")
+        raise ValueError(f"states must be [..., {settings.horizon + 1}, 6] and controls [..., {settings.horizon}, 2], "
+                         f"got {states.shape} and {controls.shape}")
     cost_model = _Cost(settings, _as_vector(goal, "goal"), np.asarray(u_ref, dtype=np.float64).reshape(_NU),
                        _as_obstacles(obstacles), _as_bounds(bounds))
     if not derivatives:
@@ -555,93 +673,113 @@ def plan_cost(
 
 _ADJ_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
 _EYE2 = np.eye(_NU)
-_GAIN_COLUMNS = np.r_[0:_NX, _NZ - 1]  # columns of Q_aug[u rows] holding [Q_ux | Q_u]
 
 
-def _inverse_2x2(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of symmetric ``[n, 2, 2]`` matrices and a mask of those that are positive definite."""
-    h00, h01, h11 = h[:, 0, 0], h[:, 0, 1], h[:, 1, 1]
-    det = h00 * h11 - h01 * h01
-    ok = (h00 > 0.0) & (det > _PD_RTOL * np.abs(h00 * h11))
-    if not ok.all():
-        h = np.where(ok[:, None, None], h, _EYE2)
-        det = np.where(ok, det, 1.0)
-    return h[:, ::-1, ::-1] * _ADJ_SIGN / det[:, None, None], ok
+def _enumerate_box_qp(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Exact minimiser of ``1/2 x^T h x + g^T x`` over the box's boundary, ``[n, 2]``.
+
+    The minimum over an edge (one coordinate at a bound) is the other coordinate's clipped 1-D
+    minimiser; the best of the four edges is taken. ``h [n, 2, 2]`` is positive definite.
+    """
+    diag = np.diagonal(h, axis1=1, axis2=2)
+    b = h[:, 0, 1][:, None, None]
+    fixed = np.stack((lo, hi), axis=-1)  # [n, coordinate i at a bound, side]
+    g_other, diag_other = g[:, ::-1, None], diag[:, ::-1, None]
+    other = np.clip(-(g_other + b * fixed) / diag_other, lo[:, ::-1, None], hi[:, ::-1, None])
+    value = fixed * (0.5 * diag[:, :, None] * fixed + b * other + g[:, :, None]) + other * (0.5 * diag_other * other + g_other)
+    best = np.argmin(value.reshape(-1, 4), axis=1)
+    rows = np.arange(best.size)
+    at_bound = fixed.reshape(-1, 4)[rows, best]
+    free = other.reshape(-1, 4)[rows, best]
+    first = best < 2  # coordinate 0 is the one at a bound
+    return np.stack((np.where(first, at_bound, free), np.where(first, free, at_bound)), axis=1)
 
 
 def _box_qp(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, x_free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Exact minimiser of ``1/2 x^T h x + g^T x`` over ``lo <= x <= hi`` for ``[n, 2, 2]`` positive definite ``h``.
+    """Minimiser of ``1/2 x^T h x + g^T x`` subject to ``lo <= x <= hi`` for ``[n, 2, 2]`` positive definite ``h``.
 
-    ``x_free [n, 2]`` is the unconstrained minimiser. When it is outside the box the minimum lies
-    on an edge, where it is the clipped one-dimensional minimiser; the best of the four edges wins.
-    Returns ``(x [n, 2], free [n, 2])``, ``free`` False for a coordinate held at a bound by a
-    gradient pointing out of the box.
+    ``x_free [n, 2]`` is the unconstrained minimiser. The first candidate holds the coordinates
+    that ``x_free`` violates at their bounds and minimises over the other one (clipped). It is
+    optimal when it satisfies the KKT conditions (every coordinate at a bound has a gradient
+    pointing out of the box); otherwise the four edges are enumerated. Returns
+    ``(x [n, 2], free [n, 2])``, ``free`` False for a coordinate held at a bound by a gradient
+    pointing out of the box (box-DDP zeroes its feedback).
     """
-    a, b, d = h[:, 0, 0], h[:, 0, 1], h[:, 1, 1]
-    lo0, lo1, hi0, hi1 = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]
-    x0 = np.stack([lo0, hi0, np.clip(-(g[:, 0] + b * lo1) / a, lo0, hi0), np.clip(-(g[:, 0] + b * hi1) / a, lo0, hi0)], axis=1)
-    x1 = np.stack([np.clip(-(g[:, 1] + b * lo0) / d, lo1, hi1), np.clip(-(g[:, 1] + b * hi0) / d, lo1, hi1), lo1, hi1], axis=1)
-    value = 0.5 * (a[:, None] * x0 * x0 + 2.0 * b[:, None] * x0 * x1 + d[:, None] * x1 * x1) + g[:, :1] * x0 + g[:, 1:] * x1
-    best = np.argmin(value, axis=1)
-    rows = np.arange(len(best))
-    x = np.stack([x0[rows, best], x1[rows, best]], axis=1)
-    inside = np.all((x_free >= lo) & (x_free <= hi), axis=1)
-    x = np.where(inside[:, None], x_free, x)
-    grad = (h @ x[:, :, None])[:, :, 0] + g
-    clamped = ((x <= lo) & (grad > 0.0)) | ((x >= hi) & (grad < 0.0))
-    return x, ~clamped
+    diag = h.diagonal(axis1=1, axis2=2)
+    clipped_x = np.minimum(np.maximum(x_free, lo), hi)
+    other = (g + h[:, 0, 1][:, None] * clipped_x[:, ::-1]) / -diag
+    x = np.where(clipped_x != x_free, clipped_x, np.minimum(np.maximum(other, lo), hi))
+    # +1 at the upper bound, -1 at the lower one: the gradient is outward where side * grad < 0.
+    side = (x >= hi).astype(np.float64) - (x <= lo)
+    outward = side * ((h @ x[:, :, None])[:, :, 0] + g)
+    wrong = (outward > 0.0).any(axis=1)
+    if wrong.any():
+        x[wrong] = _enumerate_box_qp(h[wrong], g[wrong], lo[wrong], hi[wrong])
+        side = (x >= hi).astype(np.float64) - (x <= lo)
+        outward = side * ((h @ x[:, :, None])[:, :, 0] + g)
+    return x, outward >= 0.0
 
 
 def _backward(f_aug: np.ndarray, l_aug: np.ndarray, v_final: np.ndarray, lo: np.ndarray, hi: np.ndarray,
               mu: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Backward pass of box-DDP on augmented matrices, for ``P`` problems at once.
 
+    With ``z = [x; 1; u]`` and ``x~ = [x; 1]`` (deviations from the nominal trajectory), the
+    bordered matrices carry the gradients with the Hessians, so that one pair of products per
+    stage gives ``Q_xx, Q_ux, Q_uu, Q_x, Q_u`` and another ``V_xx, V_x`` of the policy
+    ``u = k + K x``.
+
     Args:
-        f_aug: ``[P, T, 7, 9]`` maps ``[x; u; 1] -> [x'; 1]`` (``[[A, B, 0], [0, 0, 1]]``).
-        l_aug: ``[P, T, 9, 9]`` stage cost Hessians bordered by the gradients.
+        f_aug: ``[P, T, 7, 9]`` maps ``z -> x~'`` (``[[A, 0, B], [0, 1, 0]]``).
+        l_aug: ``[P, T, 9, 9]`` stage cost Hessians bordered by the gradients
+            (``[[l_xx, l_x, 0], [l_x^T, 0, l_u^T], [0, l_u, R]]``).
         v_final: ``[P, 7, 7]`` terminal cost Hessian bordered by its gradient.
         lo, hi: ``[P, T, 2]`` bounds on the control step ``du``.
-        mu: ``[P]`` regularisation.
+        mu: ``[P]`` regularisation added to the diagonal of ``Q_uu``.
 
     Returns:
-        ``gains [P, T, 2, 7]`` (``[K | k]``), ``q_u [P, T, 2, 3]`` (``[Q_uu | Q_u]``, unregularised)
-        and ``ok [P]`` (False where ``Q_uu + mu I`` was not positive definite at some stage).
+        ``gains [P, T, 2, 7]`` (``[K | k]``), ``q_u [P, T, 2, 3]`` (``[Q_u | Q_uu]``, unregularised)
+        and ``ok [P]``: False where ``Q_uu + mu I`` was not positive definite at some stage (or
+        the pass overflowed); such a problem's gains are meaningless. Run it under
+        ``np.errstate`` (a singular ``Q_uu`` divides by zero before it is detected).
     """
     n_prob, horizon = f_aug.shape[:2]
     f_aug_t = np.ascontiguousarray(np.swapaxes(f_aug, -1, -2))
     gains = np.empty((n_prob, horizon, _NU, _NA))
     q_u = np.empty((n_prob, horizon, _NU, _NU + 1))
-    policy = np.zeros((n_prob, _NZ, _NA))  # [x; u; 1] = policy @ [x; 1]
-    policy[:, :_NX, :_NX] = np.eye(_NX)
-    policy[:, _NZ - 1, _NA - 1] = 1.0
+    policy = np.zeros((n_prob, _NZ, _NA))  # z = policy @ x~
+    policy[:, :_NA, :_NA] = np.eye(_NA)
     policy_t = np.swapaxes(policy, -1, -2)  # a view: follows every update of policy
-    policy_u = policy[:, _NX:_NX + _NU, :]
+    policy_u = policy[:, _U, :]  # [K | k]
+    step = policy_u[:, :, _NX]
     reg = mu[:, None, None] * _EYE2
-    ok = np.ones(n_prob, dtype=bool)
     value = v_final
     for k in range(horizon - 1, -1, -1):
         q = l_aug[:, k] + f_aug_t[:, k] @ (value @ f_aug[:, k])
-        q_rows = q[:, _NX:_NX + _NU, :]  # [Q_ux | Q_uu | Q_u]
-        h = q_rows[:, :, _NX:_NX + _NU] + reg
-        h_inv, pd = _inverse_2x2(h)
-        if not pd.all():
-            ok &= pd
-        sol = h_inv @ q_rows[:, :, _GAIN_COLUMNS]  # [Quu^-1 Qux | Quu^-1 Qu]
-        np.negative(sol, out=policy_u)
-        step = policy_u[:, :, _NA - 1]
+        q_rows = q[:, _U, :]  # [Q_ux | Q_u | Q_uu]
+        h = q_rows[:, :, _U] + reg
+        neg_det = h[:, 0, 1] * h[:, 0, 1] - h[:, 0, 0] * h[:, 1, 1]
+        # -(Q_uu + mu I)^-1 [Q_ux | Q_u] through the adjugate of the 2x2 matrix
+        np.divide((h[:, ::-1, ::-1] * _ADJ_SIGN) @ q_rows[:, :, :_NA], neg_det[:, None, None], out=policy_u)
         lo_k, hi_k = lo[:, k], hi[:, k]
-        if not ((step >= lo_k).all() and (step <= hi_k).all()):
-            h = np.where(pd[:, None, None], h, _EYE2)
-            step, free = _box_qp(h, q_rows[:, :, _NZ - 1], lo_k, hi_k, step.copy())
-            mask = free[:, :, None] & free[:, None, :]
-            h_free = np.where(mask, h, _EYE2)
-            h_free_inv, _ = _inverse_2x2(h_free)
-            policy_u[:, :, :_NX] = -(h_free_inv @ (q_rows[:, :, :_NX] * free[:, :, None]))
-            policy_u[:, :, _NA - 1] = step
+        outside = (step < lo_k) | (step > hi_k)
+        if outside.any():
+            # Box-DDP: the constrained step, and feedback only through the free controls (the
+            # full gain when both are free, -Q_ux,j / H_jj for a lone free j, none when clamped).
+            rows = outside.any(axis=1)
+            x, free = _box_qp(h, q_rows[:, :, _NX], lo_k, hi_k, step)
+            lone = q_rows[:, :, :_NX] * (free / -h.diagonal(axis1=1, axis2=2))[:, :, None]
+            keep = ~rows | free.all(axis=1)
+            policy_u[:, :, :_NX] = np.where(keep[:, None, None], policy_u[:, :, :_NX], lone)
+            step[:] = np.where(rows[:, None], x, step)
         gains[:, k] = policy_u
         q_u[:, k] = q_rows[:, :, _NX:]
         value = policy_t @ (q @ policy)
-        value = 0.5 * (value + np.swapaxes(value, -1, -2))
+    h00 = q_u[..., 0, 1] + mu[:, None]
+    h11 = q_u[..., 1, 2] + mu[:, None]
+    det = h00 * h11 - q_u[..., 0, 2] * q_u[..., 1, 1]
+    ok = np.all((h00 > 0.0) & (det > _PD_RTOL * np.abs(h00 * h11)), axis=1) & np.all(np.isfinite(gains), axis=(1, 2, 3))
+    ok &= np.all(np.isfinite(value), axis=(1, 2))
     return gains, q_u, ok
 
 
@@ -655,7 +793,7 @@ class _Solver:
         horizon = settings.horizon
         # Constant blocks of the augmented stage matrices.
         self._l_template = np.zeros((horizon, _NZ, _NZ))
-        self._l_template[:, _NX:_NX + _NU, _NX:_NX + _NU] = settings.R
+        self._l_template[:, _U, _U] = settings.R
 
     def rollout(self, x0: np.ndarray, controls: np.ndarray) -> np.ndarray:
         return rollout(self.model, x0, controls, self.settings.dt, self.settings.substeps)
@@ -667,15 +805,15 @@ class _Solver:
         _, a, b = self.model.step_jacobians(states[:, :-1], controls, s.dt, s.substeps)
         f_aug = np.zeros((n_prob, horizon, _NA, _NZ))
         f_aug[..., :_NX, :_NX] = a
-        f_aug[..., :_NX, _NX:_NX + _NU] = b
-        f_aug[..., _NX, _NZ - 1] = 1.0
+        f_aug[..., :_NX, _U] = b
+        f_aug[..., _NX, _NX] = 1.0
         _, lx, lu, lxx = self.cost.evaluate(states, controls, True)
         l_aug = np.broadcast_to(self._l_template, (n_prob,) + self._l_template.shape).copy()
         l_aug[..., :_NX, :_NX] = lxx[:, :-1]
-        l_aug[..., :_NX, _NZ - 1] = lx[:, :-1]
-        l_aug[..., _NZ - 1, :_NX] = lx[:, :-1]
-        l_aug[..., _NX:_NX + _NU, _NZ - 1] = lu
-        l_aug[..., _NZ - 1, _NX:_NX + _NU] = lu
+        l_aug[..., :_NX, _NX] = lx[:, :-1]
+        l_aug[..., _NX, :_NX] = lx[:, :-1]
+        l_aug[..., _U, _NX] = lu
+        l_aug[..., _NX, _U] = lu
         v_final = np.zeros((n_prob, _NA, _NA))
         v_final[:, :_NX, :_NX] = lxx[:, -1]
         v_final[:, :_NX, _NX] = lx[:, -1]
@@ -723,6 +861,10 @@ class _Solver:
         tol = s.tolerance
         factor, mu_min, mu_max = s.regularization_factor, s.regularization_min, s.regularization_max
         for _ in range(s.max_iterations):
+            if s.prune_guesses and n_prob > 1:
+                converged = status == _CONVERGED
+                if converged.any():
+                    status[(status == _RUNNING) & (cost > cost[converged].min())] = _PRUNED
             active = np.flatnonzero(status == _RUNNING)
             if active.size == 0:
                 break
@@ -750,8 +892,8 @@ class _Solver:
             gains[active] = k_act
             # Predicted decrease for a step alpha: -(alpha dv1 + alpha^2 dv2).
             step = k_act[..., _NA - 1]
-            dv1 = np.einsum("ptu,ptu->p", step, qu_act[..., _NU])
-            dv2 = 0.5 * np.einsum("ptu,ptuv,ptv->p", step, qu_act[..., :_NU], step)
+            dv1 = np.einsum("ptu,ptu->p", step, qu_act[..., 0])
+            dv2 = 0.5 * np.einsum("ptu,ptuv,ptv->p", step, qu_act[..., 1:], step)
             j_old = cost[active]
             scale = np.maximum(np.abs(j_old), _TINY)
             predicted_full = -(dv1 + dv2)
@@ -793,6 +935,10 @@ class _Solver:
                     iterations=iterations, history=history, mu=mu)
 
 
+def _nan_to_inf(array: np.ndarray) -> np.ndarray:
+    return np.where(np.isnan(array), np.inf, array)
+
+
 def _readonly(array: np.ndarray) -> np.ndarray:
     array = np.array(array, dtype=np.float64)
     array.setflags(write=False)
@@ -816,8 +962,9 @@ def solve(
         x0: current state ``[6]``.
         goal: goal state ``[6]`` (``s_g`` of eq. 14).
         initial_controls: guess ``[T, 2]`` or guesses ``[G, T, 2]`` (clipped to the limits),
-            e.g. the previous plan shifted with :func:`shift_controls`; the hover guess when None.
-            All guesses are optimised together, each independently.
+            e.g. :func:`warm_start` or :func:`shift_controls` of the previous plan, or
+            :func:`hover_guess`; :func:`tracking_guess` when None. All guesses are optimised
+            together, each independently (the solve lasts as long as the slowest guess).
         settings: weights and solver parameters; :class:`ILQRSettings` defaults when None.
         obstacles: circular obstacles ``[K, 3]`` as rows ``(cx, cy, r)`` (further columns, such as
             an attenuation coefficient, are ignored), or None.
@@ -836,7 +983,9 @@ def solve(
         raise ValueError(f"settings must be an ILQRSettings, got {type(settings).__name__}")
     x0 = _as_vector(x0, "x0")
     goal = _as_vector(goal, "goal")
-    guesses = _as_guesses(initial_controls, model, settings)
+    if initial_controls is None:
+        initial_controls = tracking_guess(model, x0, goal, settings)
+    guesses = _as_guesses(initial_controls, settings)
     obstacles = _as_obstacles(obstacles)
     bounds = _as_bounds(bounds)
     low, high = _control_box(model)
@@ -847,15 +996,17 @@ def solve(
     if bad_guess.any():
         guesses[bad_guess] = hover
     cost_model = _Cost(settings, np.where(np.isfinite(goal), goal, 0.0), hover, obstacles, bounds)
-    with np.errstate(over="ignore", invalid="ignore"):  # overflowing rollouts are rejected by cost
+    safe_x0 = np.where(np.isfinite(x0), x0, 0.0)
+    # Overflow (an absurd state, a diverging trial step) shows up as a non-finite cost or state,
+    # which the solver rejects; a singular Q_uu is detected after the backward pass.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         if valid_problem:
             out = _Solver(model, settings, cost_model, low, high).run(x0, guesses)
         else:
-            out = _fallback(model, settings, cost_model, np.where(np.isfinite(x0), x0, 0.0), n_guess, hover)
+            out = _fallback(model, settings, cost_model, safe_x0, n_guess, hover)
         finite = np.isfinite(out["cost"]) & np.all(np.isfinite(out["states"]), axis=(1, 2))
         if not finite.any():
-            out = _fallback(model, settings, cost_model, x0, n_guess, hover)
-            out["status"][:] = _NONFINITE
+            out = _fallback(model, settings, cost_model, safe_x0, n_guess, hover)
         ranked = np.where(finite, out["cost"], np.inf)
         best = int(np.argmin(ranked)) if finite.any() else 0
         states = np.nan_to_num(out["states"][best], nan=0.0, posinf=np.finfo(np.float64).max, neginf=-np.finfo(np.float64).max)
@@ -874,11 +1025,11 @@ def solve(
         cost=cost if not math.isnan(cost) else math.inf,
         iterations=int(out["iterations"][best]),
         converged=status == "converged",
-        cost_history=_readonly(out["history"][best]),
+        cost_history=_readonly(_nan_to_inf(np.asarray(out["history"][best]))),
         status=status,
         regularization=float(out["mu"][best]),
         guess_index=best,
-        guess_costs=_readonly(np.where(np.isnan(out["cost"]), np.inf, out["cost"])),
+        guess_costs=_readonly(_nan_to_inf(out["cost"])),
         max_penetration=metrics[0],
         min_obstacle_clearance=metrics[1],
         collision_free=metrics[2],

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines.ilqr import ILQRResult, ILQRSettings, solve, tracking_guess, warm_start
+from baselines.ilqr import ILQRResult, ILQRSettings, hover_lqr_gain, solve, tracking_guess, warm_start
 from baselines.replanning import Frame, ReplanningExpert
 
 __all__ = ["ILQRExpert"]
@@ -42,6 +42,7 @@ class ILQRExpert(ReplanningExpert):
             )
         self._hold = round(ratio)
         self.detours = detours
+        self._hover_gain = hover_lqr_gain(self.model, self.settings)  # the same at every position
 
     def _allocate(self, n: int) -> None:
         super()._allocate(n)
@@ -60,12 +61,13 @@ class ILQRExpert(ReplanningExpert):
             goal = np.zeros(6)
             goal[:2] = self.goal[i]
             obstacles = frame.obstacles[i, frame.obstacle_present[i], :3]
-            guesses = [tracking_guess(self.model, x0, goal, self.settings)]
+            gain = self._hover_gain
+            guesses = [tracking_guess(self.model, x0, goal, self.settings, gain=gain)]
             previous = self.last_results[i]
             if previous is not None:
-                guesses.append(warm_start(self.model, x0, previous, int(plan_steps[i]), self.settings))
+                guesses.append(warm_start(self.model, x0, previous, int(plan_steps[i]), self.settings, gain=gain))
             if self.detours:
-                guesses += [tracking_guess(self.model, x0, np.r_[waypoint, 0, 0, 0, 0], self.settings)
+                guesses += [tracking_guess(self.model, x0, np.r_[waypoint, 0, 0, 0, 0], self.settings, gain=gain)
                             for waypoint in self._detour_waypoints(x0[:2], goal[:2], obstacles)]
             self.last_results[i] = solve(self.model, x0, goal, np.stack(guesses), self.settings, obstacles, frame.bounds[i])
         super()._replan(slots, frame)
