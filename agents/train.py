@@ -53,7 +53,24 @@ def load_hyperparams(env_id: str = "DroneRad-v0", path: str | Path | None = None
     missing = [key for key in _REQUIRED if key not in config]
     if missing:
         raise ValueError(f"hyperparameters for {env_id!r} in {path} lack {missing}")
+    for key in ("n_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs"):
+        config[key] = _count(config[key], key)
+    for key in ("learning_rate", "gamma", "gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm"):
+        try:
+            config[key] = float(config[key])
+        except (TypeError, ValueError):
+            raise ValueError(f"hyperparameter {key} must be a number, got {config[key]!r}") from None
     return config
+
+
+def _count(value, key: str) -> int:
+    try:
+        number = float(value)  # YAML 1.1 reads 6e6 as a string
+    except (TypeError, ValueError):
+        number = float("nan")
+    if not (number >= 1 and number == int(number)):
+        raise ValueError(f"hyperparameter {key} must be a positive whole number, got {value!r}")
+    return int(number)
 
 
 def make_training_env(config: dict[str, Any], n_envs: int, seed: int | None, *, training: bool = True) -> VecNormalize:

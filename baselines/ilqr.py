@@ -12,7 +12,11 @@ with ``u_ref`` the hover control ``[m g, 0]`` and ``s_{k+1} = step(s_k, u_k)`` t
 ``c_j`` and radius ``r_j`` the penalty of state ``k`` is ``gamma / 2 * alpha_jk`` with the
 collision factor ``alpha_jk = max(0, r_j + obstacle_margin - |p_k - c_j|)^2``, ``p_k = (x_k, y_k)``;
 each of the four walls of the flight area adds ``gamma / 2 * max(0, wall_margin - d_k)^2``
-where ``d_k`` is the signed distance of ``p_k`` to that wall (negative beyond it).
+where ``d_k`` is the signed distance of ``p_k`` to that wall (negative beyond it), and a speed
+above ``speed_limit`` adds ``gamma / 2 * max(0, |v_k| - speed_limit)^2``. The penalties are
+checked at the plan's points, ``dt`` apart; the speed limit keeps those points close enough
+(1 m at 5 m/s and 0.2 s) that the straight flight between two points outside a safety disc
+cannot cut deep into it, which at 10 m/s it could.
 
 Algorithm (one iteration):
 
@@ -60,6 +64,7 @@ Example:
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -169,6 +174,7 @@ class ILQRSettings:
         gamma: weight of the obstacle and wall penalties.
         obstacle_margin: safety distance added to every obstacle radius [m].
         wall_margin: safety distance to the walls, the ground and the ceiling [m].
+        speed_limit: speed [m/s] above which the penalty applies (``inf`` for none).
         max_iterations: most iterations (backward passes) per initial guess.
         tolerance: convergence threshold on the relative cost decrease of an accepted full
             step and on the relative decrease predicted by the backward pass.
@@ -195,6 +201,7 @@ class ILQRSettings:
     gamma: float = 1.0e4
     obstacle_margin: float = 0.6
     wall_margin: float = 0.5
+    speed_limit: float = 5.0
     max_iterations: int = 50
     tolerance: float = 1.0e-4
     line_search_steps: tuple[float, ...] = (1.0, 0.8, 0.65, 0.5, 0.4, 0.3, 0.2, 0.1, 0.03, 0.01, 0.001)
@@ -216,6 +223,9 @@ class ILQRSettings:
         put("gamma", _number(self.gamma, "gamma", low=0.0))
         put("obstacle_margin", _number(self.obstacle_margin, "obstacle_margin", low=0.0))
         put("wall_margin", _number(self.wall_margin, "wall_margin", low=0.0))
+        if not (isinstance(self.speed_limit, (int, float)) and not isinstance(self.speed_limit, bool) and self.speed_limit > 0):
+            raise ValueError(f"ILQRSettings.speed_limit must be > 0 (inf for none), got {self.speed_limit!r}")
+        put("speed_limit", float(self.speed_limit))
         put("max_iterations", _integer(self.max_iterations, "max_iterations", 1))
         put("tolerance", _number(self.tolerance, "tolerance", low=0.0, strict=True))
         try:
@@ -335,7 +345,8 @@ class CostDerivatives(NamedTuple):
 class _Cost:
     """Precomputed cost data of one planning problem (shared by every guess)."""
 
-    __slots__ = ("goal", "u_ref", "weights", "R", "gamma", "centers", "radii", "safe_radii", "bounds", "wall_margin", "penalize")
+    __slots__ = ("goal", "u_ref", "weights", "R", "gamma", "centers", "radii", "safe_radii", "bounds", "wall_margin",
+                 "speed_limit", "penalize")
 
     def __init__(self, settings: ILQRSettings, goal: np.ndarray, u_ref: np.ndarray,
                  obstacles: np.ndarray | None, bounds: np.ndarray | None):
@@ -356,6 +367,7 @@ class _Cost:
             self.safe_radii = self.radii + settings.obstacle_margin
         self.bounds = bounds
         self.wall_margin = settings.wall_margin
+        self.speed_limit = settings.speed_limit
         self.penalize = settings.gamma > 0.0  # with gamma = 0 obstacles and bounds only enter the metrics
 
     def evaluate(self, states: np.ndarray, controls: np.ndarray, derivatives: bool):
@@ -397,6 +409,15 @@ class _Cost:
                 lx[..., 1] += gamma * (ceiling - ground)
                 lxx[..., 0, 0] += gamma * ((left > 0.0).astype(np.float64) + (right > 0.0))
                 lxx[..., 1, 1] += gamma * ((ground > 0.0).astype(np.float64) + (ceiling > 0.0))
+        if math.isfinite(self.speed_limit) and self.penalize:
+            velocity = states[..., 3:5]
+            speed = np.sqrt(np.einsum("...i,...i->...", velocity, velocity))
+            excess = np.maximum(speed - self.speed_limit, 0.0)
+            cost = cost + (0.5 * gamma) * np.einsum("...t,...t->...", excess, excess)
+            if derivatives and np.any(excess > 0.0):
+                unit = velocity / np.maximum(speed, _TINY)[..., None]
+                lx[..., 3:5] += gamma * excess[..., None] * unit
+                lxx[..., 3:5, 3:5] += gamma * (excess > 0.0)[..., None, None] * unit[..., :, None] * unit[..., None, :]
         if derivatives:
             return cost, lx, rdu, lxx
         return cost
@@ -515,6 +536,22 @@ def hover_lqr_gain(model: Any, settings: ILQRSettings) -> np.ndarray:
         except (np.linalg.LinAlgError, ValueError):
             return np.zeros((_NU, _NX))
     return gain if np.all(np.isfinite(gain)) else np.zeros((_NU, _NX))
+
+
+_HOVER_GAINS: "weakref.WeakKeyDictionary[ILQRSettings, dict]" = weakref.WeakKeyDictionary()
+
+
+def _cached_hover_gain(model: Any, settings: ILQRSettings) -> np.ndarray:
+    """:func:`hover_lqr_gain`, remembered per settings and model parameters (a Riccati solve per call adds up)."""
+    try:
+        key = model.params
+        hash(key)
+    except (AttributeError, TypeError):  # a duck-typed model without hashable parameters
+        return hover_lqr_gain(model, settings)
+    gains = _HOVER_GAINS.setdefault(settings, {})
+    if key not in gains:
+        gains[key] = hover_lqr_gain(model, settings)
+    return gains[key]
 
 
 def _closed_loop_controls(model: Any, settings: ILQRSettings, x0: np.ndarray, ref_states: np.ndarray,
@@ -984,7 +1021,7 @@ def solve(
     x0 = _as_vector(x0, "x0")
     goal = _as_vector(goal, "goal")
     if initial_controls is None:
-        initial_controls = tracking_guess(model, x0, goal, settings)
+        initial_controls = tracking_guess(model, x0, goal, settings, gain=_cached_hover_gain(model, settings))
     guesses = _as_guesses(initial_controls, settings)
     obstacles = _as_obstacles(obstacles)
     bounds = _as_bounds(bounds)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines.ilqr import ILQRResult, ILQRSettings, hover_lqr_gain, solve, tracking_guess, warm_start
+from baselines.ilqr import ILQRResult, ILQRSettings, hover_lqr_gain, rollout, solve, tracking_guess, warm_start
 from baselines.replanning import Frame, ReplanningExpert
 
 __all__ = ["ILQRExpert"]
@@ -16,8 +16,9 @@ class ILQRExpert(ReplanningExpert):
     Each replan starts from several initial guesses and keeps the cheapest result: the previous
     plan advanced by the time flown (the warm start), the hover LQR flown toward the goal, and,
     when an obstacle's safety disc lies across the straight way to the goal, the hover LQR flown
-    to a waypoint beside it on either side (detours that keep iLQR out of the local minimum of
-    pushing straight into the obstacle's penalty). Between replans the plan is tracked with its
+    to a waypoint beside it on either side for half the horizon and on to the goal for the rest
+    (detours that keep iLQR out of the local minimum of pushing straight into the obstacle's
+    penalty). Between replans the plan is tracked with its
     own feedback gains, ``u = u_k + K_k (s - s_k)``, each correction held for one plan step
     (``settings.dt``), the plan's own zero-order hold.
 
@@ -34,6 +35,8 @@ class ILQRExpert(ReplanningExpert):
     def __init__(self, env, settings: ILQRSettings | None = None, detours: bool = True, **kwargs):
         super().__init__(env, **kwargs)
         self.settings = ILQRSettings.paper_high_cost() if settings is None else settings
+        if not isinstance(self.settings, ILQRSettings):
+            raise ValueError(f"settings must be an ILQRSettings, got {type(self.settings).__name__}")
         ratio = self.settings.dt / self.config.control_period
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(
@@ -67,10 +70,18 @@ class ILQRExpert(ReplanningExpert):
             if previous is not None:
                 guesses.append(warm_start(self.model, x0, previous, int(plan_steps[i]), self.settings, gain=gain))
             if self.detours:
-                guesses += [tracking_guess(self.model, x0, np.r_[waypoint, 0, 0, 0, 0], self.settings, gain=gain)
+                guesses += [self._detour_guess(x0, waypoint, goal)
                             for waypoint in self._detour_waypoints(x0[:2], goal[:2], obstacles)]
             self.last_results[i] = solve(self.model, x0, goal, np.stack(guesses), self.settings, obstacles, frame.bounds[i])
         super()._replan(slots, frame)
+
+    def _detour_guess(self, x0: np.ndarray, waypoint: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Controls ``[T, 2]``: the hover LQR flown to ``waypoint`` for half the horizon, then on to ``goal``."""
+        half = self.settings.horizon // 2
+        first = tracking_guess(self.model, x0, np.r_[waypoint, 0, 0, 0, 0], self.settings, gain=self._hover_gain)[:half]
+        state = rollout(self.model, x0, first, self.settings.dt, self.settings.substeps)[-1]
+        second = tracking_guess(self.model, state, goal, self.settings, gain=self._hover_gain)
+        return np.concatenate([first, second[: self.settings.horizon - half]])
 
     def _detour_waypoints(self, position: np.ndarray, goal: np.ndarray, obstacles: np.ndarray) -> list[np.ndarray]:
         """Points beside the first obstacle whose safety disc crosses the segment to the goal."""

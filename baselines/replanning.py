@@ -97,7 +97,9 @@ class ReplanningExpert:
         goal: the current goal positions ``[n, 2]`` in the arena frame.
         stop_criterion_met: per slot, whether the paper's stop test held at the last reading:
             ``|x_cur - x_g| <= epsilon`` and ``|x_g - x_gp| <= delta`` with a reliable estimate.
-            The expert then holds the goal, as the paper's loop ends there.
+            Where the paper's loop ends, the expert goes on: the goal has settled (it moves by
+            less than ``delta`` a reading), and the episode ends only when the drone reaches the
+            true source, which a slightly wrong estimate would otherwise keep it from.
     """
 
     def __init__(
@@ -126,7 +128,13 @@ class ReplanningExpert:
     # -- the policy interface -------------------------------------------------------------------
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """Actions ``[n, 2]`` (or ``[2]`` for one observation) and the unchanged recurrent ``state``."""
+        """Actions ``[n, 2]`` (or ``[2]`` for one observation) and the unchanged recurrent ``state``.
+
+        A slot's memory is cleared when its observation is an episode's first (its time left is
+        the whole limit), which the observation states unambiguously; ``episode_start`` is
+        accepted for SB3's interface and not needed (``evaluate_policy`` keeps it set for
+        sub-environments that have finished their episodes, which would force a replan every step).
+        """
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         obs = obs[None] if single else obs
@@ -136,11 +144,10 @@ class ReplanningExpert:
             raise ValueError("observations must be finite")
         frame = Frame.decode(self.layout, obs)
         n = len(obs)
-        if n != self._slots:
+        restart = frame.episode_start.copy()  # the observation itself tells a new episode (time left 1)
+        if n != self._slots:  # a new batch: every slot starts afresh
             self._allocate(n)
-        restart = frame.episode_start.copy()
-        if episode_start is not None:
-            restart |= np.asarray(episode_start, dtype=bool).reshape(n)
+            restart[:] = True
         if restart.any():
             self._restart(np.flatnonzero(restart), frame)
         due = np.flatnonzero(frame.new_reading | restart)

@@ -114,7 +114,81 @@ def section_estimator() -> None:
           f"(= {cold / model:.0f} and {warm / model:.0f} evaluations of the model); median error {np.median(error):.3f} m")
 
 
-SECTIONS = {"env": section_env, "estimator": section_estimator}
+def section_ilqr() -> None:
+    """iLQR solve time on the paper's problem (25 steps, 6 states, 2 inputs), against one Jacobian pass and one rollout."""
+    from baselines.ilqr import ILQRSettings, hover_guess, hover_lqr_gain, rollout, solve, tracking_guess, warm_start
+    from drone_rad_env import PlanarQuadrotor
+
+    model, settings = PlanarQuadrotor(), ILQRSettings.paper_high_cost()
+    x0, goal = np.zeros(6), np.array([5.0, 5.0, 0.0, 0.0, 0.0, 0.0])
+    bounds, shift, solves = (-5.0, 10.0, 0.0, 10.0), 5, 50
+    gain = hover_lqr_gain(model, settings)
+    gain_time = median_time(lambda: hover_lqr_gain(model, settings), repeats=20)
+    plan = solve(model, x0, goal, settings=settings, bounds=bounds)
+    stages_x, stages_u = plan.states[:-1].copy(), plan.controls.copy()
+    jacobians = median_time(lambda: model.step_jacobians(stages_x, stages_u, settings.dt, settings.substeps), repeats=200)
+    roll = median_time(lambda: rollout(model, x0, stages_u, settings.dt, settings.substeps), repeats=200)
+    print(f"iLQR         horizon {settings.horizon} x {settings.dt} s, (0, 0) -> (5, 5), median of {solves} solves; "
+          f"references: step_jacobians over the {settings.horizon} stages {jacobians * 1e6:.0f} us, "
+          f"one rollout {roll * 1e6:.0f} us; the hover LQR gain (Riccati) {gain_time * 1e3:.2f} ms")
+    for label, obstacles in (("open", None), ("obstacle", np.array([[1.0, 5.0, 0.5]]))):
+        first = solve(model, x0, goal, settings=settings, obstacles=obstacles, bounds=bounds)
+        x_next = first.states[shift].copy()  # where the previous plan says the drone is after 1 s
+        cases = {
+            "cold, default guess": lambda: solve(model, x0, goal, settings=settings, obstacles=obstacles, bounds=bounds),
+            "cold, tracking, gain given": lambda: solve(
+                model, x0, goal, tracking_guess(model, x0, goal, settings, gain=gain), settings, obstacles, bounds),
+            "cold, hover guess": lambda: solve(model, x0, goal, hover_guess(model, settings), settings, obstacles, bounds),
+            f"warm replan (+{shift} steps)": lambda: solve(
+                model, x_next, goal, warm_start(model, x_next, first, shift, settings, gain=gain), settings, obstacles, bounds),
+        }
+        for name, work in cases.items():
+            seconds = median_time(work, repeats=solves)
+            iterations = work().iterations
+            print(f"  {label:8s} {name:26s} {seconds * 1e3:7.2f} ms  {iterations:2d} iterations  "
+                  f"= {seconds / jacobians:6.0f} Jacobian passes = {seconds / roll:5.0f} rollouts")
+
+
+def _expert_episode(env, expert, seed: int) -> tuple[float, float, str]:
+    """(simulated seconds, wall seconds, cause) of one expert episode in a scalar env."""
+    start = time.perf_counter()
+    obs, _ = env.reset(seed=seed)
+    steps = 0
+    while True:
+        action, _ = expert.predict(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        if terminated or truncated:
+            break
+    return steps * env.unwrapped.config.control_period, time.perf_counter() - start, info["cause"]
+
+
+def section_experts() -> None:
+    """Real-time factor of whole expert episodes (simulated time / wall time), scalar env, against the env alone."""
+    from baselines import ILQRExpert, PDExpert
+
+    experts = {"PD": PDExpert, "iLQR": ILQRExpert}
+    setups = [("paper_open", {"scenario": "paper_open", "noise": "none"}, [0] * REPEATS),
+              ("paper_obstacle", {"scenario": "paper_obstacle", "noise": "none"}, [0] * REPEATS),
+              ("random, median of 10", {}, list(range(10)))]
+    for label, kwargs, seeds in setups:
+        env = gym.make("DroneRad-v0", **kwargs)
+        for name, make in experts.items():
+            expert = make(env)
+            runs = [_expert_episode(env, expert, seed) for seed in seeds]
+            simulated = statistics.median(r[0] for r in runs)
+            wall = statistics.median(r[1] for r in runs)
+            factor = statistics.median(r[0] / r[1] for r in runs)
+            # reference in the same run: the env alone, hovering for the same number of steps
+            steps = round(simulated / env.unwrapped.config.control_period)
+            hover = np.zeros(2, dtype=np.float32)
+            env_alone = median_time(lambda: (env.reset(seed=seeds[0]), [env.step(hover) for _ in range(steps)]), repeats=REPEATS)
+            captured = sum(r[2] == "capture" for r in runs)
+            print(f"experts      {name:4s} {label:20s} {simulated:5.1f} s simulated in {wall:6.3f} s = {factor:4.0f}x real time"
+                  f"  (the env alone {env_alone * 1e3:5.1f} ms: expert + env = {wall / env_alone:4.1f}x env; captured {captured}/{len(runs)})")
+
+
+SECTIONS = {"env": section_env, "estimator": section_estimator, "ilqr": section_ilqr, "experts": section_experts}
 
 
 def main() -> None:

@@ -90,7 +90,9 @@ class _SearchSetup:
             return ScenarioBatch.from_scenarios(requested, self.config.obstacle_slots)
         if self.fixed is not None:
             return ScenarioBatch.from_scenarios([self.fixed] * len(index), self.config.obstacle_slots)
-        uniforms = np.stack([rngs[i].random(self.generator.uniforms_per_scenario) for i in index])
+        uniforms = np.empty((len(index), self.generator.uniforms_per_scenario))
+        for row, i in zip(uniforms, index):  # each from its own sub-environment's generator
+            rngs[i].random(out=row)
         return self.generator.sample_batch(uniforms, self.config.obstacle_slots)
 
     def parse_options(self, options: dict | None, count: int) -> list[Scenario] | None:
@@ -153,7 +155,7 @@ def _check_actions(action, shape: tuple[int, ...]) -> np.ndarray:
         raise ValueError(f"action must be an array of numbers with shape {shape}, got {action!r}") from None
     if action.shape != shape:
         raise ValueError(f"action must have shape {shape}, got {action.shape}")
-    if not np.all(np.isfinite(action)):
+    if not np.isfinite(action).all():
         raise ValueError(f"action must be finite, got {action}")
     return action
 
@@ -379,7 +381,7 @@ class DroneRadEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._batch is None:
             raise RuntimeError("call reset() before step()")
         action = _check_actions(action, (2,))[None]
-        reward, terminated, measured = self._sim.step(action, _ALL, self._rngs)
+        reward, terminated, measured = self._sim.step(action, self._rngs)
         terminated = bool(terminated[0])
         truncated = not terminated and bool(self._sim.steps[0] >= self._sim.config.max_episode_steps)
         if self.render_mode is not None:
@@ -537,16 +539,20 @@ class DroneRadVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         actions = _check_actions(actions, (self.num_envs, 2))
         n = self.num_envs
-        reward = np.zeros(n)
-        terminated = np.zeros(n, dtype=bool)
-        truncated = np.zeros(n, dtype=bool)
-        measured = np.zeros(n, dtype=bool)
         restart = self._autoreset
-        advance = _ALL if not restart.any() else np.flatnonzero(~restart)
-        if not restart.all():
-            r, term, meas = self._sim.step(actions[advance], advance, self._rngs)
-            reward[advance], terminated[advance], measured[advance] = r, term, meas
-            truncated[advance] = ~term & (self._sim.steps[advance] >= self._sim.config.max_episode_steps)
+        restarting = bool(restart.any())
+        if restarting and restart.all():
+            reward, terminated, measured = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+            truncated = np.zeros(n, dtype=bool)
+        else:
+            # Every sub-environment is stepped, the ones about to restart too (cheaper than cutting
+            # them out of every array); they take no reading, and load overwrites them below.
+            reward, terminated, measured = self._sim.step(actions, self._rngs, hold=restart if restarting else None)
+            truncated = ~terminated & (self._sim.steps >= self._sim.config.max_episode_steps)
+            if restarting:
+                reward[restart] = 0.0
+                terminated[restart] = False
+                truncated[restart] = False
         ended = terminated | truncated
         final = None
         if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP and ended.any():

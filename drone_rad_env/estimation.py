@@ -25,12 +25,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drone_rad_env.radiation import MIN_DISTANCE, dose_rate
+from drone_rad_env.radiation import MIN_DISTANCE, dose_rate, unshielded_rate
 
 __all__ = ["SourceEstimate", "estimate_source", "estimate_sources"]
 
 _MIN_STRENGTH, _MAX_STRENGTH = 1e-3, 1e12
-_GRID = 6  # cold starts: the best of a GRID x GRID lattice of candidate positions seeds the fit
 
 
 @dataclass(frozen=True)
@@ -160,64 +159,74 @@ def estimate_sources(
             f"positions must have shape [B, n, 2] and readings [B, n], got {positions.shape} and {readings.shape}"
         )
     n_problems = positions.shape[0]
-    finite = np.isfinite(readings) & np.isfinite(positions[..., 0]) & np.isfinite(positions[..., 1])
+    x, y = positions[..., 0], positions[..., 1]
+    finite = np.isfinite(readings)
+    finite &= np.isfinite(x)
+    finite &= np.isfinite(y)
     valid = finite if valid is None else (np.asarray(valid, dtype=bool) & finite)
     readings = np.where(valid, readings, 0.0)
-    positions = positions * valid[..., None]
-    background = np.broadcast_to(np.asarray(background, dtype=np.float64), (n_problems,))
+    # The measurement points as one [B, n] array per coordinate (the layout of every inner
+    # loop below), zero where not valid.
+    x, y = np.where(valid, x, 0.0), np.where(valid, y, 0.0)
+    background = np.asarray(background, dtype=np.float64)
+    if background.shape != (n_problems,):
+        background = np.broadcast_to(background, (n_problems,))
     if obstacles is not None:
         obstacles = np.broadcast_to(np.asarray(obstacles, dtype=np.float64), (n_problems,) + np.shape(obstacles)[-2:])
-        if not np.any(obstacles[..., 3] > 0):
+        if not (obstacles[..., 3] > 0).any():
             obstacles = None  # no attenuation: eq. 1, and no chord to compute
     n_readings = valid.sum(axis=1)
-    bounds = _search_bounds(bounds, positions, valid, n_readings)
+    bounds = _search_bounds(bounds, x, y, valid, n_readings)
 
     variance = np.maximum(readings, 1.0 / dwell) / dwell + (relative_error * readings) ** 2
     weight_sq = np.where(valid, 1.0 / variance, 0.0)
     net = readings - background[:, None]
-    net_counts = np.max(np.where(valid, net, -np.inf), axis=1, initial=-np.inf) * dwell
+    net_counts = np.maximum.reduce(np.where(valid, net, -np.inf), axis=1, initial=-np.inf) * dwell
     signal = net_counts >= 5.0 * np.sqrt(background * dwell) + 5.0
     solvable = (n_readings >= 3) & signal
 
-    problem = _Problem(positions, net, weight_sq, obstacles, min_distance)
-    line = _principal_line(positions, valid, n_readings)
-    guesses = [_linearised_guess(positions, net, weight_sq, bounds)]
+    problem = _Problem(x, y, net, weight_sq, obstacles, min_distance)
+    line = _principal_line(x, y, n_readings)
+    guesses = [_linearised_guess(x, y, net, weight_sq, bounds)]
     if initial is not None:
         initial = np.asarray(initial, dtype=np.float64).reshape(n_problems, 2)
-        initial = np.where(np.all(np.isfinite(initial), axis=1, keepdims=True), initial, guesses[0])
+        initial = np.where(np.isfinite(initial).all(axis=1, keepdims=True), initial, guesses[0])
         guesses.append(_clip_to_bounds(initial, bounds))
     candidates = guesses + [_clip_to_bounds(_mirror(g, *line), bounds) for g in guesses]
-    params, cost = _best_candidate(problem, candidates)
+    params, cost = problem.best_candidate(np.stack(candidates))
     if path_variance is not None:
         # A reading averages the dose along the interval's path but the model places it at the
         # path's mean position; to second order the relative error is about 2 Var / r^2. The
         # distances come from the best starting point (one reweighting), then stay fixed.
-        offset = positions - params[:, None, :2]
-        distance_sq = np.maximum(np.sum(offset * offset, axis=-1), min_distance * min_distance)
+        offset_x, offset_y = x - params[:, 0:1], y - params[:, 1:2]
+        distance_sq = np.maximum(offset_x * offset_x + offset_y * offset_y, min_distance * min_distance)
         path_error = 2.0 * np.asarray(path_variance, dtype=np.float64) * valid / distance_sq * readings
         variance = variance + path_error * path_error
-        problem = _Problem(positions, net, np.where(valid, 1.0 / variance, 0.0), obstacles, min_distance)
-        params, cost = _best_candidate(problem, [params[:, :2]])
+        problem = _Problem(x, y, net, np.where(valid, 1.0 / variance, 0.0), obstacles, min_distance)
+        params, cost = problem.best_candidate(params[None, :, :2])
     poor = np.flatnonzero(solvable & ~_consistent(cost, n_readings))
     if poor.size:  # no candidate fits: try a coarse lattice over the bounds as well
         sub = problem.subset(poor)
-        lattice_params, lattice_cost = _best_candidate(sub, [params[poor, :2]] + _lattice(bounds[poor], 4))
+        lattice_params, lattice_cost = sub.best_candidate(np.stack([params[poor, :2]] + _lattice(bounds[poor], 4)))
         params[poor], cost[poor] = lattice_params, lattice_cost
-    params, cost, iterations, converged, covariance = _levenberg_marquardt(
+    params, cost, iterations, converged, hessian = _levenberg_marquardt(
         problem, params, cost, bounds, solvable, max_iterations
     )
+    covariance = _inverse(hessian)
 
     dof = np.maximum(n_readings - 3, 1)
     scale = np.maximum(1.0, cost / dof)
     position_var = (covariance[:, 0, 0] + covariance[:, 1, 1]) * scale
-    position_std = np.sqrt(np.clip(position_var, 0.0, 1e12))
-    spread, off_line = _collinearity(positions, valid, n_readings, params[:, :2], *line)
+    position_std = np.sqrt(np.minimum(np.maximum(position_var, 0.0), 1e12))
+    spread, off_line = _collinearity(x, y, valid, n_readings, params[:, :2], *line)
     unambiguous = (spread >= min_spread) | (off_line <= np.maximum(position_std, min_spread))
     consistent = _consistent(cost, n_readings)
-    pinned = np.any(np.abs(params[:, :2, None] - bounds.reshape(-1, 2, 2)) <= 1e-6, axis=(1, 2))
+    pinned = (np.abs(params[:, :2, None] - bounds.reshape(-1, 2, 2)) <= 1e-6).any(axis=(1, 2))
     if positions.shape[1]:
+        rows = np.arange(n_problems)
         last = positions.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)  # index of the latest valid reading
-        to_go = np.linalg.norm(params[:, :2] - positions[np.arange(n_problems), last], axis=1)
+        to_go_x, to_go_y = params[:, 0] - x[rows, last], params[:, 1] - y[rows, last]
+        to_go = np.sqrt(to_go_x * to_go_x + to_go_y * to_go_y)
     else:
         to_go = np.zeros(n_problems)
     precise = position_std <= np.maximum(max_position_std, max_relative_std * to_go)
@@ -234,60 +243,160 @@ def estimate_sources(
     )
 
 
-class _Problem:
-    """The weighted least-squares model of a batch: residuals, Jacobians, profiled strength."""
+_CHUNK_ELEMENTS = 1 << 17
+"""Numbers in the temporaries of one pass over a slice of problems: beyond that the temporaries
+fall out of the cache, and several passes over slices cost less than one over the whole batch."""
 
-    def __init__(self, positions, net, weight_sq, obstacles, min_distance):
-        self.positions, self.net, self.weight_sq = positions, net, weight_sq
-        self.weight = np.sqrt(weight_sq)
+
+class _Problem:
+    """The weighted least-squares model of a batch: residuals, Jacobians, profiled strength.
+
+    The readings lie along the last axis of every array (``x``, ``y``, ``net``, ``weight_sq``
+    ``[B, n]``), so that each problem's sums are reductions over its own contiguous row: the
+    result for one problem does not depend on the rest of its batch.
+    """
+
+    def __init__(self, x, y, net, weight_sq, obstacles, min_distance):
+        self.x, self.y, self.net, self.weight_sq = x, y, net, weight_sq
         self.obstacles = obstacles  # [B, K, 4] or None
         self.min_distance = min_distance
 
     def subset(self, index: np.ndarray) -> _Problem:
         """The problems ``index`` alone; their arithmetic is unchanged, so are their results."""
         sub = object.__new__(_Problem)
-        sub.positions, sub.net = self.positions[index], self.net[index]
-        sub.weight_sq, sub.weight = self.weight_sq[index], self.weight[index]
+        sub.x, sub.y, sub.net, sub.weight_sq = self.x[index], self.y[index], self.net[index], self.weight_sq[index]
         sub.obstacles = None if self.obstacles is None else self.obstacles[index]
         sub.min_distance = self.min_distance
         return sub
 
-    def shape(self, source: np.ndarray, jacobian: bool = False):
-        """Unit-strength model ``g_i = T_i / max(r_i^2, r_min^2)`` ``[B, n]`` (and d/dsource)."""
-        obstacles = None if self.obstacles is None else self.obstacles[:, None]  # broadcast over readings
-        return dose_rate(
-            self.positions, source[:, None, :], 1.0, obstacles,
-            min_distance=self.min_distance, return_source_gradient=jacobian,
+    def model(self, source: np.ndarray, strength=None, out=None, gradient_out=None):
+        """``k T_i / max(r_i^2, r_min^2)`` ``[..., B, n]`` for sources ``[..., B, 2]``.
+
+        ``strength`` ``k`` is ``[..., B, 1]`` (None: 1); ``gradient_out``, two arrays that get
+        the derivative with respect to the source's x and y.
+        """
+        if self.obstacles is None:  # eq. 1: the inverse-square law alone, on the [B, n] rows
+            return unshielded_rate(
+                source[..., 0, None] - self.x, source[..., 1, None] - self.y, strength, self.min_distance,
+                out=out, gradient_out=gradient_out,
+            )
+        detector = np.stack([self.x, self.y], axis=-1)
+        result = dose_rate(
+            detector, source[..., None, :], 1.0 if strength is None else strength, self.obstacles[:, None],
+            min_distance=self.min_distance, return_source_gradient=gradient_out is not None,
         )
+        if gradient_out is None:
+            if out is None:
+                return result
+            out[...] = result
+            return out
+        rate, gradient = result
+        gradient_out[0][...] = gradient[..., 0]
+        gradient_out[1][...] = gradient[..., 1]
+        if out is None:
+            return rate
+        out[...] = rate
+        return out
 
-    def profile(self, source: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The best ``log k`` for a position, in closed form, and the cost it leaves."""
-        g = self.shape(source)
+    def _rows_per_chunk(self, elements_per_row: int) -> int:
+        """Problems per slice for a pass whose temporaries hold ``elements_per_row`` numbers per problem."""
+        return max(1, _CHUNK_ELEMENTS // max(elements_per_row, 1))
+
+    def _slice(self, rows: slice) -> _Problem:
+        sub = object.__new__(_Problem)  # views, not copies
+        sub.x, sub.y, sub.net, sub.weight_sq = self.x[rows], self.y[rows], self.net[rows], self.weight_sq[rows]
+        sub.obstacles = None if self.obstacles is None else self.obstacles[rows]
+        sub.min_distance = self.min_distance
+        return sub
+
+    def profile(self, sources: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The best ``log k`` for each of the positions ``[C, B, 2]``, in closed form, and the cost it leaves."""
+        c, (b, n) = sources.shape[0], self.net.shape
+        chunk = self._rows_per_chunk(c * n)
+        if b <= chunk:
+            return self._profile(sources)
+        log_k, cost = np.empty((c, b)), np.empty((c, b))
+        for i in range(0, b, chunk):  # slices of problems, for temporaries that stay in the cache
+            rows = slice(i, i + chunk)
+            log_k[:, rows], cost[:, rows] = self._slice(rows)._profile(sources[:, rows])
+        return log_k, cost
+
+    def _profile(self, sources: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        g = self.model(sources)
         wg = self.weight_sq * g
-        numerator = np.sum(wg * self.net, axis=1)
-        denominator = np.sum(wg * g, axis=1)
-        k = np.clip(numerator / np.where(denominator > 0, denominator, 1.0), _MIN_STRENGTH, _MAX_STRENGTH)
-        residual = self.net - k[:, None] * g
-        return np.log(k), np.sum(self.weight_sq * residual * residual, axis=1)
+        numerator = (wg * self.net).sum(axis=-1)
+        wg *= g
+        denominator = wg.sum(axis=-1)
+        k = numerator / np.where(denominator > 0, denominator, 1.0)
+        np.maximum(k, _MIN_STRENGTH, out=k)
+        np.minimum(k, _MAX_STRENGTH, out=k)
+        residual = np.multiply(k[..., None], g, out=g)
+        np.subtract(self.net, residual, out=residual)
+        residual *= residual
+        residual *= self.weight_sq
+        return np.log(k), residual.sum(axis=-1)
 
-    def cost(self, params: np.ndarray) -> np.ndarray:
-        residual = self.net - np.exp(params[:, 2:3]) * self.shape(params[:, :2])
-        return np.sum(self.weight_sq * residual * residual, axis=1)
+    def best_candidate(self, candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Parameters ``(x, y, log k)`` of the candidate position ``[C, B, 2]`` with the lowest profiled cost.
+
+        All candidates are evaluated in one pass; of equal costs the first one wins.
+        """
+        log_k, cost = self.profile(candidates)
+        best = cost.argmin(axis=0)
+        rows = np.arange(candidates.shape[1])
+        params = np.empty((candidates.shape[1], 3))
+        params[:, :2] = candidates[best, rows]
+        params[:, 2] = log_k[best, rows]
+        return params, cost[best, rows]
 
     def normal_equations(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gauss-Newton ``J^T W J`` ``[B, 3, 3]`` and ``J^T W r`` ``[B, 3]`` in ``(x, y, log k)``."""
-        g, dg = self.shape(params[:, :2], jacobian=True)
-        k = np.exp(params[:, 2:3])
-        residual = self.net - k * g
-        # Jacobian of the model k g: columns k dg/dx, k dg/dy, k g (d/dlog k).
-        columns = (k * dg[..., 0], k * dg[..., 1], k * g)
-        weighted = [self.weight_sq * c for c in columns]
-        hessian = np.empty((g.shape[0], 3, 3))
-        for i in range(3):
-            for j in range(i, 3):
-                hessian[:, i, j] = hessian[:, j, i] = np.sum(weighted[i] * columns[j], axis=1)
-        gradient = np.stack([np.sum(w * residual, axis=1) for w in weighted], axis=1)
-        return hessian, gradient
+        """The Gauss-Newton system and the cost at ``params`` ``(x, y, log k)`` ``[B, 3]``.
+
+        Returns ``M`` ``[B, 3, 4]``, whose first three columns are ``J^T W J`` and whose last is
+        ``J^T W r`` (``J`` the Jacobian of the model ``k g``, ``r`` the residual), and the cost
+        ``r^T W r`` ``[B]``.
+        """
+        b, n = self.net.shape
+        chunk = self._rows_per_chunk(24 * n)
+        if b <= chunk:
+            return self._normal_equations(params)
+        normal, cost = np.empty((b, 3, 4)), np.empty(b)
+        for i in range(0, b, chunk):  # slices of problems, for temporaries that stay in the cache
+            rows = slice(i, i + chunk)
+            normal[rows], cost[rows] = self._slice(rows)._normal_equations(params[rows])
+        return normal, cost
+
+    def _normal_equations(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # The Jacobian's rows and the residual are stacked into one array so that all the
+        # products are one multiplication and one sum.
+        b, n = self.net.shape
+        jac = np.empty((b, 4, n))  # rows: k dg/dx, k dg/dy, k g (the derivative in log k), residual
+        strength = np.exp(params[:, 2:3])
+        self.model(params[:, :2], strength, out=jac[:, 2], gradient_out=(jac[:, 0], jac[:, 1]))
+        residual = np.subtract(self.net, jac[:, 2], out=jac[:, 3])
+        weighted = jac[:, :3] * self.weight_sq[:, None, :]
+        normal = _row_products(weighted, jac)
+        cost = np.multiply(self.weight_sq, residual, out=weighted[:, 0])
+        cost *= residual
+        return normal, cost.sum(axis=-1)
+
+
+def _row_products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``out[p, i, j] = sum_n a[p, i, n] b[p, j, n]`` for ``a`` ``[B, I, n]`` and ``b`` ``[B, J, n]``.
+
+    One broadcast product and one sum over the contiguous last axis (numpy's pairwise sum, the
+    same for a problem whatever its batch), in slices of problems that keep the ``[., I, J, n]``
+    temporary in the cache. Not ``einsum`` or ``matmul``, whose summation order is not promised.
+    """
+    rows, i, n = a.shape
+    chunk = max(1, _CHUNK_ELEMENTS // max(i * b.shape[1] * n, 1))
+    if rows <= chunk:
+        return (a[:, :, None, :] * b[:, None, :, :]).sum(axis=-1)
+    out = np.empty((rows, i, b.shape[1]))
+    for start in range(0, rows, chunk):
+        part = slice(start, start + chunk)
+        (a[part, :, None, :] * b[part, None, :, :]).sum(axis=-1, out=out[part])
+    return out
 
 
 def _consistent(cost: np.ndarray, n_readings: np.ndarray) -> np.ndarray:
@@ -296,22 +405,25 @@ def _consistent(cost: np.ndarray, n_readings: np.ndarray) -> np.ndarray:
     return cost <= dof + 5.0 * np.sqrt(2.0 * dof) + 10.0
 
 
-def _search_bounds(bounds, positions, valid, n_readings) -> np.ndarray:
+def _search_bounds(bounds, x, y, valid, n_readings) -> np.ndarray:
     if bounds is not None:
-        bounds = np.broadcast_to(np.asarray(bounds, dtype=np.float64), (positions.shape[0], 4))
-        if not np.all(np.isfinite(bounds)) or np.any(bounds[:, 1] <= bounds[:, 0]) or np.any(bounds[:, 3] <= bounds[:, 2]):
+        bounds = np.asarray(bounds, dtype=np.float64)
+        if bounds.shape != (x.shape[0], 4):
+            bounds = np.broadcast_to(bounds, (x.shape[0], 4))
+        if not np.isfinite(bounds).all() or (bounds[:, 1] <= bounds[:, 0]).any() or (bounds[:, 3] <= bounds[:, 2]).any():
             raise ValueError(f"bounds must be finite (x_min, x_max, y_min, y_max) with min < max, got {bounds}")
         return bounds
-    low = np.min(np.where(valid[..., None], positions, np.inf), axis=1, initial=np.inf)
-    high = np.max(np.where(valid[..., None], positions, -np.inf), axis=1, initial=-np.inf)
     empty = n_readings == 0
-    low = np.where(empty[:, None], 0.0, low) - 20.0
-    high = np.where(empty[:, None], 0.0, high) + 20.0
-    return np.stack([low[:, 0], high[:, 0], low[:, 1], high[:, 1]], axis=1)
+    limits = []
+    for coordinate in (x, y):
+        low = np.minimum.reduce(np.where(valid, coordinate, np.inf), axis=1, initial=np.inf)
+        high = np.maximum.reduce(np.where(valid, coordinate, -np.inf), axis=1, initial=-np.inf)
+        limits += [np.where(empty, 0.0, low) - 20.0, np.where(empty, 0.0, high) + 20.0]
+    return np.stack(limits, axis=1)
 
 
 def _clip_to_bounds(xy: np.ndarray, bounds: np.ndarray) -> np.ndarray:
-    return np.clip(xy, bounds[:, 0::2], bounds[:, 1::2])
+    return np.minimum(np.maximum(xy, bounds[:, 0::2]), bounds[:, 1::2])
 
 
 def _lattice(bounds: np.ndarray, size: int) -> list[np.ndarray]:
@@ -321,7 +433,7 @@ def _lattice(bounds: np.ndarray, size: int) -> list[np.ndarray]:
     return [low + span * np.array([a, b]) for a in fractions for b in fractions]
 
 
-def _linearised_guess(positions, net, weight_sq, bounds) -> np.ndarray:
+def _linearised_guess(x, y, net, weight_sq, bounds) -> np.ndarray:
     """Closed-form source position from the inverse-square law made linear.
 
     ``|p_i - s|^2 = k / D_i`` is linear in ``(s_x, s_y, |s|^2, k)`` once written as
@@ -333,99 +445,168 @@ def _linearised_guess(positions, net, weight_sq, bounds) -> np.ndarray:
     use = net > 0.0
     safe_net = np.where(use, net, 1.0)
     row_weight = np.where(use, safe_net * safe_net * np.sqrt(weight_sq), 0.0)
-    row_weight /= np.maximum(np.max(row_weight, axis=1, keepdims=True, initial=0.0), 1e-300)
+    row_weight /= np.maximum(np.maximum.reduce(row_weight, axis=1, keepdims=True, initial=0.0), 1e-300)
     w = row_weight * row_weight
-    x, y = positions[..., 0], positions[..., 1]
-    columns = (2.0 * x, 2.0 * y, -np.ones_like(x), np.where(use, 1.0 / safe_net, 0.0))
-    target = x * x + y * y
-    weighted = [w * c for c in columns]
-    normal = np.empty(x.shape[:1] + (4, 4))
-    for i in range(4):
-        for j in range(i, 4):
-            normal[:, i, j] = normal[:, j, i] = np.sum(weighted[i] * columns[j], axis=1)
-    rhs = np.stack([np.sum(wc * target, axis=1) for wc in weighted], axis=1)
+    b, n = x.shape
+    # the columns (2 x, 2 y, -1, 1 / D) and the target |p|^2 as rows of one array
+    columns = np.empty((b, 5, n))
+    np.multiply(x, 2.0, out=columns[:, 0])
+    np.multiply(y, 2.0, out=columns[:, 1])
+    columns[:, 2] = -1.0
+    np.divide(1.0, safe_net, out=columns[:, 3])
+    columns[:, 3] *= use
+    np.multiply(x, x, out=columns[:, 4])
+    columns[:, 4] += y * y
+    weighted = columns[:, :4] * w[:, None, :]
+    products = _row_products(weighted, columns)  # [B, 4, 5]
+    normal, rhs = products[:, :, :4], products[:, :, 4]
     scale = np.maximum(np.trace(normal, axis1=1, axis2=2), 1e-300)
     solution = _solve(normal + (1e-9 * scale)[:, None, None] * np.eye(4), rhs)
-    total = np.maximum(np.sum(row_weight, axis=1), 1e-300)
-    fallback = np.stack([np.sum(row_weight * x, axis=1), np.sum(row_weight * y, axis=1)], axis=1) / total[:, None]
-    guess = np.where(np.any(solution != 0.0, axis=1, keepdims=True), solution[:, :2], fallback)
+    total = np.maximum(row_weight.sum(axis=1), 1e-300)
+    fallback = np.stack([(row_weight * x).sum(axis=1), (row_weight * y).sum(axis=1)], axis=1) / total[:, None]
+    guess = np.where((solution != 0.0).any(axis=1, keepdims=True), solution[:, :2], fallback)
     return _clip_to_bounds(guess, bounds)
 
 
-def _best_candidate(problem: _Problem, candidates: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Parameters ``(x, y, log k)`` of the candidate position with the lowest profiled cost."""
-    best = best_cost = None
-    for candidate in candidates:
-        log_k, cost = problem.profile(candidate)
-        params = np.concatenate([candidate, log_k[:, None]], axis=1)
-        if best is None:
-            best, best_cost = params, cost
-        else:
-            better = cost < best_cost
-            best = np.where(better[:, None], params, best)
-            best_cost = np.where(better, cost, best_cost)
-    return best, best_cost
+_EYE3 = np.eye(3)
 
 
 def _levenberg_marquardt(problem, params, cost, bounds, active, max_iterations):
     """Damped Gauss-Newton with Marquardt's diagonal scaling, batched, bounded by projection.
 
     Written by hand rather than with ``scipy.optimize.least_squares``: that solves one problem
-    per call, and the vector environment needs a thousand small fits in one numpy pass. Each
-    iteration works on the problems still active only; a problem's arithmetic does not depend on
-    which others share its pass.
+    per call, and the vector environment needs a thousand small fits in one numpy pass. A
+    problem's arithmetic does not depend on which others share its pass.
+
+    The iteration runs on a working set of problems. A problem that has finished stays in it
+    (its results frozen) until enough have finished for cutting them out to pay, which keeps
+    the number of numpy calls per iteration low for small batches. The normal equations are
+    formed together with the cost at each trial point and kept when the step is accepted, so
+    one model evaluation per iteration serves both, and the final ones give the covariance.
+
+    Returns:
+        ``(params, cost, iterations, converged, hessian)``, the last being ``J^T W J`` at the
+        final parameters of every problem.
     """
     n = params.shape[0]
     params, cost = params.copy(), cost.copy()
-    damping = np.full(n, 1e-3)
     iterations = np.zeros(n, dtype=np.int64)
     converged = np.zeros(n, dtype=bool)
-    low = np.concatenate([bounds[:, 0::2], np.full((n, 1), np.log(_MIN_STRENGTH))], axis=1)
-    high = np.concatenate([bounds[:, 1::2], np.full((n, 1), np.log(_MAX_STRENGTH))], axis=1)
+    normal, _ = problem.normal_equations(params)  # [n, 3, 4] at the current parameters
     index = np.flatnonzero(active)
+    if index.size == 0 or max_iterations < 1:
+        return params, cost, iterations, converged, normal[:, :, :3]
+    low = np.empty((n, 3))
+    low[:, :2], low[:, 2] = bounds[:, 0::2], np.log(_MIN_STRENGTH)
+    high = np.empty((n, 3))
+    high[:, :2], high[:, 2] = bounds[:, 1::2], np.log(_MAX_STRENGTH)
+    n_points = problem.net.shape[1]
+
+    def working_set(rows):
+        return (problem.subset(rows) if rows.size < n else problem, params[rows], cost[rows], normal[rows],
+                low[rows], high[rows], iterations[rows], converged[rows])
+
+    sub, p, c, m, lo, hi, its, conv = working_set(index)
+    lam = np.full(index.size, 1e-3)
+    live = np.ones(index.size, dtype=bool)
+    moved = True
     for _ in range(max_iterations):
-        if index.size == 0:
-            break
-        sub = problem.subset(index)
-        p, c, lam = params[index], cost[index], damping[index]
-        hessian, gradient = sub.normal_equations(p)
-        diagonal = np.maximum(np.diagonal(hessian, axis1=1, axis2=2), 1e-12 * (1.0 + np.max(np.abs(hessian), axis=(1, 2)))[:, None])
-        step = _solve(hessian + (lam[:, None] * diagonal)[:, :, None] * np.eye(3), gradient)
+        hessian, gradient = m[:, :, :3], m[:, :, 3]
+        if moved:  # what depends on the current point alone, recomputed after an accepted step
+            diagonal = hessian.diagonal(axis1=1, axis2=2)
+            floor = np.abs(hessian).max(axis=(1, 2))
+            floor += 1.0
+            floor *= 1e-12
+            diagonal = np.maximum(diagonal, floor[:, None])
+            at_low, at_high = p <= lo, p >= hi
+            step_tolerance = np.abs(p)
+            step_tolerance += 1.0
+            step_tolerance *= 1e-6
+            tolerance = 1e-8 * (1.0 + c)
+        step = _solve3(hessian + (lam[:, None] * diagonal)[:, :, None] * _EYE3, gradient)
         # Bounds as an active set: a parameter on its bound whose step points outward is held
         # there, and the step is solved again for the others (projection alone would crawl).
-        held = ((p <= low[index]) & (step < 0.0)) | ((p >= high[index]) & (step > 0.0))
+        held = np.where(step < 0.0, at_low, at_high & (step > 0.0))
         if held.any():
             free = ~held
             mask = free[:, :, None] & free[:, None, :]
-            reduced = np.where(mask, hessian, 0.0) + np.where(mask, 0.0, 1.0) * np.eye(3)
-            step = _solve(reduced + (lam[:, None] * diagonal * free)[:, :, None] * np.eye(3), gradient * free) * free
+            reduced = np.where(mask, hessian, 0.0) + np.where(mask, 0.0, 1.0) * _EYE3
+            step = _solve3(reduced + (lam[:, None] * diagonal * free)[:, :, None] * _EYE3, gradient * free) * free
             hessian = np.where(mask, hessian, 0.0)
             gradient = gradient * free
         # The Gauss-Newton model's predicted decrease of the cost, 2 g.step - step.H.step. A
         # chi-square decrease of 1e-8 is statistically nothing (noiseless fits are then within
         # ~1e-5 m); testing the prediction stops at the minimum without the rejected steps
         # that rounding would otherwise cause there.
-        predicted = 2.0 * np.sum(gradient * step, axis=1) - np.einsum("bi,bij,bj->b", step, hessian, step)
-        trial = np.clip(p + step, low[index], high[index])
-        trial_cost = sub.cost(trial)
+        predicted = (step * (2.0 * gradient - (hessian * step[:, None, :]).sum(axis=2))).sum(axis=1)
+        trial = np.minimum(np.maximum(p + step, lo), hi)
+        trial_normal, trial_cost = sub.normal_equations(trial)
         improved = trial_cost < c
-        small_step = np.all(np.abs(trial - p) <= 1e-6 * (1.0 + np.abs(p)), axis=1)
-        small_gain = (predicted <= 1e-8 * (1.0 + c)) | (improved & (c - trial_cost <= 1e-8 * (1.0 + c)))
-        params[index] = np.where(improved[:, None], trial, p)
-        cost[index] = np.where(improved, trial_cost, c)
-        damping[index] = np.where(improved, np.maximum(lam / 3.0, 1e-9), lam * 4.0)
-        iterations[index] += 1
-        done = small_step | small_gain | (cost[index] <= 1e-20)
-        converged[index] |= done
-        index = index[~done & (damping[index] < 1e8)]
-    hessian, _ = problem.normal_equations(params)
-    covariance = _inverse(hessian)
-    return params, cost, iterations, converged, covariance
+        improved &= live  # finished problems keep their results
+        done = (np.abs(trial - p) <= step_tolerance).all(axis=1)  # a small step
+        done |= predicted <= tolerance  # or a small gain, predicted or achieved
+        done |= improved & (c - trial_cost <= tolerance)
+        moved = bool(improved.any())
+        if moved:
+            p = np.where(improved[:, None], trial, p)
+            c = np.where(improved, trial_cost, c)
+            m = np.where(improved[:, None, None], trial_normal, m)
+            lam = np.where(improved, np.maximum(lam / 3.0, 1e-9), lam * 4.0)
+        else:
+            lam = lam * 4.0
+        done |= c <= 1e-20
+        its += live
+        done &= live
+        conv |= done
+        live &= ~done
+        live &= lam < 1e8
+        alive = np.count_nonzero(live)
+        if alive < live.size and (alive == 0 or (live.size - alive) * n_points >= 2048):
+            params[index], cost[index], normal[index], iterations[index], converged[index] = p, c, m, its, conv
+            if alive == 0:
+                break
+            keep = np.flatnonzero(live)
+            index = index[keep]
+            sub, p, c, m, lo, hi, its, conv = working_set(index)
+            lam = lam[keep]
+            live = np.ones(index.size, dtype=bool)
+            moved = True
+    else:
+        params[index], cost[index], normal[index], iterations[index], converged[index] = p, c, m, its, conv
+    return params, cost, iterations, converged, normal[:, :, :3]
+
+
+# Cofactors of a 3x3 matrix stored row by row, C_ij = a_{i+1,j+1} a_{i+2,j+2} - a_{i+1,j+2} a_{i+2,j+1}
+# (indices mod 3): the four factors of all nine, as one gather from the flattened matrix.
+_COFACTOR = np.array([
+    [3 * ((i + di) % 3) + (j + dj) % 3 for i in range(3) for j in range(3)]
+    for di, dj in ((1, 1), (2, 2), (1, 2), (2, 1))
+]).ravel()
+
+
+def _solve3(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve a batch of 3x3 systems by the adjugate; a singular or non-finite one gives a zero step, never NaN.
+
+    The closed form costs a dozen numpy calls whatever the batch size, where ``np.linalg.solve``
+    with its checks costs several times that at the small batch sizes of the environments. A
+    non-finite matrix or right-hand side, a determinant within 1e-300 of zero or a solution that
+    overflows all give zeros.
+    """
+    factors = matrix.reshape(-1, 9).take(_COFACTOR, axis=1).reshape(-1, 4, 9)
+    with np.errstate(over="ignore", invalid="ignore"):  # such systems are zeroed below, without a warning
+        cofactor = factors[:, 0] * factors[:, 1]
+        cofactor -= factors[:, 2] * factors[:, 3]
+        det = (matrix[:, 0] * cofactor[:, 0:3]).sum(axis=1)
+        solution = (cofactor.reshape(-1, 3, 3) * rhs[:, :, None]).sum(axis=1)  # x_i = sum_j C_ji b_j / det
+        ok = np.abs(det) > 1e-300  # False for NaN too
+        solution /= np.where(ok, det, 1.0)[:, None]
+        ok &= np.isfinite(solution).all(axis=1)
+    return np.where(ok[:, None], solution, 0.0)
 
 
 def _solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solve a batch of small systems; a singular or non-finite one gives a zero step, never NaN."""
-    ok = np.all(np.isfinite(matrix), axis=(1, 2)) & np.all(np.isfinite(rhs), axis=1)
+    ok = np.isfinite(matrix).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1)
     ok &= np.abs(np.linalg.det(np.where(ok[:, None, None], matrix, 1.0))) > 1e-300
     safe = np.where(ok[:, None, None], matrix, np.eye(matrix.shape[-1]))
     solution = np.linalg.solve(safe, np.where(ok[:, None], rhs, 0.0)[..., None])[..., 0]
@@ -433,22 +614,26 @@ def _solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 
 def _inverse(matrix: np.ndarray) -> np.ndarray:
-    """Batched inverse; a singular matrix gives a huge (not infinite) covariance."""
-    eye = np.eye(matrix.shape[-1])
-    ok = np.all(np.isfinite(matrix), axis=(1, 2))
-    ok &= np.abs(np.linalg.det(np.where(ok[:, None, None], matrix, 1.0))) > 1e-300
-    inverse = np.linalg.inv(np.where(ok[:, None, None], matrix, eye))
-    return np.where(ok[:, None, None] & np.isfinite(inverse), inverse, 1e12 * eye)
+    """Batched inverse of 3x3 matrices (the adjugate over the determinant); a singular matrix
+    gives a huge (not infinite) covariance."""
+    factors = matrix.reshape(-1, 9).take(_COFACTOR, axis=1).reshape(-1, 4, 9)
+    with np.errstate(over="ignore", invalid="ignore"):  # such matrices are replaced below, without a warning
+        cofactor = factors[:, 0] * factors[:, 1]
+        cofactor -= factors[:, 2] * factors[:, 3]
+        det = (matrix[:, 0] * cofactor[:, 0:3]).sum(axis=1)
+        ok = np.abs(det) > 1e-300  # False for NaN too
+        inverse = cofactor.reshape(-1, 3, 3).transpose(0, 2, 1) / np.where(ok, det, 1.0)[:, None, None]
+        ok &= np.isfinite(inverse).all(axis=(1, 2))
+    return np.where(ok[:, None, None], inverse, 1e12 * _EYE3)
 
 
-def _principal_line(positions, valid, n_readings):
+def _principal_line(x, y, n_readings):
     """Centroid ``[B, 2]`` and unit direction ``[B, 2]`` of each problem's measurement points."""
     count = np.maximum(n_readings, 1)
-    x, y = positions[..., 0], positions[..., 1]  # zero where not valid
-    mean_x, mean_y = np.sum(x, axis=1) / count, np.sum(y, axis=1) / count
-    sxx = np.sum(x * x, axis=1) / count - mean_x * mean_x
-    syy = np.sum(y * y, axis=1) / count - mean_y * mean_y
-    sxy = np.sum(x * y, axis=1) / count - mean_x * mean_y
+    mean_x, mean_y = x.sum(axis=1) / count, y.sum(axis=1) / count  # zero where not valid
+    sxx = (x * x).sum(axis=1) / count - mean_x * mean_x
+    syy = (y * y).sum(axis=1) / count - mean_y * mean_y
+    sxy = (x * y).sum(axis=1) / count - mean_x * mean_y
     angle = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
     return np.stack([mean_x, mean_y], axis=1), np.stack([np.cos(angle), np.sin(angle)], axis=1)
 
@@ -456,14 +641,14 @@ def _principal_line(positions, valid, n_readings):
 def _mirror(point, centroid, direction):
     """``point`` reflected across the line through ``centroid`` along ``direction``."""
     relative = point - centroid
-    along = np.sum(relative * direction, axis=1, keepdims=True) * direction
+    along = (relative * direction).sum(axis=1, keepdims=True) * direction
     return centroid + 2.0 * along - relative
 
 
-def _collinearity(positions, valid, n_readings, estimate, centroid, direction):
+def _collinearity(x, y, valid, n_readings, estimate, centroid, direction):
     """RMS spread of the points across their principal line, and the estimate's distance from it."""
     normal = np.stack([-direction[:, 1], direction[:, 0]], axis=1)
-    across = (positions[..., 0] - centroid[:, 0:1]) * normal[:, 0:1] + (positions[..., 1] - centroid[:, 1:2]) * normal[:, 1:2]
-    spread = np.sqrt(np.sum(np.where(valid, across * across, 0.0), axis=1) / np.maximum(n_readings, 1))
-    off_line = np.abs(np.sum((estimate - centroid) * normal, axis=1))
+    across = (x - centroid[:, 0:1]) * normal[:, 0:1] + (y - centroid[:, 1:2]) * normal[:, 1:2]
+    spread = np.sqrt(np.where(valid, across * across, 0.0).sum(axis=1) / np.maximum(n_readings, 1))
+    off_line = np.abs(((estimate - centroid) * normal).sum(axis=1))
     return spread, off_line

@@ -25,7 +25,9 @@ __all__ = [
     "chord_length",
     "transmission",
     "dose_rate",
+    "unshielded_rate",
     "sample_reading",
+    "sample_readings",
 ]
 
 MIN_DISTANCE = 0.1
@@ -132,31 +134,78 @@ def dose_rate(
     source = np.asarray(source, dtype=np.float64)
     dx = source[..., 0] - detector[..., 0]
     dy = source[..., 1] - detector[..., 1]
-    distance_sq = dx * dx + dy * dy
-    clamped = distance_sq < min_distance * min_distance
-    inverse_square = 1.0 / np.maximum(distance_sq, min_distance * min_distance)
     attenuating = obstacles is not None and np.shape(obstacles)[-2] > 0
+    gradient = components = None
+    if return_source_gradient:
+        shapes = (dx.shape, np.shape(strength), np.shape(background)) + ((np.shape(obstacles)[:-2],) if attenuating else ())
+        gradient = np.empty(np.broadcast_shapes(*shapes) + (2,))
+        components = (gradient[..., 0], gradient[..., 1])
+    unscattered = unshielded_rate(dx, dy, strength, min_distance, gradient_out=components)
     if attenuating:
         obstacles = np.asarray(obstacles, dtype=np.float64)
         chords = chord_length(detector, source, obstacles, return_gradient=return_source_gradient)
         if return_source_gradient:
             chords, chord_gradient = chords
-        optical_depth = np.sum(obstacles[..., 3] * chords, axis=-1)
-        unscattered = strength * inverse_square * np.exp(-optical_depth)
-    else:
-        unscattered = strength * inverse_square
+        transmitted = np.exp(-np.sum(obstacles[..., 3] * chords, axis=-1))
+        unscattered = unscattered * transmitted
     reading = unscattered + background
     if not return_source_gradient:
         return reading
-    # d/dp_s of k g T = k g T (dg / g + dT / T), with dg / g = -2 g (p_s - p) outside the
-    # stand-off (0 inside it) and dT / T = -sum_j mu_j dd_j.
-    factor = np.where(clamped, 0.0, -2.0 * inverse_square) * unscattered
-    gradient = np.empty(reading.shape + (2,))
-    gradient[..., 0] = factor * dx
-    gradient[..., 1] = factor * dy
     if attenuating:
+        # d/dp_s of k g T = T d(k g) + k g T dT / T, with dT / T = -sum_j mu_j dd_j.
+        gradient *= transmitted[..., None]
         gradient -= unscattered[..., None] * np.sum(obstacles[..., 3, None] * chord_gradient, axis=-2)
     return reading, gradient
+
+
+def unshielded_rate(
+    dx: np.ndarray,
+    dy: np.ndarray,
+    strength: np.ndarray | float | None,
+    min_distance: float = MIN_DISTANCE,
+    *,
+    out: np.ndarray | None = None,
+    gradient_out: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """The inverse-square law ``k / max(r^2, r_min^2)`` without obstacles, for offsets ``(dx, dy)``.
+
+    The building block of :func:`dose_rate`, for callers that hold the source-minus-detector
+    offsets as separate arrays already (the estimator's inner loop) and want the results
+    written into arrays of their own.
+
+    Args:
+        dx, dy: source minus detector position [m], broadcastable arrays.
+        strength: ``k`` [cps m^2]; None for a unit strength.
+        min_distance: the stand-off ``r_min`` [m].
+        out: where to write the rate (optional).
+        gradient_out: two arrays to receive the rate's derivative with respect to the source
+            position, ``-2 k (dx, dy) / r^4`` outside the stand-off and 0 inside it.
+
+    Returns:
+        The rate (``out`` when given).
+    """
+    floor = min_distance * min_distance
+    distance_sq = dx * dx
+    if not isinstance(distance_sq, np.ndarray):  # a single point: a 0-d array, for the in-place steps
+        distance_sq = np.asarray(distance_sq)
+    distance_sq += dy * dy
+    inverse_square = np.maximum(distance_sq, floor, out=np.empty(distance_sq.shape))
+    np.divide(1.0, inverse_square, out=inverse_square)
+    if strength is not None:
+        rate = np.multiply(strength, inverse_square, out=out)
+    elif out is not None:
+        rate = out
+        out[...] = inverse_square
+    else:
+        rate = inverse_square
+    if gradient_out is not None:
+        # dg/g = -2 (p_s - p) / r^2 outside the stand-off, 0 inside it (the reading is flat there)
+        factor = inverse_square * -2.0 if rate is inverse_square else np.multiply(inverse_square, -2.0, out=inverse_square)
+        factor *= rate
+        factor *= distance_sq >= floor
+        np.multiply(factor, dx, out=gradient_out[0])
+        np.multiply(factor, dy, out=gradient_out[1])
+    return rate
 
 
 def sample_reading(
@@ -171,4 +220,20 @@ def sample_reading(
         return float(mean_rate)
     if noise == "poisson":
         return float(rng.poisson(mean_rate * dwell)) / dwell
+    raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
+
+
+def sample_readings(
+    mean_rates: np.ndarray, dwell: float, noise: str, rngs: list[np.random.Generator]
+) -> np.ndarray:
+    """:func:`sample_reading` for many detectors, the ``i``-th drawing from ``rngs[i]``.
+
+    The same draws as calling :func:`sample_reading` once per detector, without the cost of a
+    Python call for each (the batches of the vector environment).
+    """
+    if noise == "none":
+        return np.array(mean_rates, dtype=np.float64)
+    if noise == "poisson":
+        counts = [rng.poisson(rate * dwell) for rng, rate in zip(rngs, np.asarray(mean_rates, dtype=np.float64).tolist())]
+        return np.array(counts, dtype=np.float64) / dwell
     raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")

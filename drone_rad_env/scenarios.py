@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -315,76 +316,123 @@ class ScenarioGenerator:
         return self.sample_batch(rng.random((1, self.uniforms_per_scenario)), name=name).scenario(0)
 
     def sample_batch(self, uniforms: np.ndarray, slots: int | None = None, name: str = "random") -> ScenarioBatch:
-        """Turn uniforms ``[M, uniforms_per_scenario]`` into ``M`` scenarios, as arrays with ``slots`` obstacle rows."""
+        """Turn uniforms ``[M, uniforms_per_scenario]`` into ``M`` scenarios, as arrays with ``slots`` obstacle rows.
+
+        The uniforms of one scenario are laid out as: the start (2), the source proposals (x, y)
+        (``2 * 16``), the obstacle count (1), per obstacle proposal (t, s, radius, mu) (``4 * 16``),
+        the strength (1) and the background (1). Every number that only needs to be rescaled
+        to its range is rescaled by one affine map of the whole row.
+        """
         slots = self.max_obstacles if slots is None else slots
         if slots < self.max_obstacles:
             raise ValueError(f"slots ({slots}) must be at least max_obstacles ({self.max_obstacles})")
         u = np.asarray(uniforms, dtype=np.float64)
         if u.ndim != 2 or u.shape[1] != self.uniforms_per_scenario:
             raise ValueError(f"uniforms must have shape [M, {self.uniforms_per_scenario}], got {u.shape}")
-        m, arena, margin = u.shape[0], self.arena, 1.0
-        n_src, n_obs = _SOURCE_CANDIDATES, _OBSTACLE_CANDIDATES
-        u_start, u_source, u_count = u[:, 0:2], u[:, 2 : 2 + 2 * n_src], u[:, 2 + 2 * n_src]
-        u_obstacles = u[:, 3 + 2 * n_src : 3 + 2 * n_src + 4 * n_obs].reshape(m, n_obs, 4)
-        u_strength, u_background = u[:, -2], u[:, -1]
+        m, arena, n_obs = u.shape[0], self.arena, _OBSTACLE_CANDIDATES
+        low, span = self._affine
+        values = span * u
+        values += low  # every _lerp(low, high, u) of the layout at once
+        rows = np.arange(m)
 
         start = np.zeros((m, 6))
-        start[:, 0] = _lerp(arena.x_min + margin, arena.x_max - margin, u_start[:, 0])
-        start[:, 1] = _lerp(*self.start_height_range, u_start[:, 1])
-        # The source: the first proposal far enough from the start, else the farthest one.
-        proposals = np.stack([
-            _lerp(arena.x_min + margin, arena.x_max - margin, u_source[:, 0::2]),
-            _lerp(margin, arena.ceiling - margin, u_source[:, 1::2]),
-        ], axis=-1)
-        distance = np.hypot(proposals[..., 0] - start[:, 0:1], proposals[..., 1] - start[:, 1:2])
-        far = distance >= self.min_source_distance
-        choice = np.where(far.any(axis=1), np.argmax(far, axis=1), np.argmax(distance, axis=1))
-        source = proposals[np.arange(m), choice]
-        count = np.minimum((u_count * (self.max_obstacles + 1)).astype(np.int64), self.max_obstacles)
+        start_xy = start[:, :2]
+        start_xy[...] = values[:, 0:2]
+        # The source: the first proposal far enough from the start, else the farthest one
+        # (argmax finds the first infinity when there is one, the largest distance otherwise).
+        proposals = values[:, 2 : 2 + 2 * _SOURCE_CANDIDATES].reshape(m, _SOURCE_CANDIDATES, 2)
+        offset = proposals - start_xy[:, None, :]
+        distance = np.hypot(offset[..., 0], offset[..., 1])
+        source = proposals[rows, np.where(distance >= self.min_source_distance, np.inf, distance).argmax(axis=1)]
+        count = np.minimum(values[:, 2 + 2 * _SOURCE_CANDIDATES].astype(np.int64), self.max_obstacles)
 
-        # Obstacle proposals, all at once: even ones near the start-source segment, odd ones anywhere
-        # their clearance from the walls allows.
-        radius = _lerp(*self.radius_range, u_obstacles[..., 2])
-        reach = radius + self.clearance
-        along = source - start[:, :2]
-        normal = np.stack([-along[:, 1], along[:, 0]], axis=1) / np.maximum(np.hypot(along[:, 0], along[:, 1]), 1e-9)[:, None]
-        on_line = (start[:, None, :2] + _lerp(0.25, 0.75, u_obstacles[..., 0:1]) * along[:, None]
-                   + _lerp(-1.0, 1.0, u_obstacles[..., 1:2]) * normal[:, None])
-        anywhere = np.stack([
-            _lerp(arena.x_min + reach, arena.x_max - reach, u_obstacles[..., 0]),
-            _lerp(reach, arena.ceiling - reach, u_obstacles[..., 1]),
-        ], axis=-1)
-        center = np.where((np.arange(n_obs) % 2 == 0)[None, :, None], on_line, anywhere)
+        # Obstacle proposals, all at once: even ones near the start-source segment, odd ones
+        # anywhere their clearance from the walls allows. ``proposal`` rows become (x, y, r, mu).
+        proposal = values[:, 3 + 2 * _SOURCE_CANDIDATES : 3 + 2 * _SOURCE_CANDIDATES + 4 * n_obs].reshape(m, n_obs, 4)
+        radius = proposal[..., 2]
+        reach = (radius + self.clearance)[..., None]
+        box_low = self._box_low + reach  # (x_min + reach, reach)
+        box_high = self._box_high - reach  # (x_max - reach, ceiling - reach)
+        along = source - start_xy
+        normal = along[:, ::-1] * _PERPENDICULAR
+        normal /= np.maximum(np.hypot(along[:, 0], along[:, 1]), 1e-9)[:, None]
+        even, odd = proposal[:, 0::2], proposal[:, 1::2]
+        on_line = start_xy[:, None, :] + even[..., 0:1] * along[:, None, :]
+        on_line += even[..., 1:2] * normal[:, None, :]
+        anywhere = box_high[:, 1::2] - box_low[:, 1::2]
+        anywhere *= odd[..., 0:2]
+        anywhere += box_low[:, 1::2]
+        even[..., 0:2] = on_line
+        odd[..., 0:2] = anywhere
+        center = proposal[..., 0:2]
+        feasible = ((center >= box_low) & (center <= box_high)).all(axis=2)
+        # x and y apart from here on: numpy's inner loops then run along the proposals
         cx, cy = center[..., 0], center[..., 1]
-        feasible = (
-            (cx >= arena.x_min + reach) & (cx <= arena.x_max - reach)
-            & (cy >= reach) & (cy <= arena.ceiling - reach)
-            & (np.hypot(cx - start[:, 0:1], cy - start[:, 1:2]) - radius >= self.clearance)
-            & (np.hypot(cx - source[:, 0:1], cy - source[:, 1:2]) - radius >= self.clearance)
-        )
-        pair_gap = np.hypot(cx[:, :, None] - cx[:, None, :], cy[:, :, None] - cy[:, None, :]) - radius[:, :, None] - radius[:, None, :]
-        # Greedy acceptance in proposal order: a proposal is kept when it clashes with none of the
-        # ones kept before it (sets of proposals as bit masks, one integer per scenario).
-        clashes = ((pair_gap < self.min_gap) * (1 << np.arange(n_obs))).sum(axis=2)
-        kept_mask = np.zeros(m, dtype=np.int64)
-        kept_count = np.zeros(m, dtype=np.int64)
-        for c in range(n_obs):
-            keep = feasible[:, c] & (kept_count < count) & ((kept_mask & clashes[:, c]) == 0)
-            kept_mask |= keep << c
-            kept_count += keep
-        kept = (kept_mask[:, None] >> np.arange(n_obs)) & 1 == 1
-        mu = _lerp(*self.mu_range, u_obstacles[..., 3])
-        rows = np.concatenate([center, radius[..., None], mu[..., None]], axis=-1)
-        order = np.argsort(~kept, axis=1, kind="stable")[:, :slots]  # kept proposals first, in order
-        obstacles = np.take_along_axis(rows * kept[..., None], order[..., None], axis=1)
-        if obstacles.shape[1] < slots:
-            obstacles = np.concatenate([obstacles, np.zeros((m, slots - obstacles.shape[1], 4))], axis=1)
-        strength = np.exp(_lerp(*np.log(self.strength_range), u_strength))
-        background = _lerp(*self.background_range, u_background)
+        ends = np.concatenate((start_xy, source), axis=1)  # (start x, start y, source x, source y)
+        end_gap = np.hypot(cx[..., None] - ends[:, None, 0::2], cy[..., None] - ends[:, None, 1::2])
+        end_gap -= radius[..., None]
+        feasible &= (end_gap >= self.clearance).all(axis=2)
+
+        # Greedy acceptance in proposal order, a proposal kept when it keeps min_gap from every
+        # one kept before it, until the count is reached. Each round keeps the first proposal
+        # still available and drops those too close to it, so the gaps are computed to the kept
+        # proposals only (the earlier ones are gone already, the kept one clashes with itself).
+        obstacles = np.zeros((m, slots, 4))
+        available = feasible
+        rounds = int(count.max(initial=0))
+        for r in range(rounds):
+            first = available.argmax(axis=1)
+            keep = available[rows, first]
+            keep &= count > r
+            kept = proposal[rows, first]
+            obstacles[:, r] = kept * keep[:, None]
+            if r + 1 < rounds:
+                gap = np.hypot(cx - kept[:, 0:1], cy - kept[:, 1:2])
+                gap -= radius
+                gap -= kept[:, 2:3]
+                available = available & (gap >= self.min_gap)
+        strength = np.exp(values[:, -2])
+        background = values[:, -1]
         return ScenarioBatch(
             start=start, source=source, strength=strength, background=background, obstacles=obstacles,
-            arena=np.broadcast_to(np.array([arena.x_min, arena.x_max, arena.ceiling]), (m, 3)), names=(name,) * m,
+            arena=self._arena_row.repeat(m, axis=0), names=(name,) * m,
         )
+
+    @cached_property
+    def _affine(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(low, high - low)`` per uniform of a scenario: ``low + (high - low) u`` is each one's ``_lerp``.
+
+        Uniforms that are not rescaled on their own (the obstacle proposals placed "anywhere",
+        whose range depends on their radius) map to themselves.
+        """
+        arena, margin = self.arena, 1.0
+        ranges = [(arena.x_min + margin, arena.x_max - margin), self.start_height_range]
+        ranges += [(arena.x_min + margin, arena.x_max - margin), (margin, arena.ceiling - margin)] * _SOURCE_CANDIDATES
+        ranges += [(0.0, float(self.max_obstacles + 1))]  # the count: u (max + 1), rounded down below
+        for c in range(_OBSTACLE_CANDIDATES):
+            position = [(0.25, 0.75), (-1.0, 1.0)] if c % 2 == 0 else [(0.0, 1.0), (0.0, 1.0)]
+            ranges += position + [self.radius_range, self.mu_range]
+        log_strength = np.log(self.strength_range)
+        ranges += [(log_strength[0], log_strength[1]), self.background_range]
+        low = np.array([r[0] for r in ranges], dtype=np.float64)
+        span = np.array([r[1] - r[0] for r in ranges], dtype=np.float64)
+        assert low.size == self.uniforms_per_scenario
+        return low, span
+
+    @cached_property
+    def _box_low(self) -> np.ndarray:
+        return np.array([self.arena.x_min, 0.0])
+
+    @cached_property
+    def _box_high(self) -> np.ndarray:
+        return np.array([self.arena.x_max, self.arena.ceiling])
+
+    @cached_property
+    def _arena_row(self) -> np.ndarray:
+        return np.array([[self.arena.x_min, self.arena.x_max, self.arena.ceiling]])
+
+
+_PERPENDICULAR = np.array([-1.0, 1.0])  # (-y, x) from (x, y) reversed
 
 
 def _lerp(low, high, t):

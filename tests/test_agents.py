@@ -80,3 +80,68 @@ def test_guidance_layer_validation():
         GuidanceSettings(max_accel=-1.0)
     with pytest.raises(ValueError, match="DroneRad"):
         GuidanceLayer(gym.make("CartPole-v1"))
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    """A run folder from a few thousand PPO steps on the adapter."""
+    from agents.train import load_hyperparams, train
+
+    config = load_hyperparams()
+    config.update(n_envs=8, n_steps=64, batch_size=128, n_epochs=1, policy_kwargs={"net_arch": [16, 16]})
+    config["eval"] = {"every_timesteps": 1024, "episodes": 2}
+    return train(config, tmp_path_factory.mktemp("run"), seed=3, total_timesteps=2048, progress_bar=False)
+
+
+def test_short_training_run_saves_reloads_and_predicts(short_run):
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    from agents.agent import PPOAgent
+
+    for name in ("model.zip", "vecnormalize.pkl", "config.yml", "eval/evaluations.npz"):
+        assert (short_run / name).exists(), name
+    env = gym.make("DroneRad-v0")
+    agent = PPOAgent.load(env, short_run)
+    obs, _ = env.reset(seed=0)
+    action, _ = agent.predict(obs)
+    assert action.shape == (2,) and env.action_space.contains(action)
+    batch, _ = agent.predict(np.stack([obs, obs]))
+    assert batch.shape == (2, 2)
+    rewards, lengths = evaluate_policy(agent, Monitor(env), n_eval_episodes=1, return_episode_rewards=True)
+    assert len(rewards) == 1 and lengths[0] >= 1
+
+
+def test_loading_a_checkpoint_that_does_not_fit_the_env_is_an_error(short_run, tmp_path):
+    from agents.agent import PPOAgent
+
+    with pytest.raises(ValueError, match="shape"):
+        PPOAgent.load(gym.make("DroneRad-v0", max_obstacles=2), short_run)
+    with pytest.raises(ValueError, match="no model.zip"):
+        PPOAgent.load(gym.make("DroneRad-v0"), tmp_path)
+
+
+def test_shipped_checkpoint_fits_and_reaches_its_success_rate():
+    """40 held-out scenes of the default DroneRad-v0 (seeds far from training's)."""
+    from agents.agent import SHIPPED_CHECKPOINT, PPOAgent
+    from agents.evaluation import run_episodes, summarise
+
+    assert (SHIPPED_CHECKPOINT / "model.zip").exists(), "the trained checkpoint ships with the package"
+    records, _ = run_episodes("counting_noise", "PPO", lambda env: PPOAgent.load(env), 40, 7_000_000)
+    summary = summarise(records)[0]
+    assert summary.success_rate >= 0.9
+    assert summary.collision_rate == 0.0
+
+
+def test_compare_on_a_tiny_suite_is_reproducible(tmp_path):
+    from agents.compare import compare
+
+    def run(folder):
+        summaries = compare(episodes=2, seed=123, conditions=["paper", "counting_noise"], output=folder, gif=False, progress=False)
+        return [{k: v for k, v in vars(s).items() if k != "wall_time_s"} for s in summaries]
+
+    first, second = run(tmp_path / "a"), run(tmp_path / "b")
+    assert first == second
+    assert {s["policy"] for s in first} == {"PD", "iLQR", "PPO"}
+    for name in ("summary.md", "summary.csv", "episodes.csv", "results.json", "trajectories_paper.png", "trajectories_counting_noise.png"):
+        assert (tmp_path / "a" / name).exists(), name

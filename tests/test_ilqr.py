@@ -1,3 +1,4 @@
+import math
 import dataclasses
 
 import numpy as np
@@ -277,7 +278,7 @@ def test_linear_quadratic_problem_converges_in_one_step():
     a = np.eye(6) + dt * np.eye(6, k=3) + 0.02 * rng.normal(size=(6, 6))
     b = rng.normal(size=(6, 2)) * 0.3
     model = LinearModel(a, b)
-    settings = ILQRSettings.paper_low_cost()
+    settings = ILQRSettings.paper_low_cost(speed_limit=math.inf)  # no penalty term: a pure LQ problem
     x0 = rng.normal(size=6) * 2.0
     goal = np.zeros(6)
     guess = rng.normal(size=(settings.horizon, 2))  # any guess: one Newton step is exact
@@ -551,7 +552,26 @@ def test_closed_loop_warm_start_from_perturbed_state(quad, settings, paper_plan)
     assert np.all(guess >= quad.params.control_low) and np.all(guess <= quad.params.control_high)
     result = solve(quad, x1, GOAL, guess, settings=settings, bounds=BOUNDS)
     assert_valid_result(result, quad, settings)
-    assert result.converged and result.iterations <= 3
+    cold = solve(quad, x1, GOAL, hover_guess(quad, settings), settings=settings, bounds=BOUNDS)
+    assert result.converged and result.iterations <= 4 and result.iterations < cold.iterations / 2
+
+
+def test_speed_limit_keeps_the_flight_between_plan_points_out_of_obstacles(quad):
+    """A fast straight flight past an obstacle: the continuous flight, not only the plan points, stays clear."""
+    settings = ILQRSettings.paper_high_cost()
+    x0, goal = np.array([0.0, 5.0, 0, 0, 0, 0]), np.array([9.5, 5.0, 0, 0, 0, 0])
+    obstacles = np.array([[4.5, 5.6, 0.5]])
+    result = solve(quad, x0, goal, settings=settings, obstacles=obstacles, bounds=BOUNDS)
+    speeds = np.linalg.norm(result.states[:, 3:5], axis=1)
+    assert speeds.max() < settings.speed_limit + 0.3
+    state, closest = x0.copy(), np.inf
+    for control in result.controls:  # fly the plan finely: 20 checks per plan step
+        for _ in range(20):
+            state = quad.step(state, control, settings.dt / 20)
+            closest = min(closest, np.hypot(*(state[:2] - obstacles[0, :2])) - obstacles[0, 2])
+    assert closest > 0.3
+    fast = solve(quad, x0, goal, settings=ILQRSettings.paper_high_cost(speed_limit=math.inf), obstacles=obstacles, bounds=BOUNDS)
+    assert np.linalg.norm(fast.states[:, 3:5], axis=1).max() > speeds.max()  # the limit is what slowed it
 
 
 def test_tracking_guess_speeds_up_the_cold_start(quad, settings, paper_plan):
