@@ -12,8 +12,9 @@ not on one line (collinear points leave the source's mirror image equally likely
 estimate is flagged reliable the goal is an exploration waypoint: up from the start for the
 first interval, then sideways toward the middle of the arena for the second (three readings at
 the corners of a triangle), then steps of at most ``exploration_step`` toward the current,
-unreliable estimate, 45 degrees off the line of sight and alternating sides: a zig-zag whose
-readings see the source from changing bearings, which is what pins its position down.
+unreliable estimate, 45 degrees off the line of sight and always to the same side: an inward
+spiral whose readings see the source from turning bearings, which is what pins its position
+down.
 """
 
 from __future__ import annotations
@@ -173,6 +174,7 @@ class ReplanningExpert:
         self._readings = np.zeros(n, dtype=np.int64)
         self._start = np.zeros((n, 2))
         self._steps = np.zeros(n, dtype=np.int64)  # control steps since the last replan
+        self._spiral_side = np.ones(n)  # +1: the spiral turns counter-clockwise about the estimate
 
     def _restart(self, slots: np.ndarray, frame: Frame) -> None:
         self.previous_goal[slots] = np.nan
@@ -199,16 +201,21 @@ class ReplanningExpert:
         up = start + [0.0, self.climb]
         toward_middle = np.sign(0.5 * (bounds[:, 0] + bounds[:, 1]) - start[:, 0])
         side = up + np.stack([toward_middle * self.climb, np.zeros(len(slots))], axis=1)
-        # Toward the unreliable estimate, 45 degrees off the line of sight, alternating sides at
-        # each reading: a zig-zag whose readings see the source from changing bearings.
+        # Toward the unreliable estimate, 45 degrees off the line of sight, always to the same
+        # side: a spiral whose readings see the source from steadily turning bearings. The side
+        # is chosen once, toward the middle of the arena; alternating it would cancel the
+        # sideways motion and, with an obstacle on the line of sight, leave the drone dithering.
         offset = frame.estimate[slots] - position
         length = np.maximum(np.linalg.norm(offset, axis=1, keepdims=True), 1e-9)
         along = offset / length
-        across = np.stack([-along[:, 1], along[:, 0]], axis=1) * np.where(count % 2 == 0, 1.0, -1.0)[:, None]
+        normal = np.stack([-along[:, 1], along[:, 0]], axis=1)
+        middle = 0.5 * (bounds[:, 0::2] + bounds[:, 1::2]) - position
+        first_spiral = count == 3
+        self._spiral_side[slots[first_spiral]] = np.where((normal * middle).sum(axis=1) >= 0.0, 1.0, -1.0)[first_spiral]
         step = np.minimum(self.exploration_step, length)
-        zigzag = position + step * math.sqrt(0.5) * (along + across)
+        spiral = position + step * math.sqrt(0.5) * (along + normal * self._spiral_side[slots, None])
         # The environment's estimator runs from the third reading on.
-        return np.where((count <= 1)[:, None], up, np.where((count == 2)[:, None], side, zigzag))
+        return np.where((count <= 1)[:, None], up, np.where((count == 2)[:, None], side, spiral))
 
     def _safe_goal(self, goal: np.ndarray, bounds: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
         """The goal moved inside the arena's margins and out of every obstacle's safety disc."""

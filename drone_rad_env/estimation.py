@@ -30,6 +30,10 @@ from drone_rad_env.radiation import MIN_DISTANCE, dose_rate, unshielded_rate
 __all__ = ["SourceEstimate", "estimate_source", "estimate_sources"]
 
 _MIN_STRENGTH, _MAX_STRENGTH = 1e-3, 1e12
+_RIVAL_SEPARATION = 1.0
+"""Starting points farther apart than this [m] count as different basins of eq. 1's cost."""
+_RIVAL_CHI_SQUARE = 4.0
+"""Two minima whose chi-squares differ by less than this are equally plausible."""
 
 
 @dataclass(frozen=True)
@@ -44,8 +48,9 @@ class SourceEstimate:
         converged: the iteration met its tolerance (rather than its iteration limit).
         reliable: converged, at least four readings, a reading clearly above background,
             measurement points that are not collinear (which would leave the mirror image of
-            the source equally likely), a chi-square consistent with counting noise (far above
-            it means a wrong local minimum), the estimate not pinned to the search bounds, and
+            the source equally likely, unless it lies outside the search bounds), a chi-square consistent with counting noise (far above
+            it means a wrong local minimum), no second minimum elsewhere that fits about as
+            well (chi-squares within 4), the estimate not pinned to the search bounds, and
             ``position_std`` small enough (see ``max_position_std`` of :func:`estimate_sources`).
         iterations: Levenberg-Marquardt iterations taken.
         cost: the weighted sum of squared residuals at the estimate (a chi-square).
@@ -119,7 +124,9 @@ def estimate_sources(
     The fit starts from the best (by cost) of a few candidates: the closed-form solution of the
     linearised inverse-square law, the ``initial`` guess when given, the mirror images of both
     across the line of the measurements, and when no ``initial`` is given a coarse lattice over
-    ``bounds``. Starting from several guards against the local minima of eq. 1.
+    ``bounds``. Starting from several guards against the local minima of eq. 1; the best start
+    in another basin is refined as well, and when its minimum fits about as well as the best
+    one the estimate is not reliable.
 
     Args:
         positions: measurement positions ``[B, n, 2]`` [m].
@@ -192,8 +199,18 @@ def estimate_sources(
         initial = np.asarray(initial, dtype=np.float64).reshape(n_problems, 2)
         initial = np.where(np.isfinite(initial).all(axis=1, keepdims=True), initial, guesses[0])
         guesses.append(_clip_to_bounds(initial, bounds))
-    candidates = guesses + [_clip_to_bounds(_mirror(g, *line), bounds) for g in guesses]
-    params, cost = problem.best_candidate(np.stack(candidates))
+    candidates = np.stack(guesses + [_clip_to_bounds(_mirror(g, *line), bounds) for g in guesses])
+    log_k, start_cost = problem.profile(candidates)
+    rows = np.arange(n_problems)
+    first = start_cost.argmin(axis=0)
+    # The rival: the best candidate in another basin (farther than RIVAL_SEPARATION from the
+    # best one), refined too, so that two minima of nearly equal cost are caught, not hidden.
+    far = np.hypot(*np.moveaxis(candidates - candidates[first, rows], -1, 0)) > _RIVAL_SEPARATION
+    second = np.where(far, start_cost, np.inf).argmin(axis=0)
+    has_rival = far[second, rows] & solvable
+    params = np.concatenate([candidates[first, rows], log_k[first, rows, None]], axis=1)
+    rival = np.concatenate([candidates[second, rows], log_k[second, rows, None]], axis=1)
+    cost, rival_cost = start_cost[first, rows], start_cost[second, rows]
     if path_variance is not None:
         # A reading averages the dose along the interval's path but the model places it at the
         # path's mean position; to second order the relative error is about 2 Var / r^2. The
@@ -203,7 +220,7 @@ def estimate_sources(
         path_error = 2.0 * np.asarray(path_variance, dtype=np.float64) * valid / distance_sq * readings
         variance = variance + path_error * path_error
         problem = _Problem(x, y, net, np.where(valid, 1.0 / variance, 0.0), obstacles, min_distance)
-        params, cost = problem.best_candidate(params[None, :, :2])
+        (params[:, 2], rival[:, 2]), (cost, rival_cost) = problem.profile(np.stack([params[:, :2], rival[:, :2]]))
     poor = np.flatnonzero(solvable & ~_consistent(cost, n_readings))
     if poor.size:  # no candidate fits: try a coarse lattice over the bounds as well
         sub = problem.subset(poor)
@@ -212,6 +229,21 @@ def estimate_sources(
     params, cost, iterations, converged, hessian = _levenberg_marquardt(
         problem, params, cost, bounds, solvable, max_iterations
     )
+    contested = np.flatnonzero(has_rival)
+    rival_position = np.full((n_problems, 2), np.nan)
+    if contested.size:
+        sub = problem.subset(contested)
+        r_params, r_cost, r_iterations, r_converged, r_hessian = _levenberg_marquardt(
+            sub, rival[contested], rival_cost[contested], bounds[contested], np.ones(contested.size, dtype=bool),
+            max_iterations,
+        )
+        total_iterations = iterations[contested] + r_iterations
+        wins = r_cost < cost[contested]
+        won, lost = contested[wins], contested[~wins]
+        rival_position[lost], rival_cost[lost] = r_params[~wins, :2], r_cost[~wins]
+        rival_position[won], rival_cost[won] = params[won, :2], cost[won]
+        params[won], cost[won], converged[won], hessian[won] = r_params[wins], r_cost[wins], r_converged[wins], r_hessian[wins]
+        iterations[contested] = total_iterations
     covariance = _inverse(hessian)
 
     dof = np.maximum(n_readings - 3, 1)
@@ -219,9 +251,13 @@ def estimate_sources(
     position_var = (covariance[:, 0, 0] + covariance[:, 1, 1]) * scale
     position_std = np.sqrt(np.minimum(np.maximum(position_var, 0.0), 1e12))
     spread, off_line = _collinearity(x, y, valid, n_readings, params[:, :2], *line)
-    unambiguous = (spread >= min_spread) | (off_line <= np.maximum(position_std, min_spread))
+    # Points along a line cannot tell the source from its mirror image across it, unless the
+    # mirror lies outside the search bounds (below the ground, say).
+    mirror = _mirror(params[:, :2], *line)
+    mirror_possible = (mirror >= bounds[:, 0::2]).all(axis=1) & (mirror <= bounds[:, 1::2]).all(axis=1)
+    unambiguous = (spread >= min_spread) | (off_line <= np.maximum(position_std, min_spread)) | ~mirror_possible
     consistent = _consistent(cost, n_readings)
-    pinned = (np.abs(params[:, :2, None] - bounds.reshape(-1, 2, 2)) <= 1e-6).any(axis=(1, 2))
+    pinned = _pinned(params[:, :2], bounds)
     if positions.shape[1]:
         rows = np.arange(n_problems)
         last = positions.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)  # index of the latest valid reading
@@ -230,7 +266,13 @@ def estimate_sources(
     else:
         to_go = np.zeros(n_problems)
     precise = position_std <= np.maximum(max_position_std, max_relative_std * to_go)
-    reliable = solvable & converged & (n_readings >= 4) & unambiguous & consistent & ~pinned & precise
+    # Two distinct minima that the readings cannot tell apart (chi-squares within 4, about two
+    # sigma) leave the source at either: not reliable until a reading separates them.
+    with np.errstate(invalid="ignore"):  # NaN where there was no rival
+        rival_distance = np.hypot(*(rival_position - params[:, :2]).T)
+        ambiguous = (rival_distance > np.maximum(_RIVAL_SEPARATION, 2.0 * position_std)) & (
+            np.abs(rival_cost - cost) < _RIVAL_CHI_SQUARE) & ~_pinned(rival_position, bounds)
+    reliable = solvable & converged & (n_readings >= 4) & unambiguous & ~ambiguous & consistent & ~pinned & precise
     return SourceEstimate(
         position=params[:, :2],
         strength=np.exp(params[:, 2]),
@@ -420,6 +462,11 @@ def _search_bounds(bounds, x, y, valid, n_readings) -> np.ndarray:
         high = np.maximum.reduce(np.where(valid, coordinate, -np.inf), axis=1, initial=-np.inf)
         limits += [np.where(empty, 0.0, low) - 20.0, np.where(empty, 0.0, high) + 20.0]
     return np.stack(limits, axis=1)
+
+
+def _pinned(xy: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """Whether a position ``[B, 2]`` sits on its search bounds: a fit the bounds stopped, not a minimum."""
+    return (np.abs(xy[:, :, None] - bounds.reshape(-1, 2, 2)) <= 1e-6).any(axis=(1, 2))
 
 
 def _clip_to_bounds(xy: np.ndarray, bounds: np.ndarray) -> np.ndarray:

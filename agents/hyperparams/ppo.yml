@@ -2,7 +2,7 @@
 # `drone-rad train` reads the entry of its --env (default DroneRad-v0); every run copies the
 # entry it used into its run folder.
 DroneRad-v0:
-  n_timesteps: 6000000
+  n_timesteps: 4000000
   n_envs: 256              # sub-environments stepped as one numpy batch
   torch_threads: 2         # the machine's two cores
   policy: MlpPolicy
