@@ -14,7 +14,10 @@ first interval, then sideways toward the middle of the arena for the second (thr
 the corners of a triangle), then steps of at most ``exploration_step`` toward the current,
 unreliable estimate, 45 degrees off the line of sight and always to the same side: an inward
 spiral whose readings see the source from turning bearings, which is what pins its position
-down.
+down. An estimate that sits on the drone itself while the reading is within noise of the
+background (readings that point nowhere) or inside an attenuating obstacle (a shielded source mimics a far one) is no lead:
+then the steps go toward the point of the arena farthest from every
+reading taken so far, a coarse sweep until the source's signal shows.
 """
 
 from __future__ import annotations
@@ -56,6 +59,8 @@ class Frame:
     estimate: np.ndarray  # [n, 2]
     estimate_reliable: np.ndarray  # [n]
     estimate_std: np.ndarray  # [n]
+    reading: np.ndarray  # [n] the latest reading [cps]
+    background: np.ndarray  # [n] the known background [cps]
     obstacles: np.ndarray  # [n, K, 4] (x, y, radius, mu), rows of empty slots are zero
     obstacle_present: np.ndarray  # [n, K]
     new_reading: np.ndarray  # [n] a reading arrived with this observation
@@ -72,7 +77,7 @@ class Frame:
         obstacles *= d.obstacle_present[..., None]
         return cls(
             state=state, bounds=bounds, estimate=position + d.estimate_offset, estimate_reliable=d.estimate_reliable,
-            estimate_std=d.estimate_std, obstacles=obstacles, obstacle_present=d.obstacle_present,
+            estimate_std=d.estimate_std, reading=d.reading, background=d.background, obstacles=obstacles, obstacle_present=d.obstacle_present,
             new_reading=d.measurement_phase <= 1e-6, episode_start=d.time_left >= 1.0 - 1e-6,
         )
 
@@ -172,6 +177,7 @@ class ReplanningExpert:
         self.previous_goal = np.full((n, 2), np.nan)
         self.stop_criterion_met = np.zeros(n, dtype=bool)
         self._readings = np.zeros(n, dtype=np.int64)
+        self._reading_positions = np.full((n, 32, 2), np.nan)  # where each slot's readings were taken
         self._start = np.zeros((n, 2))
         self._steps = np.zeros(n, dtype=np.int64)  # control steps since the last replan
         self._spiral_side = np.ones(n)  # +1: the spiral turns counter-clockwise about the estimate
@@ -180,12 +186,18 @@ class ReplanningExpert:
         self.previous_goal[slots] = np.nan
         self.stop_criterion_met[slots] = False
         self._readings[slots] = 0
+        self._reading_positions[slots] = np.nan
         self._start[slots] = frame.state[slots, :2]
 
     def _update_goal(self, slots: np.ndarray, frame: Frame) -> None:
         """Read the new estimate, set the goal (or the exploration waypoint), test the stop criterion."""
-        self._readings[slots] += 1
         position = frame.state[slots, :2]
+        if self._readings[slots].max() >= self._reading_positions.shape[1]:  # room for more readings
+            grown = np.full((self._slots, 2 * self._reading_positions.shape[1], 2), np.nan)
+            grown[:, : self._reading_positions.shape[1]] = self._reading_positions
+            self._reading_positions = grown
+        self._reading_positions[slots, self._readings[slots]] = position
+        self._readings[slots] += 1
         reliable = frame.estimate_reliable[slots]
         goal = np.where(reliable[:, None], frame.estimate[slots], self._exploration_goal(slots, frame))
         goal = self._safe_goal(goal, frame.bounds[slots], frame.obstacles[slots])
@@ -214,8 +226,35 @@ class ReplanningExpert:
         self._spiral_side[slots[first_spiral]] = np.where((normal * middle).sum(axis=1) >= 0.0, 1.0, -1.0)[first_spiral]
         step = np.minimum(self.exploration_step, length)
         spiral = position + step * math.sqrt(0.5) * (along + normal * self._spiral_side[slots, None])
+        # An estimate on top of the drone while the reading is within noise of the background is
+        # no lead (such readings put a faint source wherever the drone is), nor one inside an attenuating obstacle (a strong shielded
+        # source mimics a far one): then head for the part of the arena farthest from every
+        # reading taken.
+        obstacles = frame.obstacles[slots]
+        gap = frame.estimate[slots, None, :] - obstacles[..., :2]
+        shielded = (((gap * gap).sum(axis=-1) < obstacles[..., 2] ** 2) & (obstacles[..., 3] > 0)).any(axis=1)
+        interval = self.config.measurement_interval
+        faint = frame.reading[slots] < frame.background[slots] + 5.0 * np.sqrt(frame.background[slots] / interval)
+        lost = (count >= 3) & (((length[:, 0] < self.exploration_step / 2) & faint) | shielded)
+        if lost.any():
+            target = self._farthest_from_readings(slots[lost], bounds[lost])
+            offset = target - position[lost]
+            distance = np.maximum(np.linalg.norm(offset, axis=1, keepdims=True), 1e-9)
+            spiral[lost] = position[lost] + offset / distance * np.minimum(self.exploration_step, distance)
         # The environment's estimator runs from the third reading on.
         return np.where((count <= 1)[:, None], up, np.where((count == 2)[:, None], side, spiral))
+
+    def _farthest_from_readings(self, slots: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+        """Of a 7 x 7 lattice inside the wall margins, the point farthest from every reading taken."""
+        fractions = np.linspace(0.0, 1.0, 7)
+        low = bounds[:, 0::2] + self.wall_margin
+        span = np.maximum(bounds[:, 1::2] - self.wall_margin - low, 0.0)
+        grid = np.stack(np.meshgrid(fractions, fractions, indexing="ij"), axis=-1).reshape(-1, 2)
+        points = low[:, None, :] + grid[None] * span[:, None, :]  # [m, 49, 2]
+        visited = self._reading_positions[slots]  # [m, R, 2], NaN past each slot's readings
+        gaps = np.linalg.norm(points[:, :, None, :] - visited[:, None, :, :], axis=-1)
+        nearest = np.min(np.where(np.isnan(gaps), np.inf, gaps), axis=2)
+        return points[np.arange(len(slots)), np.argmax(nearest, axis=1)]
 
     def _safe_goal(self, goal: np.ndarray, bounds: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
         """The goal moved inside the arena's margins and out of every obstacle's safety disc."""

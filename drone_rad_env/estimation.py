@@ -50,7 +50,8 @@ class SourceEstimate:
             measurement points that are not collinear (which would leave the mirror image of
             the source equally likely, unless it lies outside the search bounds), a chi-square consistent with counting noise (far above
             it means a wrong local minimum), no second minimum elsewhere that fits about as
-            well (chi-squares within 4), the estimate not pinned to the search bounds, and
+            well (chi-squares within 4), the estimate not pinned to the search bounds nor inside
+            an attenuating obstacle (where a strong shielded source mimics a far one), and
             ``position_std`` small enough (see ``max_position_std`` of :func:`estimate_sources`).
         iterations: Levenberg-Marquardt iterations taken.
         cost: the weighted sum of squared residuals at the estimate (a chi-square).
@@ -123,8 +124,9 @@ def estimate_sources(
 
     The fit starts from the best (by cost) of a few candidates: the closed-form solution of the
     linearised inverse-square law, the ``initial`` guess when given, the mirror images of both
-    across the line of the measurements, and when no ``initial`` is given a coarse lattice over
-    ``bounds``. Starting from several guards against the local minima of eq. 1; the best start
+    across the line of the measurements, and, when none fits the noise, a coarse lattice over
+    ``bounds``; a fit that still ends inconsistent with the noise is restarted from the best
+    few points of a finer lattice. Starting from several guards against the local minima of eq. 1; the best start
     in another basin is refined as well, and when its minimum fits about as well as the best
     one the estimate is not reliable.
 
@@ -229,6 +231,9 @@ def estimate_sources(
     params, cost, iterations, converged, hessian = _levenberg_marquardt(
         problem, params, cost, bounds, solvable, max_iterations
     )
+    stuck = np.flatnonzero(solvable & ~_consistent(cost, n_readings))
+    if stuck.size:  # still no fit consistent with the noise: refine the best few points of a lattice
+        _restart_from_lattice(problem, stuck, params, cost, iterations, converged, hessian, bounds, max_iterations)
     contested = np.flatnonzero(has_rival)
     rival_position = np.full((n_problems, 2), np.nan)
     if contested.size:
@@ -272,7 +277,15 @@ def estimate_sources(
         rival_distance = np.hypot(*(rival_position - params[:, :2]).T)
         ambiguous = (rival_distance > np.maximum(_RIVAL_SEPARATION, 2.0 * position_std)) & (
             np.abs(rival_cost - cost) < _RIVAL_CHI_SQUARE) & ~_pinned(rival_position, bounds)
+    # A strong source deep in an attenuating obstacle explains nearly flat readings as well as a
+    # far one (eq. 10's degeneracy); the scenarios never hide the source in an obstacle, so a fit
+    # that does is no answer yet.
+    shielded = np.zeros(n_problems, dtype=bool)
+    if obstacles is not None:
+        gap = params[:, None, :2] - obstacles[..., :2]
+        shielded = (((gap * gap).sum(axis=-1) < obstacles[..., 2] ** 2) & (obstacles[..., 3] > 0)).any(axis=1)
     reliable = solvable & converged & (n_readings >= 4) & unambiguous & ~ambiguous & consistent & ~pinned & precise
+    reliable &= ~shielded
     return SourceEstimate(
         position=params[:, :2],
         strength=np.exp(params[:, 2]),
@@ -478,6 +491,28 @@ def _lattice(bounds: np.ndarray, size: int) -> list[np.ndarray]:
     fractions = (np.arange(size) + 0.5) / size
     low, span = bounds[:, 0::2], bounds[:, 1::2] - bounds[:, 0::2]
     return [low + span * np.array([a, b]) for a in fractions for b in fractions]
+
+
+def _restart_from_lattice(problem, rows, params, cost, iterations, converged, hessian, bounds, max_iterations,
+                          size: int = 6, starts: int = 4) -> None:
+    """Refine the ``starts`` best points of a ``size x size`` lattice for the problems ``rows``;
+    keep, in place, each one's best result where it beats the current one."""
+    m = rows.size
+    lattice = np.stack(_lattice(bounds[rows], size))  # [size^2, m, 2]
+    log_k, start_cost = problem.subset(rows).profile(lattice)
+    best = np.argsort(start_cost, axis=0, kind="stable")[:starts]  # [starts, m]
+    columns = np.arange(m)
+    initial = np.concatenate([lattice[best, columns], log_k[best, columns, None]], axis=2).reshape(-1, 3)
+    tiled = np.tile(rows, starts)
+    r_params, r_cost, r_iterations, r_converged, r_hessian = _levenberg_marquardt(
+        problem.subset(tiled), initial, start_cost[best, columns].reshape(-1), bounds[tiled],
+        np.ones(tiled.size, dtype=bool), max_iterations,
+    )
+    winner = r_cost.reshape(starts, m).argmin(axis=0) * m + columns
+    better = r_cost[winner] < cost[rows]
+    iterations[rows] += r_iterations.reshape(starts, m).sum(axis=0)
+    rows, winner = rows[better], winner[better]
+    params[rows], cost[rows], converged[rows], hessian[rows] = r_params[winner], r_cost[winner], r_converged[winner], r_hessian[winner]
 
 
 def _linearised_guess(x, y, net, weight_sq, bounds) -> np.ndarray:

@@ -142,3 +142,53 @@ def test_bad_shapes_raise():
         estimate_sources(np.zeros((3, 2)), np.zeros(3))
     with pytest.raises(ValueError, match="bounds"):
         estimate_source(np.zeros((3, 2)), np.zeros(3), bounds=[1, 0, 0, 1])
+
+
+def test_collinear_points_are_unambiguous_when_the_mirror_lies_below_the_ground():
+    """Readings along a horizontal flight at 2 m: the mirror of a source at 6 m is at -2 m, outside the bounds."""
+    points = np.stack([np.linspace(-3.0, 3.0, 8), np.full(8, 2.0)], axis=1)
+    source = np.array([1.0, 6.0])
+    est = estimate_source(points, dose_rate(points, source, 2e4), bounds=BOUNDS)
+    np.testing.assert_allclose(est.position, source, atol=1e-3)
+    assert est.reliable
+    # the same flight at 5 m leaves the mirror (1, 4) inside the arena: ambiguous
+    high = points + [0.0, 3.0]
+    mirror_est = estimate_source(high, dose_rate(high, [1.0, 8.0], 2e4), bounds=BOUNDS)
+    assert not mirror_est.reliable
+
+
+def test_two_minima_that_fit_equally_well_are_not_reliable():
+    """Points on the line y = 5 see a source at (2, 7) and its mirror (2, 3) identically. With
+    the collinearity rule switched off (min_spread=0), the refined rival minimum alone must flag it."""
+    points = np.stack([np.linspace(-2.0, 6.0, 6), np.full(6, 5.0)], axis=1)
+    readings = dose_rate(points, [2.0, 7.0], 1e4)
+    est = estimate_source(points, readings, bounds=BOUNDS, min_spread=0.0)
+    assert min(np.hypot(*(est.position - [2.0, 7.0])), np.hypot(*(est.position - [2.0, 3.0]))) < 1e-3
+    assert not est.reliable
+    # one reading off the line tells the two apart: reliable, and the right one
+    points = np.concatenate([points, [[2.0, 6.0]]])
+    est = estimate_source(points, dose_rate(points, [2.0, 7.0], 1e4), bounds=BOUNDS, min_spread=0.0)
+    np.testing.assert_allclose(est.position, [2.0, 7.0], atol=1e-3)
+    assert est.reliable
+
+
+def test_a_warm_start_in_the_wrong_basin_does_not_hide_the_better_fit():
+    """Started at the mirror image of the source, the fit still ends at the source: the best
+    start of the other basin is refined too and its lower minimum wins."""
+    points = np.array([[0.0, 1.0], [0.5, 2.5], [1.0, 1.2], [1.5, 2.6], [0.8, 3.4]])
+    source = np.array([6.0, 6.0])
+    readings = dose_rate(points, source, 2e4, None, 50.0)
+    for initial in ([-2.0, 8.0], [0.0, 0.5], [9.0, 1.0]):
+        est = estimate_source(points, readings, background=50.0, initial=initial, bounds=BOUNDS)
+        np.testing.assert_allclose(est.position, source, atol=1e-3)
+
+
+def test_an_estimate_inside_an_attenuating_obstacle_is_not_reliable():
+    """Flat readings far from a source fit a strong source hidden in a shield; that is flagged."""
+    obstacles = np.array([[2.0, 3.0, 0.9, 1.7]])
+    points = np.array([[3.2, 3.1], [3.3, 3.0], [3.1, 2.9], [3.25, 3.2], [3.15, 3.05], [3.3, 2.95]])
+    shielded_source = [2.0, 3.0]
+    readings = dose_rate(points, shielded_source, 3e3, obstacles, 40.0)
+    est = estimate_source(points, readings, background=40.0, obstacles=obstacles, initial=shielded_source, bounds=BOUNDS)
+    assert np.hypot(*(est.position - obstacles[0, :2])) < obstacles[0, 2]
+    assert not est.reliable

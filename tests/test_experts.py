@@ -9,7 +9,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import drone_rad_env  # noqa: F401
 from baselines import ILQRExpert, ILQRSettings, PDExpert, PDGains, pd_control
-from drone_rad_env import PlanarQuadrotor, QuadrotorParams, make_preset
+from drone_rad_env import Obstacle, PlanarQuadrotor, QuadrotorParams, Scenario, make_preset
 
 CONTROL_PERIOD = 0.1  # the env's control period [s], the zero-order hold of every action
 PHYSICS_SUBSTEPS = 2  # the env's RK4 substeps per control period
@@ -212,6 +212,53 @@ def test_stop_criterion_is_reported_during_the_approach_on_paper_open():
     assert first_reading and reliable  # it is tested when a reading arrives, with a reliable estimate
     assert distance <= expert.epsilon
     np.testing.assert_allclose(expert.goal[0] + [x_min, 0.0], env.unwrapped.scenario.source, atol=0.5)
+
+
+# ----------------------------------------------------------------------------------------------
+# Exploration: the hard scenes of the random distribution
+# ----------------------------------------------------------------------------------------------
+
+# An obstacle right on the line of sight from the start to a faint, distant source: an
+# exploration that alternated sides at each reading dithered in front of it until the time limit.
+BLOCKED_LINE_OF_SIGHT = Scenario(
+    source=(3.17, 8.33), strength=7255.0, start=(-2.57, 1.34, 0.0, 0.0, 0.0, 0.0),
+    obstacles=(Obstacle(center=(-0.71, 3.62), radius=0.76),), background=59.5,
+)
+# A faint source 12 m away behind four attenuating obstacles: the first readings are near
+# background and fit a strong source shielded inside the nearest obstacle.
+FAINT_BEHIND_SHIELDS = Scenario(
+    source=(8.66, 8.81), strength=9013.0, start=(-0.85, 1.56, 0.0, 0.0, 0.0, 0.0),
+    obstacles=(Obstacle(center=(5.79, 7.37), radius=0.66, mu=1.73), Obstacle(center=(-1.87, 4.25), radius=0.87, mu=0.55),
+               Obstacle(center=(1.38, 3.06), radius=0.86, mu=1.70), Obstacle(center=(1.53, 6.82), radius=0.59, mu=1.67)),
+    background=62.9,
+)
+
+
+@pytest.mark.parametrize("scenario", [BLOCKED_LINE_OF_SIGHT, FAINT_BEHIND_SHIELDS], ids=["blocked", "shielded"])
+def test_ilqr_finds_the_source_in_hard_scenes(scenario):
+    env = gym.make("DroneRad-v0", scenario=scenario, noise="none")
+    info, steps = fly(env, ILQRExpert(env))
+    assert info["cause"] == "capture", (info["cause"], info["estimate"])
+
+
+def test_exploration_spirals_to_one_side():
+    """Before the estimate is reliable the waypoints turn about the estimate always the same way."""
+    env = gym.make("DroneRad-v0", scenario=BLOCKED_LINE_OF_SIGHT, noise="none")
+    expert = PDExpert(env)
+    obs, info = env.reset(seed=0)
+    turns = []
+    while True:
+        action, _ = expert.predict(obs)
+        if info["new_reading"] and expert._readings[0] >= 4 and not info["estimate_reliable"]:
+            position = env.unwrapped.state[:2] - [env.unwrapped.scenario.arena.x_min, 0.0]
+            to_estimate = info["estimate"] - env.unwrapped.state[:2]
+            to_goal = expert.goal[0] - position
+            turns.append(np.sign(to_estimate[0] * to_goal[1] - to_estimate[1] * to_goal[0]))
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert len(turns) >= 2
+    assert len(set(turns)) == 1, turns
 
 
 # ----------------------------------------------------------------------------------------------
