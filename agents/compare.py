@@ -10,9 +10,10 @@ import gymnasium as gym
 import numpy as np
 
 from agents.agent import SHIPPED_CHECKPOINT, PPOAgent
-from agents.evaluation import CONDITIONS, format_table, progress_bar, run_episodes, summarise, write_results
+from agents.evaluation import CONDITIONS, condition_setup, format_table, progress_bar, run_episodes, summarise, write_results
 from agents.plots import plot_trajectories, save_gif
 from baselines import ILQRExpert, PDExpert
+from drone_rad_env import ScenarioGenerator
 
 __all__ = ["compare", "POLICIES"]
 
@@ -81,19 +82,19 @@ def _bar(jobs, show: bool):
 
 
 def _describe(condition: str) -> str:
-    kwargs = CONDITIONS[condition]
-    return ", ".join(f"{k}={v}" for k, v in kwargs.items()) or "DroneRad-v0 defaults"
+    described = [f"obstacles=0..{v.max_obstacles}" if isinstance(v, ScenarioGenerator) else f"{k}={v}"
+                 for k, v in CONDITIONS[condition].items()]
+    return ", ".join(described) or "DroneRad-v0 defaults"
 
 
 def _plot_condition(output: Path, condition: str, policies, paths, records, panels: int = 4) -> None:
-    kwargs = dict(CONDITIONS[condition])
-    presets = kwargs.pop("scenario", None)
     first = [r for r in records if r.condition == condition and r.policy == policies[0]]
     count = min(panels, len(first))
+    kwargs, scenes, _ = condition_setup(condition, count, first[0].seed)
     env = gym.make("DroneRad-v0", **kwargs).unwrapped
     items = []
     for i in range(count):
-        options = {"scenario": presets[i]} if isinstance(presets, list) else None
+        options = {"scenario": scenes[i]} if scenes is not None else None
         env.reset(seed=first[i].seed, options=options)
         outcome = ", ".join(
             f"{p} {next(r for r in records if r.condition == condition and r.policy == p and r.seed == first[i].seed).cause or 'time'}"

@@ -21,18 +21,20 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import drone_rad_env  # noqa: F401  (registers DroneRad-v0)
+from drone_rad_env import ScenarioGenerator
 
-__all__ = ["CONDITIONS", "EpisodeRecord", "Summary", "run_episodes", "summarise", "format_table", "write_results"]
+__all__ = ["CONDITIONS", "condition_setup", "EpisodeRecord", "Summary", "run_episodes", "summarise", "format_table", "write_results"]
 
 CONDITIONS: dict[str, dict] = {
     "paper": {"scenario": ["paper_open", "paper_obstacle"], "noise": "none"},
-    "open_field": {"max_obstacles": 0, "noise": "none"},
+    "open_field": {"scenes": ScenarioGenerator(max_obstacles=0), "noise": "none"},
     "obstacles": {"noise": "none"},
     "counting_noise": {},
     "attenuating": {"attenuation": True},
 }
 """The suite's conditions. ``paper``: the paper's two set-ups without noise (one episode each).
-``open_field``: random sources, no obstacles, no noise. ``obstacles``: 0-4 obstacles, no
+``open_field``: random sources, no obstacles, no noise (scenes drawn by a generator without
+obstacles, flown in the default env so that its observation keeps its obstacle slots). ``obstacles``: 0-4 obstacles, no
 noise. ``counting_noise``: the default ``DroneRad-v0`` (0-4 obstacles, Poisson counts).
 ``attenuating``: the same with obstacles of mu 0.5-2 /m, which the estimator models (eq. 10)."""
 
@@ -68,13 +70,18 @@ class Summary:
     wall_time_s: float  # mean per episode
 
 
-def _episode_setup(condition: str, episodes: int, seed: int) -> tuple[dict, list | None, int]:
+def condition_setup(condition: str, episodes: int, seed: int) -> tuple[dict, list | None, int]:
+    """A condition's env keywords, its scenes (a list when they are fixed, else None: the env
+    draws them from the seeds) and its number of episodes."""
     kwargs = dict(CONDITIONS[condition]) if condition in CONDITIONS else None
     if kwargs is None:
         raise ValueError(f"unknown condition {condition!r}; the conditions are {list(CONDITIONS)}")
     presets = kwargs.pop("scenario", None)
     if isinstance(presets, list):
         return kwargs, presets, len(presets)
+    generator = kwargs.pop("scenes", None)
+    if generator is not None:  # episode i is the generator's draw from seed + i
+        return kwargs, [generator.sample(np.random.default_rng(seed + i)) for i in range(episodes)], episodes
     return kwargs, None, episodes
 
 
@@ -93,7 +100,7 @@ def run_episodes(
     Returns:
         The episode records, and with ``trajectories`` each episode's positions ``[T, 2]``.
     """
-    kwargs, presets, count = _episode_setup(condition, episodes, seed)
+    kwargs, presets, count = condition_setup(condition, episodes, seed)
     records, paths = [], []
     for first in range(0, count, batch_size):
         n = min(batch_size, count - first)

@@ -162,13 +162,11 @@ class GuidanceLayer:
         return control_to_action(control, self.config.params).astype(np.float32)
 
 
-class GuidanceWrapper(gym.Wrapper):
-    """A scalar DroneRad env whose actions are the :class:`GuidanceLayer`'s commands."""
+class _GuidedSteps:
+    """``reset`` and ``step`` of both wrappers: the layer turns each command into thrust and
+    moment from the latest observation, which it needs and the env's ``step`` does not pass."""
 
-    def __init__(self, env: gym.Env, settings: GuidanceSettings | None = None):
-        super().__init__(env)
-        self.layer = GuidanceLayer(env, settings)
-        self._last_obs: np.ndarray | None = None
+    layer: GuidanceLayer
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -176,29 +174,27 @@ class GuidanceWrapper(gym.Wrapper):
         return obs, info
 
     def step(self, action):
-        if self._last_obs is None:
+        if getattr(self, "_last_obs", None) is None:
             raise RuntimeError("call reset() before step()")
-        obs, reward, terminated, truncated, info = self.env.step(self.layer.act(self._last_obs, action)[0])
+        env_action = self.layer.act(self._last_obs, action)
+        obs, reward, terminated, truncated, info = self.env.step(env_action.reshape(np.shape(self._last_obs)[:-1] + (2,)))
         self._last_obs = obs
         return obs, reward, terminated, truncated, info
 
 
-class GuidanceVectorWrapper(gym.vector.VectorWrapper):
+class GuidanceWrapper(_GuidedSteps, gym.Wrapper):
+    """A scalar DroneRad env whose actions are the :class:`GuidanceLayer`'s commands."""
+
+    def __init__(self, env: gym.Env, settings: GuidanceSettings | None = None):
+        super().__init__(env)
+        self.layer = GuidanceLayer(env, settings)
+        self._last_obs: np.ndarray | None = None
+
+
+class GuidanceVectorWrapper(_GuidedSteps, gym.vector.VectorWrapper):
     """The vector-env form of :class:`GuidanceWrapper`."""
 
     def __init__(self, env: gym.vector.VectorEnv, settings: GuidanceSettings | None = None):
         super().__init__(env)
         self.layer = GuidanceLayer(env, settings)
         self._last_obs: np.ndarray | None = None
-
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        self._last_obs = obs
-        return obs, info
-
-    def step(self, actions):
-        if self._last_obs is None:
-            raise RuntimeError("call reset() before step()")
-        obs, reward, terminated, truncated, info = self.env.step(self.layer.act(self._last_obs, actions))
-        self._last_obs = obs
-        return obs, reward, terminated, truncated, info

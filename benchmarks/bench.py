@@ -188,7 +188,44 @@ def section_experts() -> None:
                   f"  (the env alone {env_alone * 1e3:5.1f} ms: expert + env = {wall / env_alone:4.1f}x env; captured {captured}/{len(runs)})")
 
 
-SECTIONS = {"env": section_env, "estimator": section_estimator, "ilqr": section_ilqr, "experts": section_experts}
+def _training_rate(make_model: Callable[[], object], timesteps: int) -> float:
+    """PPO training steps/s over ``timesteps`` after a short warm-up (imports, first allocations)."""
+    model = make_model()
+    model.learn(total_timesteps=max(timesteps // 8, 1))
+    start = time.perf_counter()
+    model.learn(total_timesteps=timesteps, reset_num_timesteps=False)
+    return timesteps / (time.perf_counter() - start)
+
+
+def section_training() -> None:
+    """PPO training steps/s with the shipped configuration against SB3's default PPO on CartPole-v1, 4 DummyVecEnv envs."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from agents.train import _PPO_KEYS, load_hyperparams, make_training_env
+
+    config = load_hyperparams()
+    torch.set_num_threads(int(config.get("torch_threads", 2)))
+    rollout = config["n_envs"] * config["n_steps"]
+
+    def dronerad():
+        env = make_training_env(config, config["n_envs"], seed=0)
+        return PPO(config["policy"], env, seed=0, device="cpu", policy_kwargs=dict(config.get("policy_kwargs", {})),
+                   **{key: config[key] for key in _PPO_KEYS})
+
+    def cartpole():
+        return PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), seed=0, device="cpu")
+
+    for _ in range(2):  # twice, interleaved, so that drift shows
+        ours = _training_rate(dronerad, 8 * rollout)
+        reference = _training_rate(cartpole, 4 * 2048 * 3)
+        print(f"training     PPO DroneRad-v0 ({config['n_envs']} envs, one native vector env) {ours:8.0f} steps/s   "
+              f"SB3 default PPO CartPole-v1 (4 DummyVecEnv) {reference:7.0f} steps/s   ratio {ours / reference:5.2f}")
+
+
+SECTIONS = {"env": section_env, "estimator": section_estimator, "ilqr": section_ilqr, "experts": section_experts,
+            "training": section_training}
 
 
 def main() -> None:

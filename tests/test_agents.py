@@ -137,11 +137,26 @@ def test_compare_on_a_tiny_suite_is_reproducible(tmp_path):
     from agents.compare import compare
 
     def run(folder):
-        summaries = compare(episodes=2, seed=123, conditions=["paper", "counting_noise"], output=folder, gif=False, progress=False)
+        summaries = compare(episodes=2, seed=123, conditions=["paper", "open_field", "counting_noise"], output=folder, gif=False, progress=False)
         return [{k: v for k, v in vars(s).items() if k != "wall_time_s"} for s in summaries]
 
     first, second = run(tmp_path / "a"), run(tmp_path / "b")
     assert first == second
     assert {s["policy"] for s in first} == {"PD", "iLQR", "PPO"}
-    for name in ("summary.md", "summary.csv", "episodes.csv", "results.json", "trajectories_paper.png", "trajectories_counting_noise.png"):
+    for name in ("summary.md", "summary.csv", "episodes.csv", "results.json", "trajectories_paper.png",
+                 "trajectories_open_field.png", "trajectories_counting_noise.png"):
         assert (tmp_path / "a" / name).exists(), name
+
+
+def test_open_field_scenes_have_no_obstacles_but_the_default_observation():
+    """The open field is flown in the default env (four obstacle slots, as the agent was trained),
+    with scenes drawn without obstacles; the same seed gives the same scenes."""
+    from agents.evaluation import condition_setup
+
+    kwargs, scenes, count = condition_setup("open_field", 5, 42)
+    assert count == 5 and len(scenes) == 5 and all(scene.obstacles == () for scene in scenes)
+    assert condition_setup("open_field", 5, 42)[1] == scenes and condition_setup("open_field", 5, 43)[1] != scenes
+    env = gym.make("DroneRad-v0", **kwargs)
+    assert env.observation_space.shape == gym.make("DroneRad-v0").observation_space.shape
+    env.reset(seed=0, options={"scenario": scenes[0]})
+    assert env.unwrapped.scenario == scenes[0]

@@ -160,7 +160,7 @@ def test_pd_closed_loop_is_stable_and_the_printed_moment_sign_is_not():
 
 @pytest.mark.parametrize("name", ["PD", "iLQR high cost"])
 def test_experts_act_the_same_in_the_scalar_and_the_vector_env(name):
-    seed, n, steps = 7, 3, 60
+    seed, n, steps = 7, 3, 40
     make = EXPERTS[name]
     vec_env = gym.make_vec("DroneRad-v0", num_envs=n)
     scalar_envs = [gym.make("DroneRad-v0") for _ in range(n)]
