@@ -26,12 +26,11 @@ Marquardt estimates of the source (eq. 1) after each reading, from the third on;
 crosses are estimates flagged reliable. Controls are in physical units
 (``env.unwrapped.action_to_control``), held over each 0.1 s control period.
 
-Measured times to capture (seed 0, noiseless): PD 13.7 s; iLQR high cost 8.3 s; iLQR low cost
-8.3 s; iLQR high cost with the obstacle 8.3 s. The two iLQR weightings give nearly the same
-path here, and the obstacle run coincides with the open one: before the estimate is reliable the
-experts explore (up, sideways, then a zig-zag toward the estimate) and then fly diagonally to
-(5, 5), a path that stays 1.5 m outside the danger region around (1, 5), so the obstacle penalty
-is never active (the paper's drone rose straight up to the obstacle's height first).
+Measured times to capture (seed 0, noiseless): PD 11.9 s; iLQR high cost 6.5 s; iLQR low cost
+6.6 s; iLQR high cost with the obstacle 6.5 s. The experts first explore (up, sideways, then an
+inward spiral toward the estimate) and fly to (5, 5) once the estimate is reliable; with the
+obstacle the iLQR path bends around the danger region at the obstacle's height and keeps
+about 0.6 m (the margin) from its surface, where the paper's iLQR entered it.
 :func:`reproduce_figures` prints these numbers for the current code.
 """
 
@@ -198,7 +197,7 @@ def _trajectory_figure(
         ax.grid(alpha=0.25)
         ax.set_title(subtitle, fontsize=9.5)
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.11), ncol=2, fontsize=7.5, frameon=False)
-    fig.suptitle(title, fontsize=11)
+    fig.suptitle(title, fontsize=11, y=1.04)  # above the panels' titles; the tight bounding box keeps it
     fig.savefig(path, dpi=110, bbox_inches="tight", pad_inches=0.15)
     plt.close(fig)
     return path
@@ -245,8 +244,7 @@ def reproduce_figures(output: Path) -> dict[str, float | None]:
         output / FIGURES[3],
         [(ilqr_high.scenario, [(open_flight, COLORS[0], "iLQR path, open space", True)], f"open space: {_outcome(ilqr_high)}"),
          (ilqr_obstacle.scenario, [(open_flight, COLORS[0], "open-space path (left)", False), (obstacle_flight, COLORS[1], "iLQR path, obstacle", True)],
-          f"obstacle at {ob.center}, r = {ob.radius:g} m: {_outcome(ilqr_obstacle)}\n"
-          f"closest approach {ilqr_obstacle.min_clearance(margin):.1f} m outside the danger region")],
+          f"obstacle: {_outcome(ilqr_obstacle)}, closest {ilqr_obstacle.min_clearance():.2f} m from its surface")],
         f"Figure 4: {HIGH_COST} (bigger state cost), open space vs obstacle" + ("\n(the paths coincide: the obstacle "
                                                                       "penalty is never active)" if same else ""),
         danger_margin=margin,

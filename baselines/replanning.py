@@ -224,8 +224,19 @@ class ReplanningExpert:
         middle = 0.5 * (bounds[:, 0::2] + bounds[:, 1::2]) - position
         first_spiral = count == 3
         self._spiral_side[slots[first_spiral]] = np.where((normal * middle).sum(axis=1) >= 0.0, 1.0, -1.0)[first_spiral]
-        step = np.minimum(self.exploration_step, length)
-        spiral = position + step * math.sqrt(0.5) * (along + normal * self._spiral_side[slots, None])
+        # At least half a step, so that an estimate close by is circled rather than hovered at;
+        # and where a wall or an obstacle leaves no room on the spiral's side (the safe waypoint
+        # less than a quarter step away), the spiral turns the other way from then on.
+        step = np.clip(length, self.exploration_step / 2, self.exploration_step)
+        sides = self._spiral_side[slots, None]
+        spiral = self._safe_goal(position + step * math.sqrt(0.5) * (along + normal * sides), bounds, frame.obstacles[slots])
+        stalled = np.flatnonzero(np.linalg.norm(spiral - position, axis=1) < self.exploration_step / 4)
+        if stalled.size:
+            other = position[stalled] + step[stalled] * math.sqrt(0.5) * (along[stalled] - normal[stalled] * sides[stalled])
+            other = self._safe_goal(other, bounds[stalled], frame.obstacles[slots[stalled]])
+            turn = np.linalg.norm(other - position[stalled], axis=1) > np.linalg.norm(spiral[stalled] - position[stalled], axis=1)
+            spiral[stalled[turn]] = other[turn]
+            self._spiral_side[slots[stalled[turn]]] *= -1.0
         # An estimate on top of the drone while the reading is within noise of the background is
         # no lead (such readings put a faint source wherever the drone is), nor one inside an attenuating obstacle (a strong shielded
         # source mimics a far one): then head for the part of the arena farthest from every

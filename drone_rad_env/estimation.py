@@ -34,6 +34,9 @@ _RIVAL_SEPARATION = 1.0
 """Starting points farther apart than this [m] count as different basins of eq. 1's cost."""
 _RIVAL_CHI_SQUARE = 4.0
 """Two minima whose chi-squares differ by less than this are equally plausible."""
+_FEW_READINGS = 5
+"""With this many readings or fewer (two degrees of freedom to spare), eq. 1's cost has
+far-apart minima of nearly equal depth often enough that a lattice of starts is refined too."""
 
 
 @dataclass(frozen=True)
@@ -231,24 +234,9 @@ def estimate_sources(
     params, cost, iterations, converged, hessian = _levenberg_marquardt(
         problem, params, cost, bounds, solvable, max_iterations
     )
-    stuck = np.flatnonzero(solvable & ~_consistent(cost, n_readings))
-    if stuck.size:  # still no fit consistent with the noise: refine the best few points of a lattice
-        _restart_from_lattice(problem, stuck, params, cost, iterations, converged, hessian, bounds, max_iterations)
-    contested = np.flatnonzero(has_rival)
-    rival_position = np.full((n_problems, 2), np.nan)
-    if contested.size:
-        sub = problem.subset(contested)
-        r_params, r_cost, r_iterations, r_converged, r_hessian = _levenberg_marquardt(
-            sub, rival[contested], rival_cost[contested], bounds[contested], np.ones(contested.size, dtype=bool),
-            max_iterations,
-        )
-        total_iterations = iterations[contested] + r_iterations
-        wins = r_cost < cost[contested]
-        won, lost = contested[wins], contested[~wins]
-        rival_position[lost], rival_cost[lost] = r_params[~wins, :2], r_cost[~wins]
-        rival_position[won], rival_cost[won] = params[won, :2], cost[won]
-        params[won], cost[won], converged[won], hessian[won] = r_params[wins], r_cost[wins], r_converged[wins], r_hessian[wins]
-        iterations[contested] = total_iterations
+    challengers = _challengers(problem, params, cost, iterations, converged, hessian, bounds, max_iterations,
+                               np.flatnonzero(has_rival), rival, rival_cost,
+                               np.flatnonzero(solvable & (~_consistent(cost, n_readings) | (n_readings <= _FEW_READINGS))))
     covariance = _inverse(hessian)
 
     dof = np.maximum(n_readings - 3, 1)
@@ -273,10 +261,14 @@ def estimate_sources(
     precise = position_std <= np.maximum(max_position_std, max_relative_std * to_go)
     # Two distinct minima that the readings cannot tell apart (chi-squares within 4, about two
     # sigma) leave the source at either: not reliable until a reading separates them.
-    with np.errstate(invalid="ignore"):  # NaN where there was no rival
-        rival_distance = np.hypot(*(rival_position - params[:, :2]).T)
-        ambiguous = (rival_distance > np.maximum(_RIVAL_SEPARATION, 2.0 * position_std)) & (
-            np.abs(rival_cost - cost) < _RIVAL_CHI_SQUARE) & ~_pinned(rival_position, bounds)
+    ambiguous = np.zeros(n_problems, dtype=bool)
+    rows, position, challenger_cost = challengers
+    if rows.size:
+        distance = np.hypot(*(position - params[rows, :2]).T)
+        rival_found = (distance > np.maximum(_RIVAL_SEPARATION, 2.0 * position_std[rows]))
+        rival_found &= np.abs(challenger_cost - cost[rows]) < _RIVAL_CHI_SQUARE
+        rival_found &= ~_pinned(position, bounds[rows])
+        np.logical_or.at(ambiguous, rows, rival_found)
     # A strong source deep in an attenuating obstacle explains nearly flat readings as well as a
     # far one (eq. 10's degeneracy); the scenarios never hide the source in an obstacle, so a fit
     # that does is no answer yet.
@@ -493,26 +485,44 @@ def _lattice(bounds: np.ndarray, size: int) -> list[np.ndarray]:
     return [low + span * np.array([a, b]) for a in fractions for b in fractions]
 
 
-def _restart_from_lattice(problem, rows, params, cost, iterations, converged, hessian, bounds, max_iterations,
-                          size: int = 6, starts: int = 4) -> None:
-    """Refine the ``starts`` best points of a ``size x size`` lattice for the problems ``rows``;
-    keep, in place, each one's best result where it beats the current one."""
-    m = rows.size
-    lattice = np.stack(_lattice(bounds[rows], size))  # [size^2, m, 2]
-    log_k, start_cost = problem.subset(rows).profile(lattice)
-    best = np.argsort(start_cost, axis=0, kind="stable")[:starts]  # [starts, m]
-    columns = np.arange(m)
-    initial = np.concatenate([lattice[best, columns], log_k[best, columns, None]], axis=2).reshape(-1, 3)
-    tiled = np.tile(rows, starts)
+def _challengers(problem, params, cost, iterations, converged, hessian, bounds, max_iterations,
+                 rival_rows, rival, rival_cost, lattice_rows, size: int = 6, starts: int = 4):
+    """Refine other starting points than the best one and keep, in place, any better fit.
+
+    The challengers are the best start of another basin (``rival`` for ``rival_rows``) and, for
+    ``lattice_rows`` (fits inconsistent with the noise, or with few readings to spare), the
+    ``starts`` best points of a ``size x size`` lattice over the bounds. All are refined in one
+    batch. Where one ends below the current cost it becomes the estimate.
+
+    Returns:
+        ``(rows, positions, costs)`` of every refined challenger and of every estimate it
+        replaced: the other minima found, for the ambiguity test.
+    """
+    rows, initial, start_cost = [rival_rows], [rival[rival_rows]], [rival_cost[rival_rows]]
+    if lattice_rows.size:
+        lattice = np.stack(_lattice(bounds[lattice_rows], size))  # [size^2, m, 2]
+        log_k, lattice_cost = problem.subset(lattice_rows).profile(lattice)
+        columns = np.arange(lattice_rows.size)
+        for best in np.argsort(lattice_cost, axis=0, kind="stable")[:starts]:
+            rows.append(lattice_rows)
+            initial.append(np.concatenate([lattice[best, columns], log_k[best, columns, None]], axis=1))
+            start_cost.append(lattice_cost[best, columns])
+    rows = np.concatenate(rows)
+    if rows.size == 0:
+        return rows, np.empty((0, 2)), np.empty(0)
     r_params, r_cost, r_iterations, r_converged, r_hessian = _levenberg_marquardt(
-        problem.subset(tiled), initial, start_cost[best, columns].reshape(-1), bounds[tiled],
-        np.ones(tiled.size, dtype=bool), max_iterations,
+        problem.subset(rows), np.concatenate(initial), np.concatenate(start_cost), bounds[rows],
+        np.ones(rows.size, dtype=bool), max_iterations,
     )
-    winner = r_cost.reshape(starts, m).argmin(axis=0) * m + columns
-    better = r_cost[winner] < cost[rows]
-    iterations[rows] += r_iterations.reshape(starts, m).sum(axis=0)
-    rows, winner = rows[better], winner[better]
-    params[rows], cost[rows], converged[rows], hessian[rows] = r_params[winner], r_cost[winner], r_converged[winner], r_hessian[winner]
+    np.add.at(iterations, rows, r_iterations)
+    order = np.lexsort((r_cost, rows))  # by problem, then by cost: the first of each problem is its best
+    first = order[np.r_[True, rows[order][1:] != rows[order][:-1]]]
+    wins = first[r_cost[first] < cost[rows[first]]]
+    won = rows[wins]
+    replaced_position, replaced_cost = params[won, :2].copy(), cost[won].copy()
+    params[won], cost[won], converged[won], hessian[won] = r_params[wins], r_cost[wins], r_converged[wins], r_hessian[wins]
+    return (np.concatenate([rows, won]), np.concatenate([r_params[:, :2], replaced_position]),
+            np.concatenate([r_cost, replaced_cost]))
 
 
 def _linearised_guess(x, y, net, weight_sq, bounds) -> np.ndarray:
