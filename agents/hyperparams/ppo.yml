@@ -23,7 +23,8 @@ DroneRad-v0:
     norm_obs: true
     norm_reward: true
     clip_obs: 10.0
-  env_kwargs: {}           # DroneRad-v0 keywords for training (evaluation always uses the defaults)
+  env_kwargs:              # DroneRad-v0 keywords for training (evaluation always uses the defaults)
+    attenuation: [0.0, 2.0]  # obstacles of mu 0-2 /m: the default (mu 0) and the attenuating condition both in reach
   guidance:                # the action layer (agents/guidance.py)
     max_accel: 4.0
     obstacle_margin: 0.5

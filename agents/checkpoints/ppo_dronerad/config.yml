@@ -21,7 +21,10 @@ normalize:
   norm_obs: true
   norm_reward: true
   clip_obs: 10.0
-env_kwargs: {}
+env_kwargs:
+  attenuation:
+  - 0.0
+  - 2.0
 guidance:
   max_accel: 4.0
   obstacle_margin: 0.5
@@ -33,14 +36,14 @@ eval:
 env_id: DroneRad-v0
 seed: 0
 trained_timesteps: 4005888
-wall_time_s: 568.8
-steps_per_s: 7042.4
+wall_time_s: 1083.0
+steps_per_s: 3698.9
 eval_success_rate:
+- 1.0
+- 1.0
+- 0.953
+- 0.984
+- 1.0
+- 0.984
 - 0.969
-- 0.984
-- 1.0
-- 1.0
-- 0.984
-- 1.0
-- 1.0
 - 0.984
