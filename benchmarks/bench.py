@@ -230,8 +230,12 @@ SECTIONS = {"env": section_env, "estimator": section_estimator, "ilqr": section_
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("sections", nargs="*", choices=list(SECTIONS), help="sections to run (default: all)")
+    # no argparse ``choices`` here: with ``nargs="*"`` they reject an empty list on some Pythons
+    parser.add_argument("sections", nargs="*", metavar="section", help=f"sections to run, of {', '.join(SECTIONS)} (default: all)")
     args = parser.parse_args()
+    unknown = [name for name in args.sections if name not in SECTIONS]
+    if unknown:
+        parser.error(f"unknown sections {unknown}; the sections are {list(SECTIONS)}")
     for name in args.sections or SECTIONS:
         SECTIONS[name]()
 

@@ -35,8 +35,9 @@ _RIVAL_SEPARATION = 1.0
 _RIVAL_CHI_SQUARE = 4.0
 """Two minima whose chi-squares differ by less than this are equally plausible."""
 _FEW_READINGS = 5
-"""With this many readings or fewer (two degrees of freedom to spare), eq. 1's cost has
-far-apart minima of nearly equal depth often enough that a lattice of starts is refined too."""
+"""With four or five readings (one or two degrees of freedom to spare; three fit exactly and are
+never reliable), eq. 1's cost has far-apart minima of nearly equal depth often enough that a
+lattice of starts is refined too."""
 
 
 @dataclass(frozen=True)
@@ -208,11 +209,14 @@ def estimate_sources(
     log_k, start_cost = problem.profile(candidates)
     rows = np.arange(n_problems)
     first = start_cost.argmin(axis=0)
-    # The rival: the best candidate in another basin (farther than RIVAL_SEPARATION from the
-    # best one), refined too, so that two minima of nearly equal cost are caught, not hidden.
-    far = np.hypot(*np.moveaxis(candidates - candidates[first, rows], -1, 0)) > _RIVAL_SEPARATION
-    second = np.where(far, start_cost, np.inf).argmin(axis=0)
-    has_rival = far[second, rows] & solvable
+    # The rival, refined too when it lies in another basin (farther than _RIVAL_SEPARATION):
+    # with a previous estimate, the start of the other kind (the closed-form guess when the
+    # previous estimate or its mirror won, and the other way round), so that a previous estimate
+    # in the wrong basin cannot hide a better fit; once both agree, as through most of a flight,
+    # there is nothing to refine. Without one, the mirror image of the closed-form guess.
+    second = 1 - first % 2  # candidates: [guess, initial, mirror of guess, mirror of initial] or [guess, mirror]
+    far = np.hypot(*(candidates[second, rows] - candidates[first, rows]).T) > _RIVAL_SEPARATION
+    has_rival = far & solvable
     params = np.concatenate([candidates[first, rows], log_k[first, rows, None]], axis=1)
     rival = np.concatenate([candidates[second, rows], log_k[second, rows, None]], axis=1)
     cost, rival_cost = start_cost[first, rows], start_cost[second, rows]
@@ -236,7 +240,7 @@ def estimate_sources(
     )
     challengers = _challengers(problem, params, cost, iterations, converged, hessian, bounds, max_iterations,
                                np.flatnonzero(has_rival), rival, rival_cost,
-                               np.flatnonzero(solvable & (~_consistent(cost, n_readings) | (n_readings <= _FEW_READINGS))))
+                               np.flatnonzero(solvable & (~_consistent(cost, n_readings) | (n_readings >= 4) & (n_readings <= _FEW_READINGS))))
     covariance = _inverse(hessian)
 
     dof = np.maximum(n_readings - 3, 1)
@@ -486,7 +490,7 @@ def _lattice(bounds: np.ndarray, size: int) -> list[np.ndarray]:
 
 
 def _challengers(problem, params, cost, iterations, converged, hessian, bounds, max_iterations,
-                 rival_rows, rival, rival_cost, lattice_rows, size: int = 6, starts: int = 4):
+                 rival_rows, rival, rival_cost, lattice_rows, size: int = 6, starts: int = 2):
     """Refine other starting points than the best one and keep, in place, any better fit.
 
     The challengers are the best start of another basin (``rival`` for ``rival_rows``) and, for
