@@ -10,7 +10,8 @@ import gymnasium as gym
 import numpy as np
 
 from agents.agent import SHIPPED_CHECKPOINT, PPOAgent
-from agents.evaluation import CONDITIONS, condition_setup, format_table, progress_bar, run_episodes, summarise, write_results
+from agents.evaluation import (CONDITIONS, condition_setup, format_table, progress_bar, run_episodes, shared_time_ratio,
+                               summarise, write_results)
 from agents.plots import plot_trajectories, save_gif
 from baselines import ILQRExpert, PDExpert
 from drone_rad_env import ScenarioGenerator
@@ -63,6 +64,9 @@ def compare(
     lines = [f"# DroneRad benchmark: {episodes} episodes per random condition, seeds from {seed}", ""]
     for condition in conditions:
         table = format_table(summaries, condition)
+        if "PPO" in policies and "iLQR" in policies:
+            shared, ratio = shared_time_ratio(records, condition, "PPO", "iLQR")
+            table += f"\n\nPPO's median time to capture on the {shared} episodes both solve: {ratio:.2f}x the iLQR expert's."
         lines += [f"## {condition}", "", table, ""]
         print(f"\n{condition} ({_describe(condition)})\n{table}")
         _plot_condition(output, condition, policies, paths, records)

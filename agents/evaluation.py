@@ -23,7 +23,7 @@ from tqdm.auto import tqdm
 import drone_rad_env  # noqa: F401  (registers DroneRad-v0)
 from drone_rad_env import ScenarioGenerator
 
-__all__ = ["CONDITIONS", "condition_setup", "EpisodeRecord", "Summary", "run_episodes", "summarise", "format_table", "write_results"]
+__all__ = ["CONDITIONS", "condition_setup", "shared_time_ratio", "EpisodeRecord", "Summary", "run_episodes", "summarise", "format_table", "write_results"]
 
 CONDITIONS: dict[str, dict] = {
     "paper": {"scenario": ["paper_open", "paper_obstacle"], "noise": "none"},
@@ -180,6 +180,17 @@ _COLUMNS = (
     ("timeouts", "timeout_rate", "{:.0%}"), ("final error [m]", "final_error_m", "{:.2f}"),
     ("wall [ms/episode]", "wall_time_s", "{:.0f}"),
 )
+
+
+def shared_time_ratio(records: Sequence[EpisodeRecord], condition: str, policy: str, reference: str) -> tuple[int, float]:
+    """On the episodes of ``condition`` that both policies solve: how many, and the median time
+    to capture of ``policy`` over that of ``reference`` (NaN without any)."""
+    solved = {(r.policy, r.seed): r.time_s for r in records if r.condition == condition and r.success}
+    shared = [(solved[policy, seed], solved[reference, seed]) for (p, seed) in solved if p == policy and (reference, seed) in solved]
+    if not shared:
+        return 0, float("nan")
+    ours, theirs = np.array(shared).T
+    return len(shared), float(np.median(ours) / np.median(theirs))
 
 
 def format_table(summaries: Sequence[Summary], condition: str) -> str:

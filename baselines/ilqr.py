@@ -176,7 +176,7 @@ class ILQRSettings:
         wall_margin: safety distance to the walls, the ground and the ceiling [m].
         speed_limit: speed [m/s] above which the penalty applies (``inf`` for none).
         max_iterations: most iterations (backward passes) per initial guess.
-        tolerance: convergence threshold on the relative cost decrease of an accepted full
+        tolerance: convergence threshold on the relative cost decrease of an accepted
             step and on the relative decrease predicted by the backward pass.
         line_search_steps: the step sizes tried together in the forward pass, in ``(0, 1]``.
         armijo: an accepted step decreases the cost by at least this fraction of the
@@ -964,9 +964,10 @@ class _Solver:
                     history[p].append(float(c))
                 reduced = mu[idx] / factor
                 mu[idx] = np.where(reduced < mu_min, 0.0, reduced)
-                full_step = self.alphas[pick] == self.alphas.max()
+                # Converged when an accepted step gains less than ``tol`` of the cost, whatever its
+                # size: the tail of partial steps that would follow gains less still.
                 small = (j_old[win] - cost[idx]) <= tol * np.maximum(np.abs(j_old[win]), _TINY)
-                status[idx[small & full_step]] = _CONVERGED
+                status[idx[small]] = _CONVERGED
         status[status == _RUNNING] = _MAX_ITER
         return dict(states=states, controls=controls, gains=gains[..., :_NX], cost=cost, status=status,
                     iterations=iterations, history=history, mu=mu)

@@ -160,3 +160,19 @@ def test_open_field_scenes_have_no_obstacles_but_the_default_observation():
     assert env.observation_space.shape == gym.make("DroneRad-v0").observation_space.shape
     env.reset(seed=0, options={"scenario": scenes[0]})
     assert env.unwrapped.scenario == scenes[0]
+
+
+def test_shared_time_ratio_uses_only_episodes_both_policies_solve():
+    from agents.evaluation import EpisodeRecord, shared_time_ratio
+
+    def record(policy, seed, success, time_s):
+        return EpisodeRecord("c", policy, seed, "random", success, "capture" if success else "time_limit", time_s,
+                             0.0, 0.0, 0.0, 0.0)
+
+    records = [record("PPO", 0, True, 4.0), record("iLQR", 0, True, 8.0),
+               record("PPO", 1, True, 6.0), record("iLQR", 1, True, 6.0),
+               record("PPO", 2, True, 1.0), record("iLQR", 2, False, 30.0),  # only PPO solves: left out
+               record("PPO", 3, False, 30.0), record("iLQR", 3, True, 2.0)]  # only iLQR solves: left out
+    shared, ratio = shared_time_ratio(records, "c", "PPO", "iLQR")
+    assert shared == 2 and ratio == pytest.approx(5.0 / 7.0)
+    assert shared_time_ratio(records, "other", "PPO", "iLQR")[0] == 0

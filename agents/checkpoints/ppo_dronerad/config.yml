@@ -36,14 +36,14 @@ eval:
 env_id: DroneRad-v0
 seed: 0
 trained_timesteps: 4005888
-wall_time_s: 1083.0
-steps_per_s: 3698.9
+wall_time_s: 780.7
+steps_per_s: 5131.3
 eval_success_rate:
 - 1.0
-- 1.0
-- 0.953
+- 0.984
 - 0.984
 - 1.0
 - 0.984
-- 0.969
 - 0.984
+- 1.0
+- 1.0
