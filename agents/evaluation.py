@@ -174,10 +174,10 @@ def summarise(records: Sequence[EpisodeRecord]) -> list[Summary]:
 
 
 _COLUMNS = (
-    ("policy", "policy", "{}"), ("success", "success_rate", "{:.0%}"), ("time [s]", "median_time_s", "{:.1f}"),
+    ("policy", "policy", "{}"), ("success", "success_rate", "{:.1%}"), ("time [s]", "median_time_s", "{:.1f}"),
     ("path [m]", "path_length_m", "{:.1f}"), ("effort [s]", "control_effort", "{:.2f}"),
-    ("collisions", "collision_rate", "{:.0%}"), ("out of arena", "out_of_arena_rate", "{:.0%}"),
-    ("timeouts", "timeout_rate", "{:.0%}"), ("final error [m]", "final_error_m", "{:.2f}"),
+    ("collisions", "collision_rate", "{:.1%}"), ("out of arena", "out_of_arena_rate", "{:.1%}"),
+    ("timeouts", "timeout_rate", "{:.1%}"), ("final error [m]", "final_error_m", "{:.2f}"),
     ("wall [ms/episode]", "wall_time_s", "{:.0f}"),
 )
 

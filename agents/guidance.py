@@ -16,7 +16,9 @@ Each wall gives the same condition with ``n`` its normal. The closest accelerati
 command that meets every condition and the acceleration limits is the solution of a 2-D
 quadratic program; it lies at the command, on one constraint line, or at the crossing of two,
 so :func:`safe_acceleration` enumerates those candidates for the whole batch at once (a
-general QP solver would solve one small problem per call, a thousand times a step).
+general QP solver would solve one small problem per call, a thousand times a step). A drone at
+rest pushing straight at an obstacle would be held there forever; :func:`escape_deadlock`
+turns such a command aside.
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ from baselines.pd import PDGains, attitude_loop
 from baselines.replanning import Frame, env_description
 from drone_rad_env.simulation import control_to_action
 
-__all__ = ["GuidanceSettings", "GuidanceLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "safe_acceleration"]
+__all__ = ["GuidanceSettings", "GuidanceLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "escape_deadlock",
+           "safe_acceleration"]
 
 
 @dataclass(frozen=True)
@@ -128,6 +131,31 @@ def safe_acceleration(frame: Frame, command: np.ndarray, settings: GuidanceSetti
     return candidates[np.arange(n), np.argmin(score, axis=1)]
 
 
+def escape_deadlock(frame: Frame, command: np.ndarray, safe: np.ndarray, settings: GuidanceSettings = GuidanceSettings()) -> np.ndarray:
+    """``safe`` ``[n, 2]``, the filtered ``command``, except where the drone is deadlocked.
+
+    A drone at rest (below 0.3 m/s) whose firm command (over a quarter of ``max_accel``) the
+    filter cancels to less than 30 % is pushing straight at an obstacle: the classic deadlock of
+    a barrier filter, in which it would hover forever. There the command turned by 60 degrees
+    counter-clockwise is filtered instead, when that keeps more of it: the drone slides around
+    the obstacle, always to the same side.
+    """
+    speed = np.hypot(frame.state[:, 3], frame.state[:, 4])
+    strength = np.hypot(command[:, 0], command[:, 1])
+    stuck = np.flatnonzero((speed < 0.3) & (strength > 0.25 * settings.max_accel)
+                           & (np.hypot(safe[:, 0], safe[:, 1]) < 0.3 * strength))
+    if stuck.size == 0:
+        return safe
+    cos, sin = math.cos(math.pi / 3), math.sin(math.pi / 3)
+    turned = command[stuck] @ np.array([[cos, sin], [-sin, cos]])
+    stuck_frame = Frame(**{name: getattr(frame, name)[stuck] for name in frame.__dataclass_fields__})
+    turned_safe = safe_acceleration(stuck_frame, turned, settings)
+    better = np.hypot(turned_safe[:, 0], turned_safe[:, 1]) > np.hypot(safe[stuck, 0], safe[stuck, 1])
+    safe = safe.copy()
+    safe[stuck[better]] = turned_safe[better]
+    return safe
+
+
 _PAIRS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
@@ -157,7 +185,7 @@ class GuidanceLayer:
         frame = Frame.decode(self.layout, np.asarray(observation, dtype=np.float64).reshape(-1, self.layout.size))
         accel = self.settings.max_accel * np.clip(np.asarray(command, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
         if self.settings.safety:
-            accel = safe_acceleration(frame, accel, self.settings)
+            accel = escape_deadlock(frame, accel, safe_acceleration(frame, accel, self.settings), self.settings)
         control = attitude_loop(frame.state, accel, self.config.params, self.gains)
         return control_to_action(control, self.config.params).astype(np.float32)
 

@@ -4,7 +4,7 @@ import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import drone_rad_env  # noqa: F401
-from agents.guidance import GuidanceLayer, GuidanceSettings, GuidanceWrapper, safe_acceleration
+from agents.guidance import GuidanceLayer, GuidanceSettings, GuidanceWrapper, escape_deadlock, safe_acceleration
 from agents.vec_env import make_vec_env
 from baselines.replanning import Frame
 
@@ -55,6 +55,24 @@ def test_safety_filter_leaves_a_safe_command_alone_and_corrects_an_unsafe_one():
     # near the ground, falling: the filter pushes up
     frame, _ = frame_at((0.0, 0.7, 0, 0, -2.0, 0))
     assert safe_acceleration(frame, np.array([[0.0, -4.0]]))[0, 1] > 0.0
+
+
+def test_a_drone_at_rest_pushing_at_an_obstacle_is_turned_aside():
+    """At the edge of the safety disc (h = 0) a command straight at the obstacle is cancelled by
+    the filter; the deadlock escape turns it counter-clockwise, still within the barrier."""
+    obstacle = (2.0, 5.0, 0.5)
+    frame, _ = frame_at((1.0, 5.0, 0, 0, 0, 0), obstacles=[obstacle])
+    command = np.array([[4.0, 0.0]])
+    safe = safe_acceleration(frame, command)
+    assert np.hypot(*safe[0]) < 0.1  # the deadlock
+    escaped = escape_deadlock(frame, command, safe)
+    assert escaped[0, 1] > 2.0 and escaped[0, 0] <= 0.05  # sideways (up), not into the obstacle
+    np.testing.assert_allclose(safe_acceleration(frame, escaped), escaped, atol=1e-9)  # meets every barrier
+    # a moving drone, or a command the filter leaves alone, is not touched
+    moving, _ = frame_at((1.0, 5.0, 0, 0.0, 1.0, 0), obstacles=[obstacle])
+    np.testing.assert_array_equal(escape_deadlock(moving, command, safe), safe)
+    free = np.array([[0.0, 3.0]])
+    np.testing.assert_array_equal(escape_deadlock(frame, free, safe_acceleration(frame, free)), safe_acceleration(frame, free))
 
 
 def test_the_action_layer_keeps_a_greedy_pilot_out_of_obstacles():
