@@ -23,7 +23,8 @@ from tqdm.auto import tqdm
 import drone_rad_env  # noqa: F401  (registers DroneRad-v0)
 from drone_rad_env import ScenarioGenerator
 
-__all__ = ["CONDITIONS", "condition_setup", "shared_time_ratio", "EpisodeRecord", "Summary", "run_episodes", "summarise", "format_table", "write_results"]
+__all__ = ["CONDITIONS", "EpisodeRecord", "Summary", "condition_setup", "format_table", "run_episodes",
+           "shared_time_ratio", "summarise", "write_results"]
 
 CONDITIONS: dict[str, dict] = {
     "paper": {"scenario": ["paper_open", "paper_obstacle"], "noise": "none"},
@@ -34,7 +35,8 @@ CONDITIONS: dict[str, dict] = {
 }
 """The suite's conditions. ``paper``: the paper's two set-ups without noise (one episode each).
 ``open_field``: random sources, no obstacles, no noise (scenes drawn by a generator without
-obstacles, flown in the default env so that its observation keeps its obstacle slots). ``obstacles``: 0-4 obstacles, no
+obstacles, flown in the default env so that its observation keeps its obstacle slots).
+``obstacles``: 0-4 obstacles, no
 noise. ``counting_noise``: the default ``DroneRad-v0`` (0-4 obstacles, Poisson counts).
 ``attenuating``: the same with obstacles of mu 0.5-2 /m, which the estimator models (eq. 10)."""
 

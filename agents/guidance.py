@@ -191,10 +191,13 @@ class GuidanceLayer:
 
 
 class _GuidedSteps:
-    """``reset`` and ``step`` of both wrappers: the layer turns each command into thrust and
-    moment from the latest observation, which it needs and the env's ``step`` does not pass."""
+    """What both wrappers share: the layer turns each command into thrust and moment from the
+    latest observation, which it needs and the env's ``step`` does not pass."""
 
-    layer: GuidanceLayer
+    def __init__(self, env, settings: GuidanceSettings | None = None):
+        super().__init__(env)
+        self.layer = GuidanceLayer(env, settings)
+        self._last_obs: np.ndarray | None = None
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -202,7 +205,7 @@ class _GuidedSteps:
         return obs, info
 
     def step(self, action):
-        if getattr(self, "_last_obs", None) is None:
+        if self._last_obs is None:
             raise RuntimeError("call reset() before step()")
         env_action = self.layer.act(self._last_obs, action)
         obs, reward, terminated, truncated, info = self.env.step(env_action.reshape(np.shape(self._last_obs)[:-1] + (2,)))
@@ -211,18 +214,8 @@ class _GuidedSteps:
 
 
 class GuidanceWrapper(_GuidedSteps, gym.Wrapper):
-    """A scalar DroneRad env whose actions are the :class:`GuidanceLayer`'s commands."""
-
-    def __init__(self, env: gym.Env, settings: GuidanceSettings | None = None):
-        super().__init__(env)
-        self.layer = GuidanceLayer(env, settings)
-        self._last_obs: np.ndarray | None = None
+    """A scalar DroneRad env whose actions are the :class:`GuidanceLayer`'s commands (``settings``)."""
 
 
 class GuidanceVectorWrapper(_GuidedSteps, gym.vector.VectorWrapper):
     """The vector-env form of :class:`GuidanceWrapper`."""
-
-    def __init__(self, env: gym.vector.VectorEnv, settings: GuidanceSettings | None = None):
-        super().__init__(env)
-        self.layer = GuidanceLayer(env, settings)
-        self._last_obs: np.ndarray | None = None

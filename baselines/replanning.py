@@ -15,9 +15,9 @@ the corners of a triangle), then steps of at most ``exploration_step`` toward th
 unreliable estimate, 45 degrees off the line of sight and always to the same side: an inward
 spiral whose readings see the source from turning bearings, which is what pins its position
 down. An estimate that sits on the drone itself while the reading is within noise of the
-background (readings that point nowhere) or inside an attenuating obstacle (a shielded source mimics a far one) is no lead:
-then the steps go toward the point of the arena farthest from every
-reading taken so far, a coarse sweep until the source's signal shows.
+background (readings that point nowhere), or one inside an attenuating obstacle (a shielded
+source mimics a far one), is no lead: then the steps go toward the point of the arena farthest
+from every reading taken so far, a coarse sweep until the source's signal shows.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import numpy as np
 
 from drone_rad_env.dynamics import PlanarQuadrotor
 from drone_rad_env.observation import ObservationLayout
+from drone_rad_env.radiation import inside_attenuating_obstacle
 from drone_rad_env.simulation import SimulationConfig, control_to_action
 
 __all__ = ["Frame", "ReplanningExpert", "env_description"]
@@ -77,7 +78,8 @@ class Frame:
         obstacles *= d.obstacle_present[..., None]
         return cls(
             state=state, bounds=bounds, estimate=position + d.estimate_offset, estimate_reliable=d.estimate_reliable,
-            estimate_std=d.estimate_std, reading=d.reading, background=d.background, obstacles=obstacles, obstacle_present=d.obstacle_present,
+            estimate_std=d.estimate_std, reading=d.reading, background=d.background, obstacles=obstacles,
+            obstacle_present=d.obstacle_present,
             new_reading=d.measurement_phase <= 1e-6, episode_start=d.time_left >= 1.0 - 1e-6,
         )
 
@@ -177,7 +179,7 @@ class ReplanningExpert:
         self.previous_goal = np.full((n, 2), np.nan)
         self.stop_criterion_met = np.zeros(n, dtype=bool)
         self._readings = np.zeros(n, dtype=np.int64)
-        self._reading_positions = np.full((n, 32, 2), np.nan)  # where each slot's readings were taken
+        self._reading_positions = np.full((n, self.config.history_capacity, 2), np.nan)  # where readings were taken
         self._start = np.zeros((n, 2))
         self._steps = np.zeros(n, dtype=np.int64)  # control steps since the last replan
         self._spiral_side = np.ones(n)  # +1: the spiral turns counter-clockwise about the estimate
@@ -192,11 +194,8 @@ class ReplanningExpert:
     def _update_goal(self, slots: np.ndarray, frame: Frame) -> None:
         """Read the new estimate, set the goal (or the exploration waypoint), test the stop criterion."""
         position = frame.state[slots, :2]
-        if self._readings[slots].max() >= self._reading_positions.shape[1]:  # room for more readings
-            grown = np.full((self._slots, 2 * self._reading_positions.shape[1], 2), np.nan)
-            grown[:, : self._reading_positions.shape[1]] = self._reading_positions
-            self._reading_positions = grown
-        self._reading_positions[slots, self._readings[slots]] = position
+        # a ring of the latest readings' positions (the env's own history holds no more)
+        self._reading_positions[slots, self._readings[slots] % self._reading_positions.shape[1]] = position
         self._readings[slots] += 1
         reliable = frame.estimate_reliable[slots]
         goal = np.where(reliable[:, None], frame.estimate[slots], self._exploration_goal(slots, frame))
@@ -238,12 +237,10 @@ class ReplanningExpert:
             spiral[stalled[turn]] = other[turn]
             self._spiral_side[slots[stalled[turn]]] *= -1.0
         # An estimate on top of the drone while the reading is within noise of the background is
-        # no lead (such readings put a faint source wherever the drone is), nor one inside an attenuating obstacle (a strong shielded
-        # source mimics a far one): then head for the part of the arena farthest from every
-        # reading taken.
-        obstacles = frame.obstacles[slots]
-        gap = frame.estimate[slots, None, :] - obstacles[..., :2]
-        shielded = (((gap * gap).sum(axis=-1) < obstacles[..., 2] ** 2) & (obstacles[..., 3] > 0)).any(axis=1)
+        # no lead (such readings put a faint source wherever the drone is), nor one inside an
+        # attenuating obstacle (a strong shielded source mimics a far one): then head for the
+        # part of the arena farthest from every reading taken.
+        shielded = inside_attenuating_obstacle(frame.estimate[slots], frame.obstacles[slots])
         interval = self.config.measurement_interval
         faint = frame.reading[slots] < frame.background[slots] + 5.0 * np.sqrt(frame.background[slots] / interval)
         lost = (count >= 3) & (((length[:, 0] < self.exploration_step / 2) & faint) | shielded)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drone_rad_env.radiation import MIN_DISTANCE, dose_rate, unshielded_rate
+from drone_rad_env.radiation import MIN_DISTANCE, dose_rate, inside_attenuating_obstacle, unshielded_rate
 
 __all__ = ["SourceEstimate", "estimate_source", "estimate_sources"]
 
@@ -52,8 +52,9 @@ class SourceEstimate:
         converged: the iteration met its tolerance (rather than its iteration limit).
         reliable: converged, at least four readings, a reading clearly above background,
             measurement points that are not collinear (which would leave the mirror image of
-            the source equally likely, unless it lies outside the search bounds), a chi-square consistent with counting noise (far above
-            it means a wrong local minimum), no second minimum elsewhere that fits about as
+            the source equally likely, unless it lies outside the search bounds), a chi-square
+            consistent with counting noise (far above it means a wrong local minimum), no
+            second minimum elsewhere that fits about as
             well (chi-squares within 4), the estimate not pinned to the search bounds nor inside
             an attenuating obstacle (where a strong shielded source mimics a far one), and
             ``position_std`` small enough (see ``max_position_std`` of :func:`estimate_sources`).
@@ -129,10 +130,10 @@ def estimate_sources(
     The fit starts from the best (by cost) of a few candidates: the closed-form solution of the
     linearised inverse-square law, the ``initial`` guess when given, the mirror images of both
     across the line of the measurements, and, when none fits the noise, a coarse lattice over
-    ``bounds``; a fit that still ends inconsistent with the noise is restarted from the best
-    few points of a finer lattice. Starting from several guards against the local minima of eq. 1; the best start
-    in another basin is refined as well, and when its minimum fits about as well as the best
-    one the estimate is not reliable.
+    ``bounds``. Starting from several guards against the local minima of eq. 1. Challengers are
+    refined too: the best start in another basin, and, for a fit still inconsistent with the
+    noise or one of only four or five readings, the best points of a finer lattice; the best
+    fit wins, and when another minimum fits about as well the estimate is not reliable.
 
     Args:
         positions: measurement positions ``[B, n, 2]`` [m].
@@ -238,9 +239,10 @@ def estimate_sources(
     params, cost, iterations, converged, hessian = _levenberg_marquardt(
         problem, params, cost, bounds, solvable, max_iterations
     )
+    few = (n_readings >= 4) & (n_readings <= _FEW_READINGS)
+    lattice_rows = np.flatnonzero(solvable & (~_consistent(cost, n_readings) | few))
     challengers = _challengers(problem, params, cost, iterations, converged, hessian, bounds, max_iterations,
-                               np.flatnonzero(has_rival), rival, rival_cost,
-                               np.flatnonzero(solvable & (~_consistent(cost, n_readings) | (n_readings >= 4) & (n_readings <= _FEW_READINGS))))
+                               np.flatnonzero(has_rival), rival, rival_cost, lattice_rows)
     covariance = _inverse(hessian)
 
     dof = np.maximum(n_readings - 3, 1)
@@ -256,7 +258,6 @@ def estimate_sources(
     consistent = _consistent(cost, n_readings)
     pinned = _pinned(params[:, :2], bounds)
     if positions.shape[1]:
-        rows = np.arange(n_problems)
         last = positions.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1)  # index of the latest valid reading
         to_go_x, to_go_y = params[:, 0] - x[rows, last], params[:, 1] - y[rows, last]
         to_go = np.sqrt(to_go_x * to_go_x + to_go_y * to_go_y)
@@ -266,22 +267,19 @@ def estimate_sources(
     # Two distinct minima that the readings cannot tell apart (chi-squares within 4, about two
     # sigma) leave the source at either: not reliable until a reading separates them.
     ambiguous = np.zeros(n_problems, dtype=bool)
-    rows, position, challenger_cost = challengers
-    if rows.size:
-        distance = np.hypot(*(position - params[rows, :2]).T)
-        rival_found = (distance > np.maximum(_RIVAL_SEPARATION, 2.0 * position_std[rows]))
-        rival_found &= np.abs(challenger_cost - cost[rows]) < _RIVAL_CHI_SQUARE
-        rival_found &= ~_pinned(position, bounds[rows])
-        np.logical_or.at(ambiguous, rows, rival_found)
+    owner, position, challenger_cost = challengers  # owner: the problem of each other minimum
+    if owner.size:
+        distance = np.hypot(*(position - params[owner, :2]).T)
+        rival_found = (distance > np.maximum(_RIVAL_SEPARATION, 2.0 * position_std[owner]))
+        rival_found &= np.abs(challenger_cost - cost[owner]) < _RIVAL_CHI_SQUARE
+        rival_found &= ~_pinned(position, bounds[owner])
+        np.logical_or.at(ambiguous, owner, rival_found)
     # A strong source deep in an attenuating obstacle explains nearly flat readings as well as a
     # far one (eq. 10's degeneracy); the scenarios never hide the source in an obstacle, so a fit
     # that does is no answer yet.
-    shielded = np.zeros(n_problems, dtype=bool)
-    if obstacles is not None:
-        gap = params[:, None, :2] - obstacles[..., :2]
-        shielded = (((gap * gap).sum(axis=-1) < obstacles[..., 2] ** 2) & (obstacles[..., 3] > 0)).any(axis=1)
     reliable = solvable & converged & (n_readings >= 4) & unambiguous & ~ambiguous & consistent & ~pinned & precise
-    reliable &= ~shielded
+    if obstacles is not None:
+        reliable &= ~inside_attenuating_obstacle(params[:, :2], obstacles)
     return SourceEstimate(
         position=params[:, :2],
         strength=np.exp(params[:, 2]),
@@ -680,6 +678,17 @@ _COFACTOR = np.array([
 ]).ravel()
 
 
+def _adjugate(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cofactors ``[B, 3, 3]`` and determinants ``[B]`` of a batch of 3x3 matrices (overflow and
+    NaN pass through silently; the callers replace such results)."""
+    factors = matrix.reshape(-1, 9).take(_COFACTOR, axis=1).reshape(-1, 4, 9)
+    with np.errstate(over="ignore", invalid="ignore"):
+        cofactor = factors[:, 0] * factors[:, 1]
+        cofactor -= factors[:, 2] * factors[:, 3]
+        det = (matrix[:, 0] * cofactor[:, 0:3]).sum(axis=1)
+    return cofactor.reshape(-1, 3, 3), det
+
+
 def _solve3(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Solve a batch of 3x3 systems by the adjugate; a singular or non-finite one gives a zero step, never NaN.
 
@@ -688,12 +697,9 @@ def _solve3(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     non-finite matrix or right-hand side, a determinant within 1e-300 of zero or a solution that
     overflows all give zeros.
     """
-    factors = matrix.reshape(-1, 9).take(_COFACTOR, axis=1).reshape(-1, 4, 9)
+    cofactor, det = _adjugate(matrix)
     with np.errstate(over="ignore", invalid="ignore"):  # such systems are zeroed below, without a warning
-        cofactor = factors[:, 0] * factors[:, 1]
-        cofactor -= factors[:, 2] * factors[:, 3]
-        det = (matrix[:, 0] * cofactor[:, 0:3]).sum(axis=1)
-        solution = (cofactor.reshape(-1, 3, 3) * rhs[:, :, None]).sum(axis=1)  # x_i = sum_j C_ji b_j / det
+        solution = (cofactor * rhs[:, :, None]).sum(axis=1)  # x_i = sum_j C_ji b_j / det
         ok = np.abs(det) > 1e-300  # False for NaN too
         solution /= np.where(ok, det, 1.0)[:, None]
         ok &= np.isfinite(solution).all(axis=1)
@@ -712,13 +718,10 @@ def _solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 def _inverse(matrix: np.ndarray) -> np.ndarray:
     """Batched inverse of 3x3 matrices (the adjugate over the determinant); a singular matrix
     gives a huge (not infinite) covariance."""
-    factors = matrix.reshape(-1, 9).take(_COFACTOR, axis=1).reshape(-1, 4, 9)
+    cofactor, det = _adjugate(matrix)
     with np.errstate(over="ignore", invalid="ignore"):  # such matrices are replaced below, without a warning
-        cofactor = factors[:, 0] * factors[:, 1]
-        cofactor -= factors[:, 2] * factors[:, 3]
-        det = (matrix[:, 0] * cofactor[:, 0:3]).sum(axis=1)
         ok = np.abs(det) > 1e-300  # False for NaN too
-        inverse = cofactor.reshape(-1, 3, 3).transpose(0, 2, 1) / np.where(ok, det, 1.0)[:, None, None]
+        inverse = cofactor.transpose(0, 2, 1) / np.where(ok, det, 1.0)[:, None, None]
         ok &= np.isfinite(inverse).all(axis=(1, 2))
     return np.where(ok[:, None, None], inverse, 1e12 * _EYE3)
 

@@ -28,6 +28,7 @@ __all__ = [
     "unshielded_rate",
     "sample_reading",
     "sample_readings",
+    "inside_attenuating_obstacle",
 ]
 
 MIN_DISTANCE = 0.1
@@ -216,20 +217,16 @@ def sample_reading(
     ``noise="poisson"`` draws ``counts ~ Poisson(mean_rate * dwell)`` and returns
     ``counts / dwell``; ``noise="none"`` returns ``mean_rate`` itself.
     """
-    if noise == "none":
-        return float(mean_rate)
-    if noise == "poisson":
-        return float(rng.poisson(mean_rate * dwell)) / dwell
-    raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
+    return float(sample_readings([mean_rate], dwell, noise, [rng])[0])
 
 
 def sample_readings(
     mean_rates: np.ndarray, dwell: float, noise: str, rngs: list[np.random.Generator]
 ) -> np.ndarray:
-    """:func:`sample_reading` for many detectors, the ``i``-th drawing from ``rngs[i]``.
+    """Readings [cps] of many detectors (see :func:`sample_reading`), the ``i``-th drawing from ``rngs[i]``.
 
-    The same draws as calling :func:`sample_reading` once per detector, without the cost of a
-    Python call for each (the batches of the vector environment).
+    One draw from each detector's own generator keeps the sub-environments of a vector env
+    independent, and equal to scalar envs.
     """
     if noise == "none":
         return np.array(mean_rates, dtype=np.float64)
@@ -237,3 +234,12 @@ def sample_readings(
         counts = [rng.poisson(rate * dwell) for rng, rate in zip(rngs, np.asarray(mean_rates, dtype=np.float64).tolist())]
         return np.array(counts, dtype=np.float64) / dwell
     raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
+
+
+def inside_attenuating_obstacle(points: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
+    """Whether each point ``[..., 2]`` lies inside one of its obstacles ``[..., K, 4]`` (rows
+    ``(x, y, radius, mu)``) whose ``mu > 0``. A source there, behind its shield, reads like a
+    weaker one far away: the estimator and the experts treat such an estimate as no answer."""
+    gap = points[..., None, :] - obstacles[..., :2]
+    inside = (gap * gap).sum(axis=-1) < obstacles[..., 2] ** 2
+    return (inside & (obstacles[..., 3] > 0)).any(axis=-1)

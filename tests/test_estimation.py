@@ -173,22 +173,23 @@ def test_two_minima_that_fit_equally_well_are_not_reliable():
 
 
 def test_a_warm_start_in_the_wrong_basin_does_not_hide_the_better_fit():
-    """Started at the mirror image of the source, the fit still ends at the source: the best
-    start of the other basin is refined too and its lower minimum wins."""
-    points = np.array([[0.0, 1.0], [0.5, 2.5], [1.0, 1.2], [1.5, 2.6], [0.8, 3.4]])
-    source = np.array([6.0, 6.0])
-    readings = dose_rate(points, source, 2e4, None, 50.0)
-    for initial in ([-2.0, 8.0], [0.0, 0.5], [9.0, 1.0]):
-        est = estimate_source(points, readings, background=50.0, initial=initial, bounds=BOUNDS)
-        np.testing.assert_allclose(est.position, source, atol=1e-3)
+    """Started from a previous estimate far off, a fit from that start alone ends 6 m from the
+    source in a minimum that looks reliable; the closed-form start, refined too, wins."""
+    points = np.array([[-0.87, 2.12], [-0.62, 1.6], [-0.78, 0.81], [0.05, 0.2], [0.37, 0.2], [0.67, 0.2],
+                       [1.4, 0.2], [1.51, 0.2]])
+    source = np.array([7.653, 1.387])
+    readings = dose_rate(points, source, 9819.4, None, 50.0)
+    est = estimate_source(points, readings, background=50.0, initial=[-0.833, 8.269], bounds=BOUNDS)
+    np.testing.assert_allclose(est.position, source, atol=1e-4)
 
 
 def test_an_estimate_inside_an_attenuating_obstacle_is_not_reliable():
-    """Flat readings far from a source fit a strong source hidden in a shield; that is flagged."""
+    """Readings well spread beside a shield that a strong source inside it explains exactly: the
+    fit finds that source, precise and unambiguous, and still does not call it reliable."""
     obstacles = np.array([[2.0, 3.0, 0.9, 1.7]])
-    points = np.array([[3.2, 3.1], [3.3, 3.0], [3.1, 2.9], [3.25, 3.2], [3.15, 3.05], [3.3, 2.95]])
-    shielded_source = [2.0, 3.0]
-    readings = dose_rate(points, shielded_source, 3e3, obstacles, 40.0)
-    est = estimate_source(points, readings, background=40.0, obstacles=obstacles, initial=shielded_source, bounds=BOUNDS)
-    assert np.hypot(*(est.position - obstacles[0, :2])) < obstacles[0, 2]
+    points = np.array([[x, y] for x in (3.5, 4.2, 5.0) for y in (2.2, 3.0, 3.8)])
+    readings = dose_rate(points, [2.0, 3.0], 3e3, obstacles, 40.0)
+    est = estimate_source(points, readings, background=40.0, obstacles=obstacles, bounds=BOUNDS)
+    np.testing.assert_allclose(est.position, [2.0, 3.0], atol=1e-3)
+    assert est.converged and est.position_std < 0.5
     assert not est.reliable
