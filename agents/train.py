@@ -31,7 +31,7 @@ import drone_rad_env  # noqa: F401  (registers DroneRad-v0)
 from agents.guidance import GuidanceSettings, GuidanceVectorWrapper
 from agents.vec_env import VectorEnvAdapter
 
-__all__ = ["HYPERPARAMS", "load_hyperparams", "make_training_env", "train"]
+__all__ = ["HYPERPARAMS", "load_hyperparams", "make_model", "make_training_env", "train"]
 
 HYPERPARAMS = Path(__file__).with_name("hyperparams") / "ppo.yml"
 """The shipped hyperparameter file."""
@@ -85,6 +85,12 @@ def make_training_env(config: dict[str, Any], n_envs: int, seed: int | None, *, 
                         gamma=config["gamma"])
 
 
+def make_model(config: dict[str, Any], env, seed: int | None, **kwargs) -> PPO:
+    """The PPO model of ``config`` on ``env`` (CPU); ``kwargs`` go to ``PPO`` (``verbose``, ``tensorboard_log``)."""
+    return PPO(config["policy"], env, seed=seed, device="cpu", policy_kwargs=dict(config.get("policy_kwargs", {})),
+               **{key: config[key] for key in _PPO_KEYS}, **kwargs)
+
+
 def train(
     config: dict[str, Any],
     run_dir: str | Path,
@@ -110,12 +116,7 @@ def train(
     eval_settings = config.get("eval", {})
     eval_envs = min(16, int(eval_settings.get("episodes", 32)))
     eval_env = make_training_env(config, eval_envs, seed + 100_000, training=False)
-    policy_kwargs = dict(config.get("policy_kwargs", {}))
-    model = PPO(
-        config["policy"], env, seed=seed, device="cpu", verbose=verbose, policy_kwargs=policy_kwargs,
-        tensorboard_log=str(run_dir / "tb") if tensorboard else None,
-        **{key: config[key] for key in _PPO_KEYS},
-    )
+    model = make_model(config, env, seed, verbose=verbose, tensorboard_log=str(run_dir / "tb") if tensorboard else None)
     every = max(int(eval_settings.get("every_timesteps", 500_000)) // n_envs, 1)
     callbacks = CallbackList([
         CheckpointCallback(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="ppo", save_vecnormalize=True),

@@ -203,16 +203,14 @@ def section_training() -> None:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
-    from agents.train import _PPO_KEYS, load_hyperparams, make_training_env
+    from agents.train import load_hyperparams, make_model, make_training_env
 
     config = load_hyperparams()
     torch.set_num_threads(int(config.get("torch_threads", 2)))
     rollout = config["n_envs"] * config["n_steps"]
 
     def dronerad():
-        env = make_training_env(config, config["n_envs"], seed=0)
-        return PPO(config["policy"], env, seed=0, device="cpu", policy_kwargs=dict(config.get("policy_kwargs", {})),
-                   **{key: config[key] for key in _PPO_KEYS})
+        return make_model(config, make_training_env(config, config["n_envs"], seed=0), seed=0)
 
     def cartpole():
         return PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), seed=0, device="cpu")
