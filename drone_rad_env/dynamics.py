@@ -1,4 +1,4 @@
-"""Planar quadrotor dynamics (paper eqs. 2-4), RK4 integration and analytic Jacobians.
+"""Planar quadrotor dynamics (paper eqs. 2-4), RK4 integration and the exact Jacobians of its map.
 
 The state is ``s = [x, y, theta, xdot, ydot, thetadot]`` and the control ``u = [F, M]``::
 
@@ -9,24 +9,35 @@ The state is ``s = [x, y, theta, xdot, ydot, thetadot]`` and the control ``u = [
 ``x`` is horizontal, ``y`` is altitude (``y = 0`` is the ground), ``theta`` is the roll angle,
 positive counter-clockwise, so a positive angle tilts the thrust towards negative ``x``.
 
-Every function is batched over leading axes: a state of shape ``[..., 6]`` with a control of
-shape ``[..., 2]`` gives results of shape ``[..., 6]`` (derivatives, next states),
-``[..., 6, 6]`` and ``[..., 6, 2]`` (Jacobians). This is the only implementation of the
-dynamics in the project: the environments, the experts and the agent all use it.
+The physics lives in small compiled kernels over one state (:func:`derivative`,
+:func:`rk4_step`, :func:`rk4_step_jacobians`), the one implementation that the environment's
+step, the iLQR and every batched call of :class:`PlanarQuadrotor` run. The parameters reach the
+kernels as the array of :meth:`QuadrotorParams.as_array` (mass, inertia, gravity, thrust and
+moment limits).
 """
 
 from __future__ import annotations
 
 import math
-import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
+from numba import njit
 
-__all__ = ["QuadrotorParams", "PlanarQuadrotor", "STATE_DIM", "CONTROL_DIM"]
+__all__ = [
+    "QuadrotorParams",
+    "PlanarQuadrotor",
+    "STATE_DIM",
+    "CONTROL_DIM",
+    "derivative",
+    "rk4_step",
+    "rk4_step_jacobians",
+]
 
 STATE_DIM = 6
 CONTROL_DIM = 2
+MASS, INERTIA, GRAVITY, MAX_THRUST, MAX_MOMENT = range(5)
+"""Positions of the parameters in :meth:`QuadrotorParams.as_array`."""
 
 
 @dataclass(frozen=True)
@@ -51,10 +62,13 @@ class QuadrotorParams:
     max_moment: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("mass", "inertia", "gravity", "max_thrust", "max_moment"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"QuadrotorParams.{name} must be a finite positive number, got {value!r}")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise ValueError(f"QuadrotorParams.{f.name} must be a number, got {value!r}")
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"QuadrotorParams.{f.name} must be a finite positive number, got {value!r}")
+            object.__setattr__(self, f.name, float(value))
         if self.max_thrust <= self.hover_thrust:
             raise ValueError(
                 f"QuadrotorParams.max_thrust ({self.max_thrust} N) must exceed the hover thrust "
@@ -76,9 +90,178 @@ class QuadrotorParams:
         """Upper control limits ``[F_max, M_max]``."""
         return np.array([self.max_thrust, self.max_moment])
 
+    def as_array(self) -> np.ndarray:
+        """``[mass, inertia, gravity, max_thrust, max_moment]``, the form the kernels take."""
+        return np.array([self.mass, self.inertia, self.gravity, self.max_thrust, self.max_moment])
+
+
+@njit(cache=True)
+def derivative(state, thrust, moment, p, out):
+    """``ds/dt = f(s, u)`` of eqs. 2-4 for one state ``[6]``, written into ``out`` ``[6]``."""
+    out[0] = state[3]
+    out[1] = state[4]
+    out[2] = state[5]
+    out[3] = -thrust * math.sin(state[2]) / p[MASS]
+    # F cos - m g is formed before scaling by 1/m, so that it is exactly zero at hover
+    out[4] = (thrust * math.cos(state[2]) - p[MASS] * p[GRAVITY]) / p[MASS]
+    out[5] = -moment / p[INERTIA]
+
+
+@njit(cache=True)
+def rk4_step(state, thrust, moment, dt, substeps, p, out):
+    """Advance one state ``[6]`` by ``dt`` under a held control, ``substeps`` classical RK4 steps.
+
+    ``out`` ``[6]`` receives the new state (it may be ``state`` itself). The stages are the
+    textbook ``s_j = s + c_j h k_{j-1}``, ``s + h/6 (k1 + 2 k2 + 2 k3 + k4)``, written out for
+    this system: the angular acceleration ``-M/J`` is constant over the step, so only the
+    translational accelerations need the stage angles.
+    """
+    h = dt / substeps
+    inv_m = 1.0 / p[MASS]
+    weight = p[MASS] * p[GRAVITY]
+    alpha = -moment / p[INERTIA]
+    x, y, th, vx, vy, w = state[0], state[1], state[2], state[3], state[4], state[5]
+    for _ in range(substeps):
+        # stage 1
+        a1x = -thrust * math.sin(th) * inv_m
+        a1y = (thrust * math.cos(th) - weight) * inv_m
+        # stage 2 at s + h/2 k1
+        th2 = th + 0.5 * h * w
+        w2 = w + 0.5 * h * alpha
+        vx2, vy2 = vx + 0.5 * h * a1x, vy + 0.5 * h * a1y
+        a2x = -thrust * math.sin(th2) * inv_m
+        a2y = (thrust * math.cos(th2) - weight) * inv_m
+        # stage 3 at s + h/2 k2
+        th3 = th + 0.5 * h * w2
+        w3 = w2  # the rate at stage 3 equals stage 2's: alpha is constant
+        vx3, vy3 = vx + 0.5 * h * a2x, vy + 0.5 * h * a2y
+        a3x = -thrust * math.sin(th3) * inv_m
+        a3y = (thrust * math.cos(th3) - weight) * inv_m
+        # stage 4 at s + h k3
+        th4 = th + h * w3
+        w4 = w + h * alpha
+        vx4, vy4 = vx + h * a3x, vy + h * a3y
+        a4x = -thrust * math.sin(th4) * inv_m
+        a4y = (thrust * math.cos(th4) - weight) * inv_m
+        s6 = h / 6.0
+        x = x + s6 * (vx + 2.0 * (vx2 + vx3) + vx4)
+        y = y + s6 * (vy + 2.0 * (vy2 + vy3) + vy4)
+        th = th + s6 * (w + 2.0 * (w2 + w3) + w4)
+        vx = vx + s6 * (a1x + 2.0 * (a2x + a3x) + a4x)
+        vy = vy + s6 * (a1y + 2.0 * (a2y + a3y) + a4y)
+        w = w + s6 * (alpha + 2.0 * (alpha + alpha) + alpha)
+    out[0], out[1], out[2], out[3], out[4], out[5] = x, y, th, vx, vy, w
+
+
+@njit(cache=True)
+def _apply_a(theta, thrust, inv_m, m_in, out):
+    """``out = A m_in`` for the continuous Jacobian ``A = df/ds`` at angle ``theta`` (five nonzeros)."""
+    cols = m_in.shape[1]
+    c = -thrust * math.cos(theta) * inv_m
+    s = -thrust * math.sin(theta) * inv_m
+    for j in range(cols):
+        out[0, j] = m_in[3, j]
+        out[1, j] = m_in[4, j]
+        out[2, j] = m_in[5, j]
+        out[3, j] = c * m_in[2, j]
+        out[4, j] = s * m_in[2, j]
+        out[5, j] = 0.0
+
+
+@njit(cache=True)
+def rk4_step_jacobians(state, thrust, moment, dt, substeps, p, out, a_out, b_out):
+    """:func:`rk4_step` and the exact Jacobians of its map.
+
+    ``out`` ``[6]`` receives the new state, ``a_out`` ``[6, 6]`` and ``b_out`` ``[6, 2]`` the
+    derivatives of the discrete RK4 map with respect to the state and the control (the chain
+    rule through every stage, not a first-order approximation), as iLQR needs them.
+    """
+    h = dt / substeps
+    inv_m = 1.0 / p[MASS]
+    inv_j = 1.0 / p[INERTIA]
+    s = np.empty(6)
+    for i in range(6):
+        s[i] = state[i]
+    total_a = np.eye(6)
+    total_b = np.zeros((6, 2))
+    k = np.empty((4, 6))
+    dk_ds = np.empty((4, 6, 6))
+    dk_du = np.empty((4, 6, 2))
+    stage = np.empty(6)
+    ds = np.empty((6, 6))
+    du = np.empty((6, 2))
+    sub_a = np.empty((6, 6))
+    sub_b = np.empty((6, 2))
+    coeff = (0.5, 0.5, 1.0)
+    for _ in range(substeps):
+        for i in range(6):
+            stage[i] = s[i]
+        ds[:, :] = 0.0
+        for i in range(6):
+            ds[i, i] = 1.0
+        du[:, :] = 0.0
+        for j in range(4):
+            theta = stage[2]
+            derivative(stage, thrust, moment, p, k[j])
+            _apply_a(theta, thrust, inv_m, ds, dk_ds[j])
+            _apply_a(theta, thrust, inv_m, du, dk_du[j])
+            dk_du[j, 3, 0] += -math.sin(theta) * inv_m  # + B = df/du
+            dk_du[j, 4, 0] += math.cos(theta) * inv_m
+            dk_du[j, 5, 1] += -inv_j
+            if j < 3:
+                c = coeff[j] * h
+                for i in range(6):
+                    stage[i] = s[i] + c * k[j, i]
+                for i in range(6):
+                    for col in range(6):
+                        ds[i, col] = c * dk_ds[j, i, col]
+                    ds[i, i] += 1.0
+                    for col in range(2):
+                        du[i, col] = c * dk_du[j, i, col]
+        w = h / 6.0
+        for i in range(6):
+            s[i] = s[i] + w * (k[0, i] + 2.0 * (k[1, i] + k[2, i]) + k[3, i])
+            for col in range(6):
+                sub_a[i, col] = w * (dk_ds[0, i, col] + 2.0 * (dk_ds[1, i, col] + dk_ds[2, i, col]) + dk_ds[3, i, col])
+            sub_a[i, i] += 1.0
+            for col in range(2):
+                sub_b[i, col] = w * (dk_du[0, i, col] + 2.0 * (dk_du[1, i, col] + dk_du[2, i, col]) + dk_du[3, i, col])
+        # chain the substeps: A = A_sub A, B = A_sub B + B_sub
+        total_a = sub_a @ total_a
+        total_b = sub_a @ total_b + sub_b
+    for i in range(6):
+        out[i] = s[i]
+        for col in range(6):
+            a_out[i, col] = total_a[i, col]
+        for col in range(2):
+            b_out[i, col] = total_b[i, col]
+
+
+@njit(cache=True)
+def _derivative_batch(states, controls, p, out):
+    for i in range(states.shape[0]):
+        derivative(states[i], controls[i, 0], controls[i, 1], p, out[i])
+
+
+@njit(cache=True)
+def _step_batch(states, controls, dt, substeps, p, out):
+    for i in range(states.shape[0]):
+        rk4_step(states[i], controls[i, 0], controls[i, 1], dt, substeps, p, out[i])
+
+
+@njit(cache=True)
+def _step_jacobians_batch(states, controls, dt, substeps, p, out, a_out, b_out):
+    for i in range(states.shape[0]):
+        rk4_step_jacobians(states[i], controls[i, 0], controls[i, 1], dt, substeps, p, out[i], a_out[i], b_out[i])
+
 
 class PlanarQuadrotor:
-    """The planar quadrotor of eqs. 2-4: derivative, RK4 step and their Jacobians.
+    """The planar quadrotor of eqs. 2-4 for batches of states: derivative, RK4 step, Jacobians.
+
+    Every method is batched over leading axes: a state of shape ``[..., 6]`` with a control of
+    shape ``[..., 2]`` (broadcast against each other) gives ``[..., 6]`` (derivatives, next
+    states), ``[..., 6, 6]`` and ``[..., 6, 2]`` (Jacobians), by the compiled kernels of this
+    module.
 
     Args:
         params: physical parameters; the defaults of :class:`QuadrotorParams` when omitted.
@@ -87,8 +270,7 @@ class PlanarQuadrotor:
         >>> import numpy as np
         >>> from drone_rad_env import PlanarQuadrotor
         >>> quad = PlanarQuadrotor()
-        >>> hover = quad.hover_control
-        >>> quad.step(np.zeros(6), hover, dt=0.1)
+        >>> quad.step(np.zeros(6), quad.hover_control, dt=0.1)
         array([0., 0., 0., 0., 0., 0.])
     """
 
@@ -96,16 +278,7 @@ class PlanarQuadrotor:
         self.params = QuadrotorParams() if params is None else params
         if not isinstance(self.params, QuadrotorParams):
             raise ValueError(f"params must be a QuadrotorParams, got {type(self.params).__name__}")
-        p = self.params
-        self._inv_mass, self._neg_inv_inertia = 1.0 / p.mass, -1.0 / p.inertia
-        # eqs. 2-3 as (F (sin, cos) - (0, m g)) * (-1/m, 1/m), on rows (sin theta, cos theta)
-        self._weight_column = np.array([0.0, p.hover_thrust])
-        self._accel_scale = np.array([-self._inv_mass, self._inv_mass])
-        self._workspaces: dict[tuple, _RK4Workspace] = {}
-        self._columns: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-    def __getstate__(self) -> dict:
-        return {**self.__dict__, "_workspaces": {}}  # scratch buffers are not state
+        self._p = self.params.as_array()
 
     def __repr__(self) -> str:
         return f"PlanarQuadrotor({self.params!r})"
@@ -121,222 +294,67 @@ class PlanarQuadrotor:
 
     def derivative(self, state: np.ndarray, control: np.ndarray) -> np.ndarray:
         """Time derivative ``ds/dt = f(s, u)`` of eqs. 2-4, shape ``[..., 6]``."""
-        state = np.asarray(state, dtype=np.float64)
-        control = np.asarray(control, dtype=np.float64)
-        batch = state.shape[:-1] if state.shape[:-1] == control.shape[:-1] else _batch_shape(state, control)
-        return self._derivative(state, control, self._trig(state, batch), batch)
-
-    @staticmethod
-    def _trig(state: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
-        """``[sin theta, cos theta]`` ``[2, *batch]`` of states ``[..., 6]``."""
-        trig = np.empty((2,) + batch)
-        np.sin(state[..., 2], out=trig[0, ...])
-        np.cos(state[..., 2], out=trig[1, ...])
-        return trig
-
-    def _derivative(self, state: np.ndarray, control: np.ndarray, trig: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
-        out = np.empty(batch + (STATE_DIM,))
-        out[..., 0:3] = state[..., 3:6]
-        acceleration = self._translational_acceleration(trig, control[..., 0], out=np.empty((2,) + batch))
-        out[..., 3] = acceleration[0]
-        out[..., 4] = acceleration[1]
-        self._angular_acceleration(control[..., 1], out=out[..., 5])
-        return out
-
-    def _translational_acceleration(self, trig: np.ndarray, thrust: np.ndarray, out: np.ndarray, constants=None) -> np.ndarray:
-        """Eqs. 2-3, ``(xdd, ydd) = (-F sin theta, F cos theta - m g) / m``, written into ``out``.
-
-        ``trig`` ``[2, ...]`` holds the rows ``sin theta`` and ``cos theta`` (of any number of
-        angles, e.g. the RK4 stages), ``thrust`` is ``F`` broadcastable to one row; ``out``
-        ``[2, ...]`` gets the rows ``xdd`` and ``ydd``. ``F cos - m g`` is formed before scaling
-        by ``1/m`` so that it is exactly zero at hover thrust and ``theta = 0``. ``constants``
-        are ``(0, m g)`` and ``(-1/m, 1/m)`` already shaped as columns of ``out``.
-        """
-        if constants is None:
-            constants = self._accel_columns(out.ndim)
-        np.multiply(trig, thrust, out=out)
-        out -= constants[0]
-        out *= constants[1]
-        return out
-
-    def _accel_columns(self, ndim: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(0, m g)`` and ``(-1/m, 1/m)`` shaped ``[2, 1, ...]`` for ``ndim``-dimensional results."""
-        constants = self._columns.get(ndim)
-        if constants is None:
-            column = (2,) + (1,) * (ndim - 1)
-            constants = self._columns[ndim] = (self._weight_column.reshape(column), self._accel_scale.reshape(column))
-        return constants
-
-    def _angular_acceleration(self, moment: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """Eq. 4, ``thetadd = -M / J``, written into ``out`` (broadcast to its shape)."""
-        return np.multiply(moment, self._neg_inv_inertia, out=out)
+        states, controls, batch = _flat_pair(state, control)
+        out = np.empty_like(states)
+        _derivative_batch(states, controls, self._p, out)
+        return out.reshape(batch + (STATE_DIM,))
 
     def jacobians(self, state: np.ndarray, control: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Continuous-time Jacobians ``A = df/ds`` ``[..., 6, 6]`` and ``B = df/du`` ``[..., 6, 2]``."""
-        state = np.asarray(state, dtype=np.float64)
-        control = np.asarray(control, dtype=np.float64)
-        batch = _batch_shape(state, control)
-        return self._jacobians(control, self._trig(state, batch), batch)
-
-    def _jacobians(self, control: np.ndarray, trig: np.ndarray, batch: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        states, controls, batch = _flat_pair(state, control)
         p = self.params
-        sin, cos = trig[0, ...], trig[1, ...]
-        thrust = control[..., 0]
-        a = np.zeros(batch + (STATE_DIM, STATE_DIM))
-        a[..., 0, 3] = a[..., 1, 4] = a[..., 2, 5] = 1.0
-        a[..., 3, 2] = -thrust * cos / p.mass
-        a[..., 4, 2] = -thrust * sin / p.mass
-        b = np.zeros(batch + (STATE_DIM, CONTROL_DIM))
-        b[..., 3, 0] = -sin / p.mass
-        b[..., 4, 0] = cos / p.mass
-        b[..., 5, 1] = -1.0 / p.inertia
-        return a, b
+        sin, cos, thrust = np.sin(states[:, 2]), np.cos(states[:, 2]), controls[:, 0]
+        a = np.zeros((len(states), STATE_DIM, STATE_DIM))
+        a[:, 0, 3] = a[:, 1, 4] = a[:, 2, 5] = 1.0
+        a[:, 3, 2] = -thrust * cos / p.mass
+        a[:, 4, 2] = -thrust * sin / p.mass
+        b = np.zeros((len(states), STATE_DIM, CONTROL_DIM))
+        b[:, 3, 0] = -sin / p.mass
+        b[:, 4, 0] = cos / p.mass
+        b[:, 5, 1] = -1.0 / p.inertia
+        return a.reshape(batch + (6, 6)), b.reshape(batch + (6, 2))
 
     def step(self, state: np.ndarray, control: np.ndarray, dt: float, substeps: int = 1) -> np.ndarray:
         """Advance ``dt`` seconds with the control held (zero-order hold), by ``substeps`` RK4 steps."""
         _check_step_args(dt, substeps)
-        state = np.asarray(state, dtype=np.float64)
-        control = np.asarray(control, dtype=np.float64)
-        batch = _batch_shape(state, control)  # validates the shapes once, not in every stage
-        if state.shape[:-1] != batch:
-            state = np.broadcast_to(state, batch + (STATE_DIM,))
-        if control.shape[:-1] != batch:
-            control = np.broadcast_to(control, batch + (CONTROL_DIM,))
-        h = dt / substeps
-        key = (threading.get_ident(), batch, h)  # per thread: the buffers are scratch space
-        work = self._workspaces.get(key)
-        if work is None:
-            if len(self._workspaces) >= 16:
-                self._workspaces.clear()
-            work = self._workspaces[key] = _RK4Workspace(batch, h, self._accel_columns(len(batch) + 2))
-        return self._rk4(state, control, work, substeps)
+        states, controls, batch = _flat_pair(state, control)
+        out = np.empty_like(states)
+        _step_batch(states, controls, float(dt), int(substeps), self._p, out)
+        return out.reshape(batch + (STATE_DIM,))
 
     def step_jacobians(
         self, state: np.ndarray, control: np.ndarray, dt: float, substeps: int = 1
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The step of :meth:`step` and its exact Jacobians.
+        """The step of :meth:`step` and the exact Jacobians of the RK4 map.
 
         Returns:
-            ``(next_state [..., 6], A_d [..., 6, 6], B_d [..., 6, 2])`` where ``A_d`` and ``B_d``
-            are the derivatives of the discrete RK4 map (not a first-order approximation), as
-            iLQR needs them.
+            ``(next_state [..., 6], A_d [..., 6, 6], B_d [..., 6, 2])``.
         """
         _check_step_args(dt, substeps)
-        state = np.asarray(state, dtype=np.float64)
-        control = np.asarray(control, dtype=np.float64)
-        h = dt / substeps
-        batch = _batch_shape(state, control)
-        eye = np.eye(STATE_DIM)
-        a_total = np.broadcast_to(eye, batch + (STATE_DIM, STATE_DIM))
-        b_total = np.zeros(batch + (STATE_DIM, CONTROL_DIM))
-        for _ in range(substeps):
-            # Chain rule through the four RK4 stages: stage i evaluates f at s + c_i h k_{i-1}.
-            ks, dks_ds, dks_du = [], [], []
-            stage_state, ds_ds, ds_du = state, eye, np.zeros(batch + (STATE_DIM, CONTROL_DIM))
-            for c in (0.5, 0.5, 1.0, None):
-                trig = self._trig(stage_state, batch)  # shared by the derivative and its Jacobians
-                a, b = self._jacobians(control, trig, batch)
-                ks.append(self._derivative(stage_state, control, trig, batch))
-                dks_ds.append(a @ ds_ds)
-                dks_du.append(a @ ds_du + b)
-                if c is not None:
-                    stage_state = state + (c * h) * ks[-1]
-                    ds_ds = eye + (c * h) * dks_ds[-1]
-                    ds_du = (c * h) * dks_du[-1]
-            state = _rk4_combine(state, ks, h)
-            a_sub = _rk4_combine(eye, dks_ds, h)
-            b_sub = _rk4_combine(0.0, dks_du, h)
-            a_total = a_sub @ a_total
-            b_total = a_sub @ b_total + b_sub
-        return state, a_total, b_total
-
-    def _rk4(self, state: np.ndarray, control: np.ndarray, work: _RK4Workspace, substeps: int) -> np.ndarray:
-        """``substeps`` classical RK4 steps of length ``h`` under a held control.
-
-        The four stages are evaluated together rather than by four calls of :meth:`derivative`,
-        which at small batch sizes is what an RK4 step costs (numpy's per-call overhead). That
-        is possible because the held control makes the stages' angles known in advance: the
-        angular acceleration ``-M/J`` does not depend on the state, so the rate at each stage,
-        ``omega + c_j h (-M/J)``, and with it the angle ``theta + c_j h omega_{j-1}`` are known
-        before any translational acceleration, and the translational accelerations depend on the
-        angle alone. The arithmetic is exactly that of the textbook form
-        ``s_j = s + c_j h k_{j-1}``, ``k_j = f(s_j)``, ``s + h/6 (k1 + 2 (k2 + k3) + k4)``.
-
-        ``work.k[i, j]`` is component ``i`` of ``k_j`` for the stages ``j = 1..4``; column 0 is a
-        zero ``k_0``, so that ``c_j h k_{j-1}`` is one product for all stages
-        (``c = 0, 1/2, 1/2, 1``). The batch axes come last, so that every operation runs along
-        contiguous batch rows.
-        """
-        w = work
-        c_h = w.c_h
-        alpha = self._angular_acceleration(control[..., 1], out=w.alpha)  # all stages: constant over the step
-        np.multiply(alpha, c_h, out=w.rate_increment)  # c_j h thetadd, the rate's change at stage j
-        thrust = control[..., 0]
-        components = state.transpose(w.to_components)  # [6, *batch] view
-        for _ in range(substeps):
-            np.add(components[5], w.rate_increment, out=w.rate)  # omega_j
-            np.multiply(w.rate_prev, c_h, out=w.theta)
-            w.theta += components[2]  # theta_j = theta + c_j h omega_{j-1}
-            np.sin(w.theta, out=w.trig[0])
-            np.cos(w.theta, out=w.trig[1])
-            self._translational_acceleration(w.trig, thrust, out=w.accel, constants=w.accel_constants)
-            np.multiply(w.accel_prev, c_h, out=w.velocity)
-            w.velocity += components[3:5, None]  # v_j = v + c_j h a_{j-1}
-            increment = np.add(w.k2, w.k3, out=w.increment)
-            increment *= 2.0
-            increment += w.k1
-            increment += w.k4
-            increment *= w.h_sixth
-            components = components + increment
-        # [..., 6] for the caller, as a transposed view: a copy back would cost more than it saves
-        return components.transpose(w.from_components)
+        states, controls, batch = _flat_pair(state, control)
+        n = len(states)
+        out, a, b = np.empty((n, 6)), np.empty((n, 6, 6)), np.empty((n, 6, 2))
+        _step_jacobians_batch(states, controls, float(dt), int(substeps), self._p, out, a, b)
+        return out.reshape(batch + (6,)), a.reshape(batch + (6, 6)), b.reshape(batch + (6, 2))
 
 
-class _RK4Workspace:
-    """Scratch buffers of :meth:`PlanarQuadrotor._rk4` for one batch shape and step length.
-
-    Allocating them and cutting their views costs more than the arithmetic at small batch
-    sizes, so they are made once and reused; nothing returned to a caller aliases them.
-    """
-
-    def __init__(self, batch: tuple[int, ...], h: float, accel_constants: tuple[np.ndarray, np.ndarray]):
-        nd = len(batch)
-        self.c_h = np.array([0.0, 0.5 * h, 0.5 * h, h]).reshape((4,) + (1,) * nd)
-        self.h_sixth = h / 6.0
-        self.k = k = np.zeros((STATE_DIM, 5) + batch)
-        self.theta = np.empty((4,) + batch)
-        self.trig = np.empty((2, 4) + batch)
-        self.increment = np.empty((STATE_DIM,) + batch)
-        self.rate_increment = np.empty((4,) + batch)
-        self.rate, self.rate_prev = k[2, 1:], k[2, :4]
-        self.accel, self.accel_prev, self.velocity = k[3:5, 1:], k[3:5, :4], k[0:2, 1:]
-        self.alpha = k[5, 1:]
-        self.k1, self.k2, self.k3, self.k4 = k[:, 1], k[:, 2], k[:, 3], k[:, 4]
-        self.accel_constants = accel_constants  # for the [2, 4, *batch] accelerations
-        self.to_components = (nd,) + tuple(range(nd))
-        self.from_components = tuple(range(1, nd + 1)) + (0,)
-
-
-def _rk4_combine(start, stages, h: float):
-    """``start + h/6 (k1 + 2 k2 + 2 k3 + k4)``: the one RK4 update, for states and Jacobians."""
-    k1, k2, k3, k4 = stages
-    return start + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-
-
-def _batch_shape(state: np.ndarray, control: np.ndarray) -> tuple[int, ...]:
-    """Broadcast leading shape of a state ``[..., 6]`` and a control ``[..., 2]``."""
+def _flat_pair(state, control) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """States ``[N, 6]`` and controls ``[N, 2]`` (contiguous float64), broadcast, and the batch shape."""
+    state = np.asarray(state, dtype=np.float64)
+    control = np.asarray(control, dtype=np.float64)
     if state.shape[-1:] != (STATE_DIM,) or control.shape[-1:] != (CONTROL_DIM,):
         raise ValueError(
             f"state must have shape [..., {STATE_DIM}] and control [..., {CONTROL_DIM}], "
             f"got {state.shape} and {control.shape}"
         )
-    if state.shape[:-1] == control.shape[:-1]:  # the common case, without the cost of broadcasting
-        return state.shape[:-1]
-    return np.broadcast_shapes(state.shape[:-1], control.shape[:-1])
+    batch = np.broadcast_shapes(state.shape[:-1], control.shape[:-1])
+    states = np.ascontiguousarray(np.broadcast_to(state, batch + (STATE_DIM,))).reshape(-1, STATE_DIM)
+    controls = np.ascontiguousarray(np.broadcast_to(control, batch + (CONTROL_DIM,))).reshape(-1, CONTROL_DIM)
+    return states, controls, batch
 
 
 def _check_step_args(dt: float, substeps: int) -> None:
-    if not (math.isfinite(dt) and dt > 0):
+    if isinstance(dt, (bool, np.bool_)) or not isinstance(dt, (int, float, np.integer, np.floating)) or not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a finite positive number of seconds, got {dt!r}")
-    if not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
+    if isinstance(substeps, (bool, np.bool_)) or not (isinstance(substeps, (int, np.integer)) and substeps >= 1):
         raise ValueError(f"substeps must be a positive integer, got {substeps!r}")

@@ -1,4 +1,4 @@
-"""The radiation sensor: inverse-square law, attenuation through circular obstacles, noise.
+"""The radiation physics: inverse-square law, attenuation through circular obstacles, counting noise.
 
 Units. A reading is the detector's count rate in counts per second (cps), which a calibration
 factor turns into a dose rate; the source strength ``k`` is the count rate the detector would
@@ -10,22 +10,33 @@ for a source at ``p_s`` (paper eqs. 1, 6-10) is::
 where ``d_j`` is the length of the segment ``p -> p_s`` inside obstacle ``j`` (eqs. 7-9, in
 closed form) and ``r_min`` a stand-off that keeps the reading finite at the source.
 
-Obstacles are passed as an array ``[..., K, 4]`` of rows ``(center_x, center_y, radius, mu)``;
-a row of zeros is an absent obstacle (zero radius: no chord, no collision), which is how
-scenarios with different obstacle counts share one batch.
+Obstacles are rows ``(center_x, center_y, radius, mu)`` of an array ``[..., K, 4]``; a row with
+zero radius is an absent obstacle (no chord, no collision), which is how scenes with different
+obstacle counts share one batch.
+
+The physics is written once, as compiled kernels over one detector and one source
+(:func:`chord`, :func:`chord_with_gradient`, :func:`transmission_at`, :func:`expected_rate`);
+the environment's sensor, the belief and the batched functions of this module all call them.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 __all__ = [
     "MIN_DISTANCE",
     "NOISE_MODELS",
+    "chord",
+    "chord_with_gradient",
+    "transmission_at",
+    "expected_rate",
+    "poisson_count",
     "chord_length",
     "transmission",
     "dose_rate",
-    "unshielded_rate",
     "sample_reading",
     "sample_readings",
     "inside_attenuating_obstacle",
@@ -37,27 +48,207 @@ MIN_DISTANCE = 0.1
 NOISE_MODELS = ("none", "poisson")
 """``"none"``: the expected count rate, as in the paper. ``"poisson"``: counting statistics."""
 
+EXACT_POISSON_LIMIT = 1.0e5
+"""Expected counts up to which :func:`poisson_count` inverts the Poisson distribution exactly."""
 
-def chord_length(
-    detector: np.ndarray,
-    source: np.ndarray,
-    obstacles: np.ndarray,
-    *,
-    return_gradient: bool = False,
-) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
-    """Length of the segment ``detector -> source`` inside each circle (paper eqs. 7-9).
 
-    The segment ``p + t (p_s - p)``, ``t in [0, 1]``, meets the circle ``|q - c| = r`` where the
-    quadratic of eqs. 8-9 has real roots; the chord is the part of ``[t_1, t_2]`` that lies in
-    ``[0, 1]``, times the segment length. Imaginary roots (a miss) or a tangent give 0, and so do
-    the parts of the line beyond either end of the segment.
+@njit(cache=True)
+def chord(px, py, sx, sy, cx, cy, r):
+    """Length [m] of the segment ``(px, py) -> (sx, sy)`` inside the circle of centre ``(cx, cy)``, radius ``r``.
+
+    The segment ``p + t (s - p)``, ``t in [0, 1]``, meets the circle where the quadratic of
+    eqs. 8-9 has real roots ``t_1 < t_2``; the chord is the part of ``[t_1, t_2]`` inside
+    ``[0, 1]`` times the segment's length. Imaginary roots (a miss), a tangent, a zero radius
+    and the parts of the line beyond either end give 0.
+    """
+    dx, dy = sx - px, sy - py
+    length = math.sqrt(dx * dx + dy * dy)
+    if length <= 0.0 or r <= 0.0:
+        return 0.0
+    ux, uy = dx / length, dy / length
+    ox, oy = cx - px, cy - py
+    along = ox * ux + oy * uy  # distance along the ray to the foot of the perpendicular
+    half_sq = r * r - (ox * ox + oy * oy - along * along)
+    if half_sq <= 0.0:
+        return 0.0
+    half = math.sqrt(half_sq)
+    d = min(along + half, length) - max(along - half, 0.0)
+    return d if d > 0.0 else 0.0
+
+
+@njit(cache=True)
+def chord_with_gradient(px, py, sx, sy, cx, cy, r):
+    """:func:`chord` and its derivative with respect to the source position: ``(d, dd/dsx, dd/dsy)``."""
+    dx, dy = sx - px, sy - py
+    length = math.sqrt(dx * dx + dy * dy)
+    if length <= 0.0 or r <= 0.0:
+        return 0.0, 0.0, 0.0
+    ux, uy = dx / length, dy / length
+    ox, oy = cx - px, cy - py
+    along = ox * ux + oy * uy
+    half_sq = r * r - (ox * ox + oy * oy - along * along)
+    if half_sq <= 0.0:
+        return 0.0, 0.0, 0.0
+    half = math.sqrt(half_sq)
+    entry, exit_ = along - half, along + half
+    d = min(exit_, length) - max(entry, 0.0)
+    if d <= 0.0:
+        return 0.0, 0.0, 0.0
+    # d(along)/d(s) is the part of (c - p) across the ray over the length, d(half) = -(along/half) d(along)
+    # up to sign conventions below; d(length)/d(s) is the unit vector. The chord ends at
+    # min(exit, length) and starts at max(entry, 0).
+    perp_x = (ox - along * ux) / length
+    perp_y = (oy - along * uy) / length
+    ratio = along / half
+    if exit_ < length:
+        gx, gy = (1.0 + ratio) * perp_x, (1.0 + ratio) * perp_y
+    else:
+        gx, gy = ux, uy
+    if entry > 0.0:
+        gx -= (1.0 - ratio) * perp_x
+        gy -= (1.0 - ratio) * perp_y
+    return d, gx, gy
+
+
+@njit(cache=True)
+def transmission_at(px, py, sx, sy, obstacles):
+    """``prod_j exp(-mu_j d_j)`` (eqs. 6, 10) of the segment ``p -> s`` through obstacle rows ``[K, 4]``."""
+    optical = 0.0
+    for j in range(obstacles.shape[0]):
+        mu = obstacles[j, 3]
+        if mu > 0.0:
+            optical += mu * chord(px, py, sx, sy, obstacles[j, 0], obstacles[j, 1], obstacles[j, 2])
+    return math.exp(-optical) if optical > 0.0 else 1.0
+
+
+@njit(cache=True)
+def expected_rate(px, py, sx, sy, strength, obstacles, background, min_distance):
+    """The expected reading ``D(p)`` [cps] of the module docstring for one detector and one source."""
+    dx, dy = sx - px, sy - py
+    distance_sq = max(dx * dx + dy * dy, min_distance * min_distance)
+    return strength / distance_sq * transmission_at(px, py, sx, sy, obstacles) + background
+
+
+@njit(cache=True)
+def _standard_normal(u1, u2):
+    """A standard normal number from two uniforms (Box-Muller)."""
+    return math.sqrt(-2.0 * math.log(max(u1, 1e-300))) * math.cos(2.0 * math.pi * u2)
+
+
+@njit(cache=True)
+def poisson_count(lam, u1, u2):
+    """A Poisson(``lam``) count from two uniforms in ``[0, 1)``.
+
+    Up to :data:`EXACT_POISSON_LIMIT` expected counts, the exact inversion of the Poisson
+    distribution at ``u1`` (``u2`` unused): the smallest ``k`` with ``F(k) > u1``, searched
+    from the mode, ``O(sqrt(lam))`` terms. Above it, the normal quantile of ``(u1, u2)`` with the
+    Cornish-Fisher correction for the Poisson skew, ``lam + sqrt(lam) z + (z^2 - 1) / 6``
+    (within a count of exact where the spread is hundreds of counts), so that a very strong
+    source still gives a finite reading.
+
+    Written by hand because the environment draws every sub-environment's counts from that
+    sub-environment's own stream of uniforms inside the compiled step; numpy's samplers can
+    only be called per generator, from Python, one reading at a time.
+    """
+    if not lam > 0.0:
+        return 0.0
+    if lam > EXACT_POISSON_LIMIT:
+        z = _standard_normal(u1, u2)
+        return max(math.floor(lam + math.sqrt(lam) * z + (z * z - 1.0) / 6.0 + 0.5), 0.0)
+    mode = math.floor(lam)
+    p_mode = math.exp(mode * math.log(lam) - lam - math.lgamma(mode + 1.0))
+    # F(mode): the pmf summed downward from the mode until the terms no longer count
+    cdf, p, k = p_mode, p_mode, mode
+    while k > 0.0 and p > 1e-18 * cdf:
+        p *= k / lam
+        k -= 1.0
+        cdf += p
+    if u1 < cdf:  # at or below the mode: step down while F(k - 1) still exceeds u1
+        k, p = mode, p_mode
+        while k > 0.0 and cdf - p > u1:
+            cdf -= p
+            p *= k / lam
+            k -= 1.0
+        return k
+    k, p = mode, p_mode
+    limit = mode + 50.0 * math.sqrt(lam) + 50.0  # F is within rounding of 1 long before this
+    while cdf <= u1 and k < limit:
+        k += 1.0
+        p *= lam / k
+        cdf += p
+    return k
+
+
+@njit(cache=True)
+def _chords_batch(detector, source, obstacles, gradient, out, out_gradient):
+    for i in range(detector.shape[0]):
+        for j in range(obstacles.shape[1]):
+            ob = obstacles[i, j]
+            if gradient:
+                d, gx, gy = chord_with_gradient(detector[i, 0], detector[i, 1], source[i, 0], source[i, 1], ob[0], ob[1], ob[2])
+                out[i, j] = d
+                out_gradient[i, j, 0] = gx
+                out_gradient[i, j, 1] = gy
+            else:
+                out[i, j] = chord(detector[i, 0], detector[i, 1], source[i, 0], source[i, 1], ob[0], ob[1], ob[2])
+
+
+@njit(cache=True)
+def _rates_batch(detector, source, strength, obstacles, background, min_distance, out, gradient, out_gradient):
+    for i in range(detector.shape[0]):
+        px, py, sx, sy = detector[i, 0], detector[i, 1], source[i, 0], source[i, 1]
+        out[i] = expected_rate(px, py, sx, sy, strength[i], obstacles[i], background[i], min_distance)
+        if gradient:
+            dx, dy = sx - px, sy - py
+            distance_sq = dx * dx + dy * dy
+            floor = min_distance * min_distance
+            transmitted = transmission_at(px, py, sx, sy, obstacles[i])
+            unshielded = strength[i] / max(distance_sq, floor)
+            # d/ds of k g T = T dg k + k g dT, with dT = -T sum_j mu_j dd_j; dg/g = -2 (s - p) / r^2 outside r_min
+            scale = -2.0 * unshielded / distance_sq if distance_sq >= floor else 0.0
+            gx, gy = scale * dx, scale * dy
+            ox, oy = 0.0, 0.0
+            for j in range(obstacles.shape[1]):
+                ob = obstacles[i, j]
+                if ob[3] > 0.0:
+                    _, cgx, cgy = chord_with_gradient(px, py, sx, sy, ob[0], ob[1], ob[2])
+                    ox += ob[3] * cgx
+                    oy += ob[3] * cgy
+            out_gradient[i, 0] = transmitted * (gx - unshielded * ox)
+            out_gradient[i, 1] = transmitted * (gy - unshielded * oy)
+
+
+def _flat_points(detector, source):
+    detector = np.asarray(detector, dtype=np.float64)
+    source = np.asarray(source, dtype=np.float64)
+    if detector.shape[-1:] != (2,) or source.shape[-1:] != (2,):
+        raise ValueError(f"detector and source positions must have shape [..., 2], got {detector.shape} and {source.shape}")
+    return detector, source
+
+
+def _flat(array, batch, tail):
+    """``array`` broadcast to ``batch + tail`` as a contiguous ``[prod(batch), *tail]`` array."""
+    return np.ascontiguousarray(np.broadcast_to(array, batch + tail)).reshape((math.prod(batch),) + tail)
+
+
+def _flat_obstacles(obstacles, batch):
+    if obstacles is None:
+        return np.zeros(batch + (0, 4))
+    obstacles = np.asarray(obstacles, dtype=np.float64)
+    if obstacles.ndim < 2 or obstacles.shape[-1] != 4:
+        raise ValueError(f"obstacles must have shape [..., K, 4] as rows (x, y, radius, mu), got {obstacles.shape}")
+    return obstacles
+
+
+def chord_length(detector, source, obstacles, *, return_gradient: bool = False):
+    """Length of the segment ``detector -> source`` inside each circle (paper eqs. 7-9), batched.
 
     Args:
         detector: detector positions ``[..., 2]``.
         source: source positions ``[..., 2]``.
         obstacles: circles ``[..., K, 4]`` (center x, center y, radius, mu); mu is ignored here.
         return_gradient: also return the derivative of each chord with respect to the source
-            position, as the estimator's Jacobian needs it.
+            position.
 
     Returns:
         Chord lengths ``[..., K]`` in metres, and with ``return_gradient`` their gradients
@@ -68,54 +259,38 @@ def chord_length(
         >>> chord_length(np.array([0.0, 0.0]), np.array([4.0, 0.0]), np.array([[2.0, 0.0, 1.0, 0.0]]))
         array([2.])
     """
-    detector = np.asarray(detector, dtype=np.float64)[..., None, :]
-    source = np.asarray(source, dtype=np.float64)[..., None, :]
-    obstacles = np.asarray(obstacles, dtype=np.float64)
-    direction = source - detector
-    length = np.sqrt(np.sum(direction * direction, axis=-1))
-    safe_length = np.where(length > 0.0, length, 1.0)
-    unit = direction / safe_length[..., None]
-    to_center = obstacles[..., 0:2] - detector
-    along = np.sum(to_center * unit, axis=-1)  # distance along the ray to the foot of the perpendicular
-    offset_sq = np.sum(to_center * to_center, axis=-1) - along * along
-    half_sq = obstacles[..., 2] * obstacles[..., 2] - offset_sq
-    hit = (half_sq > 0.0) & (length > 0.0)
-    half = np.sqrt(np.where(hit, half_sq, 0.0))
-    entry, exit_ = along - half, along + half
-    chord = np.minimum(exit_, length) - np.maximum(entry, 0.0)
-    inside = hit & (chord > 0.0)
-    chord = np.where(inside, chord, 0.0)
-    if not return_gradient:
-        return chord
-    # d(along)/d(source) = perpendicular part of to_center / length; d(half) = (along/half) d(along);
-    # d(length)/d(source) = unit. The chord ends at min(exit, length) and starts at max(entry, 0).
-    perpendicular = (to_center - along[..., None] * unit) / safe_length[..., None]
-    ratio = along / np.where(inside, half, 1.0)
-    d_exit = np.where((exit_ < length)[..., None], (1.0 + ratio)[..., None] * perpendicular, unit)
-    d_entry = np.where((entry > 0.0)[..., None], (1.0 - ratio)[..., None] * perpendicular, 0.0)
-    gradient = np.where(inside[..., None], d_exit - d_entry, 0.0)
-    return chord, gradient
+    detector, source = _flat_points(detector, source)
+    obstacles = _flat_obstacles(obstacles, ())
+    batch = np.broadcast_shapes(detector.shape[:-1], source.shape[:-1], obstacles.shape[:-2])
+    k = obstacles.shape[-2]
+    det, src, obs = _flat(detector, batch, (2,)), _flat(source, batch, (2,)), _flat(obstacles, batch, (k, 4))
+    out = np.empty((len(det), k))
+    grad = np.empty((len(det), k, 2))
+    _chords_batch(det, src, obs, return_gradient, out, grad)
+    if return_gradient:
+        return out.reshape(batch + (k,)), grad.reshape(batch + (k, 2))
+    return out.reshape(batch + (k,))
 
 
-def transmission(detector: np.ndarray, source: np.ndarray, obstacles: np.ndarray | None) -> np.ndarray:
-    """Fraction ``prod_j exp(-mu_j d_j)`` of the radiation that crosses the obstacles (eqs. 6, 10)."""
-    detector = np.asarray(detector, dtype=np.float64)
-    if obstacles is None or np.shape(obstacles)[-2] == 0:
-        return np.ones(np.broadcast_shapes(detector.shape[:-1], np.shape(source)[:-1]))
-    obstacles = np.asarray(obstacles, dtype=np.float64)
-    return np.exp(-np.sum(obstacles[..., 3] * chord_length(detector, source, obstacles), axis=-1))
+def transmission(detector, source, obstacles) -> np.ndarray:
+    """Fraction ``prod_j exp(-mu_j d_j)`` of the radiation that crosses the obstacles (eqs. 6, 10), batched."""
+    chords = chord_length(detector, source, _flat_obstacles(obstacles, ()))
+    if obstacles is None:
+        return np.ones(chords.shape[:-1])
+    mu = np.asarray(obstacles, dtype=np.float64)[..., 3]
+    return np.exp(-np.sum(mu * chords, axis=-1))
 
 
 def dose_rate(
-    detector: np.ndarray,
-    source: np.ndarray,
-    strength: np.ndarray | float,
-    obstacles: np.ndarray | None = None,
-    background: np.ndarray | float = 0.0,
+    detector,
+    source,
+    strength,
+    obstacles=None,
+    background=0.0,
     *,
     min_distance: float = MIN_DISTANCE,
     return_source_gradient: bool = False,
-) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+):
     """Expected reading ``D(p)`` [cps] of the module docstring, batched over leading axes.
 
     Args:
@@ -131,115 +306,51 @@ def dose_rate(
     Returns:
         The expected reading ``[...]``, and with ``return_source_gradient`` its gradient.
     """
-    detector = np.asarray(detector, dtype=np.float64)
-    source = np.asarray(source, dtype=np.float64)
-    dx = source[..., 0] - detector[..., 0]
-    dy = source[..., 1] - detector[..., 1]
-    attenuating = obstacles is not None and np.shape(obstacles)[-2] > 0
-    gradient = components = None
+    detector, source = _flat_points(detector, source)
+    obstacles = _flat_obstacles(obstacles, ())
+    strength = np.asarray(strength, dtype=np.float64)
+    background = np.asarray(background, dtype=np.float64)
+    batch = np.broadcast_shapes(detector.shape[:-1], source.shape[:-1], obstacles.shape[:-2], strength.shape, background.shape)
+    k = obstacles.shape[-2]
+    det, src, obs = _flat(detector, batch, (2,)), _flat(source, batch, (2,)), _flat(obstacles, batch, (k, 4))
+    out = np.empty(len(det))
+    grad = np.empty((len(det), 2))
+    _rates_batch(det, src, _flat(strength, batch, ()), obs, _flat(background, batch, ()), float(min_distance), out,
+                 return_source_gradient, grad)
     if return_source_gradient:
-        shapes = (dx.shape, np.shape(strength), np.shape(background)) + ((np.shape(obstacles)[:-2],) if attenuating else ())
-        gradient = np.empty(np.broadcast_shapes(*shapes) + (2,))
-        components = (gradient[..., 0], gradient[..., 1])
-    unscattered = unshielded_rate(dx, dy, strength, min_distance, gradient_out=components)
-    if attenuating:
-        obstacles = np.asarray(obstacles, dtype=np.float64)
-        chords = chord_length(detector, source, obstacles, return_gradient=return_source_gradient)
-        if return_source_gradient:
-            chords, chord_gradient = chords
-        transmitted = np.exp(-np.sum(obstacles[..., 3] * chords, axis=-1))
-        unscattered = unscattered * transmitted
-    reading = unscattered + background
-    if not return_source_gradient:
-        return reading
-    if attenuating:
-        # d/dp_s of k g T = T d(k g) + k g T dT / T, with dT / T = -sum_j mu_j dd_j.
-        gradient *= transmitted[..., None]
-        gradient -= unscattered[..., None] * np.sum(obstacles[..., 3, None] * chord_gradient, axis=-2)
-    return reading, gradient
+        return out.reshape(batch), grad.reshape(batch + (2,))
+    return out.reshape(batch)
 
 
-def unshielded_rate(
-    dx: np.ndarray,
-    dy: np.ndarray,
-    strength: np.ndarray | float | None,
-    min_distance: float = MIN_DISTANCE,
-    *,
-    out: np.ndarray | None = None,
-    gradient_out: tuple[np.ndarray, np.ndarray] | None = None,
-) -> np.ndarray:
-    """The inverse-square law ``k / max(r^2, r_min^2)`` without obstacles, for offsets ``(dx, dy)``.
+def sample_readings(mean_rates, dwell: float, noise: str, uniforms) -> np.ndarray:
+    """Readings [cps] over ``dwell`` seconds whose expected count rates are ``mean_rates`` ``[n]``.
 
-    The building block of :func:`dose_rate`, for callers that hold the source-minus-detector
-    offsets as separate arrays already (the estimator's inner loop) and want the results
-    written into arrays of their own.
-
-    Args:
-        dx, dy: source minus detector position [m], broadcastable arrays.
-        strength: ``k`` [cps m^2]; None for a unit strength.
-        min_distance: the stand-off ``r_min`` [m].
-        out: where to write the rate (optional).
-        gradient_out: two arrays to receive the rate's derivative with respect to the source
-            position, ``-2 k (dx, dy) / r^4`` outside the stand-off and 0 inside it.
-
-    Returns:
-        The rate (``out`` when given).
+    ``noise="poisson"`` turns each expected count ``mean_rate * dwell`` into a Poisson count by
+    :func:`poisson_count` of the two uniforms ``uniforms[i]`` (``[n, 2]``) and returns
+    ``count / dwell``; ``noise="none"`` returns the expected rates themselves.
     """
-    floor = min_distance * min_distance
-    distance_sq = dx * dx
-    if not isinstance(distance_sq, np.ndarray):  # a single point: a 0-d array, for the in-place steps
-        distance_sq = np.asarray(distance_sq)
-    distance_sq += dy * dy
-    inverse_square = np.maximum(distance_sq, floor, out=np.empty(distance_sq.shape))
-    np.divide(1.0, inverse_square, out=inverse_square)
-    if strength is not None:
-        rate = np.multiply(strength, inverse_square, out=out)
-    elif out is not None:
-        rate = out
-        out[...] = inverse_square
-    else:
-        rate = inverse_square
-    if gradient_out is not None:
-        # dg/g = -2 (p_s - p) / r^2 outside the stand-off, 0 inside it (the reading is flat there)
-        factor = inverse_square * -2.0 if rate is inverse_square else np.multiply(inverse_square, -2.0, out=inverse_square)
-        factor *= rate
-        factor *= distance_sq >= floor
-        np.multiply(factor, dx, out=gradient_out[0])
-        np.multiply(factor, dy, out=gradient_out[1])
-    return rate
-
-
-def sample_reading(
-    mean_rate: float, dwell: float, noise: str, rng: np.random.Generator
-) -> float:
-    """One detector reading [cps] over ``dwell`` seconds whose expected count rate is ``mean_rate``.
-
-    ``noise="poisson"`` draws ``counts ~ Poisson(mean_rate * dwell)`` and returns
-    ``counts / dwell``; ``noise="none"`` returns ``mean_rate`` itself.
-    """
-    return float(sample_readings([mean_rate], dwell, noise, [rng])[0])
-
-
-def sample_readings(
-    mean_rates: np.ndarray, dwell: float, noise: str, rngs: list[np.random.Generator]
-) -> np.ndarray:
-    """Readings [cps] of many detectors (see :func:`sample_reading`), the ``i``-th drawing from ``rngs[i]``.
-
-    One draw from each detector's own generator keeps the sub-environments of a vector env
-    independent, and equal to scalar envs.
-    """
+    if noise not in NOISE_MODELS:
+        raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
+    rates = np.asarray(mean_rates, dtype=np.float64)
     if noise == "none":
-        return np.array(mean_rates, dtype=np.float64)
-    if noise == "poisson":
-        counts = [rng.poisson(rate * dwell) for rng, rate in zip(rngs, np.asarray(mean_rates, dtype=np.float64).tolist())]
-        return np.array(counts, dtype=np.float64) / dwell
-    raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
+        return rates.copy()
+    uniforms = np.asarray(uniforms, dtype=np.float64).reshape(-1, 2)
+    return np.array([poisson_count(r * dwell, u[0], u[1]) for r, u in zip(rates.ravel(), uniforms)]).reshape(rates.shape) / dwell
 
 
-def inside_attenuating_obstacle(points: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
-    """Whether each point ``[..., 2]`` lies inside one of its obstacles ``[..., K, 4]`` (rows
-    ``(x, y, radius, mu)``) whose ``mu > 0``. A source there, behind its shield, reads like a
-    weaker one far away: the estimator and the experts treat such an estimate as no answer."""
+def sample_reading(mean_rate: float, dwell: float, noise: str, rng: np.random.Generator) -> float:
+    """One reading [cps] over ``dwell`` seconds whose expected count rate is ``mean_rate``, drawn from ``rng``.
+
+    ``noise="poisson"``: ``counts ~ Poisson(mean_rate * dwell)`` (two uniforms from ``rng``), and
+    the reading is ``counts / dwell``; ``noise="none"``: ``mean_rate`` itself.
+    """
+    return float(sample_readings(np.array([mean_rate]), dwell, noise, rng.random((1, 2)))[0])
+
+
+def inside_attenuating_obstacle(points, obstacles) -> np.ndarray:
+    """Whether each point ``[..., 2]`` lies inside one of its obstacles ``[..., K, 4]`` whose ``mu > 0``."""
+    points = np.asarray(points, dtype=np.float64)
+    obstacles = np.asarray(obstacles, dtype=np.float64)
     gap = points[..., None, :] - obstacles[..., :2]
     inside = (gap * gap).sum(axis=-1) < obstacles[..., 2] ** 2
     return (inside & (obstacles[..., 3] > 0)).any(axis=-1)
