@@ -5,12 +5,32 @@ Both are policies with stable-baselines3's ``predict`` interface::
     from stable_baselines3.common.evaluation import evaluate_policy
     from baselines import ILQRExpert
     evaluate_policy(ILQRExpert(env), env, n_eval_episodes=10)
+
+The planner itself is ``baselines.ilqr.ilqr`` (not re-exported here, where the name would hide
+the module ``baselines.ilqr``); its initial guesses are in ``baselines.guesses``.
 """
 
 from baselines.pd import PDGains, attitude_loop, pd_control, position_loop
-from baselines.ilqr import ILQRResult, ILQRSettings
+from baselines.guesses import replan_guesses
+from baselines.ilqr import PRESETS, CostWeights, ILQRSettings, ILQRSolution, PaperCost, QuadrotorDynamics, SolverOptions
 from baselines.ilqr_expert import ILQRExpert
 from baselines.pd_expert import PDExpert
 from baselines.replanning import ReplanningExpert
 
-__all__ = ["ILQRExpert", "ILQRResult", "ILQRSettings", "PDExpert", "PDGains", "ReplanningExpert", "attitude_loop", "pd_control", "position_loop"]
+__all__ = [
+    "PRESETS",
+    "CostWeights",
+    "ILQRExpert",
+    "ILQRSettings",
+    "ILQRSolution",
+    "PDExpert",
+    "PDGains",
+    "PaperCost",
+    "QuadrotorDynamics",
+    "ReplanningExpert",
+    "SolverOptions",
+    "attitude_loop",
+    "pd_control",
+    "position_loop",
+    "replan_guesses",
+]

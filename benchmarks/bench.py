@@ -115,38 +115,54 @@ def section_estimator() -> None:
 
 
 def section_ilqr() -> None:
-    """iLQR solve time on the paper's problem (25 steps, 6 states, 2 inputs), against one Jacobian pass and one rollout."""
-    from baselines.ilqr import ILQRSettings, hover_guess, hover_lqr_gain, rollout, solve, tracking_guess, warm_start
-    from drone_rad_env import PlanarQuadrotor
+    """iLQR solve time on the paper's problem (25 steps, 6 states, 2 inputs), against one compiled Jacobian pass.
 
-    model, settings = PlanarQuadrotor(), ILQRSettings.paper_high_cost()
+    Every timed case builds its guesses and its cost, as a replan does; the first call of each
+    case (compilation or loading of the numba cache) is not timed.
+    """
+    from numba import njit
+
+    from baselines.guesses import hover_lqr_gain, replan_guesses, tracking_guess, warm_start
+    from baselines.ilqr import ILQRSettings, PaperCost, ilqr
+    from drone_rad_env.dynamics import rk4_step_jacobians
+
+    @njit
+    def jacobian_pass(states, controls, dt, substeps, p, out, a, b):
+        for k in range(states.shape[0]):
+            rk4_step_jacobians(states[k], controls[k, 0], controls[k, 1], dt, substeps, p, out[k], a[k], b[k])
+
+    settings = ILQRSettings.paper_high_cost()
+    dynamics = settings.make_dynamics()
     x0, goal = np.zeros(6), np.array([5.0, 5.0, 0.0, 0.0, 0.0, 0.0])
-    bounds, shift, solves = (-5.0, 10.0, 0.0, 10.0), 5, 50
-    gain = hover_lqr_gain(model, settings)
-    gain_time = median_time(lambda: hover_lqr_gain(model, settings), repeats=20)
-    plan = solve(model, x0, goal, settings=settings, bounds=bounds)
-    stages_x, stages_u = plan.states[:-1].copy(), plan.controls.copy()
-    jacobians = median_time(lambda: model.step_jacobians(stages_x, stages_u, settings.dt, settings.substeps), repeats=200)
-    roll = median_time(lambda: rollout(model, x0, stages_u, settings.dt, settings.substeps), repeats=200)
-    print(f"iLQR         horizon {settings.horizon} x {settings.dt} s, (0, 0) -> (5, 5), median of {solves} solves; "
-          f"references: step_jacobians over the {settings.horizon} stages {jacobians * 1e6:.0f} us, "
-          f"one rollout {roll * 1e6:.0f} us; the hover LQR gain (Riccati) {gain_time * 1e3:.2f} ms")
+    bounds, shift, solves, horizon = (-5.0, 10.0, 0.0, 10.0), 5, 50, settings.horizon
+    hover_lqr_gain(dynamics, settings)  # computed once per settings and cached: not part of a replan
+
+    def plan(state, guesses, obstacles):
+        cost = PaperCost(settings.weights, goal, dynamics.hover_control, obstacles, bounds)
+        return ilqr(cost, dynamics, state, guesses, settings.options)
+
+    reference = plan(x0, tracking_guess(dynamics, settings, x0, goal), None)
+    stages_x, stages_u = reference.states[:-1].copy(), reference.controls.copy()
+    out, a, b = np.empty((horizon, 6)), np.empty((horizon, 6, 6)), np.empty((horizon, 6, 2))
+    args = (stages_x, stages_u, settings.dt, settings.substeps, dynamics.params.as_array(), out, a, b)
+    jacobian_pass(*args)
+    jacobians = median_time(lambda: jacobian_pass(*args), repeats=2000)
+    print(f"iLQR         horizon {horizon} x {settings.dt} s, (0, 0) -> (5, 5), median of {solves} solves; "
+          f"reference: one compiled rk4_step_jacobians pass over the {horizon} stages {jacobians * 1e6:.1f} us")
     for label, obstacles in (("open", None), ("obstacle", np.array([[1.0, 5.0, 0.5]]))):
-        first = solve(model, x0, goal, settings=settings, obstacles=obstacles, bounds=bounds)
+        first = plan(x0, tracking_guess(dynamics, settings, x0, goal), obstacles)
         x_next = first.states[shift].copy()  # where the previous plan says the drone is after 1 s
         cases = {
-            "cold, default guess": lambda: solve(model, x0, goal, settings=settings, obstacles=obstacles, bounds=bounds),
-            "cold, tracking, gain given": lambda: solve(
-                model, x0, goal, tracking_guess(model, x0, goal, settings, gain=gain), settings, obstacles, bounds),
-            "cold, hover guess": lambda: solve(model, x0, goal, hover_guess(model, settings), settings, obstacles, bounds),
-            f"warm replan (+{shift} steps)": lambda: solve(
-                model, x_next, goal, warm_start(model, x_next, first, shift, settings, gain=gain), settings, obstacles, bounds),
+            "cold, tracking guess": lambda: plan(x0, tracking_guess(dynamics, settings, x0, goal), obstacles),
+            f"warm replan (+{shift} steps)": lambda: plan(x_next, warm_start(dynamics, settings, x_next, first, shift), obstacles),
+            f"expert replan (+{shift}), all guesses": lambda: plan(
+                x_next, replan_guesses(dynamics, settings, x_next, goal, first, shift, obstacles), obstacles),
         }
         for name, work in cases.items():
+            result = work()  # the first call may compile
             seconds = median_time(work, repeats=solves)
-            iterations = work().iterations
-            print(f"  {label:8s} {name:26s} {seconds * 1e3:7.2f} ms  {iterations:2d} iterations  "
-                  f"= {seconds / jacobians:6.0f} Jacobian passes = {seconds / roll:5.0f} rollouts")
+            print(f"  {label:8s} {name:32s} {seconds * 1e3:7.3f} ms  {result.iterations:2d} iterations  "
+                  f"= {seconds / jacobians:5.1f} Jacobian passes  (cost {result.cost:.2f}, {result.status})")
 
 
 def _expert_episode(env, expert, seed: int) -> tuple[float, float, str]:

@@ -1,32 +1,37 @@
-import math
+"""The iLQR planner (baselines.ilqr) and its initial guesses (baselines.guesses)."""
+
 import dataclasses
+import math
 
 import numpy as np
 import pytest
 
-from baselines import ilqr
-from baselines.ilqr import (
-    ILQRResult,
-    ILQRSettings,
+from baselines.guesses import (
+    detour_guess,
+    detour_waypoints,
     hover_guess,
-    plan_cost,
-    rollout,
-    shift_controls,
-    solve,
+    hover_lqr_gain,
+    replan_guesses,
     tracking_guess,
-    trajectory_cost,
     warm_start,
 )
-from drone_rad_env import PlanarQuadrotor
+from baselines.ilqr import (
+    PRESETS,
+    CostWeights,
+    ILQRSettings,
+    ILQRSolution,
+    PaperCost,
+    QuadrotorDynamics,
+    SolverOptions,
+    _box_qp,
+    ilqr,
+)
+from drone_rad_env import PlanarQuadrotor, QuadrotorParams
 
 BOUNDS = (-5.0, 10.0, 0.0, 10.0)
 GOAL = np.array([5.0, 5.0, 0.0, 0.0, 0.0, 0.0])
 OBSTACLE = np.array([[1.0, 5.0, 0.5]])
-
-
-@pytest.fixture(scope="module")
-def quad():
-    return PlanarQuadrotor()
+OBSTACLES = np.array([[2.0, 3.0, 0.5], [6.0, 6.0, 0.8]])
 
 
 @pytest.fixture(scope="module")
@@ -35,34 +40,46 @@ def settings():
 
 
 @pytest.fixture(scope="module")
-def paper_plan(quad, settings):
-    """The paper case: from rest on the ground at (0, 0) to (5, 5), cold (hover guess)."""
-    return solve(quad, np.zeros(6), GOAL, hover_guess(quad, settings), settings=settings, bounds=BOUNDS)
+def dynamics(settings):
+    return settings.make_dynamics()
 
 
-def assert_valid_result(result: ILQRResult, quad, settings):
+def plan(settings, x0, guess=None, obstacles=None, bounds=BOUNDS, goal=GOAL, dynamics=None):
+    """iLQR from ``x0`` towards ``goal``, from the tracking guess unless one is given."""
+    dynamics = settings.make_dynamics() if dynamics is None else dynamics
+    if guess is None:
+        guess = tracking_guess(dynamics, settings, x0, goal)
+    cost = PaperCost(settings.weights, goal, dynamics.hover_control, obstacles, bounds)
+    return ilqr(cost, dynamics, x0, guess, settings.options)
+
+
+@pytest.fixture(scope="module")
+def paper_plan(settings):
+    """The paper case: from rest on the ground at (0, 0) to (5, 5), cold from the tracking guess."""
+    return plan(settings, np.zeros(6))
+
+
+def assert_valid_solution(result: ILQRSolution, settings):
     horizon = settings.horizon
+    params = QuadrotorParams()
     assert result.states.shape == (horizon + 1, 6)
     assert result.controls.shape == (horizon, 2)
     assert result.gains.shape == (horizon, 2, 6)
+    for array in (result.states, result.controls, result.gains, result.cost_history, result.guess_costs):
+        assert not array.flags.writeable
     for array in (result.states, result.controls, result.gains):
         assert np.all(np.isfinite(array))
-    assert not np.isnan(result.cost)
-    assert not np.any(np.isnan(result.cost_history))
-    assert np.all(result.controls >= quad.params.control_low)
-    assert np.all(result.controls <= quad.params.control_high)
-    assert isinstance(result.converged, bool)
+    assert not np.isnan(result.cost) and not np.any(np.isnan(result.cost_history))
+    assert np.all(result.controls >= params.control_low) and np.all(result.controls <= params.control_high)
+    assert isinstance(result.converged, bool) and isinstance(result.collision_free, bool)
     assert np.all(np.diff(result.cost_history) <= 0.0)
 
 
-# ----------------------------------------------------------------------------------------------
-# Settings
-# ----------------------------------------------------------------------------------------------
+# Settings and presets
 
 
 def test_paper_presets():
-    high = ILQRSettings.paper_high_cost()
-    low = ILQRSettings.paper_low_cost()
+    high, low = ILQRSettings.paper_high_cost(), ILQRSettings.paper_low_cost()
     np.testing.assert_array_equal(np.diag(high.Q), [10, 10, 10, 2, 2, 2])
     np.testing.assert_array_equal(high.Qf, 100 * np.eye(6))
     np.testing.assert_array_equal(np.diag(low.Q), [3, 3, 3, 0.6, 0.6, 0.6])
@@ -71,12 +88,40 @@ def test_paper_presets():
         np.testing.assert_array_equal(preset.R, 0.1 * np.eye(2))
         assert (preset.horizon, preset.dt, preset.gamma) == (25, 0.2, 1.0e4)
         assert (preset.obstacle_margin, preset.wall_margin) == (0.6, 0.5)
-    assert ILQRSettings.paper_low_cost(horizon=10, wall_margin=0.3).horizon == 10
+    for name in ("paper_high_cost", "paper_low_cost"):
+        wrapper, direct = getattr(ILQRSettings, name)(horizon=10), ILQRSettings.preset(name, horizon=10)
+        for f in dataclasses.fields(ILQRSettings):
+            np.testing.assert_array_equal(getattr(wrapper, f.name), getattr(direct, f.name))
+    assert ILQRSettings.paper_low_cost(horizon=10, wall_margin=0.3).wall_margin == 0.3
     assert dataclasses.replace(high, dt=0.1).dt == 0.1
     with pytest.raises(dataclasses.FrozenInstanceError):
         high.dt = 0.1
     with pytest.raises(ValueError):
         high.Q[0, 0] = 1.0  # read-only
+    with pytest.raises(TypeError):
+        PRESETS["paper_high_cost"]["gamma"] = 1.0  # presets are read-only data
+
+
+def test_oracle_preset_is_frozen():
+    """Every field is written out in the oracle preset, so changing a default cannot move it."""
+    assert set(PRESETS) == {"paper_high_cost", "paper_low_cost", "oracle"}
+    assert set(PRESETS["oracle"]) == {f.name for f in dataclasses.fields(ILQRSettings)}
+    oracle = ILQRSettings.preset("oracle")
+    np.testing.assert_array_equal(oracle.Q, np.diag([10.0, 10, 10, 2, 2, 2]))
+    np.testing.assert_array_equal(oracle.Qf, 100 * np.eye(6))
+    np.testing.assert_array_equal(oracle.R, 0.1 * np.eye(2))
+    expected = dict(horizon=25, dt=0.2, substeps=1, gamma=1.0e4, obstacle_margin=0.6, wall_margin=0.5, speed_limit=5.0,
+                    max_iterations=50, tolerance=1.0e-4, armijo=0.1, regularization_init=0.0, regularization_min=1.0e-6,
+                    regularization_max=1.0e10, regularization_factor=10.0, prune_guesses=True,
+                    line_search_steps=(1.0, 0.8, 0.65, 0.5, 0.4, 0.3, 0.2, 0.1, 0.03, 0.01, 0.001))
+    assert {name: getattr(oracle, name) for name in expected} == expected
+
+
+def test_preset_rejects_unknown_names_and_fields():
+    with pytest.raises(ValueError, match="name"):
+        ILQRSettings.preset("paper_medium_cost")
+    with pytest.raises(ValueError, match="overrides.*gamm"):
+        ILQRSettings.preset("oracle", gamm=1.0)
 
 
 @pytest.mark.parametrize(
@@ -95,12 +140,14 @@ def test_paper_presets():
         (dict(gamma=-1.0), "gamma"),
         (dict(obstacle_margin=-0.1), "obstacle_margin"),
         (dict(wall_margin=float("inf")), "wall_margin"),
+        (dict(speed_limit=0.0), "speed_limit"),
         (dict(max_iterations=0), "max_iterations"),
         (dict(tolerance=0.0), "tolerance"),
         (dict(line_search_steps=()), "line_search_steps"),
         (dict(line_search_steps=(1.0, 2.0)), "line_search_steps"),
         (dict(armijo=1.0), "armijo"),
         (dict(regularization_factor=1.0), "regularization_factor"),
+        (dict(prune_guesses=1), "prune_guesses"),
     ],
 )
 def test_settings_validation_names_the_field(overrides, field):
@@ -108,24 +155,55 @@ def test_settings_validation_names_the_field(overrides, field):
         ILQRSettings.paper_high_cost(**overrides)
 
 
-def test_weights_accept_diagonals_and_scalars():
-    s = ILQRSettings(Q=[1, 2, 3, 4, 5, 6], Qf=7.0, R=[0.5, 0.25])
+def test_weights_and_options_validate_on_their_own():
+    with pytest.raises(ValueError, match=r"CostWeights\.R\b"):
+        CostWeights(R=0.0)
+    with pytest.raises(ValueError, match=r"SolverOptions\.armijo\b"):
+        SolverOptions(armijo=0.0)
+    with pytest.raises(ValueError, match=r"QuadrotorDynamics\.dt\b"):
+        QuadrotorDynamics(dt=0.0)
+
+
+def test_settings_bundle_weights_and_options():
+    s = ILQRSettings(Q=[1, 2, 3, 4, 5, 6], Qf=7.0, R=[0.5, 0.25], max_iterations=7, speed_limit=math.inf)
     np.testing.assert_array_equal(s.Q, np.diag([1.0, 2, 3, 4, 5, 6]))
     np.testing.assert_array_equal(s.Qf, 7 * np.eye(6))
     np.testing.assert_array_equal(s.R, np.diag([0.5, 0.25]))
+    for f in dataclasses.fields(CostWeights):
+        np.testing.assert_array_equal(getattr(s.weights, f.name), getattr(s, f.name))
+    for f in dataclasses.fields(SolverOptions):
+        assert getattr(s.options, f.name) == getattr(s, f.name)
+    assert s.options.max_iterations == 7 and s.weights.speed_limit == math.inf
+    dynamics = s.make_dynamics()
+    assert (dynamics.dt, dynamics.substeps, dynamics.params) == (s.dt, s.substeps, QuadrotorParams())
 
 
-# ----------------------------------------------------------------------------------------------
-# Cost derivatives
-# ----------------------------------------------------------------------------------------------
+def test_dynamics_wraps_the_rk4_kernels():
+    quad = PlanarQuadrotor()
+    dynamics = QuadrotorDynamics(quad.params, dt=0.2, substeps=2)
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(size=6), np.array([6.0, 0.01])
+    np.testing.assert_array_equal(dynamics(x, u), quad.step(x, u, 0.2, 2))
+    _, a, b = quad.step_jacobians(x, u, 0.2, 2)
+    np.testing.assert_array_equal(dynamics.jacobians(x, u)[0], a)
+    np.testing.assert_array_equal(dynamics.jacobians(x, u)[1], b)
+    controls = np.tile(u, (4, 1))
+    states = dynamics.rollout(x, controls)
+    np.testing.assert_array_equal(states[2], dynamics(dynamics(x, u), u))
+    same = QuadrotorDynamics(dt=0.2, substeps=2)
+    assert dynamics == same and hash(dynamics) == hash(same)  # usable as a cache key
+    np.testing.assert_array_equal(dynamics.hover_control, [quad.params.hover_thrust, 0.0])
+    with pytest.raises(ValueError, match="u"):
+        dynamics(x, np.zeros(3))
 
-OBSTACLES = np.array([[2.0, 3.0, 0.5], [6.0, 6.0, 0.8]])
+
+# The cost
 
 
-def _positions_away_from_kinks(rng, n, settings):
+def _positions_away_from_kinks(rng, n, margin, wall_margin):
     """Positions near the obstacles and walls (many inside the safety regions), none within 2 cm
     of a kink of the penalties (a safety circle, a wall margin line) or of an obstacle centre."""
-    safe_radii = OBSTACLES[:, 2] + settings.obstacle_margin
+    safe_radii = OBSTACLES[:, 2] + margin
     x_min, x_max, y_min, y_max = BOUNDS
     anchors = np.array([[2.0, 3.0], [6.0, 6.0], [x_min, 4.0], [x_max, 2.0], [3.0, y_min], [8.0, y_max]])
     out = []
@@ -133,30 +211,62 @@ def _positions_away_from_kinks(rng, n, settings):
         p = anchors[rng.integers(len(anchors))] + rng.uniform(-1.3, 1.3, size=2)
         dist = np.hypot(*(p - OBSTACLES[:, :2]).T)
         walls = np.array([p[0] - x_min, x_max - p[0], p[1] - y_min, y_max - p[1]])
-        if np.all(np.abs(dist - safe_radii) > 0.02) and np.all(dist > 0.02) and np.all(np.abs(walls - settings.wall_margin) > 0.02):
+        if np.all(np.abs(dist - safe_radii) > 0.02) and np.all(dist > 0.02) and np.all(np.abs(walls - wall_margin) > 0.02):
             out.append(p)
     return np.array(out)
 
 
 def _random_trajectory(rng, settings):
+    """States near obstacles and walls, some faster than the speed limit (none within 2 cm/s of it)."""
     horizon = settings.horizon
     states = rng.normal(size=(horizon + 1, 6))
-    states[:, :2] = _positions_away_from_kinks(rng, horizon + 1, settings)
+    states[:, :2] = _positions_away_from_kinks(rng, horizon + 1, settings.obstacle_margin, settings.wall_margin)
+    speeds = np.where(rng.random(horizon + 1) < 0.3, rng.uniform(5.5, 8.0, horizon + 1), rng.uniform(0.0, 4.5, horizon + 1))
+    angles = rng.uniform(0, 2 * np.pi, horizon + 1)
+    states[:, 3:5] = speeds[:, None] * np.column_stack([np.cos(angles), np.sin(angles)])
     controls = np.column_stack([rng.uniform(0, 9.81, horizon), rng.uniform(-0.05, 0.05, horizon)])
     return states, controls
 
 
-def test_cost_gradient_matches_finite_differences(quad, settings):
+def _cost(settings, obstacles=OBSTACLES, bounds=BOUNDS, goal=GOAL):
+    return PaperCost(settings.weights, goal, QuadrotorParams().hover_thrust * np.array([1.0, 0.0]), obstacles, bounds)
+
+
+def test_cost_without_penalties_is_eq14():
+    settings = ILQRSettings.paper_high_cost(speed_limit=math.inf)
+    rng = np.random.default_rng(2)
+    states, controls = _random_trajectory(rng, settings)
+    cost = _cost(settings, obstacles=None, bounds=None)
+    err, du = states - GOAL, controls - cost.u_ref
+    expected = 0.5 * (np.einsum("ki,ij,kj->", err[:-1], settings.Q, err[:-1]) + err[-1] @ settings.Qf @ err[-1]
+                      + np.einsum("ki,ij,kj->", du, settings.R, du))
+    np.testing.assert_allclose(cost.total(states, controls), expected, rtol=1e-13)
+    # the obstacle factor alpha = max(0, r + margin - |p - c|)^2 adds gamma / 2 * alpha
+    s0 = states.copy()
+    s0[:, :2] = [50.0, 50.0]  # far from everything
+    s0[3, :2] = [2.0, 3.0 + 0.7]  # 0.4 m deep into the safety disc of radius 1.1
+    with_obstacle = _cost(settings, obstacles=OBSTACLES[:1], bounds=None).total(s0, controls)
+    np.testing.assert_allclose(with_obstacle - cost.total(s0, controls), 0.5 * settings.gamma * 0.4**2, rtol=1e-9)
+    # and a speed 1 m/s above the limit adds gamma / 2
+    limited = _cost(ILQRSettings.paper_high_cost(speed_limit=5.0), obstacles=None, bounds=None)
+    s1 = s0.copy()
+    s1[:, 3:5] = 0.0
+    s1[7, 3:5] = [3.6, 4.8]  # 6 m/s
+    np.testing.assert_allclose(limited.total(s1, controls) - cost.total(s1, controls), 0.5 * settings.gamma, rtol=1e-9)
+
+
+def test_cost_gradient_matches_finite_differences(settings):
     rng = np.random.default_rng(0)
     states, controls = _random_trajectory(rng, settings)
-    args = (GOAL, settings, quad.hover_control, OBSTACLES, BOUNDS)
-    d = trajectory_cost(states, controls, *args, derivatives=True)
-    assert np.isclose(d.cost, trajectory_cost(states, controls, *args))
-    # the penalties are exercised: some states inside a safety disc, some inside a wall margin
+    cost = _cost(settings)
+    d = cost.derivatives(states, controls)
+    assert d.cost == cost.total(states, controls)
+    # the penalties are exercised: states inside a safety disc, inside a wall margin, too fast
     pos = states[:, :2]
     inside_disc = (np.hypot(*(pos[:, None] - OBSTACLES[:, :2]).transpose(2, 0, 1)) < OBSTACLES[:, 2] + 0.6).any(axis=1)
     near_wall = (pos[:, 0] < BOUNDS[0] + 0.5) | (pos[:, 0] > BOUNDS[1] - 0.5) | (pos[:, 1] < 0.5) | (pos[:, 1] > BOUNDS[3] - 0.5)
-    assert inside_disc.sum() >= 3 and near_wall.sum() >= 3
+    too_fast = np.linalg.norm(states[:, 3:5], axis=1) > settings.speed_limit
+    assert inside_disc.sum() >= 3 and near_wall.sum() >= 3 and too_fast.sum() >= 3
     eps = 1e-6
     grad_x = np.zeros_like(states)
     for k in range(states.shape[0]):
@@ -164,7 +274,7 @@ def test_cost_gradient_matches_finite_differences(quad, settings):
             plus, minus = states.copy(), states.copy()
             plus[k, i] += eps
             minus[k, i] -= eps
-            grad_x[k, i] = (trajectory_cost(plus, controls, *args) - trajectory_cost(minus, controls, *args)) / (2 * eps)
+            grad_x[k, i] = (cost.total(plus, controls) - cost.total(minus, controls)) / (2 * eps)
     grad_u = np.zeros_like(controls)
     eps_u = 1e-2  # the cost is quadratic in the controls: central differences are exact
     for k in range(controls.shape[0]):
@@ -172,248 +282,272 @@ def test_cost_gradient_matches_finite_differences(quad, settings):
             plus, minus = controls.copy(), controls.copy()
             plus[k, i] += eps_u
             minus[k, i] -= eps_u
-            grad_u[k, i] = (trajectory_cost(states, plus, *args) - trajectory_cost(states, minus, *args)) / (2 * eps_u)
+            grad_u[k, i] = (cost.total(states, plus) - cost.total(states, minus)) / (2 * eps_u)
     np.testing.assert_allclose(d.lx, grad_x, rtol=1e-6, atol=1e-4)
     np.testing.assert_allclose(d.lu, grad_u, rtol=1e-7, atol=1e-7)
 
 
-def test_cost_hessians(quad, settings):
+def test_cost_hessian_is_exact_or_gauss_newton(settings):
     rng = np.random.default_rng(1)
     states, controls = _random_trajectory(rng, settings)
-    args = (GOAL, settings, quad.hover_control, OBSTACLES, BOUNDS)
-    d = trajectory_cost(states, controls, *args, derivatives=True)
+    cost = _cost(settings)
+    d = cost.derivatives(states, controls)
     np.testing.assert_array_equal(d.luu, settings.R)
     # Finite differences of the exact gradient: the quadratic terms and the wall terms (linear
-    # distances) have exact Hessians; for the obstacles lxx holds the Gauss-Newton term.
+    # distances) have exact Hessians; for the obstacles and the speed lxx holds the Gauss-Newton term.
     eps = 1e-6
     fd = np.zeros(d.lxx.shape)
     for i in range(6):
         plus, minus = states.copy(), states.copy()
         plus[:, i] += eps
         minus[:, i] -= eps
-        lx_plus = trajectory_cost(plus, controls, *args, derivatives=True).lx
-        lx_minus = trajectory_cost(minus, controls, *args, derivatives=True).lx
-        fd[:, :, i] = (lx_plus - lx_minus) / (2 * eps)
+        fd[:, :, i] = (cost.derivatives(plus, controls).lx - cost.derivatives(minus, controls).lx) / (2 * eps)
     pos = states[:, :2]
     diff = pos[:, None, :] - OBSTACLES[:, :2]
     dist = np.linalg.norm(diff, axis=-1)
     depth = np.maximum(OBSTACLES[:, 2] + settings.obstacle_margin - dist, 0.0)
-    in_disc = (depth > 0).any(axis=1)
-    weights = np.concatenate([np.broadcast_to(settings.Q, (settings.horizon, 6, 6)), settings.Qf[None]])
-    np.testing.assert_allclose(d.lxx[~in_disc], fd[~in_disc], rtol=1e-6, atol=1e-2)
-    assert (~in_disc).sum() >= 10
-    expected = weights.copy()
+    velocity = states[:, 3:5]
+    speed = np.linalg.norm(velocity, axis=1)
+    gauss_newton = (depth > 0).any(axis=1) | (speed > settings.speed_limit)
+    np.testing.assert_allclose(d.lxx[~gauss_newton], fd[~gauss_newton], rtol=1e-6, atol=1e-2)
+    assert (~gauss_newton).sum() >= 5
+    expected = np.concatenate([np.broadcast_to(settings.Q, (settings.horizon, 6, 6)), settings.Qf[None]])
     x, y = pos[:, 0], pos[:, 1]
     expected[:, 0, 0] += settings.gamma * ((x < BOUNDS[0] + 0.5) + (x > BOUNDS[1] - 0.5))
     expected[:, 1, 1] += settings.gamma * ((y < BOUNDS[2] + 0.5) + (y > BOUNDS[3] - 0.5))
     unit = diff / dist[..., None]
     expected[:, :2, :2] += settings.gamma * np.einsum("kj,kja,kjb->kab", (depth > 0).astype(float), unit, unit)
+    v_unit = velocity / speed[:, None]
+    too_fast = (speed > settings.speed_limit)[:, None, None]
+    expected[:, 3:5, 3:5] += settings.gamma * too_fast * np.einsum("ka,kb->kab", v_unit, v_unit)
     np.testing.assert_allclose(d.lxx, expected, rtol=1e-12, atol=1e-9)
-    # Gauss-Newton Hessians are positive semi-definite
-    assert np.all(np.linalg.eigvalsh(d.lxx) >= -1e-9)
+    assert np.all(np.linalg.eigvalsh(d.lxx) >= -1e-9)  # Gauss-Newton Hessians are positive semi-definite
 
 
-def test_cost_without_penalties_is_eq14(quad, settings):
-    rng = np.random.default_rng(2)
-    states, controls = _random_trajectory(rng, settings)
-    err = states - GOAL
-    du = controls - quad.hover_control
-    expected = 0.5 * (
-        np.einsum("ki,ij,kj->", err[:-1], settings.Q, err[:-1])
-        + err[-1] @ settings.Qf @ err[-1]
-        + np.einsum("ki,ij,kj->", du, settings.R, du)
-    )
-    np.testing.assert_allclose(trajectory_cost(states, controls, GOAL, settings, quad.hover_control), expected, rtol=1e-13)
-    # the obstacle factor alpha = max(0, r + margin - |p - c|)^2 adds gamma / 2 * alpha
-    s0 = states.copy()
-    s0[:, :2] = [50.0, 50.0]  # far from everything
-    s0[3, :2] = [2.0, 3.0 + 0.7]  # 0.4 m deep into the safety disc of radius 1.1
-    base = trajectory_cost(s0, controls, GOAL, settings, quad.hover_control)
-    with_obstacle = trajectory_cost(s0, controls, GOAL, settings, quad.hover_control, OBSTACLES[:1])
-    np.testing.assert_allclose(with_obstacle - base, 0.5 * settings.gamma * 0.4**2, rtol=1e-9)
+def test_cost_validation_names_the_argument(settings):
+    hover = np.array([4.905, 0.0])
+    with pytest.raises(ValueError, match="goal"):
+        PaperCost(settings.weights, np.zeros(5), hover)
+    with pytest.raises(ValueError, match="u_ref"):
+        PaperCost(settings.weights, GOAL, np.zeros(3))
+    with pytest.raises(ValueError, match="u_ref"):
+        PaperCost(settings.weights, GOAL, np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match="weights"):
+        PaperCost(settings, GOAL, hover)
+    with pytest.raises(ValueError, match="obstacles"):
+        PaperCost(settings.weights, GOAL, hover, obstacles=np.array([[1.0, 2.0]]))
+    with pytest.raises(ValueError, match="obstacles"):
+        PaperCost(settings.weights, GOAL, hover, obstacles=np.array([[1.0, 2.0, -0.5]]))
+    with pytest.raises(ValueError, match="bounds"):
+        PaperCost(settings.weights, GOAL, hover, bounds=(1.0, 0.0, 0.0, 1.0))
+    cost = PaperCost(settings.weights, GOAL, hover)
+    with pytest.raises(ValueError, match="states"):
+        cost.total(np.zeros((25, 6)), np.zeros((25, 2)))
+    with pytest.raises(ValueError, match="controls"):
+        cost.total(np.zeros((26, 6)), np.zeros((25, 3)))
 
 
-# ----------------------------------------------------------------------------------------------
-# Linear-quadratic problem: one iteration reaches the Riccati optimum
-# ----------------------------------------------------------------------------------------------
+# The box-constrained QP of the backward pass
 
 
-class _LinearParams:
-    control_low = np.array([-1.0e6, -1.0e6])
-    control_high = np.array([1.0e6, 1.0e6])
+def test_box_qp_matches_brute_force_over_a_grid():
+    rng = np.random.default_rng(6)
+    grid = np.linspace(0.0, 1.0, 301)
+    for trial in range(150):
+        m = rng.normal(size=(2, 2))
+        h = m @ m.T + 0.05 * np.eye(2)
+        g = rng.normal(size=2) * 3
+        lo, hi = -rng.uniform(0, 1, size=2), rng.uniform(0, 1, size=2)
+        if trial % 5 == 0:
+            lo[0] = 0.0  # a control sitting at its bound
+        x_free = -np.linalg.solve(h, g)
+        x = np.empty(2)
+        free = _box_qp(h, g, lo, hi, x_free, x)
+        assert np.all((x >= lo) & (x <= hi))
+        gx, gy = np.meshgrid(lo[0] + grid * (hi[0] - lo[0]), lo[1] + grid * (hi[1] - lo[1]), indexing="ij")
+        values = 0.5 * (h[0, 0] * gx**2 + 2 * h[0, 1] * gx * gy + h[1, 1] * gy**2) + g[0] * gx + g[1] * gy
+        value = 0.5 * x @ h @ x + g @ x
+        scale = 1.0 + np.abs(values).max()
+        assert value <= values.min() + 1e-12 * scale  # no point of the box is better
+        assert values.min() - value < 1e-3 * scale  # and the grid comes as close as its spacing allows
+        if np.all((x_free >= lo) & (x_free <= hi)):
+            np.testing.assert_allclose(x, x_free, rtol=1e-12, atol=1e-14)
+        # free: inside the box, or at a bound with no gradient pushing out (box-DDP keeps its feedback)
+        grad = h @ x + g
+        tol = 1e-9 * (1 + np.abs(g).max())
+        for i in range(2):
+            if lo[i] < x[i] < hi[i]:
+                assert free[i] and abs(grad[i]) < tol
+            elif abs(grad[i]) > tol:
+                assert not free[i]
+                assert grad[i] > 0 if x[i] == lo[i] else grad[i] < 0  # KKT: the gradient pushes out
 
 
-class LinearModel:
-    """``s' = A s + B u`` with the interface iLQR needs (duck typing)."""
-
-    params = _LinearParams()
-    hover_control = np.zeros(2)
-
-    def __init__(self, a, b):
-        self.a, self.b = a, b
-
-    def step(self, state, control, dt, substeps=1):
-        return state @ self.a.T + control @ self.b.T
-
-    def step_jacobians(self, state, control, dt, substeps=1):
-        batch = np.broadcast_shapes(state.shape[:-1], control.shape[:-1])
-        return (self.step(state, control, dt, substeps), np.broadcast_to(self.a, batch + (6, 6)),
-                np.broadcast_to(self.b, batch + (6, 2)))
+# The LQ limit: the first backward pass is the discrete Riccati recursion
 
 
-def _riccati(a, b, q, qf, r, horizon):
-    p = qf
-    gains = []
+def _riccati_gains(a, b, q, qf, r, horizon):
+    """Finite-horizon discrete LQR gains ``K_k [2, 6]`` for ``k = 0 .. T-1``, plain numpy."""
+    p, gains = qf, []
     for _ in range(horizon):
         k = -np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
         p = q + a.T @ p @ (a + b @ k)
         p = 0.5 * (p + p.T)
         gains.append(k)
-    return gains[::-1], p
+    return np.array(gains[::-1])
 
 
-def test_linear_quadratic_problem_converges_in_one_step():
-    rng = np.random.default_rng(3)
-    dt = 0.2
-    a = np.eye(6) + dt * np.eye(6, k=3) + 0.02 * rng.normal(size=(6, 6))
-    b = rng.normal(size=(6, 2)) * 0.3
-    model = LinearModel(a, b)
-    settings = ILQRSettings.paper_low_cost(speed_limit=math.inf)  # no penalty term: a pure LQ problem
-    x0 = rng.normal(size=6) * 2.0
-    goal = np.zeros(6)
-    guess = rng.normal(size=(settings.horizon, 2))  # any guess: one Newton step is exact
-    result = solve(model, x0, goal, guess, settings=settings)
-    gains, p0 = _riccati(a, b, settings.Q, settings.Qf, settings.R, settings.horizon)
-    state, controls = x0, []
-    for k in range(settings.horizon):
-        controls.append(gains[k] @ state)
-        state = a @ state + b @ controls[-1]
-    optimum = 0.5 * x0 @ p0 @ x0
-    assert result.converged and result.status == "converged"
-    assert result.iterations <= 2
-    assert len(result.cost_history) == 2  # the guess and the one accepted step
-    np.testing.assert_allclose(result.cost_history[1], result.cost, rtol=1e-9)
-    np.testing.assert_allclose(result.cost, optimum, rtol=1e-9)
-    scale = np.abs(controls).max()
-    np.testing.assert_allclose(result.controls, np.array(controls), rtol=0, atol=1e-7 * scale)
-    np.testing.assert_allclose(result.gains, np.array(gains), rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(plan_cost(model, x0, goal, result.controls, settings), result.cost, rtol=1e-12)
+@pytest.mark.parametrize("preset", ["paper_high_cost", "paper_low_cost"])
+def test_first_backward_pass_gives_the_lqr_gains_at_hover(preset):
+    """Without obstacles, walls and speed penalty, linearised at hover, the gains are LQR's."""
+    settings = ILQRSettings.preset(preset, speed_limit=math.inf, max_iterations=1)
+    dynamics = settings.make_dynamics()
+    goal = np.array([0.02, 0.03, 0.0, 0.0, 0.0, 0.0])  # near hover: no control reaches a limit
+    cost = PaperCost(settings.weights, goal, dynamics.hover_control)
+    result = ilqr(cost, dynamics, np.zeros(6), hover_guess(dynamics, settings), settings.options)
+    assert result.iterations == 1
+    assert np.all(result.controls > dynamics.control_low) and np.all(result.controls < dynamics.control_high)
+    a, b = dynamics.jacobians(np.zeros(6), dynamics.hover_control)
+    expected = _riccati_gains(a, b, settings.Q, settings.Qf, settings.R, settings.horizon)
+    np.testing.assert_allclose(result.gains, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
 
 
-# ----------------------------------------------------------------------------------------------
-# The paper case, limits, monotonicity
-# ----------------------------------------------------------------------------------------------
+# The paper problem
 
 
-def test_paper_case_reaches_goal_within_limits(quad, settings, paper_plan):
-    result = paper_plan
-    assert_valid_result(result, quad, settings)
-    assert result.converged and result.status == "converged"
+@pytest.mark.parametrize("preset", ["paper_high_cost", "paper_low_cost"])
+def test_paper_problem_converges_to_the_goal(preset):
+    settings = ILQRSettings.preset(preset)
+    dynamics = settings.make_dynamics()
+    result = plan(settings, np.zeros(6), dynamics=dynamics)
+    assert_valid_solution(result, settings)
+    assert result.converged and result.status == "converged" and result.iterations <= 10
+    assert result.cost < result.cost_history[0] and result.cost == result.cost_history[-1]
     np.testing.assert_array_equal(result.states[0], np.zeros(6))
     np.testing.assert_allclose(result.states[-1, :2], GOAL[:2], atol=0.05)
     assert np.abs(result.states[-1, 2:]).max() < 0.05
     # the plan is the rollout of its controls, and its cost is the cost of that rollout
-    np.testing.assert_allclose(rollout(quad, np.zeros(6), result.controls, settings.dt), result.states, atol=1e-12)
-    np.testing.assert_allclose(plan_cost(quad, np.zeros(6), GOAL, result.controls, settings, bounds=BOUNDS), result.cost, rtol=1e-12)
-    assert result.cost < result.cost_history[0]
-    assert result.collision_free and result.max_penetration == 0.0 and result.min_obstacle_clearance == np.inf
+    np.testing.assert_allclose(dynamics.rollout(np.zeros(6), result.controls), result.states, rtol=0, atol=1e-12)
+    cost = PaperCost(settings.weights, GOAL, dynamics.hover_control, None, BOUNDS)
+    np.testing.assert_allclose(cost.total(result.states, result.controls), result.cost, rtol=1e-12)
+    assert result.collision_free and result.max_penetration == 0.0 and result.min_obstacle_clearance == math.inf
     # the thrust limit is active during take-off: the box constraints matter here
-    assert np.any(result.controls[:, 0] == quad.params.max_thrust)
+    assert np.any(result.controls[:, 0] == dynamics.params.max_thrust)
 
 
 @pytest.mark.parametrize("preset", ["paper_high_cost", "paper_low_cost"])
-def test_cost_history_never_increases(quad, preset):
-    s = getattr(ILQRSettings, preset)()
-    rng = np.random.default_rng(4)
-    starts = [np.zeros(6), np.array([7.0, 2.0, 0.0, 0.0, 0.0, 0.0]), np.r_[rng.uniform(-3, 8), rng.uniform(1, 3), 0.1, 0.5, -0.5, 0.3]]
-    for x0 in starts:
-        result = solve(quad, x0, GOAL, settings=s, obstacles=OBSTACLE, bounds=BOUNDS)
-        assert_valid_result(result, quad, s)
-        assert len(result.cost_history) >= 2
-        assert np.all(np.diff(result.cost_history) <= 0.0)
-        assert result.cost == result.cost_history[-1]
+def test_cold_start_from_hover(preset):
+    """From hover the cost falls a lot but slowly, and may stop in a poorer plan: hence the tracking guess."""
+    settings = ILQRSettings.preset(preset)
+    dynamics = settings.make_dynamics()
+    cold = plan(settings, np.zeros(6), hover_guess(dynamics, settings))
+    assert_valid_solution(cold, settings)
+    assert cold.converged and cold.cost < 0.2 * cold.cost_history[0]
+    tracked = plan(settings, np.zeros(6))
+    assert tracked.iterations < cold.iterations / 2
+    assert tracked.cost <= cold.cost
 
 
-def test_gains_track_the_plan(quad, settings, paper_plan):
+def test_gains_track_the_plan(settings, dynamics, paper_plan):
     """Closed-loop tracking with the returned gains stays nearer to the plan than open loop."""
     offset = np.array([0.15, 0.0, 0.05, 0.0, 0.1, 0.0])
-    low, high = quad.params.control_low, quad.params.control_high
-    closed, opened = np.zeros(6) + offset, np.zeros(6) + offset
+    low, high = dynamics.control_low, dynamics.control_high
+    closed, opened = offset.copy(), offset.copy()
     err_closed, err_open = [], []
     for k in range(settings.horizon):
         u = np.clip(paper_plan.controls[k] + paper_plan.gains[k] @ (closed - paper_plan.states[k]), low, high)
-        closed = quad.step(closed, u, settings.dt)
-        opened = quad.step(opened, paper_plan.controls[k], settings.dt)
+        closed = dynamics(closed, u)
+        opened = dynamics(opened, paper_plan.controls[k])
         err_closed.append(np.linalg.norm(closed[:2] - paper_plan.states[k + 1, :2]))
         err_open.append(np.linalg.norm(opened[:2] - paper_plan.states[k + 1, :2]))
     assert max(err_closed) < 0.5
     assert err_closed[-1] < 0.1 * err_open[-1]
 
 
-# ----------------------------------------------------------------------------------------------
+def test_substeps_are_used_consistently():
+    settings = ILQRSettings.paper_low_cost(substeps=2, horizon=15)
+    dynamics = settings.make_dynamics()
+    result = plan(settings, np.array([0.0, 1.0, 0, 0, 0, 0]), goal=np.array([2.0, 3.0, 0, 0, 0, 0]))
+    assert_valid_solution(result, settings)
+    assert result.converged
+    np.testing.assert_allclose(dynamics.rollout(result.states[0], result.controls), result.states, rtol=0, atol=1e-12)
+
+
 # Obstacles
-# ----------------------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("x0", [np.array([0.0, 4.5, 0, 0, 0, 0]), np.array([-1.0, 4.6, 0, 0, 0, 0])])
-def test_plan_avoids_obstacle_on_the_straight_path(quad, settings, x0):
+def test_plan_avoids_an_obstacle_across_the_way(settings, x0):
     center, radius = OBSTACLE[0, :2], OBSTACLE[0, 2]
-    # the straight segment start -> goal crosses the obstacle
     line = x0[:2] + np.linspace(0, 1, 200)[:, None] * (GOAL[:2] - x0[:2])
-    assert np.linalg.norm(line - center, axis=1).min() < radius
-    result = solve(quad, x0, GOAL, settings=settings, obstacles=OBSTACLE, bounds=BOUNDS)
-    assert_valid_result(result, quad, settings)
+    assert np.linalg.norm(line - center, axis=1).min() < radius  # the straight way crosses the obstacle
+    result = plan(settings, x0, obstacles=OBSTACLE)
+    assert_valid_solution(result, settings)
     assert result.converged
     distance = np.linalg.norm(result.states[:, :2] - center, axis=1)
-    assert distance.min() > radius
+    assert result.min_obstacle_clearance >= settings.obstacle_margin - 0.05  # at most 5 cm into the margin
     assert result.collision_free
-    assert result.max_penetration < 0.05  # at most 5 cm into the 0.6 m safety margin
     np.testing.assert_allclose(result.min_obstacle_clearance, distance.min() - radius)
     np.testing.assert_allclose(result.max_penetration, max(0.0, radius + settings.obstacle_margin - distance.min()))
     np.testing.assert_allclose(result.states[-1, :2], GOAL[:2], atol=0.05)
 
 
-def test_obstacle_changes_the_plan(quad, settings):
+def test_obstacle_changes_the_plan(settings):
     x0 = np.array([0.0, 4.5, 0, 0, 0, 0])
-    free = solve(quad, x0, GOAL, settings=settings, bounds=BOUNDS)
+    free = plan(settings, x0)
     assert np.linalg.norm(free.states[:, :2] - OBSTACLE[0, :2], axis=1).min() < OBSTACLE[0, 2]
     # with extra columns (an attenuation coefficient) ignored
-    avoided = solve(quad, x0, GOAL, settings=settings, obstacles=np.array([[1.0, 5.0, 0.5, 1.5]]), bounds=BOUNDS)
+    avoided = plan(settings, x0, obstacles=np.array([[1.0, 5.0, 0.5, 1.5]]))
     assert avoided.collision_free and avoided.cost > free.cost
 
 
-# ----------------------------------------------------------------------------------------------
-# Robustness
-# ----------------------------------------------------------------------------------------------
+def test_speed_limit_keeps_the_flight_between_plan_points_out_of_obstacles(settings, dynamics):
+    """A fast straight flight past an obstacle: the continuous flight, not only the plan points, stays clear."""
+    x0, goal = np.array([0.0, 5.0, 0, 0, 0, 0]), np.array([9.5, 5.0, 0, 0, 0, 0])
+    obstacles = np.array([[4.5, 5.6, 0.5]])
+    result = plan(settings, x0, obstacles=obstacles, goal=goal)
+    speeds = np.linalg.norm(result.states[:, 3:5], axis=1)
+    assert speeds.max() < settings.speed_limit + 0.3
+    fine = QuadrotorDynamics(dynamics.params, dt=settings.dt / 20)  # 20 checks per plan step
+    state, closest = x0.copy(), np.inf
+    for control in result.controls:
+        for _ in range(20):
+            state = fine(state, control)
+            closest = min(closest, np.hypot(*(state[:2] - obstacles[0, :2])) - obstacles[0, 2])
+    assert closest > 0.3
+    fast = plan(ILQRSettings.paper_high_cost(speed_limit=math.inf), x0, obstacles=obstacles, goal=goal)
+    assert np.linalg.norm(fast.states[:, 3:5], axis=1).max() > speeds.max()  # the limit is what slowed it
 
 
-def test_random_start_states(quad):
-    s = ILQRSettings.paper_high_cost(max_iterations=15)
+def test_goal_inside_obstacle(settings):
+    goal = np.array([1.0, 5.0, 0, 0, 0, 0])  # the obstacle's centre
+    result = plan(settings, np.zeros(6), obstacles=OBSTACLE, goal=goal)
+    assert_valid_solution(result, settings)
+    assert result.collision_free and result.min_obstacle_clearance > 0.0  # stops at the safety disc
+    assert np.linalg.norm(result.states[-1, :2] - goal[:2]) < 0.5 + 0.6 + 0.1
+
+
+# Robustness and input handling
+
+
+def test_random_start_states_stay_within_limits():
+    settings = ILQRSettings.paper_high_cost(max_iterations=15)
     rng = np.random.default_rng(5)
-    for _ in range(4):
+    for _ in range(6):
         x0 = np.r_[rng.uniform(-4, 9), rng.uniform(0, 9), rng.normal(0, 0.5), rng.normal(0, 1.5, 2), rng.normal(0, 2)]
         goal = np.r_[rng.uniform(-4, 9), rng.uniform(0, 9), 0, 0, 0, 0]
-        result = solve(quad, x0, goal, settings=s, obstacles=OBSTACLE, bounds=BOUNDS)
-        assert_valid_result(result, quad, s)
-        assert result.iterations <= 15
+        result = plan(settings, x0, obstacles=OBSTACLE, goal=goal)
+        assert_valid_solution(result, settings)
+        assert len(result.cost_history) >= 2 and result.iterations <= 15
         assert result.status in ("converged", "max_iterations", "regularization_limit")
 
 
 @pytest.mark.parametrize("goal", [np.array([100.0, 100.0, 0, 0, 0, 0]), np.array([-60.0, -20.0, 1.0, 0, 0, 0])])
-def test_unreachable_goal(quad, goal):
-    s = ILQRSettings.paper_high_cost(max_iterations=15)
-    result = solve(quad, np.array([0.0, 2.0, 0, 0, 0, 0]), goal, settings=s, bounds=BOUNDS)
-    assert_valid_result(result, quad, s)
+def test_unreachable_goal(goal):
+    settings = ILQRSettings.paper_high_cost(max_iterations=15)
+    result = plan(settings, np.array([0.0, 2.0, 0, 0, 0, 0]), goal=goal)
+    assert_valid_solution(result, settings)
     assert result.cost < result.cost_history[0]
-
-
-def test_goal_inside_obstacle(quad, settings):
-    goal = np.array([1.0, 5.0, 0, 0, 0, 0])  # the obstacle's centre
-    result = solve(quad, np.zeros(6), goal, settings=settings, obstacles=OBSTACLE, bounds=BOUNDS)
-    assert_valid_result(result, quad, settings)
-    assert result.collision_free  # stops at the safety disc instead of entering the obstacle
-    assert result.min_obstacle_clearance > 0.0
-    assert np.linalg.norm(result.states[-1, :2] - goal[:2]) < 0.5 + 0.6 + 0.1
 
 
 @pytest.mark.parametrize(
@@ -424,176 +558,145 @@ def test_goal_inside_obstacle(quad, settings):
         (np.zeros(6), np.array([5.0, np.nan, 0, 0, 0, 0])),
     ],
 )
-def test_non_finite_problem_gives_flagged_hover_plan(quad, settings, x0, goal):
-    result = solve(quad, x0, goal, settings=settings, obstacles=OBSTACLE, bounds=BOUNDS)
-    assert_valid_result(result, quad, settings)
+def test_non_finite_problem_gives_flagged_hover_plan(settings, dynamics, x0, goal):
+    result = plan(settings, x0, hover_guess(dynamics, settings), obstacles=OBSTACLE, goal=goal)
+    assert_valid_solution(result, settings)
     assert not result.converged and result.status == "invalid_input"
-    np.testing.assert_array_equal(result.controls, hover_guess(quad, settings))
+    np.testing.assert_array_equal(result.controls, hover_guess(dynamics, settings))
     np.testing.assert_array_equal(result.gains, 0.0)
     assert np.isfinite(result.cost)
+    # the tracking guess of such a problem is the hover guess too
+    np.testing.assert_array_equal(tracking_guess(dynamics, settings, x0, goal), hover_guess(dynamics, settings))
 
 
-def test_non_finite_guess_is_replaced_and_flagged(quad, settings, paper_plan):
-    bad = hover_guess(quad, settings)
+def test_non_finite_guess_is_replaced_and_flagged(settings, dynamics):
+    hover = hover_guess(dynamics, settings)
+    from_hover = plan(settings, np.zeros(6), hover)
+    bad = hover.copy()
     bad[3, 1] = np.nan
-    result = solve(quad, np.zeros(6), GOAL, bad, settings=settings, bounds=BOUNDS)
-    assert_valid_result(result, quad, settings)
+    result = plan(settings, np.zeros(6), bad)
+    assert_valid_solution(result, settings)
     assert not result.converged and result.status == "invalid_guess"
-    np.testing.assert_allclose(result.cost, paper_plan.cost, rtol=1e-12)  # optimised from hover
-    # among valid guesses a bad one is just replaced
-    both = solve(quad, np.zeros(6), GOAL, np.stack([bad, np.full_like(bad, np.inf)]), settings=settings, bounds=BOUNDS)
-    assert_valid_result(both, quad, settings)
+    np.testing.assert_array_equal(result.controls, from_hover.controls)  # optimised from hover
+    both = plan(settings, np.zeros(6), np.stack([bad, np.full_like(bad, np.inf)]))
+    assert_valid_solution(both, settings)
     assert not both.converged
 
 
-def test_absurd_state_does_not_raise(quad, settings):
-    result = solve(quad, np.array([1e200, 0, 0, 0, 0, 0]), GOAL, settings=settings, bounds=BOUNDS)
+def test_absurd_state_does_not_raise(settings, dynamics):
+    result = plan(settings, np.array([1e200, 0, 0, 0, 0, 0]), hover_guess(dynamics, settings))
     assert np.all(np.isfinite(result.states)) and np.all(np.isfinite(result.controls))
     assert not result.converged and not np.isnan(result.cost)
 
 
-def test_bad_arguments_raise(quad, settings):
-    with pytest.raises(ValueError, match="initial_controls"):
-        solve(quad, np.zeros(6), GOAL, np.zeros((10, 2)), settings=settings)
+def test_bad_arguments_raise_naming_the_argument(settings, dynamics):
+    cost = PaperCost(settings.weights, GOAL, dynamics.hover_control)
+    guess = hover_guess(dynamics, settings)
+    with pytest.raises(ValueError, match="controls"):
+        ilqr(cost, dynamics, np.zeros(6), np.zeros((10, 3)))
+    with pytest.raises(ValueError, match="controls"):
+        ilqr(cost, dynamics, np.zeros(6), np.zeros((1, 2, 10, 2)))
+    with pytest.raises(ValueError, match="controls"):
+        ilqr(cost, dynamics, np.zeros(6), np.zeros((0, 10, 2)))
     with pytest.raises(ValueError, match="x0"):
-        solve(quad, np.zeros(5), GOAL, settings=settings)
-    with pytest.raises(ValueError, match="obstacles"):
-        solve(quad, np.zeros(6), GOAL, settings=settings, obstacles=np.array([[1.0, 2.0]]))
-    with pytest.raises(ValueError, match="bounds"):
-        solve(quad, np.zeros(6), GOAL, settings=settings, bounds=(1.0, 0.0, 0.0, 1.0))
+        ilqr(cost, dynamics, np.zeros(5), guess)
+    with pytest.raises(ValueError, match="cost"):
+        ilqr(lambda x, u, t: 0.0, dynamics, np.zeros(6), guess)
+    with pytest.raises(ValueError, match="dynamics"):
+        ilqr(cost, PlanarQuadrotor(), np.zeros(6), guess)
+    with pytest.raises(ValueError, match="options"):
+        ilqr(cost, dynamics, np.zeros(6), guess, settings)
+    with pytest.raises(ValueError, match="goal"):
+        tracking_guess(dynamics, settings, np.zeros(6), np.zeros(2))
+    with pytest.raises(ValueError, match="steps_flown"):
+        warm_start(dynamics, settings, np.zeros(6), ilqr(cost, dynamics, np.zeros(6), guess), -1)
 
 
-# ----------------------------------------------------------------------------------------------
-# Box-constrained QP of the backward pass
-# ----------------------------------------------------------------------------------------------
+def test_same_inputs_give_identical_outputs(settings, dynamics):
+    x0 = np.array([0.0, 4.5, 0, 0, 0, 0])
+    guesses = replan_guesses(dynamics, settings, x0, GOAL, obstacles=OBSTACLE)
+    first, second = (plan(settings, x0, guesses, obstacles=OBSTACLE) for _ in range(2))
+    for f in dataclasses.fields(ILQRSolution):
+        np.testing.assert_array_equal(getattr(first, f.name), getattr(second, f.name))
 
 
-def test_box_qp_satisfies_kkt():
-    rng = np.random.default_rng(6)
-    n = 4000
-    m = rng.normal(size=(n, 2, 2))
-    h = m @ np.swapaxes(m, 1, 2) + 0.05 * np.eye(2)
-    g = rng.normal(size=(n, 2)) * 3
-    lo = -rng.uniform(0, 1, size=(n, 2))
-    hi = rng.uniform(0, 1, size=(n, 2))
-    lo[::7, 0] = 0.0  # controls sitting at a bound
-    x_free = -np.linalg.solve(h, g[..., None])[..., 0]
-    x, free = ilqr._box_qp(h, g, lo, hi, x_free)
-    assert np.all((x >= lo) & (x <= hi))
-    grad = (h @ x[..., None])[..., 0] + g
-    tol = 1e-9 * (1 + np.abs(g).max())
-    interior = (x > lo) & (x < hi)
-    assert np.all(np.abs(grad[interior]) < tol)
-    assert np.all(grad[x == lo] > -tol) and np.all(grad[x == hi] < tol)
-    np.testing.assert_array_equal(free, interior | (np.abs(grad) == 0))
-    # compare with the edges enumerated exactly
-    outside = ~np.all((x_free >= lo) & (x_free <= hi), axis=1)
-    np.testing.assert_allclose(x[outside], ilqr._enumerate_box_qp(h[outside], g[outside], lo[outside], hi[outside]), atol=1e-9)
+# Several guesses
 
 
-# ----------------------------------------------------------------------------------------------
-# Batching and warm starts
-# ----------------------------------------------------------------------------------------------
-
-
-def test_several_guesses_return_the_best_independently(quad, settings):
+def test_several_guesses_return_the_best_independently(settings, dynamics):
     x0 = np.array([0.0, 4.5, 0, 0, 0, 0])
     rng = np.random.default_rng(7)
     guesses = np.stack([
-        hover_guess(quad, settings),
-        tracking_guess(quad, x0, GOAL, settings),
-        quad.hover_control + rng.normal(0, [1.0, 0.02], size=(settings.horizon, 2)),
+        hover_guess(dynamics, settings),
+        tracking_guess(dynamics, settings, x0, GOAL),
+        dynamics.hover_control + rng.normal(0, [1.0, 0.02], size=(settings.horizon, 2)),
     ])
     exhaustive = dataclasses.replace(settings, prune_guesses=False)
-    batched = solve(quad, x0, GOAL, guesses, settings=exhaustive, obstacles=OBSTACLE, bounds=BOUNDS)
-    singles = [solve(quad, x0, GOAL, g, settings=settings, obstacles=OBSTACLE, bounds=BOUNDS) for g in guesses]
+    batched = plan(exhaustive, x0, guesses, obstacles=OBSTACLE)
+    singles = [plan(settings, x0, g, obstacles=OBSTACLE) for g in guesses]
     assert batched.guess_index == int(np.argmin([r.cost for r in singles]))
-    np.testing.assert_allclose(batched.guess_costs, [r.cost for r in singles], rtol=1e-12)
-    best = singles[batched.guess_index]
+    np.testing.assert_array_equal(batched.guess_costs, [r.cost for r in singles])
 
     def assert_same(a, b):
         for name in ("states", "controls", "gains", "cost_history"):
-            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-12, atol=1e-12)
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
         assert (a.cost, a.iterations, a.converged, a.status) == (b.cost, b.iterations, b.converged, b.status)
 
-    assert_same(batched, best)
+    assert_same(batched, singles[batched.guess_index])
     assert batched.cost == min(batched.guess_costs)
     # pruning stops the guesses that fell behind a converged one; the returned one is the same
-    pruned = solve(quad, x0, GOAL, guesses, settings=settings, obstacles=OBSTACLE, bounds=BOUNDS)
+    pruned = plan(settings, x0, guesses, obstacles=OBSTACLE)
     assert pruned.converged
     assert_same(pruned, singles[pruned.guess_index])
-    assert pruned.cost == min(pruned.guess_costs)
-    assert pruned.cost >= batched.cost
-    np.testing.assert_allclose(pruned.cost, batched.cost, rtol=1e-3)  # same local optimum here
-    assert np.all(pruned.guess_costs >= batched.guess_costs - 1e-9 * np.abs(batched.guess_costs))
+    assert pruned.cost == min(pruned.guess_costs) and pruned.cost >= batched.cost
+    np.testing.assert_allclose(pruned.cost, batched.cost, rtol=1e-3)
+
+
+# Initial guesses
+
+
+def test_tracking_guess_is_within_limits_and_a_good_cold_start(settings, dynamics, paper_plan):
+    guess = tracking_guess(dynamics, settings, np.zeros(6), GOAL)
+    assert guess.shape == (settings.horizon, 2)
+    assert np.all(guess >= dynamics.control_low) and np.all(guess <= dynamics.control_high)
+    cold = plan(settings, np.zeros(6), hover_guess(dynamics, settings))
+    assert paper_plan.iterations < cold.iterations
 
 
 @pytest.mark.parametrize("steps", [1, 5])
-def test_warm_start_from_shifted_plan(quad, settings, paper_plan, steps):
+def test_warm_start_replans_in_few_iterations(settings, dynamics, paper_plan, steps):
     x1 = paper_plan.states[steps]
-    result = solve(quad, x1, GOAL, shift_controls(paper_plan.controls, steps, quad), settings=settings, bounds=BOUNDS)
-    assert_valid_result(result, quad, settings)
+    result = plan(settings, x1, warm_start(dynamics, settings, x1, paper_plan, steps))
+    assert_valid_solution(result, settings)
     assert result.converged and result.iterations <= 3
     np.testing.assert_allclose(result.states[-1, :2], GOAL[:2], atol=0.05)
 
 
-def test_shift_controls(quad):
-    controls = np.arange(10.0).reshape(5, 2)
-    shifted = shift_controls(controls, 2, quad)
-    np.testing.assert_array_equal(shifted[:3], controls[2:])
-    np.testing.assert_array_equal(shifted[3:], [quad.hover_control] * 2)
-    np.testing.assert_array_equal(shift_controls(controls, 9, quad), [quad.hover_control] * 5)
-
-
-def test_closed_loop_warm_start_from_perturbed_state(quad, settings, paper_plan):
+def test_warm_start_from_a_perturbed_state(settings, dynamics, paper_plan):
     rng = np.random.default_rng(8)
     x1 = paper_plan.states[1] + 0.2 * rng.normal(size=6)
-    guess = warm_start(quad, x1, paper_plan, 1, settings)
-    assert np.all(guess >= quad.params.control_low) and np.all(guess <= quad.params.control_high)
-    result = solve(quad, x1, GOAL, guess, settings=settings, bounds=BOUNDS)
-    assert_valid_result(result, quad, settings)
-    cold = solve(quad, x1, GOAL, hover_guess(quad, settings), settings=settings, bounds=BOUNDS)
+    guess = warm_start(dynamics, settings, x1, paper_plan, 1)
+    assert np.all(guess >= dynamics.control_low) and np.all(guess <= dynamics.control_high)
+    result = plan(settings, x1, guess)
+    assert_valid_solution(result, settings)
+    cold = plan(settings, x1, hover_guess(dynamics, settings))
     assert result.converged and result.iterations <= 4 and result.iterations < cold.iterations / 2
+    # past the previous horizon the hover LQR holds the plan's end
+    end = paper_plan.states[-1].copy()
+    end[2:] = 0.0
+    held = warm_start(dynamics, settings, end, paper_plan, settings.horizon)
+    np.testing.assert_array_equal(held, hover_guess(dynamics, settings))
 
 
-def test_speed_limit_keeps_the_flight_between_plan_points_out_of_obstacles(quad):
-    """A fast straight flight past an obstacle: the continuous flight, not only the plan points, stays clear."""
-    settings = ILQRSettings.paper_high_cost()
-    x0, goal = np.array([0.0, 5.0, 0, 0, 0, 0]), np.array([9.5, 5.0, 0, 0, 0, 0])
-    obstacles = np.array([[4.5, 5.6, 0.5]])
-    result = solve(quad, x0, goal, settings=settings, obstacles=obstacles, bounds=BOUNDS)
-    speeds = np.linalg.norm(result.states[:, 3:5], axis=1)
-    assert speeds.max() < settings.speed_limit + 0.3
-    state, closest = x0.copy(), np.inf
-    for control in result.controls:  # fly the plan finely: 20 checks per plan step
-        for _ in range(20):
-            state = quad.step(state, control, settings.dt / 20)
-            closest = min(closest, np.hypot(*(state[:2] - obstacles[0, :2])) - obstacles[0, 2])
-    assert closest > 0.3
-    fast = solve(quad, x0, goal, settings=ILQRSettings.paper_high_cost(speed_limit=math.inf), obstacles=obstacles, bounds=BOUNDS)
-    assert np.linalg.norm(fast.states[:, 3:5], axis=1).max() > speeds.max()  # the limit is what slowed it
-
-
-def test_tracking_guess_speeds_up_the_cold_start(quad, settings, paper_plan):
-    guess = tracking_guess(quad, np.zeros(6), GOAL, settings)
-    assert np.all(guess >= quad.params.control_low) and np.all(guess <= quad.params.control_high)
-    result = solve(quad, np.zeros(6), GOAL, guess, settings=settings, bounds=BOUNDS)
-    assert result.converged and result.iterations < paper_plan.iterations
-    np.testing.assert_allclose(result.cost, paper_plan.cost, rtol=1e-3)
-    # it is the default guess
-    default = solve(quad, np.zeros(6), GOAL, settings=settings, bounds=BOUNDS)
-    np.testing.assert_array_equal(default.controls, result.controls)
-    np.testing.assert_array_equal(tracking_guess(quad, np.full(6, np.nan), GOAL, settings), hover_guess(quad, settings))
-
-
-def test_hover_lqr_gain_stabilises_hover_anywhere(quad, settings):
-    gain = ilqr.hover_lqr_gain(quad, settings)
+def test_hover_lqr_gain_stabilises_hover_anywhere_and_is_cached(settings, dynamics):
+    gain = hover_lqr_gain(dynamics, settings)
+    assert gain is hover_lqr_gain(dynamics, settings) and not gain.flags.writeable
+    assert hover_lqr_gain(settings.make_dynamics(), settings) is gain  # equal dynamics share the entry
     for position in ([0.0, 0.0], [2.0, 3.0], [-4.0, 9.0]):
-        state = np.array([*position, 0, 0, 0, 0])
-        _, a, b = quad.step_jacobians(state, quad.hover_control, settings.dt)
+        a, b = dynamics.jacobians(np.array([*position, 0, 0, 0, 0]), dynamics.hover_control)
         assert np.abs(np.linalg.eigvals(a + b @ gain)).max() < 1.0  # one gain serves every position
-    # and it is the optimum: no perturbation of it lowers the infinite-horizon cost of a disturbance
-    _, a, b = quad.step_jacobians(np.zeros(6), quad.hover_control, settings.dt)
+    # it is the optimum: no perturbation of it lowers the infinite-horizon cost of a disturbance
+    a, b = dynamics.jacobians(np.zeros(6), dynamics.hover_control)
 
     def closed_loop_cost(k, x0):
         x, total = x0.copy(), 0.0
@@ -608,11 +711,34 @@ def test_hover_lqr_gain_stabilises_hover_anywhere(quad, settings):
     rng = np.random.default_rng(0)
     for _ in range(5):
         assert closed_loop_cost(gain + 1e-3 * rng.normal(size=gain.shape), x0) >= best
+    other = hover_lqr_gain(dynamics, ILQRSettings.paper_low_cost())
+    assert not np.allclose(other, gain)
 
 
-def test_substeps_are_used_consistently(quad):
-    s = ILQRSettings.paper_low_cost(substeps=2, horizon=15)
-    result = solve(quad, np.array([0.0, 1.0, 0, 0, 0, 0]), np.array([2.0, 3.0, 0, 0, 0, 0]), settings=s, bounds=BOUNDS)
-    assert_valid_result(result, quad, s)
-    assert result.converged
-    np.testing.assert_allclose(rollout(quad, result.states[0], result.controls, s.dt, 2), result.states, atol=1e-12)
+def test_detour_waypoints_beside_the_first_blocking_obstacle():
+    margin = 0.6
+    position, goal = np.array([0.0, 5.0]), np.array([10.0, 5.0])
+    obstacles = np.array([[6.0, 5.2, 0.5], [3.0, 4.7, 0.4], [5.0, 9.0, 0.5], [-2.0, 5.0, 0.5]])
+    points = detour_waypoints(position, goal, obstacles, margin)
+    # the one at x = 3 blocks first; the one at x = 6 later; y = 9 is off the way; x = -2 behind
+    np.testing.assert_allclose(points, [[3.0, 4.7 + 0.4 + margin + 0.5], [3.0, 4.7 - 0.4 - margin - 0.5]])
+    assert detour_waypoints(position, goal, obstacles[2:], margin).shape == (0, 2)
+    assert detour_waypoints(position, goal, None, margin).shape == (0, 2)
+    assert detour_waypoints(position, position, obstacles, margin).shape == (0, 2)
+    assert detour_waypoints(np.array([np.nan, 0.0]), goal, obstacles, margin).shape == (0, 2)
+
+
+def test_replan_guesses_in_order(settings, dynamics, paper_plan):
+    x0 = np.array([0.0, 4.5, 0, 0, 0, 0])
+    guesses = replan_guesses(dynamics, settings, x0, GOAL, previous=paper_plan, steps_flown=2, obstacles=OBSTACLE)
+    waypoints = detour_waypoints(x0[:2], GOAL[:2], OBSTACLE, settings.obstacle_margin)
+    assert guesses.shape == (4, settings.horizon, 2) and len(waypoints) == 2
+    np.testing.assert_array_equal(guesses[0], tracking_guess(dynamics, settings, x0, GOAL))
+    np.testing.assert_array_equal(guesses[1], warm_start(dynamics, settings, x0, paper_plan, 2))
+    for guess, waypoint in zip(guesses[2:], waypoints):
+        np.testing.assert_array_equal(guess, detour_guess(dynamics, settings, x0, waypoint, GOAL))
+        assert np.all(guess >= dynamics.control_low) and np.all(guess <= dynamics.control_high)
+    # a detour flies past its waypoint: halfway through, the drone is nearer to it than at the start
+    half = dynamics.rollout(x0, guesses[2])[settings.horizon // 2]
+    assert np.linalg.norm(half[:2] - waypoints[0]) < np.linalg.norm(x0[:2] - waypoints[0])
+    assert replan_guesses(dynamics, settings, x0, GOAL, obstacles=OBSTACLE, detours=False).shape == (1, settings.horizon, 2)

@@ -1,0 +1,287 @@
+"""Initial control guesses for :func:`baselines.ilqr.ilqr`, all in one place.
+
+iLQR converges to a local optimum near its guess, and how fast depends on the guess:
+
+- :func:`hover_guess`: the hover control repeated, the plainest cold start (15-20 iterations for
+  the paper's take-off, and it may stop in a poorer plan, far from the goal).
+- :func:`tracking_guess`: the hover LQR (:func:`hover_lqr_gain`) flown towards the goal, a far
+  better cold start (5-6 iterations).
+- :func:`warm_start`: in receding-horizon use, the previous plan advanced by the steps flown and
+  tracked from the current state by its own gains (1-2 iterations); it stays robust when the
+  state has drifted off the plan, unlike the open-loop shifted controls.
+- :func:`detour_guess` at the :func:`detour_waypoints`: when an obstacle's safety disc lies
+  across the straight way to the goal, the hover LQR flown to a point beside it on either side
+  for half the horizon and on to the goal for the rest, which keeps iLQR out of the local minimum
+  of pushing straight into the obstacle's penalty.
+
+:func:`replan_guesses` assembles the guesses of one replan. Every guess is a ``[T, 2]`` array
+within the control limits; the roll-outs run the compiled RK4 step of
+:mod:`drone_rad_env.dynamics`. Non-finite inputs give the hover guess rather than raising.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+from numba import njit
+
+from baselines.ilqr import CostWeights, ILQRSettings, ILQRSolution, QuadrotorDynamics
+from drone_rad_env.dynamics import rk4_step
+
+__all__ = [
+    "hover_guess",
+    "hover_lqr_gain",
+    "tracking_guess",
+    "warm_start",
+    "detour_waypoints",
+    "detour_guess",
+    "replan_guesses",
+]
+
+_NX, _NU = 6, 2
+_DETOUR_CLEARANCE = 0.5  # a detour waypoint lies this far [m] outside the obstacle's safety disc
+
+
+def _check(dynamics: Any, settings: Any) -> None:
+    if not isinstance(dynamics, QuadrotorDynamics):
+        raise ValueError(f"dynamics must be a QuadrotorDynamics, got {type(dynamics).__name__}")
+    if not isinstance(settings, ILQRSettings):
+        raise ValueError(f"settings must be an ILQRSettings, got {type(settings).__name__}")
+
+
+def _as_vector(value: Any, name: str, n: int = _NX) -> np.ndarray:
+    array = np.array(value, dtype=np.float64)
+    if array.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {array.shape}")
+    return array
+
+
+def hover_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings) -> np.ndarray:
+    """The hover control repeated over the horizon, ``[T, 2]``."""
+    _check(dynamics, settings)
+    return np.tile(dynamics.hover_control, (settings.horizon, 1))
+
+
+def _riccati_gain(dynamics: QuadrotorDynamics, weights: CostWeights) -> np.ndarray:
+    """Infinite-horizon discrete LQR gain ``[2, 6]`` at hover, zeros if there is no stabilising solution."""
+    a, b = dynamics.jacobians(np.zeros(_NX), dynamics.hover_control)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        try:
+            p = scipy.linalg.solve_discrete_are(a, b, weights.Q, weights.R)
+            gain = -np.linalg.solve(weights.R + b.T @ p @ b, b.T @ p @ a)
+        except (np.linalg.LinAlgError, ValueError):
+            return np.zeros((_NU, _NX))
+    return gain if np.all(np.isfinite(gain)) else np.zeros((_NU, _NX))
+
+
+_HOVER_GAINS: "weakref.WeakKeyDictionary[CostWeights, dict[QuadrotorDynamics, np.ndarray]]" = weakref.WeakKeyDictionary()
+
+
+def hover_lqr_gain(dynamics: QuadrotorDynamics, settings: ILQRSettings) -> np.ndarray:
+    """Infinite-horizon discrete LQR gain ``K [2, 6]`` of the hover (weights ``Q``, ``R``); read-only.
+
+    ``u = hover + K (s - s_hover)`` stabilises the hover at any position: the dynamics do not
+    depend on where the drone is, so neither does the gain. It comes from scipy's
+    ``solve_discrete_are`` on the RK4 Jacobians at hover, once per settings and dynamics (cached:
+    a Riccati solve per replan would add up). Zeros when there is no stabilising solution.
+    """
+    _check(dynamics, settings)
+    gains = _HOVER_GAINS.setdefault(settings.weights, {})
+    if dynamics not in gains:
+        gain = _riccati_gain(dynamics, settings.weights)
+        gain.setflags(write=False)
+        gains[dynamics] = gain
+    return gains[dynamics]
+
+
+@njit(cache=True)
+def _track(x0, ref_states, ref_controls, gains, max_position_error, low, high, dt, substeps, p, controls, final):
+    """Fly ``u_k = clip(ref_u_k + K_k (s_k - ref_s_k))`` from ``x0`` for ``len(controls)`` steps.
+
+    The position part of ``s_k - ref_s_k`` is shortened to at most ``max_position_error``. Writes
+    the controls ``[n, 2]`` and the state reached ``[6]``; returns whether both are finite.
+    """
+    state = x0.copy()
+    error = np.empty(6)
+    for k in range(controls.shape[0]):
+        for i in range(6):
+            error[i] = state[i] - ref_states[k, i]
+        distance = math.hypot(error[0], error[1])
+        if distance > max_position_error:
+            error[0] *= max_position_error / distance
+            error[1] *= max_position_error / distance
+        for i in range(2):
+            u = ref_controls[k, i]
+            for j in range(6):
+                u += gains[k, i, j] * error[j]
+            controls[k, i] = low[i] if u < low[i] else (high[i] if u > high[i] else u)
+        rk4_step(state, controls[k, 0], controls[k, 1], dt, substeps, p, state)
+    final[:] = state
+    for value in controls.flat:
+        if not math.isfinite(value):
+            return False
+    for value in state:
+        if not math.isfinite(value):
+            return False
+    return True
+
+
+def _closed_loop(dynamics: QuadrotorDynamics, x0: np.ndarray, ref_states: np.ndarray, ref_controls: np.ndarray,
+                 gains: np.ndarray, max_position_error: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Controls ``[n, 2]`` and final state ``[6]`` of :func:`_track` along ``n`` references, None if not finite."""
+    n = ref_states.shape[0]
+    controls, final = np.empty((n, _NU)), np.empty(_NX)
+    ok = _track(np.array(x0, dtype=np.float64), np.ascontiguousarray(ref_states, dtype=np.float64),
+                np.ascontiguousarray(ref_controls, dtype=np.float64), np.ascontiguousarray(gains, dtype=np.float64),
+                float(max_position_error), dynamics.control_low, dynamics.control_high, dynamics.dt,
+                dynamics.substeps, dynamics._p, controls, final)
+    return (controls, final) if ok else None
+
+
+def _goal_tracking(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, goal: np.ndarray, steps: int,
+                   max_position_error: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`_closed_loop` of the hover LQR about ``goal`` for ``steps`` steps."""
+    gain = hover_lqr_gain(dynamics, settings)
+    return _closed_loop(dynamics, x0, np.tile(goal, (steps, 1)), np.tile(dynamics.hover_control, (steps, 1)),
+                        np.tile(gain, (steps, 1, 1)), max_position_error)
+
+
+def tracking_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, goal: np.ndarray,
+                   max_position_error: float = 3.0) -> np.ndarray:
+    """A cold-start guess ``[T, 2]``: the controls of the hover LQR about ``goal [6]`` flown from ``x0 [6]``.
+
+    The law ``u = clip(hover + K (s - goal))`` with :func:`hover_lqr_gain`, the position error
+    shortened to ``max_position_error`` [m] so that far goals do not ask for a flip. Much closer to
+    the optimum than :func:`hover_guess` when the drone is moving or the goal is far, so iLQR
+    needs fewer iterations from it. Non-finite inputs or roll-outs give the hover guess.
+    """
+    _check(dynamics, settings)
+    x0, goal = _as_vector(x0, "x0"), _as_vector(goal, "goal")
+    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal))):
+        return hover_guess(dynamics, settings)
+    flown = _goal_tracking(dynamics, settings, x0, goal, settings.horizon, max_position_error)
+    return hover_guess(dynamics, settings) if flown is None else flown[0]
+
+
+def warm_start(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, previous: ILQRSolution,
+               steps_flown: int, max_position_error: float = 3.0) -> np.ndarray:
+    """A warm-start guess ``[T, 2]``: the previous plan, advanced by ``steps_flown``, tracked from ``x0 [6]`` by its gains.
+
+    Stage ``k`` applies ``clip(controls[k+n] + gains[k+n] (s - states[k+n]))`` of ``previous``
+    (``n = steps_flown``); past the previous horizon the hover LQR holds the plan's final position.
+    Unlike the open-loop shifted controls, a state that drifted off the plan is steered back
+    instead of diverging, which keeps the iteration count low. Non-finite inputs give the hover
+    guess.
+
+    Raises:
+        ValueError: if ``previous`` is not an :class:`~baselines.ilqr.ILQRSolution` over
+            ``settings.horizon`` steps, or ``steps_flown`` is negative.
+    """
+    _check(dynamics, settings)
+    x0 = _as_vector(x0, "x0")
+    if not isinstance(previous, ILQRSolution):
+        raise ValueError(f"previous must be an ILQRSolution, got {type(previous).__name__}")
+    if isinstance(steps_flown, (bool, np.bool_)) or not isinstance(steps_flown, (int, np.integer)) or steps_flown < 0:
+        raise ValueError(f"steps_flown must be an integer >= 0, got {steps_flown!r}")
+    horizon, steps = settings.horizon, int(steps_flown)
+    if previous.controls.shape[0] != horizon:
+        raise ValueError(f"previous plan has {previous.controls.shape[0]} steps, settings.horizon is {horizon}")
+    if not np.all(np.isfinite(x0)):
+        return hover_guess(dynamics, settings)
+    keep = max(horizon - steps, 0)
+    ref_states, ref_controls, gains = np.empty((horizon, _NX)), np.empty((horizon, _NU)), np.empty((horizon, _NU, _NX))
+    ref_states[:keep] = previous.states[steps:steps + keep]
+    ref_controls[:keep] = previous.controls[steps:steps + keep]
+    gains[:keep] = previous.gains[steps:steps + keep]
+    final = previous.states[-1].copy()
+    final[2:] = 0.0
+    ref_states[keep:] = final
+    ref_controls[keep:] = dynamics.hover_control
+    gains[keep:] = hover_lqr_gain(dynamics, settings)
+    flown = _closed_loop(dynamics, x0, ref_states, ref_controls, gains, max_position_error)
+    return hover_guess(dynamics, settings) if flown is None else flown[0]
+
+
+def detour_waypoints(position: np.ndarray, goal: np.ndarray, obstacles: np.ndarray | None,
+                     obstacle_margin: float) -> np.ndarray:
+    """Points ``[n, 2]`` beside the first obstacle whose safety disc crosses the segment ``position -> goal``.
+
+    For that obstacle (the nearest along the way), the two points ``centre +- (r + margin + 0.5) n``
+    with ``n`` the unit normal of the way, one on either side; ``n = 0`` points when no safety
+    disc (radius plus ``obstacle_margin``) crosses the way, the goal is at the position, or an
+    input is not finite.
+
+    Args:
+        position: current position ``[2]``.
+        goal: goal position ``[2]``.
+        obstacles: ``[K, 3]`` rows ``(cx, cy, r)`` (further columns ignored), or None.
+        obstacle_margin: safety distance added to every radius [m].
+    """
+    position, goal = _as_vector(position, "position", 2), _as_vector(goal, "goal", 2)
+    none = np.zeros((0, 2))
+    if obstacles is None or np.size(obstacles) == 0:
+        return none
+    obstacles = np.asarray(obstacles, dtype=np.float64)
+    if obstacles.ndim != 2 or obstacles.shape[1] < 3:
+        raise ValueError(f"obstacles must have shape [K, 3] as rows (cx, cy, r), got {obstacles.shape}")
+    way = goal - position
+    length = float(np.linalg.norm(way))
+    if not (math.isfinite(length) and length >= 1e-6 and np.all(np.isfinite(obstacles[:, :3]))):
+        return none
+    direction = way / length
+    normal = np.array([-direction[1], direction[0]])
+    offset = obstacles[:, :2] - position
+    along = offset @ direction
+    across = np.abs(offset @ normal)
+    safe = obstacles[:, 2] + obstacle_margin
+    blocking = np.flatnonzero((along > 0) & (along < length) & (across < safe))
+    if blocking.size == 0:
+        return none
+    first = blocking[np.argmin(along[blocking])]
+    clearance = safe[first] + _DETOUR_CLEARANCE
+    return np.stack([obstacles[first, :2] + side * clearance * normal for side in (1.0, -1.0)])
+
+
+def detour_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, waypoint: np.ndarray,
+                 goal: np.ndarray, max_position_error: float = 3.0) -> np.ndarray:
+    """Controls ``[T, 2]``: the hover LQR flown from ``x0 [6]`` to ``waypoint [2]`` for half the horizon, then to ``goal [6]``.
+
+    Non-finite inputs or roll-outs give the hover guess.
+    """
+    _check(dynamics, settings)
+    x0, goal = _as_vector(x0, "x0"), _as_vector(goal, "goal")
+    waypoint = np.r_[_as_vector(waypoint, "waypoint", 2), 0.0, 0.0, 0.0, 0.0]
+    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal)) and np.all(np.isfinite(waypoint))):
+        return hover_guess(dynamics, settings)
+    half = settings.horizon // 2
+    first = _goal_tracking(dynamics, settings, x0, waypoint, half, max_position_error) if half else (np.empty((0, _NU)), x0)
+    if first is None:
+        return hover_guess(dynamics, settings)
+    second = _goal_tracking(dynamics, settings, first[1], goal, settings.horizon - half, max_position_error)
+    if second is None:
+        return hover_guess(dynamics, settings)
+    return np.concatenate([first[0], second[0]])
+
+
+def replan_guesses(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, goal: np.ndarray,
+                   previous: ILQRSolution | None = None, steps_flown: int = 0, obstacles: np.ndarray | None = None,
+                   detours: bool = True) -> np.ndarray:
+    """The guesses ``[G, T, 2]`` of one replan from ``x0 [6]`` towards ``goal [6]``, in this order:
+
+    the :func:`tracking_guess`; the :func:`warm_start` from ``previous`` advanced by
+    ``steps_flown`` plan steps (when a previous plan is given); and, when ``detours`` is set, the
+    :func:`detour_guess` at each of the :func:`detour_waypoints` beside the first obstacle of
+    ``obstacles [K, 3]`` across the way to the goal.
+    """
+    guesses = [tracking_guess(dynamics, settings, x0, goal)]
+    if previous is not None:
+        guesses.append(warm_start(dynamics, settings, x0, previous, steps_flown))
+    if detours:
+        x0v, goalv = _as_vector(x0, "x0"), _as_vector(goal, "goal")
+        for waypoint in detour_waypoints(x0v[:2], goalv[:2], obstacles, settings.obstacle_margin):
+            guesses.append(detour_guess(dynamics, settings, x0v, waypoint, goalv))
+    return np.stack(guesses)
