@@ -6,7 +6,8 @@ import numpy as np
 
 from baselines.guesses import replan_guesses
 from baselines.ilqr import ILQRSettings, ILQRSolution, PaperCost, ilqr
-from baselines.replanning import Frame, ReplanningExpert
+from baselines.replanning import ReplanningExpert
+from drone_rad_env.interface import Frame
 
 __all__ = ["ILQRExpert"]
 

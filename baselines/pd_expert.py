@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from baselines.pd import PDGains, pd_control
-from baselines.replanning import Frame, ReplanningExpert
+from baselines.replanning import ReplanningExpert
+from drone_rad_env.interface import Frame
 
 __all__ = ["PDExpert"]
 

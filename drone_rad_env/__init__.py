@@ -1,7 +1,75 @@
-"""DroneRad: a Gymnasium benchmark for drone-based radioactive source search (core being rebuilt)."""
+"""DroneRad: a Gymnasium benchmark for drone-based radioactive source search.
 
-from drone_rad_env import radiation
+Importing the package registers ``DroneRad-v1`` and one id per difficulty tier::
+
+    import gymnasium as gym
+    import drone_rad_env
+
+    env = gym.make("DroneRad-v1")                      # or gym.make("DroneRad-v1", tier="weak")
+    envs = gym.make_vec("DroneRad-v1", num_envs=64)    # natively batched
+"""
+
+from gymnasium.envs.registration import register
+
+from drone_rad_env import belief, radiation
+from drone_rad_env.belief import BeliefSettings, SourceEstimate, estimate_source, estimate_sources
+from drone_rad_env.config import TIERS, DroneRadConfig
 from drone_rad_env.dynamics import PlanarQuadrotor, QuadrotorParams
+from drone_rad_env.envs import DroneRadEnv, DroneRadVectorEnv
+from drone_rad_env.interface import EnvView, Frame, KnownScene, Posterior
+from drone_rad_env.observation import ObservationLayout
 from drone_rad_env.scenarios import PRESETS, Arena, Obstacle, Scenario, ScenarioGenerator, make_preset
+from drone_rad_env.task import REWARD_TERMS, RewardWeights
 
-__version__ = "0.2.0.dev0"
+__all__ = [
+    "ENV_IDS",
+    "TIER_IDS",
+    "TIERS",
+    "Arena",
+    "BeliefSettings",
+    "DroneRadConfig",
+    "DroneRadEnv",
+    "DroneRadVectorEnv",
+    "EnvView",
+    "Frame",
+    "KnownScene",
+    "Obstacle",
+    "ObservationLayout",
+    "PRESETS",
+    "PlanarQuadrotor",
+    "Posterior",
+    "QuadrotorParams",
+    "REWARD_TERMS",
+    "RewardWeights",
+    "Scenario",
+    "ScenarioGenerator",
+    "SourceEstimate",
+    "belief",
+    "estimate_source",
+    "estimate_sources",
+    "make_preset",
+    "radiation",
+]
+
+__version__ = "0.2.0"
+
+TIER_IDS = {tier: f"DroneRad-{tier.capitalize()}-v1" for tier in TIERS if tier != "default"}
+"""The registered id of each non-default tier (``DroneRad-Weak-v1`` ...)."""
+ENV_IDS = ("DroneRad-v1", *TIER_IDS.values())
+"""The registered environment ids."""
+
+_MAX_STEPS = DroneRadConfig().max_episode_steps
+register(
+    id="DroneRad-v1",
+    entry_point="drone_rad_env.envs:DroneRadEnv",
+    vector_entry_point="drone_rad_env.envs:DroneRadVectorEnv",
+    max_episode_steps=_MAX_STEPS,
+)
+for _tier, _id in TIER_IDS.items():
+    register(
+        id=_id,
+        entry_point="drone_rad_env.envs:DroneRadEnv",
+        vector_entry_point="drone_rad_env.envs:DroneRadVectorEnv",
+        max_episode_steps=_MAX_STEPS,
+        kwargs={"tier": _tier},
+    )

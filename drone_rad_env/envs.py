@@ -1,8 +1,7 @@
-"""``DroneRad-v0``: the scalar environment and its natively batched vector environment."""
+"""``DroneRad-v1``: the scalar environment and its natively batched vector environment."""
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
@@ -12,90 +11,87 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from drone_rad_env.dynamics import QuadrotorParams
-from drone_rad_env.scenarios import PRESETS, Arena, Scenario, ScenarioBatch, ScenarioGenerator, make_preset
-from drone_rad_env.simulation import CAUSES, BatchSimulation, RewardWeights, SimulationConfig
+from drone_rad_env.config import DroneRadConfig
+from drone_rad_env.interface import KnownScene, Posterior
+from drone_rad_env.scenarios import PRESETS, Scenario, make_preset
+from drone_rad_env.simulation import BatchSimulation, action_to_control, control_to_action
 
-__all__ = ["DroneRadEnv", "DroneRadVectorEnv", "DEFAULT_ATTENUATION_RANGE"]
-
-DEFAULT_ATTENUATION_RANGE = (0.5, 2.0)
-"""``mu`` range [1/m] of random obstacles with ``attenuation=True``; presets then get its middle."""
+__all__ = ["DroneRadEnv", "DroneRadVectorEnv"]
 
 _RESET_OPTIONS = ("scenario",)
-_ALL = slice(None)
 
 
-class _SearchSetup:
-    """What the constructor keywords select, shared by both environments: the scenario source and the simulation config."""
+def _check_actions(action, shape: tuple[int, ...]) -> np.ndarray:
+    """Actions as float64 of ``shape``, or a ``ValueError`` naming what is wrong with them."""
+    array = np.asarray(action) if not isinstance(action, np.ndarray) else action
+    if array.dtype.kind not in "fiu":  # booleans, complex numbers, strings and objects are not actions
+        raise ValueError(f"action must be real numbers with shape {shape}, got {action!r} (dtype {array.dtype})")
+    array = np.asarray(array, dtype=np.float64)
+    if array.shape != shape:
+        raise ValueError(f"action must have shape {shape}, got {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"action must be finite, got {array}")
+    return array
 
-    def __init__(
-        self,
-        scenario: str | Scenario,
-        noise: str,
-        attenuation: bool | float | tuple[float, float],
-        max_obstacles: int,
-        measurement_interval: float,
-        control_period: float,
-        params: QuadrotorParams | None,
-        reward_weights: RewardWeights | dict | None,
-        capture_radius: float,
-        capture_speed: float,
-        physics_substeps: int,
-        arena: Arena | None,
-        max_episode_steps: int,
-    ):
-        if isinstance(reward_weights, dict):
-            try:
-                reward_weights = RewardWeights(**reward_weights)
-            except TypeError as e:
-                raise ValueError(f"reward_weights: {e}") from None
-        self.mu_range = _attenuation_range(attenuation)
-        self.config = SimulationConfig(
-            params=QuadrotorParams() if params is None else params,
-            noise=noise,
-            control_period=_number(control_period, "control_period"),
-            physics_substeps=physics_substeps,
-            measurement_interval=_number(measurement_interval, "measurement_interval"),
-            obstacle_slots=max_obstacles,
-            capture_radius=_number(capture_radius, "capture_radius"),
-            capture_speed=_number(capture_speed, "capture_speed"),
-            max_episode_steps=max_episode_steps,
-            reward=RewardWeights() if reward_weights is None else reward_weights,
-        )
-        arena = Arena() if arena is None else arena
-        if not isinstance(arena, Arena):
-            raise ValueError(f"arena must be an Arena, got {type(arena).__name__}")
-        self.generator = ScenarioGenerator(arena=arena, max_obstacles=max_obstacles, mu_range=self.mu_range)
-        self.fixed = None if _is_random(scenario) else self.resolve(scenario)
 
-    def resolve(self, scenario: str | Scenario) -> Scenario:
-        """A fixed scenario from a preset name or a :class:`Scenario`, with this set-up's attenuation."""
-        if isinstance(scenario, str):
-            scenario = make_preset(scenario)
-            if self.mu_range[1] > 0:
-                scenario = scenario.with_attenuation(0.5 * (self.mu_range[0] + self.mu_range[1]))
-        if not isinstance(scenario, Scenario):
-            raise ValueError(
-                f"scenario must be 'random', one of the presets {sorted(PRESETS)} or a Scenario, got {scenario!r}"
-            )
-        if len(scenario.obstacles) > self.config.obstacle_slots:
-            raise ValueError(
-                f"the scenario has {len(scenario.obstacles)} obstacles, more than max_obstacles={self.config.obstacle_slots}"
-            )
-        return scenario
+class _SearchEnv:
+    """What the scalar and the vector environment share: the configuration, the simulation,
+    the reset options and the documented interface on the scene, the posterior and the truth."""
 
-    def draw(self, rngs: list[np.random.Generator], index: np.ndarray, requested) -> ScenarioBatch:
-        """Scenarios for sub-environments ``index``: the requested ones, the fixed one, or random draws."""
-        if requested is not None:
-            return ScenarioBatch.from_scenarios(requested, self.config.obstacle_slots)
-        if self.fixed is not None:
-            return ScenarioBatch.from_scenarios([self.fixed] * len(index), self.config.obstacle_slots)
-        uniforms = np.empty((len(index), self.generator.uniforms_per_scenario))
-        for row, i in zip(uniforms, index):  # each from its own sub-environment's generator
-            rngs[i].random(out=row)
-        return self.generator.sample_batch(uniforms, self.config.obstacle_slots)
+    def _setup(self, num_envs: int, render_mode: str | None, keywords: dict[str, Any]) -> None:
+        self._sim = None  # set last: a constructor that refuses its input leaves nothing half-built to close
+        config = DroneRadConfig.from_keywords(**keywords)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self._config = config
+        self._sim = BatchSimulation(num_envs, config)
 
-    def parse_options(self, options: dict | None, count: int) -> list[Scenario] | None:
+    @property
+    def config(self) -> DroneRadConfig:
+        """Every setting of this environment (:class:`~drone_rad_env.DroneRadConfig`)."""
+        return self._config
+
+    @property
+    def layout(self):
+        """The :class:`~drone_rad_env.ObservationLayout` of the observations (their ``"features"``)."""
+        return self._sim.layout
+
+    def action_to_control(self, action: np.ndarray) -> np.ndarray:
+        """Thrust and moment ``[..., 2]`` for normalised actions (clipped to [-1, 1] as the step clips them)."""
+        action = _check_actions(action, np.shape(action))
+        return action_to_control(np.clip(action, -1.0, 1.0), self._config.params)
+
+    def control_to_action(self, control: np.ndarray) -> np.ndarray:
+        """The normalised action for ``[F, M]``, clipped to [-1, 1]."""
+        return control_to_action(control, self._config.params)
+
+    def known_scene(self) -> KnownScene:
+        """What the drone is told before its flight, per sub-environment: the arena, every obstacle
+        (also those beyond the observation's slots) and the background. The experts' maps and
+        the agent's safety filter read this; it is not a policy's observation."""
+        self._require_reset()
+        sim = self._sim
+        return KnownScene(obstacles=sim.obstacles.copy(), arena=sim.arena.copy(), background=sim.scene[:, 3].copy())
+
+    def posterior(self) -> Posterior:
+        """The belief's whole posterior per sub-environment (cells, masses, strengths), for
+        policies that plan on it (the information-seeking expert)."""
+        self._require_reset()
+        sim = self._sim
+        return Posterior.from_simulation(sim)
+
+    def true_source(self) -> np.ndarray:
+        """The true source positions ``[n, 2]``. Privileged: for references (the oracle) and
+        evaluation, never for a policy under test."""
+        self._require_reset()
+        return self._sim.scene[:, :2].copy()
+
+    def _require_reset(self) -> None:
+        if self._sim is None or not self._sim.counts.all():
+            raise RuntimeError("call reset() before reading the environment's scene, posterior or truth")
+
+    def _requested(self, options: dict | None, count: int) -> list[Scenario] | None:
         """The scenarios asked for by ``reset(options={"scenario": ...})``, one per sub-environment."""
         if options is None:
             return None
@@ -104,74 +100,57 @@ class _SearchSetup:
         unknown = set(options) - set(_RESET_OPTIONS)
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; the options are {list(_RESET_OPTIONS)}")
-        if "scenario" not in options or options["scenario"] is None:
+        requested = options.get("scenario")
+        if requested is None:
             return None
-        requested = options["scenario"]
-        if isinstance(requested, (list, tuple)) and not isinstance(requested, Scenario):
+        if isinstance(requested, (list, tuple)):
             if len(requested) != count:
                 raise ValueError(f"options['scenario'] lists {len(requested)} scenarios for {count} environments")
-            return [self.resolve(s) for s in requested]
-        return [self.resolve(requested)] * count
+            return [self._resolve(s) for s in requested]
+        return [self._resolve(requested)] * count
+
+    def _resolve(self, scenario) -> Scenario:
+        if isinstance(scenario, str):
+            if scenario not in PRESETS:
+                raise ValueError(f"options['scenario'] must be a preset of {sorted(PRESETS)} or a Scenario, got {scenario!r}")
+            return self._config.replace(scenario=scenario).fixed_scenario() or make_preset(scenario)
+        if not isinstance(scenario, Scenario):
+            raise ValueError(f"options['scenario'] must be a preset of {sorted(PRESETS)} or a Scenario, got {scenario!r}")
+        if len(scenario.obstacles) > self._config.max_obstacles:
+            raise ValueError(
+                f"the scenario has {len(scenario.obstacles)} obstacles, more than max_obstacles={self._config.max_obstacles}"
+            )
+        return scenario
+
+    def _observe(self, index=slice(None)):
+        sim = self._sim
+        features = sim.observations[index].copy()
+        if self._config.observation == "belief_map":
+            return {"features": features, "belief": sim.image[index].copy()}
+        return features
+
+    def _spaces(self):
+        features = self._sim.layout.space()
+        if self._config.observation == "belief_map":
+            ny, nx = self._config.belief.grid[1], self._config.belief.grid[0]
+            return spaces.Dict({"features": features, "belief": spaces.Box(0.0, 1.0, (ny, nx), dtype=np.float32)})
+        return features
 
 
-def _is_random(scenario) -> bool:
-    return isinstance(scenario, str) and scenario == "random"
-
-
-def _number(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    return float(value)
-
-
-def _attenuation_range(attenuation) -> tuple[float, float]:
-    if attenuation is True:
-        return DEFAULT_ATTENUATION_RANGE
-    if attenuation is False or attenuation is None:
-        return (0.0, 0.0)
-    if isinstance(attenuation, (int, float)) and math.isfinite(attenuation) and attenuation >= 0:
-        return (float(attenuation), float(attenuation))
-    try:
-        low, high = (float(v) for v in attenuation)
-    except (TypeError, ValueError):
-        raise ValueError(f"attenuation must be a bool, a mu >= 0 or a (low, high) mu range, got {attenuation!r}") from None
-    if not (math.isfinite(low) and math.isfinite(high) and 0 <= low <= high):
-        raise ValueError(f"attenuation range must satisfy 0 <= low <= high, got {attenuation!r}")
-    return (low, high)
-
-
-def _reject_unknown(cls, unknown: dict) -> None:
-    if unknown:
-        import inspect
-
-        known = [name for name in inspect.signature(cls.__init__).parameters if name not in ("self", "unknown")]
-        raise ValueError(f"unknown keyword argument(s) {sorted(unknown)} for {cls.__name__}; the arguments are {known}")
-
-
-def _check_actions(action, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        action = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"action must be an array of numbers with shape {shape}, got {action!r}") from None
-    if action.shape != shape:
-        raise ValueError(f"action must have shape {shape}, got {action.shape}")
-    if not np.isfinite(action).all():
-        raise ValueError(f"action must be finite, got {action}")
-    return action
-
-
-class DroneRadEnv(gym.Env[np.ndarray, np.ndarray]):
+class DroneRadEnv(_SearchEnv, gym.Env):
     """
     ## Description
 
     A planar quadrotor searches a vertical 2-D field for a hidden radioactive point source,
     reproducing and extending "Optimal Control of a Planar Drone for Location of Radioactive
     Sources". The drone flies the dynamics of the paper's eqs. 2-4 (thrust ``F`` and moment
-    ``M``), avoiding circular obstacles. Its detector reads the source's count rate through the
+    ``M``), among circular obstacles. Its detector reads the source's count rate through the
     inverse-square law, attenuated by obstacles with ``mu > 0`` (eqs. 6-10), with Poisson
     counting noise; every ``measurement_interval`` seconds a reading integrated over the
-    interval arrives and a Levenberg-Marquardt fit (eq. 1 / eq. 10) re-estimates the source.
-    The goal is to reach the source: to come within ``capture_radius`` of it, slowly.
+    interval arrives and the environment updates a Bayesian posterior of the source
+    (:mod:`drone_rad_env.belief`) whose refined maximum is the paper's Levenberg-Marquardt fit
+    (eq. 1 / eq. 10). The goal is to reach the source: to come within ``capture_radius`` of it,
+    slowly.
 
     ## Action Space
 
@@ -184,11 +163,12 @@ class DroneRadEnv(gym.Env[np.ndarray, np.ndarray]):
     | 1     | moment ``M`` [N m]  | ``-M_max``              | 0          | ``M_max``               |
 
     with ``s = min(F_max - m g, m g)`` (the whole range ``[0, 2 m g]`` with the default
-    parameters). Actions outside ``[-1, 1]`` are clipped; a non-finite action is an error.
+    parameters). Actions outside ``[-1, 1]`` are clipped; a non-finite or non-real action is an
+    error.
 
     ## Observation Space
 
-    ``Box(low, high, (43,), float32)`` with the default ``max_obstacles=4``; distances are
+    ``Box(low, high, (49,), float32)`` with the default ``observed_obstacles=4``; distances are
     relative to the drone and scaled by 10 m, speeds by 5 m/s, the roll rate by 10 rad/s:
 
     | Index   | Observation                                                 | Min | Max |
@@ -199,302 +179,255 @@ class DroneRadEnv(gym.Env[np.ndarray, np.ndarray]):
     | 8       | roll rate ``thetadot``                                      | -5  | 5   |
     | 9       | latest reading, ``log10(1 + cps) / 6``                      | 0   | 2   |
     | 10      | known background, ``log10(1 + cps) / 6``                    | 0   | 2   |
-    | 11-12   | estimated source minus drone position                       | -3  | 3   |
+    | 11-12   | the estimate (the posterior's refined maximum) minus the drone | -3 | 3  |
     | 13-14   | the same in metres, clipped to +-1 m (fine approach)        | -1  | 1   |
-    | 15      | 1 when the estimate is flagged reliable                     | 0   | 1   |
-    | 16      | position uncertainty of the estimate (clipped to 1)         | 0   | 1   |
-    | 17-40   | per obstacle slot, nearest first: present, center dx, dy,   |     |     |
-    |         | radius, clearance to the surface, mu [1/m]; zeros if empty  | -3  | 10  |
-    | 41      | fraction of the time limit left                             | 0   | 1   |
-    | 42      | phase in the measurement interval (0 right after a reading) | 0   | 1   |
+    | 15      | 1 when the estimate is reliable (90 % radius at most 1 m)   | 0   | 1   |
+    | 16      | root of the posterior's second moments about the estimate   | 0   | 2   |
+    | 17      | 90 % credible radius about the estimate                     | 0   | 2   |
+    | 18      | posterior mass within 2 m of the estimate (the mode's)      | 0   | 1   |
+    | 19-20   | the second mode minus the drone (zeros without one)         | -3  | 3   |
+    | 21      | posterior mass about the second mode                        | 0   | 1   |
+    | 22      | entropy of the position posterior, / 10 nats                | -3  | 1   |
+    | 23-46   | per obstacle slot, nearest surface first: present, centre   |     |     |
+    |         | dx, dy, radius, clearance to the surface, mu; zeros if empty| -3  | 10  |
+    | 47      | fraction of the time limit left                             | 0   | 1   |
+    | 48      | phase in the measurement interval (0 right after a reading) | 0   | 1   |
 
-    (With ``K`` obstacle slots the obstacle block spans ``17 .. 17 + 6K - 1`` and the last two
+    (With ``K`` obstacle slots the obstacle block spans ``23 .. 23 + 6K - 1`` and the last two
     indices follow it.) :class:`~drone_rad_env.observation.ObservationLayout` lists every
-    feature and decodes observations back to SI units.
+    feature and decodes observations back to SI units. ``observation="belief_map"`` gives a
+    ``Dict`` of this vector (``"features"``) and the posterior's cell masses scaled to their peak
+    (``"belief"``, ``[20, 30]``), for SB3's ``MultiInputPolicy``.
+
+    The observation's slots hold the ``observed_obstacles`` nearest obstacles; the sensor and
+    the belief see every obstacle, and so do the experts and the agent's safety filter, through
+    ``env.unwrapped.known_scene()``.
 
     ## Rewards
 
     Per step: ``progress * (d_prev - d) - time - control * |a|^2 / 2`` where ``d`` is the
     distance to the true source, plus ``capture`` (10) on capture and minus ``crash`` (10) on
     a collision or on leaving the arena; defaults ``progress = 1 /m``, ``time = 0.01``,
-    ``control = 0.01``. All are set by ``reward_weights``.
+    ``control = 0.01``. All are set by ``reward_weights``; ``info["reward_terms"]`` holds the
+    five terms of each step in that order (``drone_rad_env.task.REWARD_TERMS``).
 
     ## Starting State
 
-    With ``scenario="random"`` each reset draws a scenario from
-    :class:`~drone_rad_env.scenarios.ScenarioGenerator` with ``self.np_random``: the drone at
-    rest at 1-3 m altitude, the source at least 4 m away, 0 to ``max_obstacles`` obstacles of
-    radius 0.4-1 m clear of both by 1 m, strength 5e3-5e4 cps m^2 (log-uniform), background
-    20-80 cps. The presets ``"paper_open"`` and ``"paper_obstacle"`` are the paper's set-ups
-    (start at rest on the ground at (0, 0), source at (5, 5), an obstacle of radius 0.5 at
-    (1, 5)). ``reset(options={"scenario": s})`` runs the preset name or
-    :class:`~drone_rad_env.scenarios.Scenario` ``s`` once. The first reading is taken at the
-    start, over one measurement interval before take-off.
+    With ``scenario="random"`` each reset draws a scene from
+    :class:`~drone_rad_env.scenarios.ScenarioGenerator` with the env's ``np_random``: the drone
+    at rest at 1-3 m altitude, the source at least 4 m away, a number of obstacles uniform in
+    ``min_obstacles .. max_obstacles`` (0-4) of radius 0.4-1 m, clear of the start, the source
+    and the walls by 1 m and of each other by ``obstacle_gap``; strength log-uniform in
+    ``source_strength`` (5e3-5e4 cps m^2), background uniform in ``background`` (20-80 cps).
+    ``tier=`` names a set of these values (:data:`~drone_rad_env.TIERS`: ``default``,
+    ``weak``, ``shielded``, ``cluttered``). The presets ``"paper_open"`` and
+    ``"paper_obstacle"`` are the paper's set-ups (start at rest on the ground at (0, 0), source
+    at (5, 5), an obstacle of radius 0.5 at (1, 5)). ``reset(options={"scenario": s})`` runs the
+    preset name or :class:`~drone_rad_env.scenarios.Scenario` ``s`` once. The first reading is
+    taken at the start, over one measurement interval before take-off.
 
     ## Episode End
 
     1. Termination: capture, within ``capture_radius`` (0.5 m) of the source at a speed
        below ``capture_speed`` (1 m/s); ``info["is_success"]`` is True.
-    2. Termination: collision, the drone's center inside an obstacle.
+    2. Termination: collision, the drone's centre inside an obstacle.
     3. Termination: out of arena, beyond a wall, the ceiling, or below the ground (y < 0).
     4. Truncation: the time limit, ``max_episode_steps`` steps (300, i.e. 30 s). The env keeps
        its own clock (the time-left feature, the reading history) and truncates by itself;
-       ``gym.make``'s ``max_episode_steps`` parameter sets only Gymnasium's ``TimeLimit``
-       wrapper (registered at the same 300), so for another limit construct the env with
-       ``gym.make("DroneRad-v0", max_episode_steps=-1)`` replaced by
-       ``DroneRadEnv(max_episode_steps=N)``, or pass ``max_episode_steps=N`` to ``gym.make_vec``.
+       ``gym.make``'s own ``max_episode_steps`` parameter sets only Gymnasium's ``TimeLimit``
+       wrapper (registered at the same 300), so for another limit construct
+       ``DroneRadEnv(max_episode_steps=N)`` or pass ``max_episode_steps=N`` to ``gym.make_vec``.
 
     ``info`` carries ``is_success``, ``cause`` (``"capture"``, ``"collision"``,
     ``"out_of_arena"``, ``"time_limit"`` or ``""`` while flying), ``distance`` to the source,
-    the current ``estimate`` with ``estimate_std`` and ``estimate_reliable``, the latest
-    ``reading``, ``new_reading`` (a reading arrived this step) and the ``reward_terms``.
+    the current ``estimate`` with ``estimate_std``, ``estimate_radius`` (the 90 % credible
+    radius) and ``estimate_reliable``, the latest ``reading``, ``new_reading`` (a reading
+    arrived this step) and ``reward_terms``.
 
     ## Arguments
 
     ```python
     >>> import gymnasium as gym
     >>> import drone_rad_env
-    >>> env = gym.make("DroneRad-v0", scenario="paper_obstacle", noise="none")
+    >>> env = gym.make("DroneRad-v1", scenario="paper_obstacle", noise="none")
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape, info["cause"]
-    ((43,), '')
+    ((49,), '')
 
     ```
+
+    Every keyword is a field of :class:`~drone_rad_env.DroneRadConfig`, which documents them
+    all and holds their defaults; the main ones:
 
     | Parameter              | Type                         | Default      | Description                                               |
     |------------------------|------------------------------|--------------|-----------------------------------------------------------|
     | `scenario`             | str or Scenario              | `"random"`   | `"random"`, `"paper_open"`, `"paper_obstacle"` or a Scenario |
+    | `tier`                 | str                          | `"default"`  | `"default"`, `"weak"`, `"shielded"` or `"cluttered"`      |
     | `noise`                | str                          | `"poisson"`  | `"poisson"` counting noise or `"none"` (the paper)        |
     | `attenuation`          | bool, float or (low, high)   | `False`      | obstacles' mu: none, `True` for 0.5-2 /m, a value, a range |
-    | `max_obstacles`        | int                          | `4`          | most obstacles, and the observation's obstacle slots      |
+    | `source_strength`      | (low, high)                  | (5e3, 5e4)   | source strength range [cps m^2], log-uniform              |
+    | `background`           | (low, high)                  | (20, 80)     | background range [cps]                                    |
+    | `min_obstacles`, `max_obstacles` | int                | 0, 4         | the obstacle count's range                                |
+    | `observed_obstacles`   | int                          | `4`          | obstacle slots of the observation, nearest first          |
+    | `observation`          | str                          | `"features"` | `"features"` or `"belief_map"`                            |
     | `measurement_interval` | float                        | `1.0`        | seconds between readings (a multiple of `control_period`) |
     | `control_period`       | float                        | `0.1`        | seconds per step, control held (zero-order hold)          |
     | `render_mode`          | str or None                  | `None`       | `"rgb_array"` or `"human"`                                |
-    | `params`               | QuadrotorParams              | defaults     | mass, inertia, gravity, thrust and moment limits          |
-    | `reward_weights`       | RewardWeights or dict        | defaults     | the reward's terms                                        |
-    | `capture_radius`       | float                        | `0.5`        | metres from the source that count as reached              |
-    | `capture_speed`        | float                        | `1.0`        | m/s below which a drone there is captured                 |
-    | `physics_substeps`     | int                          | `2`          | RK4 steps per control period                              |
-    | `arena`                | Arena                        | 15 m x 10 m  | flight area of random scenarios                           |
-    | `max_episode_steps`    | int                          | `300`        | the env's own time limit, in steps                        |
+    | `params`, `reward_weights`, `capture_radius`, `capture_speed`, `physics_substeps`, `arena`, `max_episode_steps`, `belief` | | | see DroneRadConfig |
 
     ## Vectorized environment
 
     ```python
-    >>> envs = gym.make_vec("DroneRad-v0", num_envs=3)
+    >>> envs = gym.make_vec("DroneRad-v1", num_envs=3)
     >>> envs
-    DroneRadVectorEnv(DroneRad-v0, num_envs=3)
+    DroneRadVectorEnv(DroneRad-v1, num_envs=3)
 
     ```
 
-    The vector env steps every sub-environment in one numpy pass and equals ``num_envs``
-    scalar envs reset with seeds ``seed, seed + 1, ...``, step for step.
+    The vector env steps every sub-environment in one compiled call and equals ``num_envs``
+    scalar envs reset with seeds ``seed, seed + 1, ...``, step for step, bit for bit.
 
     ## Version History
 
+    * v1: The source estimate is a Bayesian posterior (grid over the arena, strength
+      marginalised, the Levenberg-Marquardt fit refining its maximum); the observation carries
+      its credible radius, mode and entropy (49 features instead of 43) and its obstacle slots
+      are ``observed_obstacles``, independent of ``max_obstacles``; the scene generator reaches
+      its obstacle counts (uniform in ``min_obstacles .. max_obstacles``), takes the
+      ``source_strength``, ``background`` and tier keywords, and draws from a different stream;
+      counts are drawn by inverting the Poisson distribution (finite for any source);
+      ``info`` gains ``estimate_radius`` and ``reward_terms``.
     * v0: Initial version.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
 
-    def __init__(
-        self,
-        scenario: str | Scenario = "random",
-        noise: str = "poisson",
-        attenuation: bool | float | tuple[float, float] = False,
-        max_obstacles: int = 4,
-        measurement_interval: float = 1.0,
-        control_period: float = 0.1,
-        render_mode: str | None = None,
-        *,
-        params: QuadrotorParams | None = None,
-        reward_weights: RewardWeights | dict | None = None,
-        capture_radius: float = 0.5,
-        capture_speed: float = 1.0,
-        physics_substeps: int = 2,
-        arena: Arena | None = None,
-        max_episode_steps: int = 300,
-        **unknown,
-    ):
-        _reject_unknown(type(self), unknown)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        self.render_mode = render_mode
-        self._setup = _SearchSetup(
-            scenario, noise, attenuation, max_obstacles, measurement_interval, control_period, params,
-            reward_weights, capture_radius, capture_speed, physics_substeps, arena, max_episode_steps,
-        )
-        self._sim = BatchSimulation(1, self._setup.config)
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / control_period)}
-        self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-        self.observation_space = self._sim.layout.space()
-        self._batch: ScenarioBatch | None = None
-        self._trajectory: list[np.ndarray] = []
+    def __init__(self, render_mode: str | None = None, **keywords):
         self._renderer = None
-
-    # -- the public handles on the simulation ---------------------------------------------------
-
-    @property
-    def config(self) -> SimulationConfig:
-        """The simulation's settings (physics, sensor, reward, time limit)."""
-        return self._sim.config
-
-    @property
-    def layout(self):
-        """The :class:`~drone_rad_env.observation.ObservationLayout` of the observations."""
-        return self._sim.layout
+        self._setup(1, render_mode, keywords)
+        self.metadata = {**self.metadata, "render_fps": self._config.render_fps}
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+        self.observation_space = self._spaces()
+        self._trajectory: list[np.ndarray] = []
+        self._started = False
 
     @property
     def scenario(self) -> Scenario:
         """The current episode's scenario."""
-        if self._batch is None:
-            raise RuntimeError("call reset() before reading the scenario")
-        return self._batch.scenario(0)
+        self._require_reset()
+        return self._sim.scenario(0)
 
     @property
     def state(self) -> np.ndarray:
         """The drone's state ``[x, y, theta, xdot, ydot, thetadot]`` (a copy)."""
         return self._sim.state[0].copy()
 
-    def action_to_control(self, action: np.ndarray) -> np.ndarray:
-        """Thrust and moment ``[F, M]`` for a normalised action (batched over leading axes)."""
-        return self._sim.action_to_control(_check_actions(action, np.shape(action)))
-
-    def control_to_action(self, control: np.ndarray) -> np.ndarray:
-        """The normalised action for ``[F, M]``, clipped to [-1, 1]."""
-        return self._sim.control_to_action(control)
-
-    # -- Gymnasium API ---------------------------------------------------------------------------
-
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        requested = self._requested(options, 1)  # before seeding: a refused reset changes nothing
         super().reset(seed=seed)
-        requested = self._setup.parse_options(options, 1)
-        self._rngs = [self.np_random]
-        self._batch = self._setup.draw(self._rngs, range(1), requested)
-        self._sim.load(_ALL, self._batch, self._rngs)
-        self._trajectory = [self._sim.state[0, :2].copy()]
+        sim = self._sim
+        if seed is not None or sim.streams.generators[0] is not self.np_random:
+            sim.streams.seed(slice(None), [self.np_random])
+        sim.reset(np.ones(1, dtype=np.bool_), requested)
+        self._started = True
+        self._trajectory = [sim.state[0, :2].copy()]
         if self.render_mode == "human":
             self.render()
-        return self._sim.observe()[0], self._info(False, measured=True)
+        return self._first_row(), self._info(False, True)
 
     def step(self, action):
-        if self._batch is None:
+        if not self._started:
             raise RuntimeError("call reset() before step()")
-        action = _check_actions(action, (2,))[None]
-        reward, terminated, measured = self._sim.step(action, self._rngs)
-        terminated = bool(terminated[0])
-        truncated = not terminated and bool(self._sim.steps[0] >= self._sim.config.max_episode_steps)
+        sim = self._sim
+        sim.step(_check_actions(action, (2,))[None])
+        terminated = bool(sim.cause[0] != 0)
+        truncated = not terminated and bool(sim.steps[0] >= self._config.max_episode_steps)
         if self.render_mode is not None:
-            self._trajectory.append(self._sim.state[0, :2].copy())
+            self._trajectory.append(sim.state[0, :2].copy())
         if self.render_mode == "human":
             self.render()
-        return self._sim.observe()[0], float(reward[0]), terminated, truncated, self._info(truncated, bool(measured[0]))
+        return self._first_row(), float(sim.terms[0].sum()), terminated, truncated, self._info(truncated, bool(sim.measured[0]))
+
+    def _first_row(self):
+        obs = self._observe()
+        return _row(obs, 0) if isinstance(obs, dict) else obs[0]
 
     def _info(self, truncated: bool, measured: bool) -> dict[str, Any]:
-        sim = self._sim
-        cause = CAUSES[sim.cause[0]] or ("time_limit" if truncated else "")
-        return {
-            "is_success": bool(sim.cause[0] == 1),
-            "cause": cause,
-            "distance": float(sim.distance[0]),
-            "estimate": sim.estimate[0].copy(),
-            "estimate_std": float(sim.estimate_std[0]),
-            "estimate_reliable": bool(sim.estimate_reliable[0]),
-            "reading": float(sim.reading[0]),
-            "new_reading": measured,
-        }
+        info = {key: value[0] for key, value in self._sim.info(slice(0, 1)).items()}
+        for key in ("distance", "estimate_std", "estimate_radius", "reading"):
+            info[key] = float(info[key])
+        info["is_success"] = bool(info["is_success"])
+        info["estimate_reliable"] = bool(info["estimate_reliable"])
+        info["cause"] = info["cause"] or ("time_limit" if truncated else "")
+        info["new_reading"] = measured
+        return info
 
     def render(self):
         if self.render_mode is None:
             gym.logger.warn(
                 "You are calling render method without specifying any render mode. "
-                f'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v0", render_mode="rgb_array")'
+                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v1", render_mode="rgb_array")'
             )
             return None
-        if self._batch is None:
+        if not self._started:
             raise RuntimeError("call reset() before render()")
-        from drone_rad_env.rendering import Renderer  # lazy: pygame is an optional dependency
+        from drone_rad_env.rendering import Renderer  # pygame is an optional dependency
 
         if self._renderer is None:
             self._renderer = Renderer(self.render_mode, fps=self.metadata["render_fps"])
-        return self._renderer.draw(self._scene())
+        return self._renderer.draw(self._sim_picture())
 
-    def _scene(self):
-        return self._sim.scene(0, np.array(self._trajectory))
+    def _sim_picture(self):
+        from drone_rad_env.rendering import picture
+
+        return picture(self._sim, 0, np.array(self._trajectory))
 
     def close(self):
-        if self._renderer is not None:
+        if getattr(self, "_renderer", None) is not None:
             self._renderer.close()
             self._renderer = None
 
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_renderer": None}  # a window or a pygame surface is not state
 
-class DroneRadVectorEnv(VectorEnv):
-    """``num_envs`` copies of :class:`DroneRadEnv` stepped as one numpy batch.
+
+def _row(obs: dict, i: int) -> dict:
+    return {key: value[i] for key, value in obs.items()}
+
+
+class DroneRadVectorEnv(_SearchEnv, VectorEnv):
+    """``num_envs`` copies of :class:`DroneRadEnv` stepped as one compiled batch.
 
     Same keyword arguments as :class:`DroneRadEnv`, plus ``num_envs`` and ``autoreset_mode``.
     Sub-environments that end are reset on the next step (``AutoresetMode.NEXT_STEP``, the
     default) or at once (``AutoresetMode.SAME_STEP``: the returned observation is the new
-    episode's, the last one is in ``info["final_obs"]`` and its info in ``info["final_info"]``). ``reset(seed=s)`` seeds sub-environment ``i`` with
-    ``s + i``, which makes it equal to a scalar env reset with that seed.
-    ``reset(options={"scenario": s})`` takes one scenario for all or a list of ``num_envs``.
-    ``info`` holds the scalar env's keys as arrays, each with its ``"_key"`` mask.
+    episode's, the last one is in ``info["final_obs"]`` and its info in ``info["final_info"]``).
+    ``reset(seed=s)`` seeds sub-environment ``i`` with ``s + i``, which makes it equal to a
+    scalar env reset with that seed. ``reset(options={"scenario": s})`` takes one scenario for
+    all or a list of ``num_envs``. ``info`` holds the scalar env's keys as arrays, each with its
+    ``"_key"`` mask.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(
-        self,
-        num_envs: int = 1,
-        scenario: str | Scenario = "random",
-        noise: str = "poisson",
-        attenuation: bool | float | tuple[float, float] = False,
-        max_obstacles: int = 4,
-        measurement_interval: float = 1.0,
-        control_period: float = 0.1,
-        render_mode: str | None = None,
-        *,
-        params: QuadrotorParams | None = None,
-        reward_weights: RewardWeights | dict | None = None,
-        capture_radius: float = 0.5,
-        capture_speed: float = 1.0,
-        physics_substeps: int = 2,
-        arena: Arena | None = None,
-        max_episode_steps: int = 300,
-        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-        **unknown,
-    ):
-        _reject_unknown(type(self), unknown)
-        if not (isinstance(num_envs, (int, np.integer)) and not isinstance(num_envs, bool) and num_envs >= 1):
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None, *,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **keywords):
+        self._renderers = None
+        self._sim = None
+        if isinstance(num_envs, (bool, np.bool_)) or not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, "next_step", "same_step"):
             raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
-        self.metadata = {**self.metadata, "autoreset_mode": AutoresetMode(autoreset_mode)}
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.num_envs = int(num_envs)
-        self.render_mode = render_mode
-        self._setup = _SearchSetup(
-            scenario, noise, attenuation, max_obstacles, measurement_interval, control_period, params,
-            reward_weights, capture_radius, capture_speed, physics_substeps, arena, max_episode_steps,
-        )
-        self._sim = BatchSimulation(self.num_envs, self._setup.config)
-        self.metadata["render_fps"] = round(1.0 / control_period)
+        self._setup(self.num_envs, render_mode, keywords)
+        self.metadata = {**self.metadata, "autoreset_mode": AutoresetMode(autoreset_mode),
+                         "render_fps": self._config.render_fps}
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.single_observation_space = self._sim.layout.space()
+        self.single_observation_space = self._spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self._rngs: list[np.random.Generator] | None = None
-        self._scenario_rows: list[tuple[ScenarioBatch, int] | None] = [None] * self.num_envs
-        self._autoreset = np.zeros(self.num_envs, dtype=bool)
-        self._renderers = None
-
-    @property
-    def config(self) -> SimulationConfig:
-        return self._sim.config
-
-    @property
-    def layout(self):
-        return self._sim.layout
+        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
+        self._started = False
 
     @property
     def state(self) -> np.ndarray:
@@ -504,17 +437,11 @@ class DroneRadVectorEnv(VectorEnv):
     @property
     def scenarios(self) -> list[Scenario]:
         """The current scenario of each sub-environment."""
-        if self._rngs is None:
-            raise RuntimeError("call reset() before reading the scenarios")
-        return [batch.scenario(row) for batch, row in self._scenario_rows]
-
-    def action_to_control(self, action: np.ndarray) -> np.ndarray:
-        return self._sim.action_to_control(_check_actions(action, np.shape(action)))
-
-    def control_to_action(self, control: np.ndarray) -> np.ndarray:
-        return self._sim.control_to_action(control)
+        self._require_reset()
+        return [self._sim.scenario(i) for i in range(self.num_envs)]
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        requested = self._requested(options, self.num_envs)  # before seeding: a refused reset changes nothing
         if isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
                 raise ValueError(f"reset got {len(seed)} seeds for {self.num_envs} environments")
@@ -522,79 +449,78 @@ class DroneRadVectorEnv(VectorEnv):
         else:
             super().reset(seed=seed)
             seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
-        requested = self._setup.parse_options(options, self.num_envs)
-        self._rngs = [seeding.np_random(s)[0] for s in seeds]
-        self._load(_ALL, requested)
+        sim = self._sim
+        if seed is not None or not self._started:
+            sim.streams.seed(slice(None), [seeding.np_random(s)[0] for s in seeds])
+        sim.reset(np.ones(self.num_envs, dtype=np.bool_), requested)
         self._autoreset[:] = False
-        return self._sim.observe(), self._info(np.zeros(self.num_envs, dtype=bool), np.ones(self.num_envs, dtype=bool))
-
-    def _load(self, index: np.ndarray, requested=None) -> None:
-        batch = self._setup.draw(self._rngs, range(self.num_envs)[index] if isinstance(index, slice) else index, requested)
-        self._sim.load(index, batch, self._rngs)
-        for row, i in enumerate(range(self.num_envs)[index] if isinstance(index, slice) else index):
-            self._scenario_rows[i] = (batch, row)
+        self._started = True
+        return self._observe(), self._info(np.zeros(self.num_envs, dtype=np.bool_), np.ones(self.num_envs, dtype=np.bool_))
 
     def step(self, actions):
-        if self._rngs is None:
+        if not self._started:
             raise RuntimeError("call reset() before step()")
         actions = _check_actions(actions, (self.num_envs, 2))
-        n = self.num_envs
+        sim = self._sim
         restart = self._autoreset
-        restarting = bool(restart.any())
-        if restarting and restart.all():
-            reward, terminated, measured = np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-            truncated = np.zeros(n, dtype=bool)
-        else:
-            # Every sub-environment is stepped, the ones about to restart too (cheaper than cutting
-            # them out of every array); they take no reading, and load overwrites them below.
-            reward, terminated, measured = self._sim.step(actions, self._rngs, hold=restart if restarting else None)
-            truncated = ~terminated & (self._sim.steps >= self._sim.config.max_episode_steps)
-            if restarting:
-                reward[restart] = 0.0
-                terminated[restart] = False
-                truncated[restart] = False
+        sim.step(actions, restart)
+        terminated = sim.cause != 0
+        truncated = ~terminated & (sim.steps >= self._config.max_episode_steps)
+        terminated[restart] = False
+        truncated[restart] = False
+        reward = sim.terms.sum(axis=1).astype(np.float32)
+        reward[restart] = 0.0
+        measured = sim.measured
         ended = terminated | truncated
         final = None
         if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP and ended.any():
-            final = (self._sim.observe(), self._info(truncated, measured), ended)
-            restart = ended
-            ended = np.zeros(n, dtype=bool)
-        if restart.any():
-            index = np.flatnonzero(restart)
-            self._load(index)
-            measured[index] = True
+            final = (self._observe(), self._info(truncated, measured), ended.copy())
+            sim.reset(ended)  # the ended ones start anew at once
+            measured = measured | ended
+            ended = np.zeros(self.num_envs, dtype=np.bool_)
         self._autoreset = ended
-        info = self._info(truncated & ~restart, measured)
+        info = self._info(truncated & ~restart if final is None else truncated, measured)
         if final is not None:
             final_obs, final_info, done = final
-            info["final_obs"] = np.array([final_obs[i] if d else None for i, d in enumerate(done)], dtype=object)
+            info["final_obs"] = _final_observations(final_obs, done)
             info["_final_obs"] = done
             info["final_info"] = {key: value for key, value in final_info.items() if not key.startswith("_")}
             info["final_info"].update({f"_{key}": done for key in list(info["final_info"])})
             info["_final_info"] = done
-        return self._sim.observe(), reward.astype(np.float32), terminated, truncated, info
+        return self._observe(), reward, terminated, truncated, info
 
     def _info(self, truncated: np.ndarray, measured: np.ndarray) -> dict[str, np.ndarray]:
         info = self._sim.info()
         info["cause"] = np.where(truncated & (info["cause"] == ""), "time_limit", info["cause"]).astype(object)
         info["new_reading"] = measured.copy()
         for key in list(info):
-            info[f"_{key}"] = np.ones(self.num_envs, dtype=bool)
+            info[f"_{key}"] = np.ones(self.num_envs, dtype=np.bool_)
         return info
 
     def render(self):
         if self.render_mode is None:
             gym.logger.warn("You are calling render method without specifying any render mode.")
             return None
-        from drone_rad_env.rendering import Renderer  # lazy: pygame is an optional dependency
+        self._require_reset()
+        from drone_rad_env.rendering import Renderer, picture  # pygame is an optional dependency
 
         if self._renderers is None:
             self._renderers = [Renderer("rgb_array", fps=self.metadata["render_fps"]) for _ in range(self.num_envs)]
-        frames = [renderer.draw(self._sim.scene(i)) for i, renderer in enumerate(self._renderers)]
-        return tuple(frames)
+        return tuple(renderer.draw(picture(self._sim, i)) for i, renderer in enumerate(self._renderers))
 
     def close_extras(self, **kwargs):
-        if self._renderers is not None:
+        if getattr(self, "_renderers", None) is not None:
             for renderer in self._renderers:
                 renderer.close()
             self._renderers = None
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_renderers": None}
+
+
+def _final_observations(observations, done: np.ndarray) -> np.ndarray:
+    """``info["final_obs"]``: an object array with the last observation of each ended sub-environment."""
+    out = np.empty(len(done), dtype=object)
+    for i in np.flatnonzero(done):
+        out[i] = _row(observations, i) if isinstance(observations, dict) else observations[i]
+    return out

@@ -1,22 +1,33 @@
-"""The observation vector: its features, their scales and bounds, and decoding back to SI units.
+"""The observation: its features, their scales and bounds, the encoder and the decoder.
 
 One flat ``float32`` vector of normalised features, the same for the scalar and the vector
 environment. :data:`LENGTH_SCALE`, :data:`SPEED_SCALE` and :data:`RATE_SCALE` turn metres,
-m/s and rad/s into numbers of order one; every feature is clipped to its bounds. The experts
-read the same vector through :meth:`ObservationLayout.decode`, so that they see exactly what
-a learning agent sees.
+m/s and rad/s into numbers of order one; every feature is clipped to its bounds.
+:class:`ObservationLayout` names every feature; the compiled encoder (:func:`encode`) writes
+them by name (the column constants below come from the layout's own feature list), and
+:meth:`ObservationLayout.decode` turns a batch back into SI units, so that the experts see
+exactly what a learning agent sees.
+
+The drone's own features come first, then the belief's (the estimate relative to the drone,
+its 90 % credible radius, the mass of its mode, the second mode and the entropy), then
+``observed_obstacles`` obstacle slots (nearest surface first, empty slots zero), then time.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 
-__all__ = ["ObservationLayout", "DecodedObservation", "LENGTH_SCALE", "SPEED_SCALE", "RATE_SCALE", "FINE_RANGE"]
+from drone_rad_env import belief as _b
+
+__all__ = ["ObservationLayout", "DecodedObservation", "LENGTH_SCALE", "SPEED_SCALE", "RATE_SCALE", "FINE_RANGE",
+           "READING_DECADES", "ENTROPY_SCALE", "encode"]
 
 LENGTH_SCALE = 10.0
 """Metres per unit of a position feature."""
@@ -28,9 +39,11 @@ FINE_RANGE = 1.0
 """Metres covered by the fine (clipped, unscaled) offset to the estimate."""
 READING_DECADES = 6.0
 """Readings are observed as ``log10(1 + cps) / 6``: 1 is a million counts per second."""
+ENTROPY_SCALE = 10.0
+"""Nats per unit of the entropy feature."""
 
 # name, low, high, description (the table in the env's docstring and the README)
-_DRONE_FEATURES = (
+DRONE_FEATURES = (
     ("wall_left", -1.0, 5.0, "distance to the left wall x - x_min, / 10 m"),
     ("wall_right", -1.0, 5.0, "distance to the right wall x_max - x, / 10 m"),
     ("ground", -1.0, 5.0, "altitude y, / 10 m"),
@@ -42,14 +55,22 @@ _DRONE_FEATURES = (
     ("angular_rate", -5.0, 5.0, "roll rate, / 10 rad/s"),
     ("reading", 0.0, 2.0, "latest reading, log10(1 + cps) / 6"),
     ("background", 0.0, 2.0, "known background, log10(1 + cps) / 6"),
+)
+BELIEF_FEATURES = (
     ("estimate_dx", -3.0, 3.0, "estimated source x minus drone x, / 10 m"),
     ("estimate_dy", -3.0, 3.0, "estimated source y minus drone y, / 10 m"),
     ("estimate_fine_dx", -1.0, 1.0, "the same offset in metres, clipped to +-1 m"),
     ("estimate_fine_dy", -1.0, 1.0, "the same offset in metres, clipped to +-1 m"),
-    ("estimate_reliable", 0.0, 1.0, "1 when the estimator flags its estimate reliable"),
-    ("estimate_std", 0.0, 1.0, "position uncertainty of the estimate, / 10 m, clipped to 1"),
+    ("estimate_reliable", 0.0, 1.0, "1 when the 90 % credible radius is at most 1 m"),
+    ("estimate_std", 0.0, 2.0, "root of the posterior's second moments about the estimate, / 10 m"),
+    ("credible_radius", 0.0, 2.0, "radius of the disc about the estimate holding 90 % of the posterior, / 10 m"),
+    ("mode_mass", 0.0, 1.0, "posterior mass within 2 m of the estimate"),
+    ("second_mode_dx", -3.0, 3.0, "best cell outside that mode minus drone x, / 10 m (0 without one)"),
+    ("second_mode_dy", -3.0, 3.0, "the same, y"),
+    ("second_mode_mass", 0.0, 1.0, "posterior mass about the second mode"),
+    ("entropy", -3.0, 1.0, "entropy of the position posterior, / 10 nats"),
 )
-_OBSTACLE_FEATURES = (
+OBSTACLE_FEATURES = (
     ("present", 0.0, 1.0, "1 for an obstacle, 0 for an empty slot"),
     ("dx", -3.0, 3.0, "obstacle center x minus drone x, / 10 m"),
     ("dy", -3.0, 3.0, "obstacle center y minus drone y, / 10 m"),
@@ -57,10 +78,20 @@ _OBSTACLE_FEATURES = (
     ("clearance", -1.0, 3.0, "distance from the drone to the surface, / 10 m"),
     ("mu", 0.0, 10.0, "attenuation coefficient [1/m]"),
 )
-_TIME_FEATURES = (
+TIME_FEATURES = (
     ("time_left", 0.0, 1.0, "fraction of the episode's time limit left"),
     ("measurement_phase", 0.0, 1.0, "fraction of the measurement interval elapsed; 0 just after a reading"),
 )
+
+_FIXED = {name: i for i, (name, *_) in enumerate(DRONE_FEATURES + BELIEF_FEATURES)}
+(WALL_LEFT, WALL_RIGHT, GROUND, CEILING, SIN_THETA, COS_THETA, X_VELOCITY, Y_VELOCITY, ANGULAR_RATE, READING,
+ BACKGROUND, ESTIMATE_DX, ESTIMATE_DY, ESTIMATE_FINE_DX, ESTIMATE_FINE_DY, ESTIMATE_RELIABLE, ESTIMATE_STD,
+ CREDIBLE_RADIUS, MODE_MASS, SECOND_MODE_DX, SECOND_MODE_DY, SECOND_MODE_MASS, ENTROPY) = (
+    _FIXED[name] for name, *_ in DRONE_FEATURES + BELIEF_FEATURES)
+OBSTACLES_START = len(_FIXED)
+"""Where the obstacle slots begin; each slot holds the :data:`OBSTACLE_FEATURES` in order."""
+(SLOT_PRESENT, SLOT_DX, SLOT_DY, SLOT_RADIUS, SLOT_CLEARANCE, SLOT_MU) = range(len(OBSTACLE_FEATURES))
+SLOT_WIDTH = len(OBSTACLE_FEATURES)
 
 
 class DecodedObservation(NamedTuple):
@@ -75,6 +106,11 @@ class DecodedObservation(NamedTuple):
     estimate_offset: np.ndarray  # [..., 2] estimated source minus drone position [m]
     estimate_reliable: np.ndarray  # [...] bool
     estimate_std: np.ndarray  # [...] [m]
+    credible_radius: np.ndarray  # [...] [m]
+    mode_mass: np.ndarray  # [...]
+    second_mode_offset: np.ndarray  # [..., 2] [m]
+    second_mode_mass: np.ndarray  # [...]
+    entropy: np.ndarray  # [...] [nats]
     obstacles: np.ndarray  # [..., K, 4] center offset x, y [m], radius [m], mu [1/m]
     obstacle_present: np.ndarray  # [..., K] bool
     time_left: np.ndarray  # [...] fraction
@@ -83,32 +119,32 @@ class DecodedObservation(NamedTuple):
 
 @dataclass(frozen=True)
 class ObservationLayout:
-    """Where each feature sits in the observation vector, for ``obstacle_slots`` nearest obstacles.
+    """Where each feature sits in the observation vector, for ``observed_obstacles`` nearest obstacles.
 
     Obstacle slots are sorted by clearance, nearest first; empty slots are zeros.
     """
 
-    obstacle_slots: int = 4
+    observed_obstacles: int = 4
 
     @cached_property
     def features(self) -> tuple[tuple[str, float, float, str], ...]:
         """``(name, low, high, description)`` of every feature, in order."""
         obstacle = tuple(
             (f"obstacle{i}_{name}", low, high, text)
-            for i in range(self.obstacle_slots)
-            for name, low, high, text in _OBSTACLE_FEATURES
+            for i in range(self.observed_obstacles)
+            for name, low, high, text in OBSTACLE_FEATURES
         )
-        return _DRONE_FEATURES + obstacle + _TIME_FEATURES
+        return DRONE_FEATURES + BELIEF_FEATURES + obstacle + TIME_FEATURES
 
     @property
     def size(self) -> int:
-        return len(_DRONE_FEATURES) + len(_OBSTACLE_FEATURES) * self.obstacle_slots + len(_TIME_FEATURES)
+        return OBSTACLES_START + SLOT_WIDTH * self.observed_obstacles + len(TIME_FEATURES)
 
-    @property
+    @cached_property
     def low(self) -> np.ndarray:
         return np.array([f[1] for f in self.features], dtype=np.float32)
 
-    @property
+    @cached_property
     def high(self) -> np.ndarray:
         return np.array([f[2] for f in self.features], dtype=np.float32)
 
@@ -124,37 +160,132 @@ class ObservationLayout:
             raise ValueError(f"no observation feature called {name!r}") from None
 
     @property
-    def obstacle_start(self) -> int:
-        return len(_DRONE_FEATURES)
-
-    @property
-    def obstacle_width(self) -> int:
-        return len(_OBSTACLE_FEATURES)
+    def time_start(self) -> int:
+        return OBSTACLES_START + SLOT_WIDTH * self.observed_obstacles
 
     def space(self) -> spaces.Box:
         return spaces.Box(self.low, self.high, dtype=np.float32)
 
+    def check(self, observation: np.ndarray, what: str = "observations") -> np.ndarray:
+        """``observation`` as a float64 batch ``[n, D]``, or a ``ValueError`` that says why it is not
+        this layout's: a wrong shape, a non-finite value, or features off their invariants (the
+        roll angle's sine and cosine off the unit circle, values outside their bounds), which is
+        what an observation wrapper such as ``NormalizeObservation`` leaves."""
+        obs = np.asarray(observation, dtype=np.float64)
+        obs = obs[None] if obs.ndim == 1 else obs
+        if obs.ndim != 2 or obs.shape[1] != self.size:
+            raise ValueError(f"{what} must have shape [n, {self.size}] (DroneRad's layout with {self.observed_obstacles} "
+                             f"obstacle slots), got {np.shape(observation)}")
+        if not np.isfinite(obs).all():
+            raise ValueError(f"{what} must be finite")
+        radius = np.hypot(obs[:, SIN_THETA], obs[:, COS_THETA])
+        tolerance = 1e-3
+        if (np.abs(radius - 1.0) > tolerance).any() or (obs < self.low - tolerance).any() or (obs > self.high + tolerance).any():
+            raise ValueError(
+                f"{what} are not DroneRad's own: the roll angle's sine and cosine are off the unit circle or features lie "
+                "outside their bounds. Observation wrappers (NormalizeObservation, VecNormalize) change them; give the "
+                "experts the environment's observations, unwrapped"
+            )
+        return obs
+
     def decode(self, observation: np.ndarray) -> DecodedObservation:
-        """Physical quantities from observations ``[..., D]`` (the inverse of the env's encoding)."""
+        """Physical quantities from observations ``[..., D]`` (the inverse of :func:`encode`)."""
         obs = np.asarray(observation, dtype=np.float64)
         if obs.shape[-1] != self.size:
             raise ValueError(f"observations must have {self.size} features, got shape {obs.shape}")
-        n_obstacle = len(_OBSTACLE_FEATURES)
-        start = self.obstacle_start
-        block = obs[..., start : start + n_obstacle * self.obstacle_slots].reshape(obs.shape[:-1] + (self.obstacle_slots, n_obstacle))
-        at = self.index
+        k = self.observed_obstacles
+        block = obs[..., OBSTACLES_START : OBSTACLES_START + SLOT_WIDTH * k].reshape(obs.shape[:-1] + (k, SLOT_WIDTH))
+        t = self.time_start
         return DecodedObservation(
-            walls=obs[..., at("wall_left") : at("ceiling") + 1] * LENGTH_SCALE,
-            theta=np.arctan2(obs[..., at("sin_theta")], obs[..., at("cos_theta")]),
-            velocity=obs[..., at("x_velocity") : at("y_velocity") + 1] * SPEED_SCALE,
-            angular_rate=obs[..., at("angular_rate")] * RATE_SCALE,
-            reading=10.0 ** (obs[..., at("reading")] * READING_DECADES) - 1.0,
-            background=10.0 ** (obs[..., at("background")] * READING_DECADES) - 1.0,
-            estimate_offset=obs[..., at("estimate_dx") : at("estimate_dy") + 1] * LENGTH_SCALE,
-            estimate_reliable=obs[..., at("estimate_reliable")] > 0.5,
-            estimate_std=obs[..., at("estimate_std")] * LENGTH_SCALE,
-            obstacles=np.concatenate([block[..., 1:4] * LENGTH_SCALE, block[..., 5:6]], axis=-1),
-            obstacle_present=block[..., 0] > 0.5,
-            time_left=obs[..., at("time_left")],
-            measurement_phase=obs[..., at("measurement_phase")],
+            walls=obs[..., WALL_LEFT : CEILING + 1] * LENGTH_SCALE,
+            theta=np.arctan2(obs[..., SIN_THETA], obs[..., COS_THETA]),
+            velocity=obs[..., X_VELOCITY : Y_VELOCITY + 1] * SPEED_SCALE,
+            angular_rate=obs[..., ANGULAR_RATE] * RATE_SCALE,
+            reading=10.0 ** (obs[..., READING] * READING_DECADES) - 1.0,
+            background=10.0 ** (obs[..., BACKGROUND] * READING_DECADES) - 1.0,
+            estimate_offset=obs[..., ESTIMATE_DX : ESTIMATE_DY + 1] * LENGTH_SCALE,
+            estimate_reliable=obs[..., ESTIMATE_RELIABLE] > 0.5,
+            estimate_std=obs[..., ESTIMATE_STD] * LENGTH_SCALE,
+            credible_radius=obs[..., CREDIBLE_RADIUS] * LENGTH_SCALE,
+            mode_mass=obs[..., MODE_MASS],
+            second_mode_offset=obs[..., SECOND_MODE_DX : SECOND_MODE_DY + 1] * LENGTH_SCALE,
+            second_mode_mass=obs[..., SECOND_MODE_MASS],
+            entropy=obs[..., ENTROPY] * ENTROPY_SCALE,
+            obstacles=np.concatenate([block[..., SLOT_DX : SLOT_RADIUS + 1] * LENGTH_SCALE, block[..., SLOT_MU : SLOT_MU + 1]], axis=-1),
+            obstacle_present=block[..., SLOT_PRESENT] > 0.5,
+            time_left=obs[..., t],
+            measurement_phase=obs[..., t + 1],
         )
+
+
+@njit(cache=True)
+def _clip(value, low, high):
+    return min(max(value, low), high)
+
+
+@njit(cache=True)
+def encode(out, state, arena, reading, background, report, obstacles, steps, max_steps, phase, slots, order):
+    """One observation row ``out`` ``[D]`` (float32) of the features above, clipped to their bounds.
+
+    ``report`` is the belief's report row; ``obstacles`` ``[K, 4]`` every obstacle of the scene,
+    of which the ``slots`` with the nearest surfaces fill the obstacle slots; ``order`` ``[K]`` is
+    scratch space for that sort; ``phase`` the fraction of the measurement interval elapsed.
+    """
+    x, y, theta = state[0], state[1], state[2]
+    out[WALL_LEFT] = _clip((x - arena[0]) / LENGTH_SCALE, -1.0, 5.0)
+    out[WALL_RIGHT] = _clip((arena[1] - x) / LENGTH_SCALE, -1.0, 5.0)
+    out[GROUND] = _clip(y / LENGTH_SCALE, -1.0, 5.0)
+    out[CEILING] = _clip((arena[2] - y) / LENGTH_SCALE, -1.0, 5.0)
+    out[SIN_THETA] = math.sin(theta)
+    out[COS_THETA] = math.cos(theta)
+    out[X_VELOCITY] = _clip(state[3] / SPEED_SCALE, -5.0, 5.0)
+    out[Y_VELOCITY] = _clip(state[4] / SPEED_SCALE, -5.0, 5.0)
+    out[ANGULAR_RATE] = _clip(state[5] / RATE_SCALE, -5.0, 5.0)
+    out[READING] = _clip(math.log10(1.0 + reading) / READING_DECADES, 0.0, 2.0)
+    out[BACKGROUND] = _clip(math.log10(1.0 + background) / READING_DECADES, 0.0, 2.0)
+    dx, dy = report[_b.EST_X] - x, report[_b.EST_Y] - y
+    out[ESTIMATE_DX] = _clip(dx / LENGTH_SCALE, -3.0, 3.0)
+    out[ESTIMATE_DY] = _clip(dy / LENGTH_SCALE, -3.0, 3.0)
+    out[ESTIMATE_FINE_DX] = _clip(dx, -FINE_RANGE, FINE_RANGE)
+    out[ESTIMATE_FINE_DY] = _clip(dy, -FINE_RANGE, FINE_RANGE)
+    out[ESTIMATE_RELIABLE] = report[_b.RELIABLE]
+    out[ESTIMATE_STD] = _clip(math.sqrt(max(report[_b.COV_XX] + report[_b.COV_YY], 0.0)) / LENGTH_SCALE, 0.0, 2.0)
+    out[CREDIBLE_RADIUS] = _clip(report[_b.RADIUS] / LENGTH_SCALE, 0.0, 2.0)
+    out[MODE_MASS] = _clip(report[_b.MODE_MASS], 0.0, 1.0)
+    has_second = report[_b.SECOND_MASS] > 0.0
+    out[SECOND_MODE_DX] = _clip((report[_b.SECOND_X] - x) / LENGTH_SCALE, -3.0, 3.0) if has_second else 0.0
+    out[SECOND_MODE_DY] = _clip((report[_b.SECOND_Y] - y) / LENGTH_SCALE, -3.0, 3.0) if has_second else 0.0
+    out[SECOND_MODE_MASS] = _clip(report[_b.SECOND_MASS], 0.0, 1.0)
+    out[ENTROPY] = _clip(report[_b.ENTROPY] / ENTROPY_SCALE, -3.0, 1.0)
+    # the obstacle slots: the nearest surfaces first (insertion sort of the few obstacles)
+    k = obstacles.shape[0]
+    n = 0
+    for j in range(k):
+        if obstacles[j, 2] > 0.0:
+            gap = math.hypot(x - obstacles[j, 0], y - obstacles[j, 1]) - obstacles[j, 2]
+            slot = n
+            while slot > 0:
+                prev = order[slot - 1]
+                if math.hypot(x - obstacles[prev, 0], y - obstacles[prev, 1]) - obstacles[prev, 2] > gap:
+                    order[slot] = prev
+                    slot -= 1
+                else:
+                    break
+            order[slot] = j
+            n += 1
+    for s in range(slots):
+        base = OBSTACLES_START + s * SLOT_WIDTH
+        if s < n:
+            ob = obstacles[order[s]]
+            out[base + SLOT_PRESENT] = 1.0
+            out[base + SLOT_DX] = _clip((ob[0] - x) / LENGTH_SCALE, -3.0, 3.0)
+            out[base + SLOT_DY] = _clip((ob[1] - y) / LENGTH_SCALE, -3.0, 3.0)
+            out[base + SLOT_RADIUS] = _clip(ob[2] / LENGTH_SCALE, 0.0, 1.0)
+            out[base + SLOT_CLEARANCE] = _clip((math.hypot(x - ob[0], y - ob[1]) - ob[2]) / LENGTH_SCALE, -1.0, 3.0)
+            out[base + SLOT_MU] = _clip(ob[3], 0.0, 10.0)
+        else:
+            for c in range(SLOT_WIDTH):
+                out[base + c] = 0.0
+    t = OBSTACLES_START + slots * SLOT_WIDTH
+    out[t] = _clip(1.0 - steps / max_steps, 0.0, 1.0)
+    out[t + 1] = phase

@@ -1,4 +1,4 @@
-"""Drawing the search with pygame: arena, obstacles, source, drone and attitude, path, estimate."""
+"""Drawing the search with pygame: arena, obstacles, posterior, source, drone and attitude, path, estimate."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
-__all__ = ["Scene", "Renderer"]
+__all__ = ["Scene", "Renderer", "picture"]
 
 _SKY = (240, 245, 250)
 _GROUND = (196, 180, 150)
@@ -22,6 +22,7 @@ _UNRELIABLE = (230, 140, 20)
 _DRONE = (30, 30, 30)
 _ROTOR = (200, 60, 40)
 _TEXT = (20, 20, 20)
+_BELIEF = (120, 60, 200)
 
 
 @dataclass(frozen=True)
@@ -35,10 +36,27 @@ class Scene:
     trajectory: np.ndarray  # [T, 2]
     readings: np.ndarray  # [R, 2] where readings were taken
     estimate: np.ndarray  # (x, y)
-    estimate_std: float
+    credible_radius: float  # the posterior's 90 % radius about the estimate [m]
     estimate_reliable: bool
     time: float
     reading: float
+    belief: np.ndarray | None = None  # [NY, NX] the posterior's cell masses scaled to their peak
+
+
+def picture(sim, i: int, trajectory: np.ndarray | None = None) -> Scene:
+    """What the renderer draws of sub-environment ``i`` of a batch simulation; ``trajectory``
+    ``[T, 2]`` is its path so far (its position alone when None)."""
+    from drone_rad_env import belief
+
+    report = sim.report[i]
+    return Scene(
+        arena=sim.arena[i].copy(), obstacles=sim.obstacles[i].copy(), source=sim.scene[i, :2].copy(),
+        state=sim.state[i].copy(), trajectory=sim.state[i : i + 1, :2].copy() if trajectory is None else trajectory,
+        readings=sim.positions[i, : sim.counts[i]].copy(), estimate=report[belief.EST_X : belief.EST_Y + 1].copy(),
+        credible_radius=float(report[belief.RADIUS]), estimate_reliable=bool(report[belief.RELIABLE] > 0.5),
+        time=float(sim.steps[i] * sim.config.control_period), reading=float(sim.last_reading[i]),
+        belief=sim.image[i].copy(),
+    )
 
 
 class Renderer:
@@ -83,6 +101,8 @@ class Renderer:
         pg.draw.rect(surface, _GROUND, pg.Rect(0, bottom, width, height - bottom))
         top_left = to_px(x_min, ceiling)
         pg.draw.rect(surface, (160, 160, 170), pg.Rect(*top_left, int(scale * (x_max - x_min)), int(scale * ceiling)), 1)
+        if scene.belief is not None:
+            self._draw_belief(surface, scene, to_px, scale)
         for x, y, r, mu in scene.obstacles:
             if r <= 0:
                 continue
@@ -94,18 +114,15 @@ class Renderer:
         if len(scene.trajectory) > 1:
             pg.draw.lines(surface, _PATH, False, [to_px(x, y) for x, y in scene.trajectory], 2)
         self._draw_source(surface, to_px(*scene.source), scale)
-        if math.isfinite(scene.estimate_std):
-            color = _RELIABLE if scene.estimate_reliable else _UNRELIABLE
-            cx, cy = to_px(*scene.estimate)
-            pg.draw.line(surface, color, (cx - 7, cy - 7), (cx + 7, cy + 7), 3)
-            pg.draw.line(surface, color, (cx - 7, cy + 7), (cx + 7, cy - 7), 3)
-            radius = int(min(scene.estimate_std, 3.0) * scale)
-            if radius > 3:
-                pg.draw.circle(surface, color, (cx, cy), radius, 1)
+        color = _RELIABLE if scene.estimate_reliable else _UNRELIABLE
+        cx, cy = to_px(*scene.estimate)
+        pg.draw.line(surface, color, (cx - 7, cy - 7), (cx + 7, cy + 7), 3)
+        pg.draw.line(surface, color, (cx - 7, cy + 7), (cx + 7, cy - 7), 3)
+        radius = int(min(scene.credible_radius, 20.0) * scale)
+        if radius > 3:
+            pg.draw.circle(surface, color, (cx, cy), radius, 1)
         self._draw_drone(surface, scene.state, to_px, scale)
-        status = f"t = {scene.time:5.1f} s   reading = {scene.reading:9.1f} cps   estimate " + (
-            f"+-{scene.estimate_std:.2f} m" if math.isfinite(scene.estimate_std) else "pending"
-        )
+        status = f"t = {scene.time:5.1f} s   reading = {scene.reading:9.1f} cps   90 % radius {scene.credible_radius:5.2f} m"
         surface.blit(self._font.render(status, True, _TEXT), (margin, 6))
         self._screen.blit(surface, (0, 0))
         if self.mode == "human":
@@ -114,6 +131,22 @@ class Renderer:
             pg.display.flip()
             return None
         return np.transpose(np.array(pg.surfarray.pixels3d(self._screen)), axes=(1, 0, 2)).copy()
+
+    def _draw_belief(self, surface, scene: Scene, to_px, scale) -> None:
+        """The posterior as shaded cells, darker where it holds more mass."""
+        pg = self._pygame
+        ny, nx = scene.belief.shape
+        x_min, x_max, ceiling = (float(v) for v in scene.arena)
+        hx, hy = (x_max - x_min) / nx, ceiling / ny
+        width, height = max(1, int(math.ceil(hx * scale))), max(1, int(math.ceil(hy * scale)))
+        for iy in range(ny):
+            for ix in range(nx):
+                level = float(scene.belief[iy, ix])
+                if level < 0.02:
+                    continue
+                shade = tuple(int(round(sky + (b - sky) * min(1.0, 0.15 + 0.85 * level))) for sky, b in zip(_SKY, _BELIEF))
+                left, top = to_px(x_min + ix * hx, (iy + 1) * hy)
+                pg.draw.rect(surface, shade, pg.Rect(left, top, width, height))
 
     def _draw_source(self, surface, center, scale) -> None:
         pg = self._pygame

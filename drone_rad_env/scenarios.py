@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
-from functools import cached_property
 from typing import Any
 
 import numpy as np
+from numba import njit
 
-__all__ = ["Arena", "Obstacle", "Scenario", "ScenarioBatch", "ScenarioGenerator", "PRESETS", "make_preset"]
+__all__ = ["Arena", "Obstacle", "Scenario", "ScenarioBatch", "ScenarioGenerator", "PRESETS", "make_preset", "sample_scene",
+           "MAX_UNIFORMS_PER_SCENE"]
 
 
 def _finite_pair(value: Any, name: str) -> tuple[float, float]:
@@ -242,29 +243,128 @@ class ScenarioBatch:
         )
 
 
-_SOURCE_CANDIDATES = 16
-_OBSTACLE_CANDIDATES = 16
+_SOURCE_PROPOSALS = 16
+_OBSTACLE_PROPOSALS = 240
+_SCENE_ATTEMPTS = 4
+UNIFORMS_PER_SCENE = 2 + 2 * _SOURCE_PROPOSALS + 1 + 4 * _OBSTACLE_PROPOSALS + 2
+"""The most uniforms one scene can consume in one attempt (start, source proposals, obstacle
+count, obstacle proposals, strength, background)."""
+MAX_UNIFORMS_PER_SCENE = _SCENE_ATTEMPTS * UNIFORMS_PER_SCENE
+"""The most uniforms :func:`sample_scene` ever consumes."""
+# columns of a generator's parameter row
+(_G_X_MIN, _G_X_MAX, _G_CEILING, _G_MIN_OBSTACLES, _G_MAX_OBSTACLES, _G_R_LOW, _G_R_HIGH, _G_MU_LOW, _G_MU_HIGH,
+ _G_K_LOW, _G_K_HIGH, _G_B_LOW, _G_B_HIGH, _G_H_LOW, _G_H_HIGH, _G_SOURCE_DISTANCE, _G_CLEARANCE, _G_GAP) = range(18)
+
+
+@njit(cache=True)
+def _next(pool, cursor):
+    """The next uniform of a stream (``cursor`` a one-element counter)."""
+    u = pool[cursor[0]]
+    cursor[0] += 1
+    return u
+
+
+@njit(cache=True)
+def sample_scene(pool, cursor, g, start, source, obstacles):
+    """Draw one scene from the uniforms ``pool`` from ``cursor[0]`` on (advanced past those used).
+
+    ``g`` is a generator's parameter row (:meth:`ScenarioGenerator.parameters`); the results go
+    into ``start`` ``[6]``, ``source`` ``[4]`` (x, y, strength, background) and ``obstacles``
+    ``[K, 4]`` (zero rows past the count). Returns the obstacle count.
+
+    The start is at rest, ``start_height_range`` up, at least 1 m from the walls; the source is
+    the first of 16 proposals at least ``min_source_distance`` away (else the farthest); the
+    obstacle count is uniform in ``min_obstacles .. max_obstacles``. Obstacle proposals
+    alternate between the neighbourhood of the straight line from start to source (where they
+    are in the way) and anywhere; a proposal is kept when it keeps ``clearance`` from the start,
+    the source, the walls, the ground and the ceiling, and ``min_gap`` from the obstacles kept,
+    until the count is reached. A scene that cannot reach its count within its proposals is
+    drawn again (a new start, source and count), at most four times in all.
+    """
+    k_slots = obstacles.shape[0]
+    count = 0
+    for attempt in range(_SCENE_ATTEMPTS):
+        for i in range(6):
+            start[i] = 0.0
+        start[0] = g[_G_X_MIN] + 1.0 + (g[_G_X_MAX] - g[_G_X_MIN] - 2.0) * _next(pool, cursor)
+        start[1] = g[_G_H_LOW] + (g[_G_H_HIGH] - g[_G_H_LOW]) * _next(pool, cursor)
+        found, farthest = False, -1.0
+        sx = sy = 0.0
+        for j in range(_SOURCE_PROPOSALS):  # all drawn, the first far enough kept (else the farthest)
+            px = g[_G_X_MIN] + 1.0 + (g[_G_X_MAX] - g[_G_X_MIN] - 2.0) * _next(pool, cursor)
+            py = 1.0 + (g[_G_CEILING] - 2.0) * _next(pool, cursor)
+            if found:
+                continue
+            distance = math.hypot(px - start[0], py - start[1])
+            if distance >= g[_G_SOURCE_DISTANCE]:
+                sx, sy, found = px, py, True
+            elif distance > farthest:
+                sx, sy, farthest = px, py, distance
+        source[0], source[1] = sx, sy
+        low, high = int(g[_G_MIN_OBSTACLES]), int(g[_G_MAX_OBSTACLES])
+        count = min(low + int((high - low + 1) * _next(pool, cursor)), high)
+        for j in range(k_slots):
+            obstacles[j, 0] = obstacles[j, 1] = obstacles[j, 2] = obstacles[j, 3] = 0.0
+        ax, ay = sx - start[0], sy - start[1]
+        length = max(math.hypot(ax, ay), 1e-9)
+        nx_, ny_ = -ay / length, ax / length
+        kept = 0
+        for j in range(_OBSTACLE_PROPOSALS):
+            if kept >= count:
+                break
+            u_t, u_s, u_r, u_mu = _next(pool, cursor), _next(pool, cursor), _next(pool, cursor), _next(pool, cursor)
+            r = g[_G_R_LOW] + (g[_G_R_HIGH] - g[_G_R_LOW]) * u_r
+            reach = r + g[_G_CLEARANCE]
+            if j % 2 == 0:  # near the line of sight from the start to the source
+                t = 0.25 + 0.5 * u_t
+                offset = -1.0 + 2.0 * u_s
+                cx = start[0] + t * ax + offset * nx_
+                cy = start[1] + t * ay + offset * ny_
+            else:
+                cx = g[_G_X_MIN] + reach + (g[_G_X_MAX] - g[_G_X_MIN] - 2.0 * reach) * u_t
+                cy = reach + (g[_G_CEILING] - 2.0 * reach) * u_s
+            if cx < g[_G_X_MIN] + reach or cx > g[_G_X_MAX] - reach or cy < reach or cy > g[_G_CEILING] - reach:
+                continue
+            if math.hypot(cx - start[0], cy - start[1]) < reach or math.hypot(cx - sx, cy - sy) < reach:
+                continue
+            clear = True
+            for q in range(kept):
+                if math.hypot(cx - obstacles[q, 0], cy - obstacles[q, 1]) - r - obstacles[q, 2] < g[_G_GAP]:
+                    clear = False
+                    break
+            if clear:
+                obstacles[kept, 0], obstacles[kept, 1], obstacles[kept, 2] = cx, cy, r
+                obstacles[kept, 3] = g[_G_MU_LOW] + (g[_G_MU_HIGH] - g[_G_MU_LOW]) * u_mu
+                kept += 1
+        source[2] = math.exp(math.log(g[_G_K_LOW]) + (math.log(g[_G_K_HIGH]) - math.log(g[_G_K_LOW])) * _next(pool, cursor))
+        source[3] = g[_G_B_LOW] + (g[_G_B_HIGH] - g[_G_B_LOW]) * _next(pool, cursor)
+        if kept >= count:
+            return kept
+        count = kept
+    return count
+
+
+@njit(cache=True)
+def _sample_batch(pools, g, starts, sources, obstacles, counts):
+    cursor = np.zeros(1, dtype=np.int64)
+    for i in range(pools.shape[0]):
+        cursor[0] = 0
+        counts[i] = sample_scene(pools[i], cursor, g, starts[i], sources[i], obstacles[i])
 
 
 @dataclass(frozen=True)
 class ScenarioGenerator:
-    """Seeded random scenarios: the family behind ``DroneRad-v0``'s default resets.
+    """Seeded random scenarios: the family behind ``DroneRad-v1``'s default resets.
 
     The drone starts at rest, airborne, low in the arena; the source lies at least
-    ``min_source_distance`` away. Even-numbered obstacle proposals are placed near the straight
-    line from start to source, where they are in the way, odd-numbered ones anywhere. An
-    obstacle is kept when it keeps ``clearance`` from the start, the source, the walls, the
-    ground and the ceiling, and ``min_gap`` from the obstacles already kept, so that a way
-    around each of them always exists; proposals stop once the drawn count (uniform in
-    ``0 .. max_obstacles``) is reached, and a crowded scenario may end with fewer.
-
-    Each scenario consumes exactly :attr:`uniforms_per_scenario` uniform numbers, which is what
-    lets the vector environment draw many scenarios in one numpy pass, from one generator per
-    sub-environment, and still match the scalar environment.
+    ``min_source_distance`` away; the obstacle count is uniform in ``min_obstacles ..
+    max_obstacles`` and every scene reaches it (see :func:`sample_scene` for the placement).
+    Obstacles keep ``clearance`` from the start, the source, the walls, the ground and the
+    ceiling and ``min_gap`` from each other, so that a way around each of them always exists.
 
     Args:
         arena: the flight area.
-        max_obstacles: the most obstacles a scenario holds.
+        min_obstacles, max_obstacles: the range of the obstacle count.
         radius_range: obstacle radius range [m].
         mu_range: attenuation coefficient range [1/m]; ``(0, 0)`` for non-attenuating obstacles.
         strength_range: source strength range [cps m^2], drawn log-uniformly.
@@ -277,6 +377,7 @@ class ScenarioGenerator:
     """
 
     arena: Arena = field(default_factory=Arena)
+    min_obstacles: int = 0
     max_obstacles: int = 4
     radius_range: tuple[float, float] = (0.4, 1.0)
     mu_range: tuple[float, float] = (0.0, 0.0)
@@ -287,13 +388,16 @@ class ScenarioGenerator:
     clearance: float = 1.0
     min_gap: float = 1.5
 
-    uniforms_per_scenario = 2 + 2 * _SOURCE_CANDIDATES + 1 + 4 * _OBSTACLE_CANDIDATES + 2
-
     def __post_init__(self) -> None:
         if not isinstance(self.arena, Arena):
             raise ValueError(f"ScenarioGenerator.arena must be an Arena, got {type(self.arena).__name__}")
-        if not (isinstance(self.max_obstacles, (int, np.integer)) and not isinstance(self.max_obstacles, bool) and self.max_obstacles >= 0):
-            raise ValueError(f"ScenarioGenerator.max_obstacles must be a non-negative integer, got {self.max_obstacles!r}")
+        for name in ("min_obstacles", "max_obstacles"):
+            value = getattr(self, name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ValueError(f"ScenarioGenerator.{name} must be a non-negative integer, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        if self.min_obstacles > self.max_obstacles:
+            raise ValueError(f"ScenarioGenerator.min_obstacles ({self.min_obstacles}) must not exceed max_obstacles ({self.max_obstacles})")
         for name in ("radius_range", "mu_range", "strength_range", "background_range", "start_height_range"):
             low, high = _finite_pair(getattr(self, name), f"ScenarioGenerator.{name}")
             positive = name in ("radius_range", "strength_range")
@@ -311,129 +415,32 @@ class ScenarioGenerator:
         if self.arena.width <= 2.0 or self.arena.ceiling <= 2.0:
             raise ValueError(f"the arena {self.arena} is too small for random scenarios (at least 2 m each way)")
 
+    def parameters(self) -> np.ndarray:
+        """The generator as the parameter row :func:`sample_scene` reads."""
+        a = self.arena
+        return np.array([
+            a.x_min, a.x_max, a.ceiling, self.min_obstacles, self.max_obstacles, *self.radius_range, *self.mu_range,
+            *self.strength_range, *self.background_range, *self.start_height_range, self.min_source_distance,
+            self.clearance, self.min_gap,
+        ], dtype=np.float64)
+
     def sample(self, rng: np.random.Generator, name: str = "random") -> Scenario:
         """Draw one scenario; every random number comes from ``rng``."""
-        return self.sample_batch(rng.random((1, self.uniforms_per_scenario)), name=name).scenario(0)
+        return self.sample_batch(rng.random((1, MAX_UNIFORMS_PER_SCENE)), name=name).scenario(0)
 
     def sample_batch(self, uniforms: np.ndarray, slots: int | None = None, name: str = "random") -> ScenarioBatch:
-        """Turn uniforms ``[M, uniforms_per_scenario]`` into ``M`` scenarios, as arrays with ``slots`` obstacle rows.
-
-        The uniforms of one scenario are laid out as: the start (2), the source proposals (x, y)
-        (``2 * 16``), the obstacle count (1), per obstacle proposal (t, s, radius, mu) (``4 * 16``),
-        the strength (1) and the background (1). Every number that only needs to be rescaled
-        to its range is rescaled by one affine map of the whole row.
-        """
+        """``M`` scenarios from rows of uniforms ``[M, U]`` (``U >= MAX_UNIFORMS_PER_SCENE``), as arrays with ``slots`` obstacle rows."""
         slots = self.max_obstacles if slots is None else slots
         if slots < self.max_obstacles:
             raise ValueError(f"slots ({slots}) must be at least max_obstacles ({self.max_obstacles})")
-        u = np.asarray(uniforms, dtype=np.float64)
-        if u.ndim != 2 or u.shape[1] != self.uniforms_per_scenario:
-            raise ValueError(f"uniforms must have shape [M, {self.uniforms_per_scenario}], got {u.shape}")
-        m, arena, n_obs = u.shape[0], self.arena, _OBSTACLE_CANDIDATES
-        low, span = self._affine
-        values = span * u
-        values += low  # every _lerp(low, high, u) of the layout at once
-        rows = np.arange(m)
-
-        start = np.zeros((m, 6))
-        start_xy = start[:, :2]
-        start_xy[...] = values[:, 0:2]
-        # The source: the first proposal far enough from the start, else the farthest one
-        # (argmax finds the first infinity when there is one, the largest distance otherwise).
-        proposals = values[:, 2 : 2 + 2 * _SOURCE_CANDIDATES].reshape(m, _SOURCE_CANDIDATES, 2)
-        offset = proposals - start_xy[:, None, :]
-        distance = np.hypot(offset[..., 0], offset[..., 1])
-        source = proposals[rows, np.where(distance >= self.min_source_distance, np.inf, distance).argmax(axis=1)]
-        count = np.minimum(values[:, 2 + 2 * _SOURCE_CANDIDATES].astype(np.int64), self.max_obstacles)
-
-        # Obstacle proposals, all at once: even ones near the start-source segment, odd ones
-        # anywhere their clearance from the walls allows. ``proposal`` rows become (x, y, r, mu).
-        proposal = values[:, 3 + 2 * _SOURCE_CANDIDATES : 3 + 2 * _SOURCE_CANDIDATES + 4 * n_obs].reshape(m, n_obs, 4)
-        radius = proposal[..., 2]
-        reach = (radius + self.clearance)[..., None]
-        box_low = self._box_low + reach  # (x_min + reach, reach)
-        box_high = self._box_high - reach  # (x_max - reach, ceiling - reach)
-        along = source - start_xy
-        normal = along[:, ::-1] * _PERPENDICULAR
-        normal /= np.maximum(np.hypot(along[:, 0], along[:, 1]), 1e-9)[:, None]
-        even, odd = proposal[:, 0::2], proposal[:, 1::2]
-        on_line = start_xy[:, None, :] + even[..., 0:1] * along[:, None, :]
-        on_line += even[..., 1:2] * normal[:, None, :]
-        anywhere = box_high[:, 1::2] - box_low[:, 1::2]
-        anywhere *= odd[..., 0:2]
-        anywhere += box_low[:, 1::2]
-        even[..., 0:2] = on_line
-        odd[..., 0:2] = anywhere
-        center = proposal[..., 0:2]
-        feasible = ((center >= box_low) & (center <= box_high)).all(axis=2)
-        # x and y apart from here on: numpy's inner loops then run along the proposals
-        cx, cy = center[..., 0], center[..., 1]
-        ends = np.concatenate((start_xy, source), axis=1)  # (start x, start y, source x, source y)
-        end_gap = np.hypot(cx[..., None] - ends[:, None, 0::2], cy[..., None] - ends[:, None, 1::2])
-        end_gap -= radius[..., None]
-        feasible &= (end_gap >= self.clearance).all(axis=2)
-
-        # Greedy acceptance in proposal order, a proposal kept when it keeps min_gap from every
-        # one kept before it, until the count is reached. Each round keeps the first proposal
-        # still available and drops those too close to it, so the gaps are computed to the kept
-        # proposals only (the earlier ones are gone already, the kept one clashes with itself).
-        obstacles = np.zeros((m, slots, 4))
-        available = feasible
-        rounds = int(count.max(initial=0))
-        for r in range(rounds):
-            first = available.argmax(axis=1)
-            keep = available[rows, first]
-            keep &= count > r
-            kept = proposal[rows, first]
-            obstacles[:, r] = kept * keep[:, None]
-            if r + 1 < rounds:
-                gap = np.hypot(cx - kept[:, 0:1], cy - kept[:, 1:2])
-                gap -= radius
-                gap -= kept[:, 2:3]
-                available = available & (gap >= self.min_gap)
-        strength = np.exp(values[:, -2])
-        background = values[:, -1]
+        u = np.ascontiguousarray(uniforms, dtype=np.float64)
+        if u.ndim != 2 or u.shape[1] < MAX_UNIFORMS_PER_SCENE:
+            raise ValueError(f"uniforms must have shape [M, >= {MAX_UNIFORMS_PER_SCENE}], got {u.shape}")
+        m = u.shape[0]
+        start, source = np.zeros((m, 6)), np.zeros((m, 4))
+        obstacles, counts = np.zeros((m, max(slots, 1), 4)), np.zeros(m, dtype=np.int64)
+        _sample_batch(u, self.parameters(), start, source, obstacles, counts)
         return ScenarioBatch(
-            start=start, source=source, strength=strength, background=background, obstacles=obstacles,
-            arena=self._arena_row.repeat(m, axis=0), names=(name,) * m,
+            start=start, source=source[:, :2].copy(), strength=source[:, 2].copy(), background=source[:, 3].copy(),
+            obstacles=obstacles[:, :slots].copy(), arena=np.repeat(self.parameters()[None, :3], m, axis=0), names=(name,) * m,
         )
-
-    @cached_property
-    def _affine(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(low, high - low)`` per uniform of a scenario: ``low + (high - low) u`` is each one's ``_lerp``.
-
-        Uniforms that are not rescaled on their own (the obstacle proposals placed "anywhere",
-        whose range depends on their radius) map to themselves.
-        """
-        arena, margin = self.arena, 1.0
-        ranges = [(arena.x_min + margin, arena.x_max - margin), self.start_height_range]
-        ranges += [(arena.x_min + margin, arena.x_max - margin), (margin, arena.ceiling - margin)] * _SOURCE_CANDIDATES
-        ranges += [(0.0, float(self.max_obstacles + 1))]  # the count: u (max + 1), rounded down below
-        for c in range(_OBSTACLE_CANDIDATES):
-            position = [(0.25, 0.75), (-1.0, 1.0)] if c % 2 == 0 else [(0.0, 1.0), (0.0, 1.0)]
-            ranges += position + [self.radius_range, self.mu_range]
-        log_strength = np.log(self.strength_range)
-        ranges += [(log_strength[0], log_strength[1]), self.background_range]
-        low = np.array([r[0] for r in ranges], dtype=np.float64)
-        span = np.array([r[1] - r[0] for r in ranges], dtype=np.float64)
-        assert low.size == self.uniforms_per_scenario
-        return low, span
-
-    @cached_property
-    def _box_low(self) -> np.ndarray:
-        return np.array([self.arena.x_min, 0.0])
-
-    @cached_property
-    def _box_high(self) -> np.ndarray:
-        return np.array([self.arena.x_max, self.arena.ceiling])
-
-    @cached_property
-    def _arena_row(self) -> np.ndarray:
-        return np.array([[self.arena.x_min, self.arena.x_max, self.arena.ceiling]])
-
-
-_PERPENDICULAR = np.array([-1.0, 1.0])  # (-y, x) from (x, y) reversed
-
-
-def _lerp(low, high, t):
-    return low + (high - low) * t

@@ -1,0 +1,250 @@
+"""One configuration for DroneRad: every constructor keyword of both environments, with its default.
+
+:class:`DroneRadConfig`'s field names are the keywords of ``gym.make("DroneRad-v1", ...)`` and
+``gym.make_vec(...)``; both environments and the registration read their defaults here and
+nowhere else. A *tier* is a named set of keyword values (:data:`TIERS`), applied before the
+keywords given explicitly, so ``gym.make("DroneRad-v1", tier="weak", background=(50, 50))`` is
+the weak tier with a fixed background.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from drone_rad_env.belief import BeliefSettings
+from drone_rad_env.dynamics import QuadrotorParams
+from drone_rad_env.radiation import MIN_DISTANCE, NOISE_MODELS
+from drone_rad_env.scenarios import PRESETS, Arena, Scenario, ScenarioGenerator
+from drone_rad_env.task import RewardWeights
+
+__all__ = ["DroneRadConfig", "TIERS", "OBSERVATIONS", "DEFAULT_ATTENUATION_RANGE"]
+
+DEFAULT_ATTENUATION_RANGE = (0.5, 2.0)
+"""``mu`` range [1/m] of random obstacles with ``attenuation=True``; presets then get its middle."""
+
+OBSERVATIONS = ("features", "belief_map")
+"""``"features"``: the flat vector of :class:`~drone_rad_env.observation.ObservationLayout`.
+``"belief_map"``: a ``Dict`` of that vector (``"features"``) and the posterior's cell masses as a
+``[NY, NX]`` image scaled to its peak (``"belief"``), for SB3's ``MultiInputPolicy``."""
+
+TIERS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "weak": {"source_strength": (200.0, 1000.0)},
+    "shielded": {"attenuation": (3.0, 10.0)},
+    "cluttered": {"min_obstacles": 5, "max_obstacles": 8, "obstacle_gap": 1.2},
+}
+"""The benchmark's difficulty tiers as keyword values over the defaults.
+
+``default``: sources of 5e3-5e4 cps m^2 (a few MBq of Cs-137 seen by a small scintillator),
+20-80 cps background, 0-4 obstacles that do not attenuate, Poisson counts. ``weak``: sources of
+200-1000 cps m^2, as weak as the background a few metres away: the signal shows only close to
+the source. ``shielded``: obstacles of mu 3-10 /m, concrete to lead: a source behind one reads
+like a much weaker one. ``cluttered``: 5-8 obstacles (1.2 m apart at the least, so that every
+gap stays passable)."""
+
+
+def _pair(value: Any, name: str, *, positive: bool) -> tuple[float, float]:
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair (low, high) of numbers, got {value!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high) and low <= high and (low > 0 if positive else low >= 0)):
+        kind = "positive" if positive else "non-negative"
+        raise ValueError(f"{name} must be a pair low <= high of finite {kind} numbers, got {value!r}")
+    return low, high
+
+
+def _number(value: Any, name: str, *, positive: bool = True) -> float:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
+        raise ValueError(f"{name} must be a finite {'positive' if positive else 'non-negative'} number, got {value!r}")
+    return value
+
+
+def _count(value: Any, name: str, minimum: int) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def attenuation_range(attenuation: Any) -> tuple[float, float]:
+    """The ``mu`` range [1/m] that an ``attenuation`` keyword means (bool, one value or a pair)."""
+    if attenuation is True or isinstance(attenuation, np.bool_) and bool(attenuation):
+        return DEFAULT_ATTENUATION_RANGE
+    if attenuation is False or attenuation is None or isinstance(attenuation, np.bool_):
+        return (0.0, 0.0)
+    if isinstance(attenuation, (int, float, np.integer, np.floating)):
+        mu = _number(attenuation, "attenuation", positive=False)
+        return (mu, mu)
+    return _pair(attenuation, "attenuation", positive=False)
+
+
+@dataclass(frozen=True)
+class DroneRadConfig:
+    """Every setting of a DroneRad environment; the field names are the environments' keywords.
+
+    Args:
+        scenario: ``"random"`` (scenes from the generator), a preset name (``"paper_open"``,
+            ``"paper_obstacle"``) or a :class:`~drone_rad_env.Scenario`.
+        tier: the name of the :data:`TIERS` entry whose values were applied (for the record).
+        noise: ``"poisson"`` counting noise or ``"none"`` (the paper's expected readings).
+        attenuation: obstacles' ``mu`` [1/m]: ``False`` (0), ``True`` (0.5-2), a value or a
+            ``(low, high)`` range.
+        source_strength: the generator's source strength range [cps m^2], log-uniform.
+        background: the generator's background range [cps].
+        min_obstacles, max_obstacles: the range of the obstacle count (uniform); ``max_obstacles``
+            is also the most obstacles a scene may hold.
+        obstacle_gap: the generator's smallest gap [m] between two obstacles' surfaces.
+        observed_obstacles: obstacle slots of the observation (nearest first); the sensor, the
+            belief and the scene interface see every obstacle whatever this is.
+        observation: one of :data:`OBSERVATIONS`.
+        measurement_interval: seconds per reading, a whole multiple of ``control_period``.
+        control_period: seconds per step (zero-order hold).
+        physics_substeps: RK4 substeps per step.
+        params: the quadrotor's :class:`~drone_rad_env.QuadrotorParams`.
+        reward_weights: the reward's :class:`~drone_rad_env.RewardWeights` (or a dict of them).
+        capture_radius: capture within this distance [m] of the source ...
+        capture_speed: ... below this speed [m/s].
+        arena: the flight area (:class:`~drone_rad_env.Arena`).
+        max_episode_steps: the time limit in steps (300 = 30 s).
+        belief: the posterior's :class:`~drone_rad_env.BeliefSettings`.
+        min_distance: the sensor's stand-off ``r_min`` [m].
+    """
+
+    scenario: str | Scenario = "random"
+    tier: str = "default"
+    noise: str = "poisson"
+    attenuation: bool | float | tuple[float, float] = False
+    source_strength: tuple[float, float] = (5.0e3, 5.0e4)
+    background: tuple[float, float] = (20.0, 80.0)
+    min_obstacles: int = 0
+    max_obstacles: int = 4
+    obstacle_gap: float = 1.5
+    observed_obstacles: int = 4
+    observation: str = "features"
+    measurement_interval: float = 1.0
+    control_period: float = 0.1
+    physics_substeps: int = 2
+    params: QuadrotorParams = field(default_factory=QuadrotorParams)
+    reward_weights: RewardWeights = field(default_factory=RewardWeights)
+    capture_radius: float = 0.5
+    capture_speed: float = 1.0
+    arena: Arena = field(default_factory=Arena)
+    max_episode_steps: int = 300
+    belief: BeliefSettings = field(default_factory=BeliefSettings)
+    min_distance: float = MIN_DISTANCE
+
+    def __post_init__(self) -> None:
+        put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        if not (isinstance(self.scenario, Scenario) or (isinstance(self.scenario, str) and (self.scenario == "random" or self.scenario in PRESETS))):
+            raise ValueError(f"scenario must be 'random', one of the presets {sorted(PRESETS)} or a Scenario, got {self.scenario!r}")
+        if self.tier not in TIERS:
+            raise ValueError(f"tier must be one of {list(TIERS)}, got {self.tier!r}")
+        if self.noise not in NOISE_MODELS:
+            raise ValueError(f"noise must be one of {NOISE_MODELS}, got {self.noise!r}")
+        attenuation_range(self.attenuation)  # validates
+        put("source_strength", _pair(self.source_strength, "source_strength", positive=True))
+        put("background", _pair(self.background, "background", positive=False))
+        put("min_obstacles", _count(self.min_obstacles, "min_obstacles", 0))
+        put("max_obstacles", _count(self.max_obstacles, "max_obstacles", 0))
+        if self.min_obstacles > self.max_obstacles:
+            raise ValueError(f"min_obstacles ({self.min_obstacles}) must not exceed max_obstacles ({self.max_obstacles})")
+        put("obstacle_gap", _number(self.obstacle_gap, "obstacle_gap", positive=False))
+        put("observed_obstacles", _count(self.observed_obstacles, "observed_obstacles", 0))
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {self.observation!r}")
+        for name in ("measurement_interval", "control_period", "capture_radius", "capture_speed", "min_distance"):
+            put(name, _number(getattr(self, name), name))
+        put("physics_substeps", _count(self.physics_substeps, "physics_substeps", 1))
+        put("max_episode_steps", _count(self.max_episode_steps, "max_episode_steps", 1))
+        ratio = self.measurement_interval / self.control_period
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(
+                f"measurement_interval ({self.measurement_interval} s) must be a whole multiple of "
+                f"control_period ({self.control_period} s)"
+            )
+        if isinstance(self.reward_weights, dict):
+            try:
+                put("reward_weights", RewardWeights(**self.reward_weights))
+            except TypeError as e:
+                raise ValueError(f"reward_weights: {e}") from None
+        for name, kind in (("params", QuadrotorParams), ("reward_weights", RewardWeights), ("arena", Arena),
+                           ("belief", BeliefSettings)):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
+        if isinstance(self.scenario, Scenario) and len(self.scenario.obstacles) > self.max_obstacles:
+            raise ValueError(f"the scenario has {len(self.scenario.obstacles)} obstacles, more than max_obstacles={self.max_obstacles}")
+        self.generator  # validates the generator's own constraints (e.g. the arena's size)
+
+    @classmethod
+    def from_keywords(cls, **keywords: Any) -> DroneRadConfig:
+        """The configuration of the keywords given, over the defaults of their tier.
+
+        Raises:
+            ValueError: an unknown keyword (the message lists the known ones) or a bad value.
+        """
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(keywords) - known)
+        if unknown:
+            raise ValueError(f"unknown keyword argument(s) {unknown}; the keywords are {sorted(known)}")
+        tier = keywords.get("tier", "default")
+        if tier not in TIERS:
+            raise ValueError(f"tier must be one of {list(TIERS)}, got {tier!r}")
+        return cls(**{**TIERS[tier], **keywords})
+
+    def replace(self, **changes: Any) -> DroneRadConfig:
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+    def keywords(self) -> dict[str, Any]:
+        """The fields as a dict of keywords (``from_keywords(**config.keywords()) == config``)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    # -- derived quantities, in one place -----------------------------------------------------------
+
+    @property
+    def mu_range(self) -> tuple[float, float]:
+        """The obstacles' attenuation range [1/m]."""
+        return attenuation_range(self.attenuation)
+
+    @property
+    def steps_per_measurement(self) -> int:
+        return round(self.measurement_interval / self.control_period)
+
+    @property
+    def history_capacity(self) -> int:
+        """Readings an episode can hold: the one at the start and one per interval after it."""
+        return self.max_episode_steps // self.steps_per_measurement + 1
+
+    @property
+    def render_fps(self) -> int:
+        """Frames per second of rendering: one frame a step, at least 1 (RecordVideo needs a positive rate)."""
+        return max(1, round(1.0 / self.control_period))
+
+    @property
+    def generator(self) -> ScenarioGenerator:
+        """The scene generator of ``scenario="random"``."""
+        return ScenarioGenerator(
+            arena=self.arena, min_obstacles=self.min_obstacles, max_obstacles=self.max_obstacles, mu_range=self.mu_range,
+            strength_range=self.source_strength, background_range=self.background, min_gap=self.obstacle_gap,
+        )
+
+    def fixed_scenario(self) -> Scenario | None:
+        """The scenario every episode runs, or None for random scenes; presets take the attenuation's middle."""
+        if isinstance(self.scenario, Scenario):
+            return self.scenario
+        if self.scenario == "random":
+            return None
+        preset = PRESETS[self.scenario]()
+        low, high = self.mu_range
+        return preset.with_attenuation(0.5 * (low + high)) if high > 0 else preset
+
+    def as_dict(self) -> dict[str, Any]:
+        """A plain-data view (for records and ``spec.to_json``)."""
+        return asdict(self)

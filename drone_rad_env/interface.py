@@ -1,0 +1,199 @@
+"""The documented interface between the environment and the policies that fly in it.
+
+A policy sees the observation. Beside it, three things may be read from the environment, each
+documented as what it is:
+
+- :class:`KnownScene` (``env.unwrapped.known_scene()``): what the drone is told before its
+  flight, the arena, every obstacle and the background. The experts plan on it and the
+  agent's safety filter keeps the drone out of every obstacle with it; the observation's
+  obstacle slots are only the learned policy's input.
+- :class:`Posterior` (``env.unwrapped.posterior()``): the belief's whole posterior, for
+  policies that choose where to measure from it (the information-seeking expert).
+- ``env.unwrapped.true_source()``: the truth, for references (the oracle) and evaluation only.
+
+:class:`EnvView` finds these on any form of a DroneRad environment (the scalar env, the vector
+env, their wrappers, a stable-baselines3 ``VecEnv``), one row per batch row of the policy's
+observations, and :class:`Frame` puts an observation batch and the known scene together in SI
+units and world coordinates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from drone_rad_env import belief as _belief
+
+__all__ = ["KnownScene", "Posterior", "Frame", "EnvView"]
+
+
+def _rows(obj, index):
+    return type(obj)(**{f.name: getattr(obj, f.name)[index] for f in fields(obj)})
+
+
+def _concatenate(parts):
+    first = parts[0]
+    return type(first)(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(first)})
+
+
+@dataclass(frozen=True)
+class KnownScene:
+    """What the drone knows of its scene, one row per sub-environment.
+
+    Attributes:
+        obstacles: ``[n, K, 4]`` rows ``(x, y, radius, mu)``; zero rows are empty slots.
+        arena: ``[n, 3]`` ``(x_min, x_max, ceiling)`` [m].
+        background: ``[n]`` [cps].
+    """
+
+    obstacles: np.ndarray
+    arena: np.ndarray
+    background: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.arena)
+
+    def row(self, index) -> KnownScene:
+        return _rows(self, np.atleast_1d(np.asarray(index)))
+
+
+@dataclass(frozen=True)
+class Posterior:
+    """The belief's posterior, one row per sub-environment.
+
+    Attributes:
+        log_mass: ``[n, NY, NX]`` normalised log posterior mass of each cell (``-inf`` for none).
+        cell_x: ``[n, NX]`` the cells' centres across [m].
+        cell_y: ``[n, NY]`` the cells' centres up [m].
+        strength: ``[n, NY, NX]`` each cell's best strength given the readings [cps m^2], within
+            the prior's range.
+        strength_sd: ``[n, NY, NX]`` its uncertainty (``1 / sqrt(A)`` of the cell's chi-square) [cps m^2].
+        estimate: the belief's report (:class:`~drone_rad_env.belief.SourceEstimate`, batched).
+    """
+
+    log_mass: np.ndarray
+    cell_x: np.ndarray
+    cell_y: np.ndarray
+    strength: np.ndarray
+    strength_sd: np.ndarray
+    estimate: _belief.SourceEstimate
+
+    def __len__(self) -> int:
+        return len(self.log_mass)
+
+    def row(self, index) -> Posterior:
+        index = np.atleast_1d(np.asarray(index))
+        return Posterior(self.log_mass[index], self.cell_x[index], self.cell_y[index], self.strength[index],
+                         self.strength_sd[index], self.estimate[index])
+
+    @classmethod
+    def from_simulation(cls, sim) -> Posterior:
+        """The posterior of every sub-environment of a :class:`~drone_rad_env.simulation.BatchSimulation`."""
+        ny, nx = sim.log_mass.shape[1:]
+        arena = sim.arena
+        cell_x = arena[:, 0:1] + (np.arange(nx) + 0.5) * ((arena[:, 1] - arena[:, 0]) / nx)[:, None]
+        cell_y = (np.arange(ny) + 0.5) * (arena[:, 2] / ny)[:, None]
+        a, b = sim.cells[:, 0], sim.cells[:, 1]
+        low, high = np.exp(sim.belief_params[:, _belief.LOG_K_LOW]), np.exp(sim.belief_params[:, _belief.LOG_K_HIGH])
+        safe = np.maximum(a, 1e-300)
+        strength = np.clip(b / safe, low[:, None, None], high[:, None, None])
+        return cls(log_mass=sim.log_mass.copy(), cell_x=cell_x, cell_y=cell_y, strength=strength,
+                   strength_sd=1.0 / np.sqrt(safe), estimate=sim.estimate())
+
+    @staticmethod
+    def concatenate(parts: list[Posterior]) -> Posterior:
+        first = parts[0]
+        return Posterior(*(np.concatenate([getattr(p, name) for p in parts])
+                           for name in ("log_mass", "cell_x", "cell_y", "strength", "strength_sd")),
+                         estimate=_belief.SourceEstimate(**{f.name: np.concatenate([getattr(p.estimate, f.name) for p in parts])
+                                                            for f in fields(first.estimate)}))
+
+
+@dataclass
+class Frame:
+    """One batch of observations in SI units and world coordinates, with the known scene.
+
+    The observation gives the drone's distances to the walls and everything else relative to
+    the drone; the known scene's arena places it in the world.
+    """
+
+    state: np.ndarray  # [n, 6] x, y, theta, xdot, ydot, thetadot
+    bounds: np.ndarray  # [n, 4] (x_min, x_max, 0, ceiling)
+    estimate: np.ndarray  # [n, 2]
+    estimate_reliable: np.ndarray  # [n]
+    estimate_std: np.ndarray  # [n]
+    credible_radius: np.ndarray  # [n]
+    mode_mass: np.ndarray  # [n]
+    second_mode: np.ndarray  # [n, 2] (the estimate when there is none)
+    second_mode_mass: np.ndarray  # [n]
+    reading: np.ndarray  # [n] the latest reading [cps]
+    background: np.ndarray  # [n] the known background [cps]
+    obstacles: np.ndarray  # [n, K, 4] every obstacle (x, y, radius, mu); rows of empty slots are zero
+    obstacle_present: np.ndarray  # [n, K]
+    new_reading: np.ndarray  # [n] a reading arrived with this observation
+    episode_start: np.ndarray  # [n] the first observation of an episode
+
+    @classmethod
+    def decode(cls, layout, observation: np.ndarray, scene: KnownScene) -> Frame:
+        """``observation`` ``[n, D]`` (checked to be the layout's own) with its rows' ``scene``."""
+        obs = layout.check(observation)
+        if len(scene) != len(obs):
+            raise ValueError(f"{len(obs)} observations for an environment of {len(scene)} sub-environments")
+        d = layout.decode(obs)
+        x_min = scene.arena[:, 0]
+        position = np.stack([x_min + d.walls[:, 0], d.walls[:, 2]], axis=1)
+        state = np.concatenate([position, d.theta[:, None], d.velocity, d.angular_rate[:, None]], axis=1)
+        bounds = np.stack([x_min, scene.arena[:, 1], np.zeros(len(obs)), scene.arena[:, 2]], axis=1)
+        has_second = d.second_mode_mass > 0.0
+        estimate = position + d.estimate_offset
+        return cls(
+            state=state, bounds=bounds, estimate=estimate, estimate_reliable=d.estimate_reliable,
+            estimate_std=d.estimate_std, credible_radius=d.credible_radius, mode_mass=d.mode_mass,
+            second_mode=np.where(has_second[:, None], position + d.second_mode_offset, estimate),
+            second_mode_mass=d.second_mode_mass, reading=d.reading, background=scene.background.copy(),
+            obstacles=scene.obstacles.copy(), obstacle_present=scene.obstacles[..., 2] > 0,
+            new_reading=d.measurement_phase <= 1e-6, episode_start=d.time_left >= 1.0 - 1e-6,
+        )
+
+    def rows(self, index) -> Frame:
+        return Frame(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+
+class EnvView:
+    """The DroneRad environment behind ``env``: its configuration, layout and documented interface.
+
+    ``env`` is a scalar env, a vector env (either possibly wrapped) or a stable-baselines3
+    ``VecEnv`` over either; every batch method returns one row per sub-environment, in the order
+    of the observations the environment returns.
+
+    Raises:
+        ValueError: ``env`` is not a DroneRad environment.
+    """
+
+    def __init__(self, env):
+        self.env = env
+        self._vec = hasattr(env, "env_method") and hasattr(env, "get_attr")  # a stable-baselines3 VecEnv
+        try:
+            self.config = env.get_attr("config", [0])[0] if self._vec else getattr(env, "unwrapped", env).config
+            self.layout = env.get_attr("layout", [0])[0] if self._vec else getattr(env, "unwrapped", env).layout
+        except AttributeError:
+            raise ValueError(f"a DroneRad environment is needed, got {env!r}") from None
+
+    def _call(self, method: str, concatenate):
+        if self._vec:
+            return concatenate(self.env.env_method(method))
+        return getattr(self.env.unwrapped, method)()
+
+    def known_scene(self) -> KnownScene:
+        return self._call("known_scene", _concatenate)
+
+    def posterior(self) -> Posterior:
+        return self._call("posterior", Posterior.concatenate)
+
+    def true_source(self) -> np.ndarray:
+        return self._call("true_source", np.concatenate)
+
+    def frame(self, observation: np.ndarray) -> Frame:
+        """The observations ``[n, D]`` (or ``[D]``) with the known scene, as a :class:`Frame`."""
+        return Frame.decode(self.layout, observation, self.known_scene())

@@ -1,0 +1,82 @@
+"""The task: when a search ends and what it earns.
+
+An episode terminates on *capture* (the drone within ``capture_radius`` of the true source,
+slower than ``capture_speed``), on *collision* (the drone's centre inside an obstacle) or on
+leaving the arena (past a wall, through the ceiling or below the ground). Each step earns::
+
+    progress * (d_prev - d) - time - control * |a|^2 / 2  (+ capture on a capture, - crash on a crash)
+
+with ``d`` the distance to the true source and ``a`` the normalised action; the five terms of
+every step are reported by name in ``info["reward_terms"]`` (:data:`REWARD_TERMS`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numba import njit
+
+__all__ = ["RewardWeights", "CAUSES", "REWARD_TERMS", "outcome", "reward_terms"]
+
+CAUSES = ("", "capture", "collision", "out_of_arena")
+"""Why an episode terminated, by code: 0 still flying, then capture, collision, out of arena."""
+RUNNING, CAPTURE, COLLISION, OUT_OF_ARENA = range(4)
+
+REWARD_TERMS = ("progress", "time", "control", "capture", "crash")
+"""The reward's terms, signed as they add up: progress [1/m x m], the time and control costs
+(negative), the capture bonus, the crash penalty (negative)."""
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """The reward's weights: ``progress * (d_prev - d) - time - control * |a|^2 / 2``, plus
+    ``capture`` on success and minus ``crash`` on a collision or on leaving the arena."""
+
+    progress: float = 1.0
+    time: float = 0.01
+    control: float = 0.01
+    capture: float = 10.0
+    crash: float = 10.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise ValueError(f"RewardWeights.{f.name} must be a number, got {value!r}")
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"RewardWeights.{f.name} must be a finite non-negative number, got {value!r}")
+            object.__setattr__(self, f.name, float(value))
+
+    def as_array(self) -> np.ndarray:
+        """The weights in the order of :data:`REWARD_TERMS`."""
+        return np.array([self.progress, self.time, self.control, self.capture, self.crash])
+
+
+@njit(cache=True)
+def outcome(state, source, obstacles, arena, capture_radius, capture_speed):
+    """``(cause, distance)`` of a drone ``state`` ``[6]``: the termination code (:data:`CAUSES`) and
+    its distance to the source. A collision counts before leaving the arena, both before a capture."""
+    x, y = state[0], state[1]
+    distance = math.hypot(x - source[0], y - source[1])
+    for j in range(obstacles.shape[0]):
+        r = obstacles[j, 2]
+        if r > 0.0 and math.hypot(x - obstacles[j, 0], y - obstacles[j, 1]) < r:
+            return COLLISION, distance
+    if x < arena[0] or x > arena[1] or y < 0.0 or y > arena[2]:
+        return OUT_OF_ARENA, distance
+    if distance <= capture_radius and math.hypot(state[3], state[4]) <= capture_speed:
+        return CAPTURE, distance
+    return RUNNING, distance
+
+
+@njit(cache=True)
+def reward_terms(previous_distance, distance, action, cause, weights, out):
+    """The step's reward terms (:data:`REWARD_TERMS`) into ``out`` ``[5]``; returns their sum."""
+    out[0] = weights[0] * (previous_distance - distance)
+    out[1] = -weights[1]
+    out[2] = -weights[2] * 0.5 * (action[0] * action[0] + action[1] * action[1])
+    out[3] = weights[3] if cause == CAPTURE else 0.0
+    out[4] = -weights[4] if cause == COLLISION or cause == OUT_OF_ARENA else 0.0
+    return out[0] + out[1] + out[2] + out[3] + out[4]
