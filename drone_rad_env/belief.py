@@ -135,9 +135,9 @@ N_REPORT = 17
 # s = log t below t = e^1.5 (where L grows like -log t) and in t above it (where log L falls
 # like -t^2 / 2), so that bilinear interpolation is accurate in both.
 
-_BETA_LOW, _BETA_HIGH, _BETA_STEP = -30.0, 14.0, 0.1
-_S_LOW, _S_HIGH, _S_STEP = -12.0, 1.5, 0.025
-_T_LOW, _T_HIGH, _T_STEP = math.exp(1.5), 40.0, 0.05
+_BETA_LOW, _BETA_HIGH, _BETA_STEP = -30.0, 14.0, 0.2
+_S_LOW, _S_HIGH, _S_STEP = -12.0, 1.5, 0.05
+_T_LOW, _T_HIGH, _T_STEP = math.exp(1.5), 40.0, 0.1
 _N_BETA = int(round((_BETA_HIGH - _BETA_LOW) / _BETA_STEP)) + 1
 _N_S = int(round((_S_HIGH - _S_LOW) / _S_STEP)) + 1
 _N_T = int(math.floor((_T_HIGH - _T_LOW) / _T_STEP)) + 1
@@ -210,17 +210,16 @@ def _build_tables(n_beta, beta_low, beta_step, n_s, s_low, s_step, n_t, t_low, t
     return lower, upper
 
 
-_TABLES: list[np.ndarray] = []
+# The tables, built once at import (a few hundredths of a second); the kernels read them as
+# compile-time constants (a table passed as an argument to the per-cell function costs that
+# function's call three times over).
+_LOWER, _UPPER = (table.astype(np.float32) for table in _build_tables(
+    _N_BETA, _BETA_LOW, _BETA_STEP, _N_S, _S_LOW, _S_STEP, _N_T, _T_LOW, _T_STEP, _GAUSS_NODES, _GAUSS_WEIGHTS))
 
 
 def strength_tables() -> tuple[np.ndarray, np.ndarray]:
-    """The tables of ``log L(beta, t)`` (computed on first use, a few hundredths of a second, then kept)."""
-    if not _TABLES:
-        # _S_HIGH must be log(_T_LOW) so that the two grids meet
-        lower, upper = _build_tables(_N_BETA, _BETA_LOW, _BETA_STEP, _N_S, _S_LOW, _S_STEP, _N_T, _T_LOW, _T_STEP,
-                                     _GAUSS_NODES, _GAUSS_WEIGHTS)
-        _TABLES.extend([lower, upper])
-    return _TABLES[0], _TABLES[1]
+    """The tables of ``log L(beta, t)``: ``[beta, log t]`` below ``t = e^1.5`` and ``[beta, t]`` above."""
+    return _LOWER, _UPPER
 
 
 @njit(cache=True)
@@ -245,11 +244,14 @@ def _log_normal_tail(z):
 
 
 @njit(cache=True)
-def _log_tail(beta, t, lower, upper):
+def _log_tail(beta, t):
     """``log L(beta, t)``, ``L = int_t^inf exp(-tau^2 / 2 + beta tau) dtau / tau``."""
     if beta > _BETA_HIGH:
         # A strong signal: L = exp(beta^2/2) int_{t - beta}^inf phi(z) / (beta + z) dz sqrt(2 pi), the
-        # normal mass above t - beta times the mean of 1/tau under it (second order in its spread).
+        # normal mass above t - beta times the mean of 1/tau under it (second order in its spread);
+        # with t far below the peak, the whole normal mass and E[1/tau] = (1 + 1/beta^2) / beta.
+        if t < beta - 8.0:
+            return 0.5 * beta * beta + _LOG_SQRT_2PI - math.log(beta) + 1.0 / (beta * beta)
         a = t - beta
         log_mass = _log_normal_tail(a)
         mills = math.exp(-0.5 * a * a - _LOG_SQRT_2PI - log_mass)  # phi(a) / P(Z > a)
@@ -261,32 +263,30 @@ def _log_tail(beta, t, lower, upper):
     if t < _T_LOW:
         s = math.log(t)
         if s < _S_LOW:  # the integrand is 1 down there: L grows by the extra span of log t
-            return math.log(math.exp(_bilinear(lower, row, 0.0)) + (_S_LOW - s))
-        return _bilinear(lower, row, (s - _S_LOW) / _S_STEP)
+            return math.log(math.exp(_bilinear(_LOWER, row, 0.0)) + (_S_LOW - s))
+        return _bilinear(_LOWER, row, (s - _S_LOW) / _S_STEP)
     if t <= _T_HIGH:
-        return _bilinear(upper, row, (t - _T_LOW) / _T_STEP)
+        return _bilinear(_UPPER, row, (t - _T_LOW) / _T_STEP)
     return -0.5 * t * t + b * t - math.log(t * (t - b))
 
 
 @njit(cache=True)
-def log_strength_integral(a, b, log_k_low, log_k_high, lower, upper):
+def log_strength_integral(a, b, k_low, k_high):
     """``log int_{k_low}^{k_high} exp(-(a k^2 - 2 b k) / 2) dk / k``: the strength marginal of one cell.
 
     ``a`` and ``b`` are the cell's sums ``A`` and ``B``; ``C`` enters as ``exp(-C / 2)`` outside.
     """
-    log_span = log_k_high - log_k_low
     if not a > 1e-300:
-        return math.log(log_span)  # nothing learnt about the strength here: the prior's whole mass
+        return math.log(math.log(k_high / k_low))  # nothing learnt about the strength here: the prior's whole mass
     root = math.sqrt(a)
     beta = b / root
-    t_low = math.exp(log_k_low) * root
-    t_high = math.exp(log_k_high) * root
-    first = _log_tail(beta, t_low, lower, upper)
+    t_low, t_high = k_low * root, k_high * root
+    first = _log_tail(beta, t_low)
     if t_high > max(beta, 0.0) + 9.0:
         return first  # the integrand beyond k_high is below e^-40 of its peak
-    second = _log_tail(beta, t_high, lower, upper)
-    if second >= first:
-        return math.log(max(log_span, 1e-300)) - 0.5 * (t_low * t_low) + beta * t_low  # the range is a sliver
+    second = _log_tail(beta, t_high)
+    if second >= first:  # the range is a sliver
+        return math.log(math.log(k_high / k_low)) - 0.5 * (t_low * t_low) + beta * t_low
     return first + math.log1p(-math.exp(second - first))
 
 
@@ -294,26 +294,43 @@ def log_strength_integral(a, b, log_k_low, log_k_high, lower, upper):
 
 
 @njit(cache=True)
-def reading_terms(reading, params):
+def reading_terms(reading, dwell, background, counting, relative_error):
     """The net rate ``y`` [cps] and counting-plus-calibration variance of one reading (module docstring)."""
     reading = min(reading, MAX_READING)
-    dwell = params[DWELL]
     counts = reading * dwell
-    if params[COUNTING] > 0.5:
-        net = (counts + min(counts, 1.0)) / dwell - params[BACKGROUND]
+    if counting:
+        net = (counts + min(counts, 1.0)) / dwell - background
         variance = (counts + 1.0) / (dwell * dwell)
     else:
-        net = reading - params[BACKGROUND]
+        net = reading - background
         variance = max(counts, 1.0) / (dwell * dwell)
-    relative = params[REL_ERROR] * reading
+    relative = relative_error * reading
     return net, variance + relative * relative
 
 
-PATH_VARIANCE, PATH_START_X, PATH_START_Y, PATH_END_X, PATH_END_Y = range(5)
-"""Columns of a reading's path row: the variance [m^2] of its points about their mean, the
-positions where its interval began and ended."""
-PATH_WIDTH = 5
+PATH_WEIGHT, PATH_X, PATH_Y, PATH_XX, PATH_XY, PATH_YY = range(6)
+PATH_A, PATH_B = 0, 6
+PATH_START_X, PATH_START_Y, PATH_END_X, PATH_END_Y = 12, 13, 14, 15
+PATH_WIDTH = 16
+"""A reading's path row: for each half of its interval (from ``PATH_A`` and ``PATH_B``) the
+fraction of the interval's steps, the mean position and the covariance ``(xx, xy, yy)`` [m^2]
+of its points; then where the interval began and ended. A reading taken at one point has both
+halves there with zero spread."""
 _INV_SQRT12 = 1.0 / math.sqrt(12.0)
+
+
+@njit(cache=True)
+def _chord_along(ox, oy, r, ux, uy, length):
+    """The chord [m] through a circle of radius ``r`` centred ``(ox, oy)`` from a segment's start,
+    of the segment of unit direction ``(ux, uy)`` and ``length`` (:func:`~drone_rad_env.radiation.chord`
+    with the segment's geometry already at hand)."""
+    along = ox * ux + oy * uy
+    half_sq = r * r - (ox * ox + oy * oy - along * along)
+    d = 0.0
+    if half_sq > 0.0:
+        half = math.sqrt(half_sq)
+        d = max(min(along + half, length) - max(along - half, 0.0), 0.0)
+    return d
 
 
 @njit(cache=True)
@@ -323,58 +340,51 @@ def _transmission_along(px, py, cx, cy, obstacles):
     length = math.sqrt(dx * dx + dy * dy)
     if length <= 0.0:
         return 1.0
-    inv = 1.0 / length
-    ux, uy = dx * inv, dy * inv
+    ux, uy = dx / length, dy / length
     optical = 0.0
     for j in range(obstacles.shape[0]):
-        mu, r = obstacles[j, 3], obstacles[j, 2]
-        if mu <= 0.0 or r <= 0.0:
-            continue
-        ox, oy = obstacles[j, 0] - px, obstacles[j, 1] - py
-        along = ox * ux + oy * uy
-        half_sq = r * r - (ox * ox + oy * oy - along * along)
-        if half_sq <= 0.0:
-            continue
-        half = math.sqrt(half_sq)
-        d = min(along + half, length) - max(along - half, 0.0)
-        if d > 0.0:
-            optical += mu * d
-    return math.exp(-optical) if optical > 0.0 else 1.0
+        if obstacles[j, 3] > 0.0 and obstacles[j, 2] > 0.0:
+            optical += obstacles[j, 3] * _chord_along(obstacles[j, 0] - px, obstacles[j, 1] - py, obstacles[j, 2], ux, uy,
+                                                      length)
+    return math.exp(-optical)
 
 
 @njit(cache=True)
-def path_transmission(path, px, py, cx, cy, obstacles):
+def path_transmission(path, cx, cy, obstacles):
     """The transmission to ``(cx, cy)`` averaged along a reading's path, and its uncertainty.
 
-    The reading integrates the dose along its interval's path, which the model knows by its
-    mean ``(px, py)`` and its two ends (``path``): the transmission is averaged over the three
-    (weights 1/4, 1/2, 1/4, the ends standing for the halves of the path), and a line of sight
-    that crosses a shadow's edge somewhere along the way leaves the true average anywhere
-    between the three values: its standard deviation, ``(max - min) / sqrt(12)``, is the
+    The reading integrates the dose along its interval's path: the transmission is averaged
+    over the means of the path's two halves (weighted by their steps), and a line of sight that
+    crosses a shadow's edge somewhere along the way leaves the true average anywhere between the
+    values at the path's ends and halves: their spread, ``(max - min) / sqrt(12)``, is the
     model's error. Returns ``(mean, error)``.
     """
-    t_mid = _transmission_along(px, py, cx, cy, obstacles)
+    t_a = _transmission_along(path[PATH_A + PATH_X], path[PATH_A + PATH_Y], cx, cy, obstacles)
+    t_b = _transmission_along(path[PATH_B + PATH_X], path[PATH_B + PATH_Y], cx, cy, obstacles)
     t_start = _transmission_along(path[PATH_START_X], path[PATH_START_Y], cx, cy, obstacles)
     t_end = _transmission_along(path[PATH_END_X], path[PATH_END_Y], cx, cy, obstacles)
-    mean = 0.25 * (t_start + t_end) + 0.5 * t_mid
-    spread = max(t_start, t_mid, t_end) - min(t_start, t_mid, t_end)
+    mean = path[PATH_A + PATH_WEIGHT] * t_a + path[PATH_B + PATH_WEIGHT] * t_b
+    spread = max(t_a, t_b, t_start, t_end) - min(t_a, t_b, t_start, t_end)
     return mean, spread * _INV_SQRT12
 
 
 @njit(cache=True)
-def _weight(variance, net, relative_model_error):
-    """``1 / sigma^2`` of a reading: its counting-plus-calibration variance and the model's relative error of the signal."""
-    model = relative_model_error * max(net, 0.0)
-    return 1.0 / (variance + model * model)
+def path_average(xx, xy, yy, dx, dy, floor):
+    """The inverse-square law averaged over a half of a reading's path, relative to its value at the half's mean.
 
-
-@njit(cache=True)
-def _path_error_sq(path_variance, distance_sq, transmission, transmission_error):
-    """The squared relative model error of a reading placed at its path's mean: ``2 Var / r^2``
-    of the inverse-square law (second order in the path's spread) and the transmission's."""
-    spread = 2.0 * path_variance / distance_sq
-    relative = transmission_error / transmission if transmission > 1e-300 else 0.0
-    return spread * spread + relative * relative
+    For path points ``p`` of mean ``p_m`` and covariance ``S`` and a source at offset
+    ``d = p_m - s``, second order in the spread: ``E[1 / |p - s|^2] = c / r^2`` with
+    ``c = 1 - tr(S) / r^2 + 4 d^T S d / r^4`` (the average exceeds the value at the mean along the
+    line of flight and falls short across it). Returns ``(c, error)``: the factor, clamped to
+    [1/4, 4] where the expansion no longer holds (a path that passes the source closely), and the
+    relative error of what the expansion leaves out, ``9 (tr(S) / r^2)^2``, the fourth-order term
+    of a straight path along the line of sight (across it, a fifth of that).
+    """
+    inverse = 1.0 / max(dx * dx + dy * dy, floor)
+    spread = (xx + yy) * inverse
+    along = (xx * dx * dx + 2.0 * xy * dx * dy + yy * dy * dy) * inverse * inverse
+    factor = min(max(1.0 - spread + 4.0 * along, 0.25), 4.0)
+    return factor, 9.0 * spread * spread
 
 
 # -- the grid ---------------------------------------------------------------------------------------
@@ -407,8 +417,8 @@ def clear_cells(cells, prior, params, obstacles):
 
 
 @njit(cache=True)
-def add_reading(cells, params, obstacles, attenuating, px, py, reading, path):
-    """Add one reading at ``(px, py)`` (with its ``path`` row) to every cell's sums ``A``, ``B``, ``C``.
+def add_reading(cells, params, obstacles, attenuating, reading, path):
+    """Add one reading (its count rate and its ``path`` row) to every cell's sums ``A``, ``B``, ``C``.
 
     Cells that the prior excludes are updated too (it costs less than testing them); the
     summary ignores them.
@@ -417,33 +427,84 @@ def add_reading(cells, params, obstacles, attenuating, px, py, reading, path):
     hx = (params[X_MAX] - params[X_MIN]) / nx
     hy = params[CEILING] / ny
     x0 = params[X_MIN] + 0.5 * hx
-    net, variance = reading_terms(reading, params)
-    signal_sq = max(net, 0.0) ** 2
+    net, variance = reading_terms(reading, params[DWELL], params[BACKGROUND], params[COUNTING] > 0.5, params[REL_ERROR])
+    # The model's error (the path's spread, a shadow's edge crossed on the way) is a fraction of the
+    # signal: of the reading's, but never more than the strongest source of the prior could give
+    # at the cell, or a cell could hide a reading far beyond its reach behind a large error.
+    signal = max(net, 0.0)
+    k_high = math.exp(params[LOG_K_HIGH])
     floor = params[R_MIN] * params[R_MIN]
-    spread = 2.0 * path[PATH_VARIANCE]
     net_sq = net * net
+    n_obstacles = obstacles.shape[0]
+    wa, ax, ay = path[PATH_A + PATH_WEIGHT], path[PATH_A + PATH_X], path[PATH_A + PATH_Y]
+    axx, axy, ayy = path[PATH_A + PATH_XX], path[PATH_A + PATH_XY], path[PATH_A + PATH_YY]
+    wb, bx, by = path[PATH_B + PATH_WEIGHT], path[PATH_B + PATH_X], path[PATH_B + PATH_Y]
+    bxx, bxy, byy = path[PATH_B + PATH_XX], path[PATH_B + PATH_XY], path[PATH_B + PATH_YY]
     a_cells, b_cells, c_cells = cells[0], cells[1], cells[2]
     for iy in range(ny):
         cy = (iy + 0.5) * hy
-        dy_sq = (cy - py) * (cy - py)
-        if not attenuating:  # branch-free, so that the loop vectorises
-            for ix in range(nx):
-                dx = x0 + ix * hx - px
-                inverse = 1.0 / max(dx * dx + dy_sq, floor)
-                relative = spread * inverse
-                w = 1.0 / (variance + relative * relative * signal_sq)
-                wg = w * inverse
-                a_cells[iy, ix] += wg * inverse
-                b_cells[iy, ix] += wg * net
-                c_cells[iy, ix] += w * net_sq
-        else:
+        ady, bdy = ay - cy, by - cy
+        if not attenuating:  # branch-free (path_average of both halves written out), so that the loop vectorises
             for ix in range(nx):
                 cx = x0 + ix * hx
-                dx = cx - px
-                distance_sq = max(dx * dx + dy_sq, floor)
-                transmission, error = path_transmission(path, px, py, cx, cy, obstacles)
-                g = transmission / distance_sq
-                w = _weight(variance, net, math.sqrt(_path_error_sq(path[PATH_VARIANCE], distance_sq, transmission, error)))
+                adx, bdx = ax - cx, bx - cx
+                a_inverse = 1.0 / max(adx * adx + ady * ady, floor)
+                a_spread = (axx + ayy) * a_inverse
+                a_along = (axx * adx * adx + 2.0 * axy * adx * ady + ayy * ady * ady) * a_inverse * a_inverse
+                a_law = min(max(1.0 - a_spread + 4.0 * a_along, 0.25), 4.0) * a_inverse
+                b_inverse = 1.0 / max(bdx * bdx + bdy * bdy, floor)
+                b_spread = (bxx + byy) * b_inverse
+                b_along = (bxx * bdx * bdx + 2.0 * bxy * bdx * bdy + byy * bdy * bdy) * b_inverse * b_inverse
+                b_law = min(max(1.0 - b_spread + 4.0 * b_along, 0.25), 4.0) * b_inverse
+                g = wa * a_law + wb * b_law
+                error = (wa * 9.0 * a_spread * a_spread * a_law + wb * 9.0 * b_spread * b_spread * b_law) / g
+                scale = min(signal, k_high * g)  # the model's error is of a signal the cell could give
+                w = 1.0 / (variance + error * error * scale * scale)
+                wg = w * g
+                a_cells[iy, ix] += wg * g
+                b_cells[iy, ix] += wg * net
+                c_cells[iy, ix] += w * net_sq
+        else:  # with the transmission along the path (path_transmission, written out: it runs per cell)
+            for ix in range(nx):
+                cx = x0 + ix * hx
+                a_factor, a_model = path_average(axx, axy, ayy, ax - cx, ady, floor)
+                b_factor, b_model = path_average(bxx, bxy, byy, bx - cx, bdy, floor)
+                a_law = a_factor / max((ax - cx) ** 2 + ady * ady, floor)
+                b_law = b_factor / max((bx - cx) ** 2 + bdy * bdy, floor)
+                t_low, t_high = 1.0, 0.0
+                t_a = t_b = 1.0
+                for point in range(4):
+                    if point == 0:
+                        qx, qy = ax, ay
+                    elif point == 1:
+                        qx, qy = bx, by
+                    elif point == 2:
+                        qx, qy = path[PATH_START_X], path[PATH_START_Y]
+                    else:
+                        qx, qy = path[PATH_END_X], path[PATH_END_Y]
+                    sx, sy = cx - qx, cy - qy
+                    length = math.sqrt(sx * sx + sy * sy)
+                    optical = 0.0
+                    if length > 0.0:
+                        ux, uy = sx / length, sy / length
+                        for j in range(n_obstacles):
+                            if obstacles[j, 3] > 0.0 and obstacles[j, 2] > 0.0:
+                                optical += obstacles[j, 3] * _chord_along(obstacles[j, 0] - qx, obstacles[j, 1] - qy,
+                                                                          obstacles[j, 2], ux, uy, length)
+                    t = math.exp(-optical)
+                    if point == 0:
+                        t_a = t
+                    elif point == 1:
+                        t_b = t
+                    t_low, t_high = min(t_low, t), max(t_high, t)
+                g = wa * a_law * t_a + wb * b_law * t_b
+                error_sq = 0.0
+                if g > 1e-300:
+                    law_error = (wa * a_model * a_law * t_a + wb * b_model * b_law * t_b) / g
+                    shadow = (t_high - t_low) * _INV_SQRT12 * (wa * a_law + wb * b_law) / g
+                    error_sq = law_error * law_error + shadow * shadow
+                scale = min(signal, k_high * (wa * a_law + wb * b_law) * t_high)  # a signal the cell could give
+                w = 1.0 / (variance + error_sq * scale * scale)
                 a_cells[iy, ix] += w * g * g
                 b_cells[iy, ix] += w * g * net
                 c_cells[iy, ix] += w * net_sq
@@ -453,18 +514,28 @@ def add_reading(cells, params, obstacles, attenuating, px, py, reading, path):
 
 
 @njit(cache=True)
-def _transmission_gradient(px, py, x, y, obstacles):
-    """``(T, dT/dx, dT/dy)`` of the segment from a point to the source ``(x, y)``."""
-    optical, ox, oy = 0.0, 0.0, 0.0
-    for j in range(obstacles.shape[0]):
-        mu = obstacles[j, 3]
-        if mu > 0.0:
-            d, cgx, cgy = chord_with_gradient(px, py, x, y, obstacles[j, 0], obstacles[j, 1], obstacles[j, 2])
-            optical += mu * d
-            ox += mu * cgx
-            oy += mu * cgy
-    t = math.exp(-optical)
-    return t, -t * ox, -t * oy
+def _path_law(xx, xy, yy, dx, dy, floor):
+    """The path-averaged inverse-square law ``c / r^2`` (:func:`path_average`) for a source at offset
+    ``(dx, dy)`` from the path's mean, and its gradient with respect to the source position."""
+    distance_sq = dx * dx + dy * dy
+    if distance_sq < floor:  # within the stand-off the reading is flat
+        return 1.0 / floor, 0.0, 0.0
+    inverse = 1.0 / distance_sq
+    spread = (xx + yy) * inverse
+    quadratic = xx * dx * dx + 2.0 * xy * dx * dy + yy * dy * dy
+    factor = 1.0 - spread + 4.0 * quadratic * inverse * inverse
+    if factor < 0.25 or factor > 4.0:  # clamped: the factor is held, the law alone varies
+        factor = min(max(factor, 0.25), 4.0)
+        scale = 2.0 * factor * inverse * inverse
+        return factor * inverse, scale * dx, scale * dy
+    # f = 1/r^2 - tr(S)/r^4 + 4 d^T S d / r^6; d/d(source) = -d/d(d)
+    i2, i3, i4 = inverse * inverse, inverse * inverse * inverse, inverse * inverse * inverse * inverse
+    trace = xx + yy
+    sdx, sdy = xx * dx + xy * dy, xy * dx + yy * dy
+    radial = -2.0 * i2 + 4.0 * trace * i3 - 24.0 * quadratic * i4
+    fx = radial * dx + 8.0 * sdx * i3
+    fy = radial * dy + 8.0 * sdy * i3
+    return factor * inverse, -fx, -fy
 
 
 @njit(cache=True)
@@ -474,29 +545,35 @@ def _fit_terms(x, y, log_k, positions, readings, paths, count, params, obstacles
     equations ``[J^T W J | J^T W r]`` ``[3, 4]`` of the Gauss-Newton step; ``weights`` fixed."""
     k = math.exp(log_k)
     floor = params[R_MIN] * params[R_MIN]
+    dwell, background, counting, relative_error = params[DWELL], params[BACKGROUND], params[COUNTING] > 0.5, params[REL_ERROR]
     chi2 = 0.0
     if want_normal:
         normal[:, :] = 0.0
     for i in range(count):
-        px, py = positions[i, 0], positions[i, 1]
-        net, _ = reading_terms(readings[i], params)
-        dx, dy = x - px, y - py
-        distance_sq = dx * dx + dy * dy
-        inside = distance_sq < floor
-        g = 1.0 / max(distance_sq, floor)
-        gx = 0.0 if inside else -2.0 * g * g * dx  # d(1/r^2)/dx
-        gy = 0.0 if inside else -2.0 * g * g * dy
-        if attenuating:
-            path = paths[i]
-            t_mid, tx_mid, ty_mid = _transmission_gradient(px, py, x, y, obstacles)
-            t_start, tx_start, ty_start = _transmission_gradient(path[PATH_START_X], path[PATH_START_Y], x, y, obstacles)
-            t_end, tx_end, ty_end = _transmission_gradient(path[PATH_END_X], path[PATH_END_Y], x, y, obstacles)
-            trans = 0.25 * (t_start + t_end) + 0.5 * t_mid
-            tx = 0.25 * (tx_start + tx_end) + 0.5 * tx_mid
-            ty = 0.25 * (ty_start + ty_end) + 0.5 * ty_mid
-            gx = trans * gx + g * tx
-            gy = trans * gy + g * ty
-            g *= trans
+        net, _ = reading_terms(readings[i], dwell, background, counting, relative_error)
+        g = gx = gy = 0.0
+        for half in (PATH_A, PATH_B):
+            weight = paths[i, half + PATH_WEIGHT]
+            if weight <= 0.0:
+                continue
+            qx, qy = paths[i, half + PATH_X], paths[i, half + PATH_Y]
+            law, lx, ly = _path_law(paths[i, half + PATH_XX], paths[i, half + PATH_XY], paths[i, half + PATH_YY],
+                                    qx - x, qy - y, floor)
+            if attenuating:  # the transmission from the half's mean and its gradient (written out: it runs per reading)
+                optical, ox, oy = 0.0, 0.0, 0.0
+                for j in range(obstacles.shape[0]):
+                    mu = obstacles[j, 3]
+                    if mu > 0.0:
+                        d, cgx, cgy = chord_with_gradient(qx, qy, x, y, obstacles[j, 0], obstacles[j, 1], obstacles[j, 2])
+                        optical += mu * d
+                        ox += mu * cgx
+                        oy += mu * cgy
+                t = math.exp(-optical)
+                lx, ly = t * lx - law * t * ox, t * ly - law * t * oy
+                law *= t
+            g += weight * law
+            gx += weight * lx
+            gy += weight * ly
         model = k * g
         residual = net - model
         w = weights[i]
@@ -523,15 +600,27 @@ def _fit_terms(x, y, log_k, positions, readings, paths, count, params, obstacles
 def _fit_weights(x, y, positions, readings, paths, count, params, obstacles, attenuating, weights):
     """The readings' weights ``1 / sigma^2`` for a source near ``(x, y)`` (the model error's geometry from there)."""
     floor = params[R_MIN] * params[R_MIN]
+    k_high = math.exp(params[LOG_K_HIGH])
+    dwell, background, counting, relative_error = params[DWELL], params[BACKGROUND], params[COUNTING] > 0.5, params[REL_ERROR]
     for i in range(count):
-        net, variance = reading_terms(readings[i], params)
-        px, py = positions[i, 0], positions[i, 1]
-        distance_sq = max((x - px) ** 2 + (y - py) ** 2, floor)
-        transmission, error = 1.0, 0.0
+        net, variance = reading_terms(readings[i], dwell, background, counting, relative_error)
+        g = error = 0.0
+        for half in (PATH_A, PATH_B):
+            qx, qy = paths[i, half + PATH_X], paths[i, half + PATH_Y]
+            factor, model = path_average(paths[i, half + PATH_XX], paths[i, half + PATH_XY], paths[i, half + PATH_YY],
+                                         qx - x, qy - y, floor)
+            law = paths[i, half + PATH_WEIGHT] * factor / max((qx - x) ** 2 + (qy - y) ** 2, floor)
+            g += law
+            error += model * law
+        model_sq = (error / g) ** 2 if g > 1e-300 else 0.0
+        reach = g
         if attenuating:
-            transmission, error = path_transmission(paths[i], px, py, x, y, obstacles)
-        weights[i] = _weight(variance, net, math.sqrt(_path_error_sq(paths[i, PATH_VARIANCE], distance_sq, transmission,
-                                                                       error)))
+            transmission, shadow = path_transmission(paths[i], x, y, obstacles)
+            if transmission > 1e-300:
+                model_sq += (shadow / transmission) ** 2
+            reach = g * min(transmission + math.sqrt(12.0) * shadow, 1.0)  # the brightest of the path's points
+        scale = min(max(net, 0.0), k_high * reach)  # as the grid's: a signal the source could give
+        weights[i] = 1.0 / (variance + model_sq * scale * scale)
 
 
 @njit(cache=True)
@@ -618,16 +707,17 @@ def linearised_guess(positions, readings, count, params, out):
     normal = np.zeros((4, 4))
     rhs = np.zeros(4)
     row = np.empty(4)
+    dwell, background, counting, relative_error = params[DWELL], params[BACKGROUND], params[COUNTING] > 0.5, params[REL_ERROR]
     top = 0.0
     for i in range(count):
-        net, variance = reading_terms(readings[i], params)
+        net, variance = reading_terms(readings[i], dwell, background, counting, relative_error)
         if net > 0.0:
             top = max(top, net * net / math.sqrt(variance))
     if not top > 0.0:
         return False
     used = 0
     for i in range(count):
-        net, variance = reading_terms(readings[i], params)
+        net, variance = reading_terms(readings[i], dwell, background, counting, relative_error)
         if net <= 0.0:
             continue
         weight = net * net / math.sqrt(variance) / top
@@ -677,7 +767,7 @@ def _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, a
     lam = 1e-3
     iterations = 0
     converged = False
-    for _ in range(max_iterations):
+    for _ in range(int(max_iterations)):
         iterations += 1
         floor = 1e-12 * (1.0 + max(abs(normal[0, 0]), abs(normal[1, 1]), abs(normal[2, 2])))
         for r in range(3):
@@ -805,49 +895,103 @@ def _explains(chi2, count, params):
     return chi2 <= 1e-6
 
 
+MODES = 4
+"""Distinct fits a summary hands to the next as warm starts (the posterior's basins)."""
+_MAX_FITS = 40
+"""Distinct fits a summary keeps: the starts of both rounds (up to 11) and the ring (24)."""
+
+
 @njit(cache=True)
-def _fit_from(x, y, log_k, positions, readings, paths, count, params, obstacles, attenuating, max_iterations, weights,
-              fit, best_fit, best_normal):
-    """Refine from one start into ``fit`` and keep it in ``best_fit`` / ``best_normal`` when it fits
-    better (``best_fit[4]`` counts the iterations of every refinement)."""
+def _best_fit(fits, n_fits):
+    """The index of the fit of the smallest chi-square."""
+    best = 0
+    for f in range(1, n_fits):
+        if fits[f, 3] < fits[best, 3]:
+            best = f
+    return best
+
+
+@njit(cache=True)
+def _best_chi2(fits, n_fits):
+    return fits[_best_fit(fits, n_fits), 3] if n_fits > 0 else np.inf
+
+
+@njit(cache=True)
+def _is_sharp(normal, width):
+    """Whether a fit's position uncertainty (from its normal matrix) is narrower than ``width`` [m] every way."""
+    covariance = np.empty((3, 3))
+    if not _inverse3(normal, covariance):
+        return False
+    sxx, sxy, syy = covariance[0, 0], covariance[0, 1], covariance[1, 1]
+    half_trace = 0.5 * (sxx + syy)
+    root = math.sqrt(max(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
+    return half_trace - root > 0.0 and math.sqrt(half_trace + root) < width
+
+
+@njit(cache=True)
+def _fit_start(x, y, log_k, merge_only, positions, readings, paths, count, params, obstacles, attenuating,
+               max_iterations, weights, fits, normals, tally):
+    """Refine from one start; keep the fit as a new one, or in place of a kept fit that ended
+    within 0.3 m of it (one basin) when it fits better. ``tally`` counts ``[fits, iterations]``;
+    with ``merge_only`` a fit that would be new is dropped (the ring of starts about the best
+    fit only polishes)."""
+    fit = np.empty(6)
     normal = _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, attenuating, max_iterations,
                      weights, fit)
-    total = best_fit[4] + fit[4]
-    if fit[3] < best_fit[3]:
-        for r in range(6):
-            best_fit[r] = fit[r]
-        best_normal[:, :] = normal
-    best_fit[4] = total
+    tally[1] += int(fit[4])
+    if not math.isfinite(fit[3]):
+        return
+    for f in range(tally[0]):
+        if (fits[f, 0] - fit[0]) ** 2 + (fits[f, 1] - fit[1]) ** 2 < 0.3 * 0.3:
+            if fit[3] < fits[f, 3]:
+                fits[f, :] = fit
+                normals[f] = normal
+            return
+    best = _best_fit(fits, tally[0]) if tally[0] > 0 else -1
+    if merge_only and best >= 0:
+        if fit[3] < fits[best, 3]:
+            fits[best, :] = fit
+            normals[best] = normal
+        return
+    if tally[0] < fits.shape[0]:
+        fits[tally[0], :] = fit
+        normals[tally[0]] = normal
+        tally[0] += 1
 
 
 @njit(cache=True)
-def _fit_cell(iy, ix, hx, hy, k_low, k_high, a_cells, b_cells, ends, n_done, positions, readings, paths, count, params,
-              obstacles, attenuating, max_iterations, weights, fit, best_fit, best_normal):
-    """Refine from a grid cell's centre and its best strength, unless a finished fit ended near it
-    (its basin is that fit's); returns the number of finished fits."""
+def _fit_cell(cell, nx, hx, hy, k_low, k_high, a_cells, b_cells, positions, readings, paths, count, params, obstacles,
+              attenuating, max_iterations, weights, fits, normals, tally):
+    """Refine from a grid cell's centre and its best strength, unless a kept fit ended within 0.5 m
+    of it (its basin is that fit's)."""
+    iy, ix = cell // nx, cell % nx
     cx, cy = params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy
-    for d in range(n_done):
-        if (ends[d, 0] - cx) ** 2 + (ends[d, 1] - cy) ** 2 < 0.5 * 0.5:
-            return n_done
+    for f in range(tally[0]):
+        if (fits[f, 0] - cx) ** 2 + (fits[f, 1] - cy) ** 2 < 0.5 * 0.5:
+            return
     a, b = a_cells[iy, ix], b_cells[iy, ix]
     k = min(max(b / a, k_low), k_high) if a > 1e-300 and b > 0.0 else math.sqrt(k_low * k_high)
-    _fit_from(cx, cy, math.log(k), positions, readings, paths, count, params, obstacles, attenuating, max_iterations,
-              weights, fit, best_fit, best_normal)
-    if n_done < ends.shape[0]:
-        ends[n_done, 0], ends[n_done, 1] = fit[0], fit[1]
-        n_done += 1
-    return n_done
+    _fit_start(cx, cy, math.log(k), False, positions, readings, paths, count, params, obstacles, attenuating,
+               max_iterations, weights, fits, normals, tally)
 
 
 @njit(cache=True)
-def summarize(cells, prior, params, obstacles, attenuating, positions, readings, paths, count, previous,
-              settings, lower, upper, log_mass, report):
+def summarize(cells, prior, params, obstacles, attenuating, positions, readings, paths, count, modes,
+              settings, log_mass, report):
     """The posterior's report of one problem (the columns of ``report``) from its cells and readings.
 
-    ``previous`` ``[3]`` is the last estimate ``(x, y, log k)`` (NaN for none), a warm start of
-    the refinement; ``settings`` is ``[credible_mass, reliable_radius, mode_separation,
+    ``modes`` ``[MODES, 3]`` holds the distinct fits of the last summary ``(x, y, log k)``, best
+    first (NaN rows for none): the warm starts of the refinement, and on return this summary's
+    fits; ``settings`` is ``[credible_mass, reliable_radius, mode_separation,
     max_iterations]``; ``log_mass`` ``[NY, NX]`` receives the normalised log posterior mass of
-    each cell (``-inf`` where there is none), for policies that read the whole posterior.
+    each cell (``-inf`` where there is none, or where a sharp mode's Laplace approximation holds
+    it), for policies that read the whole posterior.
+
+    The posterior is the cells' masses, except about every refined fit sharper than a cell,
+    where the fit's Laplace approximation (its Gauss-Newton covariance and the integral under
+    it) replaces the cells within 1.5 cells of it: cell centres would miss a sharp peak between
+    them, and treating every sharp basin alike keeps a wrong one from taking the mass of a right
+    one whose peak fell between centres.
     """
     ny, nx = prior.shape
     hx = (params[X_MAX] - params[X_MIN]) / nx
@@ -855,6 +999,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     log_area = math.log(hx * hy)
     a_cells, b_cells, c_cells = cells[0], cells[1], cells[2]
     k_low, k_high = math.exp(params[LOG_K_LOW]), math.exp(params[LOG_K_HIGH])
+    report[N_READINGS] = count
     # 1. each cell's chi-square minimised over the strength (a lower bound of what the cell can
     # explain), to skip the cells out of the running and to find the basins of the fit
     q_cells = np.empty((ny, nx))
@@ -874,190 +1019,215 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
             if q > cut:
                 log_mass[iy, ix] = -np.inf
                 continue
-            value = -0.5 * c_cells[iy, ix] + log_strength_integral(a_cells[iy, ix], b_cells[iy, ix], params[LOG_K_LOW],
-                                                                   params[LOG_K_HIGH], lower, upper)
+            value = -0.5 * c_cells[iy, ix] + log_strength_integral(a_cells[iy, ix], b_cells[iy, ix], k_low, k_high)
             log_mass[iy, ix] = value
             peak = max(peak, value)
             active[n_active] = iy * nx + ix
             n_active += 1
-            _keep_if_local_minimum(q_cells, iy, ix, top, top_cell)
-    n_readings = count
-    report[N_READINGS] = n_readings
+            if q < top[n_top - 1]:  # a local minimum that ranks (written out: a helper call costs more here)
+                lowest = True
+                for oy in range(max(iy - 1, 0), min(iy + 2, ny)):
+                    for ox in range(max(ix - 1, 0), min(ix + 2, nx)):
+                        if q_cells[oy, ox] < q:
+                            lowest = False
+                if lowest:
+                    slot = n_top - 1
+                    while slot > 0 and q < top[slot - 1]:
+                        top[slot], top_cell[slot] = top[slot - 1], top_cell[slot - 1]
+                        slot -= 1
+                    top[slot], top_cell[slot] = q, iy * nx + ix
     if peak == -np.inf:  # no allowed cell at all (an arena full of obstacles)
-        report[EST_X] = 0.5 * (params[X_MIN] + params[X_MAX])
-        report[EST_Y] = 0.5 * params[CEILING]
-        report[LOG_K] = 0.5 * (params[LOG_K_LOW] + params[LOG_K_HIGH])
-        span = max(params[X_MAX] - params[X_MIN], params[CEILING])
-        report[COV_XX] = report[COV_YY] = span * span
-        report[COV_XY] = 0.0
-        report[RADIUS] = span
-        report[ENTROPY] = math.log(span * span)
-        report[MODE_MASS] = 0.0
-        report[SECOND_X] = report[SECOND_Y] = report[SECOND_MASS] = 0.0
-        report[RELIABLE] = 0.0
-        report[CHI2] = 0.0
-        report[ITERATIONS] = 0.0
-        report[CONVERGED] = 0.0
+        _report_nothing(params, report)
+        modes[:, :] = np.nan
         return
-    # 3. the point estimate: Levenberg-Marquardt from the previous estimate, the grid's basins
-    # that carry posterior weight and the closed-form guess; when the best fit does not explain
-    # the readings (a sharp posterior can put a wrong basin's cell centre above every centre of
-    # the right one), from the other basins and a ring of starts about the fit too
+    # 3. the fits: Levenberg-Marquardt from the previous estimate, the grid's basins that carry
+    # posterior weight and the closed-form guess; when the best fit does not explain the readings,
+    # from the other basins and a ring of starts about it too. Each distinct end is kept.
+    fits = np.empty((_MAX_FITS, 6))
+    normals = np.empty((_MAX_FITS, 3, 4))
+    tally = np.zeros(2, dtype=np.int64)  # [fits kept, iterations]
     weights = np.empty(max(count, 1))
-    fit = np.empty(6)
-    best_fit = np.empty(6)
-    best_fit[3] = np.inf
-    best_fit[4] = 0.0
-    best_normal = np.zeros((3, 4))
-    ends = np.empty((40, 2))
-    n_done = 0
     fitted = count >= 3  # three parameters
+    warm = False
     if fitted:
-        if math.isfinite(previous[0]) and math.isfinite(previous[1]) and math.isfinite(previous[2]):
-            _fit_from(previous[0], previous[1], previous[2], positions, readings, paths, count, params,
-                                    obstacles, attenuating, settings[3], weights, fit, best_fit, best_normal)
-            ends[n_done, 0], ends[n_done, 1] = fit[0], fit[1]
-            n_done += 1
-        for rank in range(n_top):
+        for m in range(modes.shape[0]):
+            if math.isfinite(modes[m, 0]) and math.isfinite(modes[m, 1]) and math.isfinite(modes[m, 2]):
+                _fit_start(modes[m, 0], modes[m, 1], modes[m, 2], False, positions, readings, paths, count, params,
+                           obstacles, attenuating, settings[3], weights, fits, normals, tally)
+                warm = True
+        for rank in range(3):
             cell = top_cell[rank]
-            if cell < 0:
-                continue
-            iy, ix = cell // nx, cell % nx
-            if rank >= 3 or log_mass[iy, ix] < peak - 12.0:
-                continue  # the round below, if the fit needs it
-            n_done = _fit_cell(iy, ix, hx, hy, k_low, k_high, a_cells, b_cells, ends, n_done, positions, readings, paths,
-                               count, params, obstacles, attenuating, settings[3], weights, fit, best_fit, best_normal)
-        explained = _explains(best_fit[3], count, params)
+            if cell >= 0 and log_mass[cell // nx, cell % nx] >= peak - 12.0:
+                _fit_cell(cell, nx, hx, hy, k_low, k_high, a_cells, b_cells, positions, readings, paths, count, params,
+                          obstacles, attenuating, settings[3], weights, fits, normals, tally)
+        explained = tally[0] > 0 and _explains(_best_chi2(fits, tally[0]), count, params)
         guess = np.empty(3)
-        if (n_done == 0 or not explained or not math.isfinite(previous[0])) and count >= 4 \
+        if (tally[0] == 0 or not explained or not warm) and count >= 4 \
                 and linearised_guess(positions, readings, count, params, guess):
-            _fit_from(guess[0], guess[1], guess[2], positions, readings, paths, count, params, obstacles,
-                                    attenuating, settings[3], weights, fit, best_fit, best_normal)
-            ends[n_done, 0], ends[n_done, 1] = fit[0], fit[1]
-            n_done += 1
-            explained = _explains(best_fit[3], count, params)
-        if not explained:
-            # a sharp posterior can rank a cell centre in a wrong basin far above every centre of
-            # the right one (out of the running), but the right basin still holds a local minimum
+            _fit_start(guess[0], guess[1], guess[2], False, positions, readings, paths, count, params, obstacles,
+                       attenuating, settings[3], weights, fits, normals, tally)
+            explained = _explains(_best_chi2(fits, tally[0]), count, params)
+        sharp = tally[0] > 0 and _is_sharp(normals[_best_fit(fits, tally[0])], 0.5 * min(hx, hy))
+        if (sharp or (not explained and count >= 6)) and tally[0] > 0:
+            # A sharp posterior can rank a cell centre in a wrong basin far above every centre of
+            # the right one (out of the running: its peak falls between centres), but the right
+            # basin still holds a local minimum of the cells' chi-square. So when the best fit is
+            # sharper than a cell, or does not explain six readings or more (with fewer the
+            # posterior is broad and the cells carry it), the lowest local minima of every cell
+            # are refined too.
             top[:] = np.inf
             top_cell[:] = -1
             for iy in range(ny):
                 for ix in range(nx):
                     _keep_if_local_minimum(q_cells, iy, ix, top, top_cell)
             for rank in range(n_top):
-                cell = top_cell[rank]
-                if cell >= 0:
-                    n_done = _fit_cell(cell // nx, cell % nx, hx, hy, k_low, k_high, a_cells, b_cells, ends, n_done,
-                                       positions, readings, paths, count, params, obstacles, attenuating, settings[3],
-                                       weights, fit, best_fit, best_normal)
-            centre_x, centre_y, centre_k = best_fit[0], best_fit[1], best_fit[2]
-            for ring in range(3):
+                if top_cell[rank] >= 0:
+                    _fit_cell(top_cell[rank], nx, hx, hy, k_low, k_high, a_cells, b_cells, positions, readings, paths,
+                              count, params, obstacles, attenuating, settings[3], weights, fits, normals, tally)
+            best = _best_fit(fits, tally[0])
+            centre_x, centre_y, centre_k = fits[best, 0], fits[best, 1], fits[best, 2]
+            # (noiseless readings are explained exactly by the right basin, which a ring about
+            # the best fit finds where a shadow's edge splits it; with counting noise that is
+            # the noise's to blur)
+            for ring in range(0 if explained or params[COUNTING] > 0.5 else 3):
                 radius = (0.1, 0.25, 0.5)[ring]
                 for direction in range(8):
                     angle = (direction + 0.5 * ring) * (0.25 * math.pi)
-                    _fit_from(centre_x + radius * math.cos(angle), centre_y + radius * math.sin(angle),
-                                            centre_k, positions, readings, paths, count, params, obstacles, attenuating,
-                                            settings[3], weights, fit, best_fit, best_normal)
-    if not (fitted and math.isfinite(best_fit[3])):
-        # too few readings to fit three parameters: the posterior mean stands for the estimate
-        mean_x = mean_y = weight_sum = 0.0
-        for c in range(n_active):
-            iy, ix = active[c] // nx, active[c] % nx
-            m = math.exp(log_mass[iy, ix] - peak)
-            mean_x += m * (params[X_MIN] + (ix + 0.5) * hx)
-            mean_y += m * (iy + 0.5) * hy
-            weight_sum += m
-        best_fit[0], best_fit[1] = mean_x / weight_sum, mean_y / weight_sum
-        best_fit[2], best_fit[3], best_fit[5] = 0.5 * (params[LOG_K_LOW] + params[LOG_K_HIGH]), 0.0, 0.0
-    ex, ey = best_fit[0], best_fit[1]
-    # 4. the Laplace approximation about the estimate, where the posterior is sharper than a cell
-    covariance3 = np.zeros((3, 3))
-    sharp = False
-    l1 = l2 = 0.0
-    log_laplace = -np.inf
-    if fitted and best_fit[5] > 0.5 and count >= 3 and _inverse3(best_normal, covariance3):
+                    _fit_start(centre_x + radius * math.cos(angle), centre_y + radius * math.sin(angle), centre_k, True,
+                               positions, readings, paths, count, params, obstacles, attenuating, settings[3], weights,
+                               fits, normals, tally)
+    n_fits = tally[0]
+    fitted = n_fits > 0
+    best = _best_fit(fits, n_fits) if fitted else -1
+    # 4. the sharp modes: Laplace's approximation about every converged fit narrower than a cell
+    components = np.zeros((n_fits, 6))  # log mass relative to the peak cell, x, y, cov xx, xy, yy
+    n_components = 0
+    central = -1  # the component of the best fit, if it is one
+    covariance3 = np.empty((3, 3))
+    for f in range(n_fits):
+        if fits[f, 5] < 0.5 or not _inverse3(normals[f], covariance3):
+            continue
         sxx, sxy, syy = covariance3[0, 0], covariance3[0, 1], covariance3[1, 1]
-        half_trace, root = 0.5 * (sxx + syy), math.sqrt(max(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
-        l1, l2 = half_trace + root, half_trace - root
+        half_trace = 0.5 * (sxx + syy)
+        root = math.sqrt(max(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
         det3 = (covariance3[0, 0] * (covariance3[1, 1] * covariance3[2, 2] - covariance3[1, 2] ** 2)
                 - covariance3[0, 1] * (covariance3[0, 1] * covariance3[2, 2] - covariance3[1, 2] * covariance3[0, 2])
                 + covariance3[0, 2] * (covariance3[0, 1] * covariance3[1, 2] - covariance3[1, 1] * covariance3[0, 2]))
-        if l2 > 0.0 and det3 > 0.0 and math.sqrt(l1) < 0.5 * min(hx, hy):
-            sharp = True
-            log_laplace = -0.5 * best_fit[3] + 3.0 * _LOG_SQRT_2PI + 0.5 * math.log(det3) - peak
-    # 5. normalise: cells near a sharp estimate give their mass to the Laplace approximation
+        log_laplace = -0.5 * fits[f, 3] + 3.0 * _LOG_SQRT_2PI + 0.5 * math.log(max(det3, 1e-300)) - peak
+        # (a mode of no weight beside the best cell, e^-30 of it, neither counts nor holds cells)
+        if half_trace - root > 0.0 and det3 > 0.0 and math.sqrt(half_trace + root) < 0.5 * min(hx, hy) \
+                and log_laplace > log_area - 30.0:
+            row = components[n_components]
+            row[0] = log_laplace
+            row[1], row[2], row[3], row[4], row[5] = fits[f, 0], fits[f, 1], sxx, sxy, syy
+            if f == best:
+                central = n_components
+            n_components += 1
+    # 5. normalise: the cells (but those a sharp mode holds) and the sharp modes
     replace_sq = (1.5 * max(hx, hy)) ** 2
-    total = math.exp(log_laplace) if sharp else 0.0
+    total = 0.0
+    for m in range(n_components):
+        total += math.exp(components[m, 0])
+    mass = np.empty(n_active)  # each cell's mass relative to the peak cell's, then normalised
+    mean_x = mean_y = 0.0
     kept = 0
     for c in range(n_active):
         iy, ix = active[c] // nx, active[c] % nx
-        if sharp:
-            cx, cy = params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy
-            if (cx - ex) ** 2 + (cy - ey) ** 2 < replace_sq:
-                log_mass[iy, ix] = -np.inf
-                continue
+        cx, cy = params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy
+        held = False
+        for m in range(n_components):
+            if (cx - components[m, 1]) ** 2 + (cy - components[m, 2]) ** 2 < replace_sq:
+                held = True
+        if held:
+            log_mass[iy, ix] = -np.inf
+            continue
         log_mass[iy, ix] = log_mass[iy, ix] - peak + log_area
-        total += math.exp(log_mass[iy, ix])
+        m_c = math.exp(log_mass[iy, ix])
+        total += m_c
+        mean_x += m_c * cx
+        mean_y += m_c * cy
+        mass[kept] = m_c
         active[kept] = active[c]
         kept += 1
     n_active = kept
     log_total = math.log(total)
-    laplace_mass = math.exp(log_laplace - log_total) if sharp else 0.0
+    inverse_total = 1.0 / total
+    for m in range(n_components):
+        components[m, 0] = math.exp(components[m, 0] - log_total)  # now the mode's posterior mass
+    if fitted:
+        ex, ey, log_k, chi2, converged = fits[best, 0], fits[best, 1], fits[best, 2], fits[best, 3], fits[best, 5]
+    else:  # too few readings to fit three parameters: the posterior mean stands for the estimate
+        ex, ey = mean_x * inverse_total, mean_y * inverse_total
+        log_k, chi2, converged = 0.5 * (params[LOG_K_LOW] + params[LOG_K_HIGH]), 0.0, 0.0
     # 6. moments, entropy, the modes and the radial distribution of the mass about the estimate
     separation = settings[2]
     sep_sq = separation * separation
     cxx = cxy = cyy = 0.0
     entropy = 0.0
-    mode_mass = laplace_mass
-    second_cell = -1
-    second_value = -np.inf
-    n_bins = 256
+    mode_mass = 0.0
+    second_x = second_y = 0.0
+    second_best = -1.0  # the mass of the best cell or sharp mode outside the estimate's mode
+    n_bins = 512
     reach = math.sqrt((params[X_MAX] - params[X_MIN]) ** 2 + params[CEILING] ** 2) + max(hx, hy)
     bin_width = reach / n_bins
-    density = np.zeros(n_bins + 1)
+    density = np.zeros(n_bins + 2)  # changes of the radial density, per bin
+    offset = np.zeros(n_bins + 1)  # corrections of a bin's mass where a density starts or stops inside it
     for c in range(n_active):
         iy, ix = active[c] // nx, active[c] % nx
         log_mass[iy, ix] -= log_total
-        m = math.exp(log_mass[iy, ix])
+        m_c = mass[c] * inverse_total
         dx, dy = params[X_MIN] + (ix + 0.5) * hx - ex, (iy + 0.5) * hy - ey
-        cxx += m * (dx * dx + hx * hx / 12.0)
-        cxy += m * dx * dy
-        cyy += m * (dy * dy + hy * hy / 12.0)
-        if m > 0.0:
-            entropy -= m * (log_mass[iy, ix] - log_area)
+        cxx += m_c * (dx * dx + hx * hx / 12.0)
+        cxy += m_c * dx * dy
+        cyy += m_c * (dy * dy + hy * hy / 12.0)
+        if m_c > 0.0:
+            entropy -= m_c * (log_mass[iy, ix] - log_area)
         if dx * dx + dy * dy <= sep_sq:
-            mode_mass += m
-        elif log_mass[iy, ix] > second_value:
-            second_value = log_mass[iy, ix]
-            second_cell = iy * nx + ix
-        if m > 1e-9:
+            mode_mass += m_c
+        elif m_c > second_best:
+            second_best, second_x, second_y = m_c, ex + dx, ey + dy
+        if m_c > 1e-9:
             # the cell's mass spread evenly over the distances its square spans from the estimate
             near_x, near_y = max(abs(dx) - 0.5 * hx, 0.0), max(abs(dy) - 0.5 * hy, 0.0)
             far_x, far_y = abs(dx) + 0.5 * hx, abs(dy) + 0.5 * hy
-            near = math.sqrt(near_x * near_x + near_y * near_y) / bin_width
-            far = math.sqrt(far_x * far_x + far_y * far_y) / bin_width
-            first, last = int(near), min(int(far), n_bins - 1)
-            per = m / max(far - near, 1e-12)
-            for q in range(first, last + 1):
-                overlap = min(far, q + 1.0) - max(near, float(q))
-                if overlap > 0.0:
-                    density[q] += per * overlap
-    if sharp:
-        cxx += laplace_mass * covariance3[0, 0]
-        cxy += laplace_mass * covariance3[0, 1]
-        cyy += laplace_mass * covariance3[1, 1]
-        gaussian_entropy = 1.0 + 2.0 * _LOG_SQRT_2PI + 0.5 * math.log(l1 * l2)
-        entropy += laplace_mass * (gaussian_entropy - math.log(max(laplace_mass, 1e-300)))
+            _spread_radially(math.sqrt(near_x * near_x + near_y * near_y) / bin_width,
+                             math.sqrt(far_x * far_x + far_y * far_y) / bin_width, m_c, density, offset, n_bins)
+    l1 = l2 = 0.0
+    for m in range(n_components):
+        m_k = components[m, 0]
+        dx, dy = components[m, 1] - ex, components[m, 2] - ey
+        sxx, sxy, syy = components[m, 3], components[m, 4], components[m, 5]
+        cxx += m_k * (sxx + dx * dx)
+        cxy += m_k * (sxy + dx * dy)
+        cyy += m_k * (syy + dy * dy)
+        half_trace = 0.5 * (sxx + syy)
+        root = math.sqrt(max(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
+        big, small = half_trace + root, half_trace - root
+        entropy += m_k * (1.0 + 2.0 * _LOG_SQRT_2PI + 0.5 * math.log(big * small) - math.log(max(m_k, 1e-300)))
+        if dx * dx + dy * dy <= sep_sq:
+            mode_mass += m_k
+        elif m_k > second_best:
+            second_best, second_x, second_y = m_k, components[m, 1], components[m, 2]
+        if m == central:
+            l1, l2 = big, small  # about the estimate itself: its disc mass exactly, below
+        elif m_k > 1e-9:  # elsewhere: its mass spread over its distances from the estimate, +-2 sigma
+            distance, sigma = math.sqrt(dx * dx + dy * dy), math.sqrt(big)
+            _spread_radially(max(distance - 2.0 * sigma, 0.0) / bin_width, (distance + 2.0 * sigma) / bin_width, m_k,
+                             density, offset, n_bins)
     # the credible radius: the smallest disc about the estimate holding credible_mass of the posterior
     goal = settings[0]
     cumulative = np.empty(n_bins + 1)
+    rate = 0.0
     running = 0.0
-    for q in range(n_bins + 1):
-        cumulative[q] = running  # the cells' mass within q bin widths
-        if q < n_bins:
-            running += density[q]
+    for q in range(n_bins):
+        cumulative[q] = running  # the mass within q bin widths (but the central mode's)
+        rate += density[q]
+        density[q] = rate + offset[q]  # now the mass in bin q
+        running += density[q]
+    cumulative[n_bins] = running
+    central_mass = components[central, 0] if central >= 0 else 0.0
     low_r, high_r = 0.0, reach
-    if not sharp:  # the cells alone: read the crossing off the cumulative mass
+    if central < 0:  # read the crossing off the cumulative mass
         q = 0
         while q < n_bins and cumulative[q + 1] < goal:
             q += 1
@@ -1065,42 +1235,93 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
             high_r = (q + (goal - cumulative[q]) / density[q]) * bin_width
         elif q < n_bins:
             high_r = (q + 1) * bin_width
-        low_r = high_r
-    for _ in range(40 if sharp else 0):
-        mid = 0.5 * (low_r + high_r)
-        position = mid / bin_width
-        q = min(int(position), n_bins - 1)
-        mass = cumulative[q] + (position - q) * density[q] if position < n_bins else running
-        if sharp:
-            mass += laplace_mass * _gaussian_disc_mass(mid, l1, l2)
-        if mass >= goal:
-            high_r = mid
-        else:
-            low_r = mid
-        if high_r - low_r < 1e-3:  # a millimetre
-            break
+    else:  # with the central mode's Gaussian: bisection
+        for _ in range(40):
+            mid = 0.5 * (low_r + high_r)
+            position = mid / bin_width
+            q = min(int(position), n_bins - 1)
+            inside = cumulative[q] + (position - q) * density[q] if position < n_bins else running
+            inside += central_mass * _gaussian_disc_mass(mid, l1, l2)
+            if inside >= goal:
+                high_r = mid
+            else:
+                low_r = mid
+            if high_r - low_r < 1e-3:  # a millimetre
+                break
     radius = high_r
-    # the second mode: the rest's best cell, and the mass about it that is not the first mode's
+    # the second mode's mass: about it, outside the first mode
     second_mass = 0.0
-    sx = sy = 0.0
-    if second_cell >= 0:
-        sx = params[X_MIN] + (second_cell % nx + 0.5) * hx
-        sy = (second_cell // nx + 0.5) * hy
+    if second_best >= 0.0:
         for c in range(n_active):
             iy, ix = active[c] // nx, active[c] % nx
             cx, cy = params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy
-            if (cx - ex) ** 2 + (cy - ey) ** 2 > sep_sq and (cx - sx) ** 2 + (cy - sy) ** 2 <= sep_sq:
-                second_mass += math.exp(log_mass[iy, ix])
-    report[EST_X], report[EST_Y], report[LOG_K] = ex, ey, best_fit[2]
+            if (cx - ex) ** 2 + (cy - ey) ** 2 > sep_sq and (cx - second_x) ** 2 + (cy - second_y) ** 2 <= sep_sq:
+                second_mass += mass[c] * inverse_total
+        for m in range(n_components):
+            mx, my = components[m, 1], components[m, 2]
+            if (mx - ex) ** 2 + (my - ey) ** 2 > sep_sq and (mx - second_x) ** 2 + (my - second_y) ** 2 <= sep_sq:
+                second_mass += components[m, 0]
+    _keep_modes(fits, n_fits, modes)
+    report[EST_X], report[EST_Y], report[LOG_K] = ex, ey, log_k
     report[COV_XX], report[COV_XY], report[COV_YY] = cxx, cxy, cyy
     report[RADIUS] = radius
     report[ENTROPY] = entropy
     report[MODE_MASS] = min(mode_mass, 1.0)
-    report[SECOND_X], report[SECOND_Y], report[SECOND_MASS] = sx, sy, second_mass
+    report[SECOND_X], report[SECOND_Y], report[SECOND_MASS] = second_x, second_y, min(second_mass, 1.0)
     report[RELIABLE] = 1.0 if radius <= settings[1] else 0.0
-    report[CHI2] = best_fit[3]
-    report[ITERATIONS] = best_fit[4]
-    report[CONVERGED] = best_fit[5]
+    report[CHI2] = chi2
+    report[ITERATIONS] = tally[1]
+    report[CONVERGED] = converged
+
+
+@njit(cache=True)
+def _keep_modes(fits, n_fits, modes):
+    """The best ``MODES`` distinct fits ``(x, y, log k)`` into ``modes``, by chi-square (NaN rows for none)."""
+    modes[:, :] = np.nan
+    taken = np.zeros(max(n_fits, 1), dtype=np.bool_)
+    for m in range(min(modes.shape[0], n_fits)):
+        best = -1
+        for f in range(n_fits):
+            if not taken[f] and (best < 0 or fits[f, 3] < fits[best, 3]):
+                best = f
+        taken[best] = True
+        modes[m, 0], modes[m, 1], modes[m, 2] = fits[best, 0], fits[best, 1], fits[best, 2]
+
+
+@njit(cache=True)
+def _spread_radially(near, far, mass, density, offset, n_bins):
+    """Add ``mass`` spread evenly over the distances ``[near, far]`` (in bins) to the radial
+    histogram: the constant density between them kept as its change at either end, and the part
+    of the end bins outside the span as a correction of those bins' mass."""
+    far = min(far, n_bins - 1e-9)
+    near = min(near, far)
+    per = mass / max(far - near, 1e-12)
+    first, last = int(near), int(far)
+    density[first] += per
+    density[last + 1] -= per
+    offset[first] -= per * (near - first)
+    offset[last] -= per * (last + 1 - far)
+
+
+@njit(cache=True)
+def _report_nothing(params, report):
+    """The report of a problem whose prior allows no cell (an arena full of obstacles): the
+    arena's centre, an uncertainty as wide as the arena, nothing reliable."""
+    report[EST_X] = 0.5 * (params[X_MIN] + params[X_MAX])
+    report[EST_Y] = 0.5 * params[CEILING]
+    report[LOG_K] = 0.5 * (params[LOG_K_LOW] + params[LOG_K_HIGH])
+    span = max(params[X_MAX] - params[X_MIN], params[CEILING])
+    report[COV_XX] = report[COV_YY] = span * span
+    report[COV_XY] = 0.0
+    report[RADIUS] = span
+    report[ENTROPY] = math.log(span * span)
+    report[MODE_MASS] = 0.0
+    report[SECOND_X] = report[SECOND_Y] = report[SECOND_MASS] = 0.0
+    report[RELIABLE] = 0.0
+    report[CHI2] = 0.0
+    report[ITERATIONS] = 0.0
+    report[CONVERGED] = 0.0
+
 
 
 # -- the batched, from-scratch form ---------------------------------------------------------------------
@@ -1108,7 +1329,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
 
 @njit(cache=True)
 def _estimate_batch(positions, readings, paths, counts, params, obstacles, previous, settings, grid_x, grid_y,
-                    lower, upper, report, log_mass):
+                    report, log_mass):
     n = positions.shape[0]
     cells = np.empty((3, grid_y, grid_x))
     prior = np.empty((grid_y, grid_x), dtype=np.bool_)
@@ -1119,10 +1340,9 @@ def _estimate_batch(positions, readings, paths, counts, params, obstacles, previ
                 attenuating = True
         clear_cells(cells, prior, params[e], obstacles[e])
         for i in range(counts[e]):
-            add_reading(cells, params[e], obstacles[e], attenuating, positions[e, i, 0], positions[e, i, 1],
-                        readings[e, i], paths[e, i])
+            add_reading(cells, params[e], obstacles[e], attenuating, readings[e, i], paths[e, i])
         summarize(cells, prior, params[e], obstacles[e], attenuating, positions[e], readings[e], paths[e],
-                  counts[e], previous[e], settings, lower, upper, log_mass[e], report[e])
+                  counts[e], previous[e], settings, log_mass[e], report[e])
 
 
 @dataclass(frozen=True)
@@ -1237,6 +1457,7 @@ def estimate_sources(
     dwell: float = 1.0,
     path_variance=None,
     path_ends=None,
+    path_rows=None,
     noise: str = "poisson",
     initial=None,
     settings: BeliefSettings | None = None,
@@ -1255,11 +1476,15 @@ def estimate_sources(
         strength_range: the sources' strength range [cps m^2]; the prior widens it by
             ``settings.strength_margin``.
         dwell: integration time of one reading [s], positive.
-        path_variance: for readings that average the dose along a path, the variance ``[B, n]``
-            [m^2] of that path's points about the reading's position.
+        path_variance: for readings that average the dose along a path, the spread of the path's
+            points about the reading's position: their covariance ``[B, n, 3]`` ``(xx, xy, yy)``
+            [m^2], or its trace ``[B, n]`` (spread evenly across the two axes).
         path_ends: where each reading's path began and ended ``[B, n, 4]`` ``(x0, y0, x1, y1)``
             [m]; with attenuating obstacles the transmission is averaged along the path (the
             reading's own position twice when None).
+        path_rows: the full path rows ``[B, n, PATH_WIDTH]`` (the halves' weights, means and
+            covariances and the ends, as the environment's sensor records them); they replace
+            ``path_variance`` and ``path_ends``.
         noise: ``"poisson"`` (counting statistics) or ``"none"`` (noiseless readings).
         initial: a warm start ``[B, 2]`` of the refinement (the previous estimate); NaN rows none.
         settings: the grid and thresholds; :class:`BeliefSettings` defaults when None.
@@ -1307,13 +1532,19 @@ def estimate_sources(
         raise ValueError("obstacles (centres, radii and mu) must be finite")
     if (obstacles[..., 2] < 0).any() or (obstacles[..., 3] < 0).any():
         raise ValueError("obstacles must have non-negative radii and mu")
-    if path_variance is None:
-        path_variance = np.zeros((n_problems, n_points))
-    path_variance = _finite_array(path_variance, "path_variance", (n_problems, n_points))
-    if np.isnan(path_variance).any() or (path_variance < 0).any():
-        raise ValueError("path_variance must be non-negative numbers (no NaN)")
-    paths = np.empty((n_problems, n_points, PATH_WIDTH))
-    paths[..., PATH_VARIANCE] = np.minimum(path_variance, 1e12)
+    paths = np.zeros((n_problems, n_points, PATH_WIDTH))
+    paths[..., PATH_A + PATH_WEIGHT] = 1.0  # the whole path in one half, at the reading's position
+    paths[..., PATH_A + PATH_X : PATH_A + PATH_Y + 1] = positions
+    paths[..., PATH_B + PATH_X : PATH_B + PATH_Y + 1] = positions
+    if path_variance is not None:
+        spread = _finite_array(path_variance, "path_variance")
+        if spread.shape == (n_problems, n_points):  # isotropic: half the variance across, half along
+            spread = np.stack([0.5 * spread, np.zeros_like(spread), 0.5 * spread], axis=-1)
+        if spread.shape != (n_problems, n_points, 3):
+            raise ValueError(f"path_variance must have shape [B, n] (the variance) or [B, n, 3] (xx, xy, yy), got {spread.shape}")
+        if np.isnan(spread).any() or (spread[..., 0] < 0).any() or (spread[..., 2] < 0).any():
+            raise ValueError("path_variance must be non-negative numbers (no NaN)")
+        paths[..., PATH_A + PATH_XX : PATH_A + PATH_YY + 1] = np.minimum(spread, 1e12)
     if path_ends is None:
         paths[..., PATH_START_X:PATH_END_Y + 1] = np.concatenate([positions, positions], axis=-1)
     else:
@@ -1321,6 +1552,11 @@ def estimate_sources(
         if not np.isfinite(ends).all():
             raise ValueError("path_ends must be finite (start x, start y, end x, end y) per reading")
         paths[..., PATH_START_X:PATH_END_Y + 1] = ends
+    if path_rows is not None:
+        rows = _finite_array(path_rows, "path_rows", (n_problems, n_points, PATH_WIDTH))
+        if not np.isfinite(rows).all():
+            raise ValueError("path_rows must be finite")
+        paths = np.array(rows)
     use = np.isfinite(readings) & np.isfinite(positions).all(axis=-1)
     if valid is not None:
         use &= np.asarray(valid, dtype=bool)
@@ -1331,18 +1567,17 @@ def estimate_sources(
     packed_positions = np.ascontiguousarray(np.where(use[..., None], positions, 0.0)[rows, order])
     packed_readings = np.ascontiguousarray(np.where(use, readings, 0.0)[rows, order])
     packed_paths = np.ascontiguousarray(np.where(use[..., None], paths, 0.0)[rows, order])
-    previous = np.full((n_problems, 3), np.nan)
+    previous = np.full((n_problems, MODES, 3), np.nan)
     if initial is not None:
         guess = _finite_array(initial, "initial", (n_problems, 2))
-        previous[:, :2] = guess
-        previous[:, 2] = 0.5 * sum(math.log(v) for v in settings.prior_strength_range((low, high)))
+        previous[:, 0, :2] = guess
+        previous[:, 0, 2] = 0.5 * sum(math.log(v) for v in settings.prior_strength_range((low, high)))
     params = params_rows(arena, (low, high), background, float(dwell), noise == "poisson", settings, min_distance)
-    lower, upper = strength_tables()
     grid_x, grid_y = settings.grid
     report = np.empty((n_problems, N_REPORT))
     log_mass = np.empty((n_problems, grid_y, grid_x))
     _estimate_batch(packed_positions, packed_readings, packed_paths, counts, params, obstacles, previous,
-                    settings_row(settings), grid_x, grid_y, lower, upper, report, log_mass)
+                    settings_row(settings), grid_x, grid_y, report, log_mass)
     return SourceEstimate.from_report(report)
 
 
@@ -1376,7 +1611,7 @@ def estimate_source(positions, readings, **kwargs) -> SourceEstimate:
     readings = np.asarray(readings, dtype=np.float64)
     batched = {}
     for name, value in kwargs.items():
-        if name in ("background", "valid", "path_variance", "path_ends", "initial") and value is not None:
+        if name in ("background", "valid", "path_variance", "path_ends", "path_rows", "initial") and value is not None:
             batched[name] = np.asarray(value)[None]
         elif name == "obstacles" and value is not None:
             batched[name] = np.asarray(value, dtype=np.float64)[None]

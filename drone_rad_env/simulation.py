@@ -20,6 +20,7 @@ it serially.
 from __future__ import annotations
 
 import math
+import types
 
 import numba
 import numpy as np
@@ -72,9 +73,9 @@ def control_to_action(control: np.ndarray, params: QuadrotorParams) -> np.ndarra
 
 
 def _batch_kernel(reset, advance, actions, generate, given_start, given_source, given_obstacles, given_arena, generator,
-                  constants, params, weights, strength_prior, belief_settings, relative_error, lower, upper,
+                  constants, params, weights, strength_prior, belief_settings, relative_error,
                   pool, cursor, state, steps, scene, obstacles, arena, attenuating, interval, positions, readings,
-                  paths, counts, last_reading, cells, prior, belief_params, log_mass, report, image, cause,
+                  paths, counts, last_reading, cells, prior, belief_params, log_mass, report, modes, image, cause,
                   distance, terms, order, observations):
     """Start a new episode where ``reset``, and with ``advance`` step every other sub-environment by one control period.
 
@@ -91,9 +92,8 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
         if reset[i]:
             _start_episode(i, generate, given_start, given_source, given_obstacles, given_arena, generator, pool, cursor,
                            state, steps, scene, obstacles, arena, attenuating, interval, positions, readings, paths,
-                           counts, last_reading, cells, prior, belief_params, log_mass, report, image, cause, distance,
-                           terms, strength_prior, dwell, poisson, r_min, spm, relative_error, belief_settings, lower,
-                           upper)
+                           counts, last_reading, cells, prior, belief_params, log_mass, report, modes, image, cause, distance,
+                           terms, strength_prior, dwell, poisson, r_min, spm, relative_error, belief_settings)
         elif advance:
             # fly: the action clipped to [-1, 1], mapped to thrust and moment, held for dt
             a0, a1 = min(max(actions[i, 0], -1.0), 1.0), min(max(actions[i, 1], -1.0), 1.0)
@@ -111,11 +111,11 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
             # sense: this step's expected rate, and the reading when the interval closes
             x, y = state[i, 0], state[i, 1]
             rate = expected_rate(x, y, scene[i, 0], scene[i, 1], scene[i, 2], obstacles[i], scene[i, 3], r_min)
-            _sensor.accumulate(interval[i], x, y, rate, 1.0)
+            _sensor.accumulate(interval[i], x, y, rate, 1.0, (steps[i] - 1) % spm >= spm // 2)
             if steps[i] % spm == 0:
                 _measure(i, x, y, pool, cursor, interval, positions, readings, paths, counts, last_reading, cells,
-                         prior, belief_params, obstacles, attenuating, log_mass, report, image, dwell, poisson,
-                         belief_settings, lower, upper)
+                         prior, belief_params, obstacles, attenuating, log_mass, report, modes, image, dwell, poisson,
+                         belief_settings)
         else:
             continue
         phase = (steps[i] % spm) / spm
@@ -123,14 +123,22 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
                max_steps, phase, slots, order[i])
 
 
+def _renamed(function, name: str):
+    """The same function under another name: numba caches compilations by name, and the serial
+    and the parallel compilation of one kernel must not share a cache entry."""
+    copy = types.FunctionType(function.__code__, function.__globals__, name, function.__defaults__, function.__closure__)
+    copy.__qualname__ = name
+    copy.__doc__ = function.__doc__
+    return copy
+
+
 _batch_serial = njit(cache=True)(_batch_kernel)
-_batch_parallel = njit(cache=True, parallel=True)(_batch_kernel)
+_batch_parallel = njit(cache=True, parallel=True)(_renamed(_batch_kernel, "_batch_kernel_parallel"))
 
 
 @njit(cache=True)
 def _measure(i, x, y, pool, cursor, interval, positions, readings, paths, counts, last_reading, cells, prior,
-             belief_params, obstacles, attenuating, log_mass, report, image, dwell, poisson, belief_settings, lower,
-             upper):
+             belief_params, obstacles, attenuating, log_mass, report, modes, image, dwell, poisson, belief_settings):
     """Close sub-environment ``i``'s interval at ``(x, y)``: the reading, the posterior, a new interval."""
     u1, u2 = pool[i, cursor[i]], pool[i, cursor[i] + 1]
     cursor[i] += 2
@@ -138,15 +146,11 @@ def _measure(i, x, y, pool, cursor, interval, positions, readings, paths, counts
                                      counts, i)
     last_reading[i] = reading
     n = counts[i]
-    _belief.add_reading(cells[i], belief_params[i], obstacles[i], attenuating[i], positions[i, n - 1, 0],
-                        positions[i, n - 1, 1], reading, paths[i, n - 1])
-    previous = np.empty(3)
-    if n > 1:
-        previous[0], previous[1], previous[2] = report[i, _belief.EST_X], report[i, _belief.EST_Y], report[i, _belief.LOG_K]
-    else:
-        previous[:] = np.nan
+    _belief.add_reading(cells[i], belief_params[i], obstacles[i], attenuating[i], reading, paths[i, n - 1])
+    if n == 1:
+        modes[i, :, :] = np.nan
     _belief.summarize(cells[i], prior[i], belief_params[i], obstacles[i], attenuating[i], positions[i], readings[i],
-                      paths[i], n, previous, belief_settings, lower, upper, log_mass[i], report[i])
+                      paths[i], n, modes[i], belief_settings, log_mass[i], report[i])
     _belief_image(log_mass[i], image[i])
     _sensor.clear_interval(interval[i], x, y)
 
@@ -167,8 +171,8 @@ def _belief_image(log_mass, image):
 @njit(cache=True)
 def _start_episode(i, generate, given_start, given_source, given_obstacles, given_arena, generator, pool, cursor, state,
                    steps, scene, obstacles, arena, attenuating, interval, positions, readings, paths, counts,
-                   last_reading, cells, prior, belief_params, log_mass, report, image, cause, distance, terms,
-                   strength_prior, dwell, poisson, r_min, spm, relative_error, belief_settings, lower, upper):
+                   last_reading, cells, prior, belief_params, log_mass, report, modes, image, cause, distance, terms,
+                   strength_prior, dwell, poisson, r_min, spm, relative_error, belief_settings):
     """A new episode in sub-environment ``i``: its scene, the drone at rest at the start, the first reading."""
     if generate:
         counter = np.empty(1, dtype=np.int64)
@@ -207,10 +211,10 @@ def _start_episode(i, generate, given_start, given_source, given_obstacles, give
     # the first interval: at rest at the start, before take-off
     _sensor.clear_interval(interval[i], x, y)
     rate = expected_rate(x, y, scene[i, 0], scene[i, 1], scene[i, 2], obstacles[i], scene[i, 3], r_min)
-    _sensor.accumulate(interval[i], x, y, rate, float(spm))
+    _sensor.accumulate(interval[i], x, y, rate, float(spm // 2), False)
+    _sensor.accumulate(interval[i], x, y, rate, float(spm - spm // 2), True)
     _measure(i, x, y, pool, cursor, interval, positions, readings, paths, counts, last_reading, cells, prior,
-             belief_params, obstacles, attenuating, log_mass, report, image, dwell, poisson, belief_settings, lower,
-             upper)
+             belief_params, obstacles, attenuating, log_mass, report, modes, image, dwell, poisson, belief_settings)
 
 
 _THREADSAFE_LAYERS = ("tbb", "omp")
@@ -254,6 +258,7 @@ class BatchSimulation:
         self.belief_params = np.zeros((n, _belief.N_PARAMS))
         self.log_mass = np.full((n, ny, nx), -np.inf)
         self.report = np.zeros((n, _belief.N_REPORT))
+        self.modes = np.full((n, _belief.MODES, 3), np.nan)
         self.image = np.zeros((n, ny, nx), dtype=np.float32)
         self.cause = np.zeros(n, dtype=np.int64)
         self.distance = np.zeros(n)
@@ -276,7 +281,6 @@ class BatchSimulation:
         low, high = config.belief.prior_strength_range(config.source_strength)
         self._strength_prior = np.array([math.log(low), math.log(high)])
         self._belief_settings = _belief.settings_row(config.belief)
-        self._tables = _belief.strength_tables()
         self._generator = config.generator.parameters()
         self._fixed = config.fixed_scenario()
         self._no_actions = np.zeros((n, 2))
@@ -323,10 +327,10 @@ class BatchSimulation:
         kernel = self._kernel()
         kernel(reset, advance, actions, generate, start, source, obstacles, arena, self._generator, self._constants, self._params,
                self._weights, self._strength_prior, self._belief_settings, self.config.belief.relative_error,
-               self._tables[0], self._tables[1], self.streams.pool, self.streams.cursor, self.state, self.steps,
+               self.streams.pool, self.streams.cursor, self.state, self.steps,
                self.scene, self.obstacles, self.arena, self.attenuating, self.interval, self.positions, self.readings,
                self.paths, self.counts, self.last_reading, self.cells, self.prior, self.belief_params, self.log_mass,
-               self.report, self.image, self.cause, self.distance, self.terms, self.order, self.observations)
+               self.report, self.modes, self.image, self.cause, self.distance, self.terms, self.order, self.observations)
 
     def _kernel(self):
         if self.num_envs >= PARALLEL_BATCH and _parallel_is_safe():
