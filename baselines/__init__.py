@@ -1,4 +1,4 @@
-"""The paper's experts, PD and iLQR, driven by the Levenberg-Marquardt estimate in Algorithm 1.
+"""The experts: the paper's PD and iLQR in its replanning loop (Algorithm 1), the information-seeking expert and the oracle.
 
 Both are policies with stable-baselines3's ``predict`` interface::
 
@@ -14,6 +14,7 @@ from baselines.pd import PDGains, attitude_loop, pd_control, position_loop
 from baselines.guesses import replan_guesses
 from baselines.ilqr import PRESETS, CostWeights, ILQRSettings, ILQRSolution, PaperCost, QuadrotorDynamics, SolverOptions
 from baselines.ilqr_expert import ILQRExpert
+from baselines.info_expert import InfoExpert, OracleExpert
 from baselines.pd_expert import PDExpert
 from baselines.replanning import ReplanningExpert
 
@@ -23,6 +24,8 @@ __all__ = [
     "ILQRExpert",
     "ILQRSettings",
     "ILQRSolution",
+    "InfoExpert",
+    "OracleExpert",
     "PDExpert",
     "PDGains",
     "PaperCost",

@@ -1,0 +1,155 @@
+"""The information-seeking expert and the oracle: two iLQR experts that choose their goals differently.
+
+:class:`InfoExpert` chooses where to measure next, as infotaxis does: at every reading it scores
+candidate points that the drone can reach within one measurement interval by the expected
+information gain of a reading there (the mutual information between the reading and the
+source's position under the posterior) plus the progress it makes toward the posterior's mass,
+and flies to the best with the iLQR and its obstacle cost; once the posterior is tight (its 90 %
+credible radius within ``tight_radius``) it goes for the estimate like the iLQR expert. It reads
+the whole posterior through the environment's documented interface
+(``env.unwrapped.posterior()``, :class:`~drone_rad_env.Posterior`), as the experts read their
+map through ``known_scene()``.
+
+:class:`OracleExpert` is the iLQR expert handed the true source from the first step
+(``env.unwrapped.true_source()``), with the frozen ``"oracle"`` settings: a reference for the
+time to capture, not a policy (it reads the truth); every table reports the other policies'
+time over its own.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from baselines.ilqr import ILQRSettings
+from baselines.ilqr_expert import ILQRExpert
+from drone_rad_env.interface import Frame, Posterior
+from drone_rad_env.radiation import dose_rate
+
+__all__ = ["InfoExpert", "OracleExpert", "information_gain"]
+
+
+def information_gain(log_mass: np.ndarray, expected_counts: np.ndarray) -> np.ndarray:
+    """The mutual information [nats] between a Poisson reading and the source's cell, per candidate point.
+
+    ``log_mass`` ``[M]`` are the (normalised) log masses of the posterior's cells, and
+    ``expected_counts`` ``[C, M]`` the counts a reading at candidate point ``c`` would expect if the
+    source were in cell ``m``. In the variance-stabilised variable ``u = 2 sqrt(n + 3/8)`` a
+    Poisson count is about normal with unit variance, so the reading is a mixture of unit normals
+    centred at ``u_m``, and its mutual information with the cell is bounded below by the pairwise
+    Bhattacharyya form ``-sum_m p_m log sum_l p_l exp(-(u_m - u_l)^2 / 8)`` (Kolchinsky and
+    Tracey 2017): zero when every cell predicts the same reading, ``H(p)`` when all differ.
+    """
+    p = np.exp(log_mass - log_mass.max())
+    p /= p.sum()
+    u = 2.0 * np.sqrt(np.asarray(expected_counts, dtype=np.float64) + 0.375)  # [C, M]
+    gap = u[:, :, None] - u[:, None, :]
+    overlap = np.exp(-0.125 * gap * gap) @ p  # [C, M]: sum_l p_l exp(-(u_m - u_l)^2 / 8)
+    return -(np.log(overlap) * p).sum(axis=1)
+
+
+class InfoExpert(ILQRExpert):
+    """Measures where a reading tells the most, then goes for the source once the posterior is tight.
+
+    Args:
+        env: the DroneRad environment it will act in (its posterior is read every reading).
+        settings: the iLQR settings; the paper's high-cost preset by default.
+        reach: the candidate points lie ``reach * (1/2, 1)`` [m] in 16 directions from where the
+            drone's momentum carries it in one interval: where the next reading can be taken.
+        progress_weight: nats of information a metre of progress toward the posterior's mass is
+            worth (the expected distance to the source, shortened).
+        tight_radius: a posterior whose 90 % credible radius is within this [m] is chased directly.
+        cells: the most probable cells that represent the posterior in the gain's computation.
+        **kwargs: the iLQR expert's and the replanning loop's settings.
+
+    Attributes:
+        last_gains: per slot, the information gain of the chosen point at the last reading (NaN
+            where the posterior was chased directly).
+    """
+
+    def __init__(self, env, settings: ILQRSettings | None = None, *, reach: float = 3.0, progress_weight: float = 0.5,
+                 tight_radius: float = 2.0, cells: int = 48, **kwargs):
+        super().__init__(env, settings, **kwargs)
+        for name, value in (("reach", reach), ("progress_weight", progress_weight), ("tight_radius", tight_radius)):
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
+        if isinstance(cells, bool) or not (isinstance(cells, (int, np.integer)) and cells >= 2):
+            raise ValueError(f"cells must be an integer >= 2, got {cells!r}")
+        self.reach, self.progress_weight, self.tight_radius, self.cells = float(reach), float(progress_weight), float(tight_radius), int(cells)
+        angles = np.arange(16) * (2.0 * np.pi / 16)
+        ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        self._offsets = np.concatenate([0.5 * self.reach * ring, self.reach * ring])  # [32, 2]
+
+    def _allocate(self, n: int) -> None:
+        super()._allocate(n)
+        self.last_gains = np.full(n, np.nan)
+
+    def _target(self, slots: np.ndarray, frame: Frame) -> np.ndarray:
+        target = super()._target(slots, frame)
+        loose = np.flatnonzero(frame.credible_radius[slots] > self.tight_radius)
+        self.last_gains[slots] = np.nan
+        if loose.size:
+            posterior = self.view.posterior().row(slots[loose])
+            for row, slot in enumerate(slots[loose]):
+                target[loose[row]] = self._most_informative(slot, frame, posterior.row(row))
+        return target
+
+    def _most_informative(self, slot: int, frame: Frame, posterior: Posterior) -> np.ndarray:
+        """The candidate point of the best score for one slot."""
+        position = frame.state[slot, :2]
+        # where the next reading can be taken: about where the drone's momentum carries it in
+        # one interval, give or take what its acceleration adds
+        ahead = position + frame.state[slot, 3:5] * self.config.measurement_interval
+        options = np.concatenate([ahead + self._offsets, ahead[None], frame.estimate[slot : slot + 1]])
+        candidates = self._safe_goal(options, np.repeat(frame.bounds[slot : slot + 1], len(options), 0),
+                                     np.repeat(frame.obstacles[slot : slot + 1], len(options), 0))
+        log_mass = posterior.log_mass[0].ravel()
+        held = 1.0 - np.exp(log_mass).sum()  # the mass a sharp mode holds about the estimate, off the cells
+        top = np.argsort(log_mass)[::-1][: self.cells]
+        top = top[np.isfinite(log_mass[top])]
+        nx = posterior.cell_x.shape[1]
+        points = np.stack([posterior.cell_x[0, top % nx], posterior.cell_y[0, top // nx]], axis=1)
+        strengths = posterior.strength[0].ravel()[top]
+        masses = log_mass[top]
+        if held > 1e-3:
+            points = np.concatenate([points, frame.estimate[slot : slot + 1]])
+            strengths = np.concatenate([strengths, [posterior.estimate.strength[0]]])
+            masses = np.concatenate([masses, [math.log(held)]])
+        dwell = self.config.measurement_interval
+        rates = dose_rate(candidates[:, None, :], points[None, :, :], strengths[None, :], frame.obstacles[slot][None, None],
+                          frame.background[slot], min_distance=self.config.min_distance)
+        gain = information_gain(masses, rates * dwell)
+        p = np.exp(masses - masses.max())
+        p /= p.sum()
+        here = (np.linalg.norm(points - position, axis=1) * p).sum()
+        there = (np.linalg.norm(points[None] - candidates[:, None], axis=2) * p).sum(axis=1)
+        score = gain + self.progress_weight * (here - there)
+        best = int(np.argmax(score))
+        self.last_gains[slot] = gain[best]
+        # The chosen point sets the direction; the goal lies as far along it as the posterior's
+        # mass (its expected distance), so that the drone flies as fast toward it as it would to
+        # the source itself, and the next reading (a second on) lands on the way.
+        offset = candidates[best] - position
+        length = max(float(np.hypot(*offset)), 1e-9)
+        goal = position + offset / length * max(length, here)
+        return self._safe_goal(goal[None], frame.bounds[slot : slot + 1], frame.obstacles[slot : slot + 1])[0]
+
+
+class OracleExpert(ILQRExpert):
+    """The iLQR expert told the true source from the first step: the lower bound on the time to capture.
+
+    A reference, not a policy: it reads ``env.unwrapped.true_source()``. Its settings are the
+    frozen ``"oracle"`` preset of :data:`baselines.ilqr.PRESETS` (the paper's high-cost weights
+    with the speed limit), so that a faster or slower iLQR elsewhere does not move the yardstick.
+
+    Args:
+        env: the DroneRad environment it will act in.
+        **kwargs: the replanning loop's settings.
+    """
+
+    def __init__(self, env, **kwargs):
+        super().__init__(env, ILQRSettings.preset("oracle"), **kwargs)
+
+    def _target(self, slots: np.ndarray, frame: Frame) -> np.ndarray:
+        return self.view.true_source()[slots]
