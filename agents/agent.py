@@ -1,86 +1,223 @@
-"""The trained PPO agent as a policy over the environment's own actions.
+"""The trained agent as a policy over the environment's own actions, and its checkpoint.
 
-:class:`PPOAgent` normalises the observation with the saved ``VecNormalize`` statistics, asks
-the PPO policy for an acceleration command, and turns the command into thrust and moment with
-the action layer (:mod:`agents.guidance`). Its ``predict`` has the experts' signature, so
-``evaluate_policy`` and the comparison run all three the same way, in the same environment.
+:class:`PPOAgent` normalises the observation with the statistics saved at training, asks the
+policy for an acceleration command, and turns the command into thrust and moment with the action
+layer (:mod:`agents.guidance`). Its ``predict`` has the experts' signature, so
+``evaluate_policy`` and the benchmark run all of them the same way, in the same environment.
+
+A checkpoint is a run folder of ``drone-rad train``: ``model.zip`` (the stable-baselines3 model),
+``normalizer.npz`` (the observation normaliser's statistics as plain arrays) and ``config.yml``
+(what ran). Loading checks every file before anything runs and refuses a missing or damaged one
+with a ``ValueError`` that names it. ``model.zip`` is stable-baselines3's format, which unpickles
+parts of itself: load model files only from sources you trust.
 """
 
 from __future__ import annotations
 
-import pickle
+import zipfile
+from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
-from gymnasium import spaces
-from stable_baselines3 import PPO
 
 from agents.guidance import GuidanceLayer, GuidanceSettings
-from baselines.replanning import env_description
 
-__all__ = ["SHIPPED_CHECKPOINT", "PPOAgent"]
+__all__ = ["SHIPPED_CHECKPOINT", "PPOAgent", "Normalizer", "read_run_config", "RUN_FILES", "policy_features"]
 
 SHIPPED_CHECKPOINT = Path(__file__).with_name("checkpoints") / "ppo_dronerad"
-"""The checkpoint that ships with the package: ``model.zip``, ``vecnormalize.pkl``, ``config.yml``."""
+"""The checkpoint that ships with the package: ``model.zip``, ``normalizer.npz``, ``config.yml``."""
+
+RUN_FILES = ("model.zip", "normalizer.npz", "config.yml")
+"""The files of a run folder."""
+
+BELIEF_FREE = ("estimate_", "credible_radius", "mode_mass", "second_mode_", "entropy")
+"""Prefixes of the features a belief-free policy does not see (the belief's output)."""
+
+_CONFIG_KEYS = {
+    "env_id", "algorithm", "observation", "n_timesteps", "n_envs", "torch_threads", "numba_threads", "policy",
+    "policy_kwargs", "n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
+    "ent_coef", "vf_coef", "max_grad_norm", "normalize", "env_kwargs", "mixture", "guidance", "eval", "seed",
+    "observed_obstacles", "trained_timesteps", "wall_time_s", "steps_per_s", "eval_success_rate", "eval_timesteps", "versions",
+}
+"""Every key a run's ``config.yml`` may hold."""
+
+
+def policy_features(layout, observation: str = "all") -> np.ndarray:
+    """The observation columns a policy reads: every one (``"all"``), or all but the belief's output
+    (``"belief_free"``: the drone's state, the readings, the obstacles and time)."""
+    if observation == "all":
+        return np.arange(layout.size)
+    if observation == "belief_free":
+        return np.array([i for i, f in enumerate(layout.features) if not f[0].startswith(BELIEF_FREE)])
+    raise ValueError(f"observation must be 'all' or 'belief_free', got {observation!r}")
+
+
+@dataclass(frozen=True)
+class Normalizer:
+    """The observation normaliser's statistics: ``clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``."""
+
+    mean: np.ndarray
+    var: np.ndarray
+    clip: float
+    epsilon: float
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        scaled = (np.asarray(observation, dtype=np.float64) - self.mean) / np.sqrt(self.var + self.epsilon)
+        return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
+
+    def save(self, path: Path) -> None:
+        np.savez(path, mean=self.mean, var=self.var, clip=np.float64(self.clip), epsilon=np.float64(self.epsilon))
+
+    @classmethod
+    def load(cls, path: Path, size: int) -> Normalizer:
+        """The statistics in ``path`` for inputs of ``size`` features (plain arrays only: nothing is unpickled)."""
+        try:
+            with open(path, "rb") as file, np.load(file, allow_pickle=False) as data:  # our handle: closed on every error
+                arrays = {name: np.array(data[name], dtype=np.float64) for name in ("mean", "var", "clip", "epsilon")}
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
+            raise ValueError(f"{path} is not a normaliser's statistics (mean, var, clip, epsilon): {e}") from None
+        if arrays["mean"].shape != (size,) or arrays["var"].shape != (size,):
+            raise ValueError(f"{path} holds statistics of {arrays['mean'].shape} features, the policy reads {size}")
+        if not all(np.isfinite(a).all() for a in arrays.values()) or (arrays["var"] < 0).any():
+            raise ValueError(f"{path} holds non-finite or negative statistics")
+        return cls(arrays["mean"], arrays["var"], float(arrays["clip"]), float(arrays["epsilon"]))
+
+
+def read_run_config(path: Path) -> dict[str, Any]:
+    """A run's ``config.yml`` as a dict, or a ``ValueError`` naming the file and what is wrong."""
+    try:
+        with open(path) as f:
+            config = yaml.safe_load(f)
+    except OSError as e:
+        raise ValueError(f"{path} cannot be read: {e}") from None
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path} is not valid YAML: {e}") from None
+    if not isinstance(config, dict):
+        raise ValueError(f"{path} must hold a mapping of settings, got {type(config).__name__}")
+    unknown = sorted(set(config) - _CONFIG_KEYS)
+    if unknown:
+        raise ValueError(f"{path} has unknown keys {unknown}")
+    return config
+
+
+def _guidance(config: dict, path: Path) -> GuidanceSettings:
+    values = config.get("guidance", {}) or {}
+    if not isinstance(values, dict):
+        raise ValueError(f"{path}: 'guidance' must be a mapping, got {values!r}")
+    known = {f.name for f in fields(GuidanceSettings)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"{path}: unknown guidance settings {unknown}; they are {sorted(known)}")
+    try:
+        return GuidanceSettings(**values)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
 
 
 class PPOAgent:
-    """PPO guidance policy + action layer, acting in a DroneRad environment.
+    """A trained policy (PPO, or sb3-contrib's RecurrentPPO) with its normaliser and action layer.
 
     Args:
-        model: the trained PPO model (its actions are the action layer's commands).
-        normalizer: the ``VecNormalize`` whose observation statistics the model was trained with,
-            or None.
+        model: the trained model (its actions are the action layer's commands).
+        normalizer: the observation normaliser the model was trained with, or None.
         layer: the action layer.
+        features: the observation columns the policy reads (:func:`policy_features`).
     """
 
-    def __init__(self, model: PPO, normalizer, layer: GuidanceLayer):
-        self.model, self.normalizer, self.layer = model, normalizer, layer
+    def __init__(self, model, normalizer: Normalizer | None, layer: GuidanceLayer, features: np.ndarray):
+        self.model, self.normalizer, self.layer, self.features = model, normalizer, layer, features
+        self.recurrent = hasattr(model.policy, "lstm_actor")
+        self._lstm_state = None
+        self._batch = 0
 
     @classmethod
     def load(cls, env, checkpoint: str | Path = SHIPPED_CHECKPOINT) -> PPOAgent:
-        """Load a run folder (or the shipped checkpoint) for ``env``, checking that it fits the env.
+        """Load a run folder (or the shipped checkpoint) for ``env``, checking every file and that it fits the env.
 
         Raises:
-            ValueError: the folder lacks a file, or the model's observation or action space does
-                not match the environment's.
+            ValueError: a file of the run is missing, damaged or does not fit the environment
+                (the message names it and says what is wrong).
         """
         folder = Path(checkpoint)
         if folder.suffix == ".zip":
             folder = folder.parent
-        model_path = folder / "model.zip"
-        if not model_path.exists():
-            raise ValueError(f"no model.zip in {folder}; a checkpoint is a run folder of `drone-rad train`")
-        config, layout = env_description(env)
-        observation_space, action_space = layout.space(), spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-        model = PPO.load(model_path, device="cpu")
-        if model.observation_space.shape != observation_space.shape or not (
-            np.array_equal(model.observation_space.low, observation_space.low)
-            and np.array_equal(model.observation_space.high, observation_space.high)
-        ):
-            raise ValueError(
-                f"the checkpoint {folder} was trained on observations of shape {model.observation_space.shape}, "
-                f"but the environment gives {observation_space.shape} (is max_obstacles the same?)"
-            )
-        if model.action_space.shape != action_space.shape:
-            raise ValueError(f"the checkpoint {folder} acts in {model.action_space}, the environment needs {action_space}")
+        if not folder.is_dir():
+            raise ValueError(f"{folder} is not a run folder of `drone-rad train` (it holds {', '.join(RUN_FILES)})")
+        config_path = folder / "config.yml"
+        if not config_path.exists():
+            raise ValueError(f"{folder} has no config.yml; a checkpoint is a run folder of `drone-rad train`")
+        config = read_run_config(config_path)
+        layer = GuidanceLayer(env, _guidance(config, config_path))
+        slots = config.get("observed_obstacles", layer.layout.observed_obstacles)
+        if slots != layer.layout.observed_obstacles:
+            raise ValueError(f"{folder} was trained with observed_obstacles={slots}, the environment observes "
+                             f"{layer.layout.observed_obstacles}: make the environment with observed_obstacles={slots}")
+        try:
+            features = policy_features(layer.layout, config.get("observation", "all"))
+        except ValueError as e:
+            raise ValueError(f"{config_path}: {e}") from None
+        normalize = config.get("normalize", {}) or {}
         normalizer = None
-        if (folder / "vecnormalize.pkl").exists():
-            with open(folder / "vecnormalize.pkl", "rb") as f:
-                normalizer = pickle.load(f)  # VecNormalize pickles its statistics without its env
-        guidance = {}
-        if (folder / "config.yml").exists():
-            with open(folder / "config.yml") as f:
-                guidance = (yaml.safe_load(f) or {}).get("guidance", {})
-        return cls(model, normalizer, GuidanceLayer(env, GuidanceSettings(**guidance)))
+        if normalize.get("norm_obs", True):
+            path = folder / "normalizer.npz"
+            if not path.exists():
+                raise ValueError(f"{folder} has no normalizer.npz, but its config.yml says the policy was trained on "
+                                 "normalised observations: without the statistics it would act on the wrong inputs")
+            normalizer = Normalizer.load(path, len(features))
+        model = _load_model(folder / "model.zip", config.get("algorithm", "PPO"))
+        expected = (len(features),)
+        if model.observation_space.shape != expected:
+            raise ValueError(
+                f"{folder / 'model.zip'} was trained on observations of shape {model.observation_space.shape}, but the "
+                f"environment gives {expected} (observed_obstacles={layer.layout.observed_obstacles}; train with the same slots)"
+            )
+        if model.action_space.shape != (2,):
+            raise ValueError(f"{folder / 'model.zip'} acts in {model.action_space}, the action layer needs commands of shape (2,)")
+        return cls(model, normalizer, layer, features)
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
-        """Environment actions ``[n, 2]`` (or ``[2]``) for observations ``[n, D]`` (or ``[D]``)."""
-        obs = np.asarray(observation, dtype=np.float32)
-        single = obs.ndim == 1
-        batch = obs[None] if single else obs
-        policy_input = self.normalizer.normalize_obs(batch) if self.normalizer is not None else batch
-        command, _ = self.model.predict(policy_input, deterministic=deterministic)
+        """Environment actions ``[n, 2]`` (or ``[2]``) for observations ``[n, D]`` (or ``[D]``).
+
+        Raises:
+            ValueError: the observation is not the environment's own (a wrong shape, a non-finite
+                value, or an observation wrapper's output).
+        """
+        single = np.ndim(observation) == 1
+        batch = self.layer.layout.check(observation)
+        inputs = batch[:, self.features]
+        if self.normalizer is not None:
+            inputs = self.normalizer(inputs)
+        if self.recurrent:
+            starts = self.layer.layout.decode(batch).time_left >= 1.0 - 1e-6
+            if len(batch) != self._batch:
+                self._lstm_state, self._batch, starts = None, len(batch), np.ones(len(batch), dtype=bool)
+            command, self._lstm_state = self.model.predict(inputs.astype(np.float32), state=self._lstm_state,
+                                                           episode_start=starts, deterministic=deterministic)
+        else:
+            command, _ = self.model.predict(inputs.astype(np.float32), deterministic=deterministic)
         action = self.layer.act(batch, command)
         return (action[0] if single else action), state
+
+
+def _load_model(path: Path, algorithm: str):
+    """The stable-baselines3 model in ``path``, or a ``ValueError`` naming it."""
+    if not path.exists():
+        raise ValueError(f"{path.parent} has no model.zip; a checkpoint is a run folder of `drone-rad train`")
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{path} is not a zip archive (truncated or not a stable-baselines3 model)")
+    if algorithm == "PPO":
+        from stable_baselines3 import PPO as algorithm_class
+    elif algorithm == "RecurrentPPO":
+        try:
+            from sb3_contrib import RecurrentPPO as algorithm_class
+        except ImportError:
+            raise ValueError(f"{path} is a RecurrentPPO model: install sb3-contrib (pip install \"drone-rad[contrib]\")") from None
+    else:
+        raise ValueError(f"{path.parent / 'config.yml'}: algorithm must be 'PPO' or 'RecurrentPPO', got {algorithm!r}")
+    try:
+        return algorithm_class.load(path, device="cpu")
+    except Exception as e:  # a damaged archive fails in many ways inside SB3 and torch; each is this file's fault
+        raise ValueError(f"{path} cannot be loaded as a {algorithm} model: {type(e).__name__}: {e}") from None
+

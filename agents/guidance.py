@@ -5,20 +5,24 @@ The PPO policy does not output thrust and moment. It outputs a normalised accele
 so that the drone keeps out of every obstacle's safety disc and inside the arena, and the
 paper's attitude and thrust laws (eqs. 11-13, :func:`baselines.pd.attitude_loop`) turn it into
 ``[F, M]`` in the environment's own action space. The policy sees the environment's
-observation, unchanged; the environment, its sensor and its estimator are the experts' own.
+observation, unchanged; the filter sees every obstacle of the scene (the environment's known
+scene, :meth:`~drone_rad_env.DroneRadEnv.known_scene`), also those beyond the observation's
+slots: the slots limit the policy's input, never what keeps the drone out of an obstacle.
 
-The filter is a discrete form of a second-order control barrier function. For an obstacle at
-distance ``d`` from the drone with safety radius ``R = r + margin``, ``h = d - R`` must stay
-non-negative; for the double integrator ``p'' = a`` it suffices that
-``h'' + 2 lam h' + lam^2 h >= 0``, i.e. ``n . a >= -2 lam (n . v) - lam^2 h - |v_t|^2 / d``
-with ``n`` the unit vector from the obstacle to the drone and ``v_t`` the velocity across it.
-Each wall gives the same condition with ``n`` its normal. The closest acceleration to the
-command that meets every condition and the acceleration limits is the solution of a 2-D
-quadratic program; it lies at the command, on one constraint line, or at the crossing of two,
-so :func:`safe_acceleration` enumerates those candidates for the whole batch at once (a
-general QP solver would solve one small problem per call, a thousand times a step). A drone at
-rest pushing straight at an obstacle would be held there forever; :func:`escape_deadlock`
-turns such a command aside.
+The filter is a control barrier function on the double integrator ``p'' = a`` with a braking
+distance. For an obstacle at distance ``d`` from the drone with safety radius ``R = r + margin``,
+``h = d - R``, the speed toward it ``v_n = -h'`` must stay within what braking at ``a_b`` can
+still shed before the disc, ``v_n <= sqrt(2 a_b h)``: the barrier ``b = sqrt(2 a_b h) - v_n``
+is kept non-negative by ``b' >= -lam b``, which is a half-plane condition on ``a``,
+``n . a >= a_b v_n / sqrt(2 a_b h) - |v_t|^2 / d - lam (sqrt(2 a_b h) - v_n)`` (``n`` the unit
+vector from the obstacle to the drone, ``v_t`` the velocity across it). Each wall gives the
+same with ``n`` its normal. Far from everything the drone may fly as fast as it can; near
+something it brakes just in time. The closest acceleration to the command that meets every
+condition and the acceleration limits is the solution of a 2-D quadratic program; it lies at the
+command, on one constraint line, or at the crossing of two, so :func:`safe_acceleration`
+enumerates those candidates for the whole batch at once (a general QP solver would solve one
+small problem per call, a thousand times a step). A drone at rest pushing straight at an
+obstacle would be held there forever; :func:`escape_deadlock` turns such a command aside.
 """
 
 from __future__ import annotations
@@ -31,11 +35,13 @@ import gymnasium as gym
 import numpy as np
 
 from baselines.pd import PDGains, attitude_loop
-from baselines.replanning import Frame, env_description
+from drone_rad_env.interface import EnvView, Frame
 from drone_rad_env.simulation import control_to_action
 
 __all__ = ["GuidanceSettings", "GuidanceLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "escape_deadlock",
            "safe_acceleration"]
+
+_MIN_GAP = 1e-3  # [m] the barrier's distance is floored here, where its square root would be singular
 
 
 @dataclass(frozen=True)
@@ -46,29 +52,38 @@ class GuidanceSettings:
         max_accel: acceleration [m/s^2] of a full command on each axis.
         obstacle_margin: safety margin [m] around each obstacle's surface.
         wall_margin: safety margin [m] inside the walls, above the ground, below the ceiling.
-        rate: the barrier's rate ``lam`` [1/s]; higher lets the drone come closer faster.
+        rate: the barrier's rate ``lam`` [1/s].
+        braking: the deceleration ``a_b`` [m/s^2] the barrier counts on to stop before a disc or a wall.
         safety: False turns the filter off (the command is flown as is).
     """
 
-    max_accel: float = 4.0
+    max_accel: float = 5.0
     obstacle_margin: float = 0.5
     wall_margin: float = 0.5
     rate: float = 2.0
+    braking: float = 3.0
     safety: bool = True
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "safety":
-                if not isinstance(value, bool):
+                if not isinstance(value, (bool, np.bool_)):
                     raise ValueError(f"GuidanceSettings.safety must be a bool, got {value!r}")
-            elif not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            elif isinstance(value, (bool, np.bool_)) or not (isinstance(value, (int, float, np.integer, np.floating))
+                                                             and math.isfinite(value) and value > 0):
                 raise ValueError(f"GuidanceSettings.{f.name} must be a finite positive number, got {value!r}")
+
+
+def _barrier(h: np.ndarray, approach: np.ndarray, settings: GuidanceSettings) -> np.ndarray:
+    """The braking barrier's lower bound on ``n . a`` (before the curvature term) for gaps ``h`` and approach speeds."""
+    gap = np.maximum(h, _MIN_GAP)
+    reach = np.sqrt(2.0 * settings.braking * gap)  # the fastest approach that braking can still stop
+    return settings.braking * approach / reach - settings.rate * (reach - approach)
 
 
 def _constraints(frame: Frame, settings: GuidanceSettings) -> tuple[np.ndarray, np.ndarray]:
     """Half-planes ``normal . a >= bound``: normals ``[n, M, 2]`` and bounds ``[n, M]``."""
-    lam = settings.rate
     position, velocity = frame.state[:, 0:2], frame.state[:, 3:5]
     normals, bounds = [], []
     for k in range(frame.obstacles.shape[1]):
@@ -76,9 +91,9 @@ def _constraints(frame: Frame, settings: GuidanceSettings) -> tuple[np.ndarray, 
         distance = np.maximum(np.linalg.norm(offset, axis=1), 1e-6)
         normal = offset / distance[:, None]
         h = distance - frame.obstacles[:, k, 2] - settings.obstacle_margin
-        h_dot = np.sum(normal * velocity, axis=1)
-        across_sq = np.maximum(np.sum(velocity * velocity, axis=1) - h_dot * h_dot, 0.0)
-        bound = -2.0 * lam * h_dot - lam * lam * h - across_sq / distance
+        outward = np.sum(normal * velocity, axis=1)
+        across_sq = np.maximum(np.sum(velocity * velocity, axis=1) - outward * outward, 0.0)
+        bound = _barrier(h, -outward, settings) - across_sq / distance
         present = frame.obstacle_present[:, k]
         normals.append(np.where(present[:, None], normal, 0.0))
         bounds.append(np.where(present, bound, -np.inf))  # an empty slot constrains nothing
@@ -89,9 +104,9 @@ def _constraints(frame: Frame, settings: GuidanceSettings) -> tuple[np.ndarray, 
         ((0.0, 1.0), position[:, 1] - frame.bounds[:, 2], velocity[:, 1]),
         ((0.0, -1.0), frame.bounds[:, 3] - position[:, 1], -velocity[:, 1]),
     )
-    for normal, distance, h_dot in walls:
+    for normal, distance, inward in walls:
         normals.append(np.broadcast_to(np.array(normal), position.shape))
-        bounds.append(-2.0 * lam * h_dot - lam * lam * (distance - margin))
+        bounds.append(_barrier(distance - margin, -inward, settings))
     limit = settings.max_accel
     for normal in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)):  # |a_x|, |a_y| <= max_accel
         normals.append(np.broadcast_to(np.array(normal), position.shape))
@@ -148,8 +163,7 @@ def escape_deadlock(frame: Frame, command: np.ndarray, safe: np.ndarray, setting
         return safe
     cos, sin = math.cos(math.pi / 3), math.sin(math.pi / 3)
     turned = command[stuck] @ np.array([[cos, sin], [-sin, cos]])
-    stuck_frame = Frame(**{name: getattr(frame, name)[stuck] for name in frame.__dataclass_fields__})
-    turned_safe = safe_acceleration(stuck_frame, turned, settings)
+    turned_safe = safe_acceleration(frame.rows(stuck), turned, settings)
     better = np.hypot(turned_safe[:, 0], turned_safe[:, 1]) > np.hypot(safe[stuck, 0], safe[stuck, 1])
     safe = safe.copy()
     safe[stuck[better]] = turned_safe[better]
@@ -170,19 +184,23 @@ class GuidanceLayer:
     """Commands in ``[-1, 1]^2`` to environment actions, for a batch of observations.
 
     Args:
-        env: the DroneRad environment (only its configuration and observation layout are read).
+        env: the DroneRad environment (scalar, vector, wrapped, or an SB3 VecEnv over one); its
+            configuration, observation layout and known scene are read.
         settings: the layer's settings.
         gains: the PD inner loop's gains.
     """
 
     def __init__(self, env, settings: GuidanceSettings | None = None, gains: PDGains | None = None):
-        self.config, self.layout = env_description(env)
+        self.view = EnvView(env)
+        self.config, self.layout = self.view.config, self.view.layout
         self.settings = GuidanceSettings() if settings is None else settings
+        if not isinstance(self.settings, GuidanceSettings):
+            raise ValueError(f"settings must be a GuidanceSettings, got {type(self.settings).__name__}")
         self.gains = PDGains() if gains is None else gains
 
     def act(self, observation: np.ndarray, command: np.ndarray) -> np.ndarray:
         """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]``."""
-        frame = Frame.decode(self.layout, np.asarray(observation, dtype=np.float64).reshape(-1, self.layout.size))
+        frame = self.view.frame(observation)
         accel = self.settings.max_accel * np.clip(np.asarray(command, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
         if self.settings.safety:
             accel = escape_deadlock(frame, accel, safe_acceleration(frame, accel, self.settings), self.settings)

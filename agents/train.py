@@ -1,37 +1,43 @@
-"""Training the PPO agent on DroneRad-v0.
+"""Training the agent on DroneRad-v1.
 
     from agents.train import train, load_hyperparams
     run = train(load_hyperparams(), "runs/ppo", seed=0)
 
-Each run writes one folder: ``model.zip`` (the SB3 model), ``vecnormalize.pkl`` (the
-observation and reward normalisation statistics), ``config.yml`` (the hyperparameters used,
-the seed, the wall time, the final evaluation), ``checkpoints/`` and ``eval/`` (the
-``EvalCallback`` log, whose success rate comes from ``info["is_success"]``), and with
-``tensorboard=True`` a ``tb/`` log.
+The training scenes are a mixture of conditions (``mixture`` in the hyperparameters: shares of
+the sub-environments, each group a ``DroneRadVectorEnv`` of its keywords, e.g. one per tier),
+stepped side by side behind one SB3 ``VecEnv`` (:mod:`agents.vec_env`), with the action layer
+(:mod:`agents.guidance`), ``VecMonitor`` and ``VecNormalize``. Each run writes one folder:
+``model.zip`` (the SB3 model), ``normalizer.npz`` (the observation statistics as plain arrays),
+``config.yml`` (the hyperparameters used, the seed, what ran: timesteps, wall time, the
+evaluations), ``checkpoints/`` and ``eval/`` (the ``EvalCallback`` log, whose success rate comes
+from ``info["is_success"]``), and with ``tensorboard=True`` a ``tb/`` log.
 """
 
 from __future__ import annotations
 
 import copy
+import importlib.util
+import math
 import time
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
+import numba
 import numpy as np
 import torch
 import yaml
-from gymnasium.vector import AutoresetMode
-from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.utils import set_random_seed
-from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNormalize
+from gymnasium import spaces
 
-import drone_rad_env  # noqa: F401  (registers DroneRad-v0)
+import drone_rad_env
+from drone_rad_env.interface import EnvView
+from agents.agent import Normalizer, policy_features
 from agents.guidance import GuidanceSettings, GuidanceVectorWrapper
-from agents.vec_env import VectorEnvAdapter
+from agents.vec_env import make_vec_env
 
-__all__ = ["HYPERPARAMS", "load_hyperparams", "make_model", "make_training_env", "train"]
+__all__ = ["HYPERPARAMS", "load_hyperparams", "make_model", "make_training_env", "train", "mixture_groups"]
 
 HYPERPARAMS = Path(__file__).with_name("hyperparams") / "ppo.yml"
 """The shipped hyperparameter file."""
@@ -39,13 +45,19 @@ HYPERPARAMS = Path(__file__).with_name("hyperparams") / "ppo.yml"
 _PPO_KEYS = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
              "ent_coef", "vf_coef", "max_grad_norm")
 _REQUIRED = ("n_timesteps", "n_envs", "policy", *_PPO_KEYS)
+_ENV_ID = "DroneRad-v1"
 
 
-def load_hyperparams(env_id: str = "DroneRad-v0", path: str | Path | None = None) -> dict[str, Any]:
+def load_hyperparams(env_id: str = _ENV_ID, path: str | Path | None = None) -> dict[str, Any]:
     """The hyperparameters of ``env_id`` from a YAML file keyed by env id (the shipped one by default)."""
     path = HYPERPARAMS if path is None else Path(path)
-    with open(path) as f:
-        table = yaml.safe_load(f)
+    try:
+        with open(path) as f:
+            table = yaml.safe_load(f)
+    except OSError as e:
+        raise ValueError(f"{path} cannot be read: {e}") from None
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path} is not valid YAML: {e}") from None
     if not isinstance(table, dict) or env_id not in table:
         raise ValueError(f"{path} has no hyperparameters for {env_id!r}; it has {sorted(table) if isinstance(table, dict) else table!r}")
     config = copy.deepcopy(table[env_id])
@@ -60,6 +72,8 @@ def load_hyperparams(env_id: str = "DroneRad-v0", path: str | Path | None = None
             config[key] = float(config[key])
         except (TypeError, ValueError):
             raise ValueError(f"hyperparameter {key} must be a number, got {config[key]!r}") from None
+    mixture_groups(config)  # validates the mixture
+    GuidanceSettings(**config.get("guidance", {}))  # and the action layer
     return config
 
 
@@ -73,22 +87,100 @@ def _count(value, key: str) -> int:
     return int(number)
 
 
+def mixture_groups(config: dict[str, Any], n_envs: int | None = None) -> list[tuple[int, dict]]:
+    """``(count, keywords)`` per condition of the training mixture, the counts summing to ``n_envs``.
+
+    ``config["mixture"]`` is a list of ``{share, keywords}``; without one, every sub-environment
+    runs ``config["env_kwargs"]`` (the defaults when absent).
+    """
+    n_envs = int(config["n_envs"] if n_envs is None else n_envs)
+    mixture = config.get("mixture")
+    if not mixture:
+        return [(n_envs, dict(config.get("env_kwargs", {}) or {}))]
+    if not isinstance(mixture, list) or not all(isinstance(m, dict) and "share" in m for m in mixture):
+        raise ValueError(f"mixture must be a list of {{share, keywords}}, got {mixture!r}")
+    shares = np.array([float(m["share"]) for m in mixture])
+    if (shares <= 0).any() or not np.isfinite(shares).all():
+        raise ValueError(f"mixture shares must be positive, got {shares.tolist()}")
+    counts = np.floor(shares / shares.sum() * n_envs).astype(int)
+    counts[np.argsort(-(shares / shares.sum() * n_envs - counts))[: n_envs - counts.sum()]] += 1  # largest remainders
+    groups = []
+    for count, m in zip(counts, mixture):
+        keywords = dict(m.get("keywords", {}) or {})
+        drone_rad_env.DroneRadConfig.from_keywords(**keywords)  # a bad keyword is named here, not mid-training
+        if count > 0:
+            groups.append((int(count), keywords))
+    return groups
+
+
+class _Features(VecEnvWrapper):
+    """The observation columns the policy reads (all, or without the belief's output)."""
+
+    def __init__(self, venv, columns: np.ndarray):
+        space = venv.observation_space
+        super().__init__(venv, observation_space=spaces.Box(space.low[columns], space.high[columns], dtype=space.dtype))
+        self.columns = columns
+
+    def reset(self):
+        return self.venv.reset()[:, self.columns]
+
+    def step_wait(self):
+        obs, reward, done, infos = self.venv.step_wait()
+        for info in infos:
+            if "terminal_observation" in info:
+                info["terminal_observation"] = info["terminal_observation"][self.columns]
+        return obs[:, self.columns], reward, done, infos
+
+
 def make_training_env(config: dict[str, Any], n_envs: int, seed: int | None, *, training: bool = True) -> VecNormalize:
-    """The SB3 ``VecEnv`` the agent trains on: the native vector env, the action layer, monitoring, normalisation."""
-    env = gym.make_vec(config["env_id"], num_envs=n_envs, vectorization_mode="vector_entry_point",
-                       autoreset_mode=AutoresetMode.SAME_STEP, **config.get("env_kwargs", {}) if training else {})
-    env = GuidanceVectorWrapper(env, GuidanceSettings(**config.get("guidance", {})))
-    venv = VecMonitor(VectorEnvAdapter(env, seed=seed), info_keywords=("is_success",))
+    """The SB3 ``VecEnv`` the agent trains on: the mixture's vector envs with the action layer, the
+    policy's observation columns, monitoring, normalisation."""
+    guidance = GuidanceSettings(**config.get("guidance", {}))
+    venv = make_vec_env(mixture_groups(config, n_envs), seed=seed, env_id=config["env_id"],
+                        wrap=lambda env: GuidanceVectorWrapper(env, guidance))
+    layout = venv.get_attr("layout", [0])[0]
+    columns = policy_features(layout, config.get("observation", "all"))
+    if len(columns) < layout.size:
+        venv = _Features(venv, columns)
+    venv = VecMonitor(venv, info_keywords=("is_success",))
     norm = config.get("normalize", {})
     return VecNormalize(venv, training=training, norm_obs=norm.get("norm_obs", True),
                         norm_reward=norm.get("norm_reward", True) and training, clip_obs=norm.get("clip_obs", 10.0),
                         gamma=config["gamma"])
 
 
-def make_model(config: dict[str, Any], env, seed: int | None, **kwargs) -> PPO:
-    """The PPO model of ``config`` on ``env`` (CPU); ``kwargs`` go to ``PPO`` (``verbose``, ``tensorboard_log``)."""
-    return PPO(config["policy"], env, seed=seed, device="cpu", policy_kwargs=dict(config.get("policy_kwargs", {})),
-               **{key: config[key] for key in _PPO_KEYS}, **kwargs)
+def make_model(config: dict[str, Any], env, seed: int | None, **kwargs):
+    """The model of ``config`` (PPO, or sb3-contrib's RecurrentPPO) on ``env`` (CPU); ``kwargs`` go to its constructor."""
+    algorithm = config.get("algorithm", "PPO")
+    if algorithm == "PPO":
+        from stable_baselines3 import PPO as algorithm_class
+    elif algorithm == "RecurrentPPO":
+        try:
+            from sb3_contrib import RecurrentPPO as algorithm_class
+        except ImportError:
+            raise ValueError('the RecurrentPPO agent needs sb3-contrib: pip install "drone-rad[contrib]"') from None
+    else:
+        raise ValueError(f"algorithm must be 'PPO' or 'RecurrentPPO', got {algorithm!r}")
+    return algorithm_class(config["policy"], env, seed=seed, device="cpu", policy_kwargs=dict(config.get("policy_kwargs", {})),
+                           **{key: config[key] for key in _PPO_KEYS}, **kwargs)
+
+
+class _Report(BaseCallback):
+    """One line per evaluation: timesteps, success rate and mean reward of the held-out episodes."""
+
+    def __init__(self, evaluation: EvalCallback):
+        super().__init__()
+        self.evaluation = evaluation
+        self.seen = 0
+
+    def _on_step(self) -> bool:
+        results = self.evaluation.evaluations_results
+        if len(results) > self.seen:
+            self.seen = len(results)
+            success = self.evaluation.evaluations_successes[-1] if self.evaluation.evaluations_successes else []
+            rate = f"{np.mean(success):.1%}" if len(success) else "-"
+            print(f"  {self.num_timesteps:>9d} steps: held-out success {rate}, mean reward {np.mean(results[-1]):.2f}", flush=True)
+        return True
 
 
 def train(
@@ -99,44 +191,70 @@ def train(
     total_timesteps: int | None = None,
     tensorboard: bool = False,
     progress_bar: bool = True,
-    verbose: int = 0,
+    verbose: int = 1,
 ) -> Path:
-    """Train PPO with ``config`` (see :func:`load_hyperparams`) and write the run folder ``run_dir``.
+    """Train with ``config`` (see :func:`load_hyperparams`) and write the run folder ``run_dir``.
+
+    The budget is rounded up to whole rollouts (``n_envs * n_steps`` steps, what SB3 collects);
+    the evaluations come every ``eval.every_timesteps`` steps or four times in the budget,
+    whichever is more often; ``config.yml`` records what ran.
 
     Returns:
         The run folder.
     """
+    if tensorboard and importlib.util.find_spec("tensorboard") is None:
+        raise ValueError('--tensorboard needs the tensorboard package: pip install "drone-rad[tensorboard]"')
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(int(config.get("torch_threads", 2)))
+    torch.set_num_threads(int(config.get("torch_threads", 1)))
+    if config.get("numba_threads"):
+        numba.set_num_threads(min(int(config["numba_threads"]), numba.config.NUMBA_NUM_THREADS))
     set_random_seed(seed)
-    timesteps = int(config["n_timesteps"] if total_timesteps is None else total_timesteps)
-    n_envs = int(config["n_envs"])
+    n_envs, rollout = int(config["n_envs"]), int(config["n_envs"]) * int(config["n_steps"])
+    budget = int(config["n_timesteps"] if total_timesteps is None else total_timesteps)
+    timesteps = max(math.ceil(budget / rollout), 1) * rollout
     env = make_training_env(config, n_envs, seed)
-    eval_settings = config.get("eval", {})
-    eval_envs = min(16, int(eval_settings.get("episodes", 32)))
-    eval_env = make_training_env(config, eval_envs, seed + 100_000, training=False)
-    model = make_model(config, env, seed, verbose=verbose, tensorboard_log=str(run_dir / "tb") if tensorboard else None)
-    every = max(int(eval_settings.get("every_timesteps", 500_000)) // n_envs, 1)
-    callbacks = CallbackList([
-        CheckpointCallback(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="ppo", save_vecnormalize=True),
-        EvalCallback(eval_env, n_eval_episodes=int(eval_settings.get("episodes", 32)), eval_freq=every,
-                     log_path=str(run_dir / "eval"), best_model_save_path=None, deterministic=True, verbose=verbose),
-    ])
+    eval_settings = dict(config.get("eval", {}) or {})
+    episodes = int(eval_settings.get("episodes", 64))
+    eval_env = make_training_env(config, min(64, episodes), seed + 100_000, training=False)
+    model = make_model(config, env, seed, verbose=0, tensorboard_log=str(run_dir / "tb") if tensorboard else None)
+    every_steps = min(int(eval_settings.get("every_timesteps", 500_000)), max(timesteps // 4, rollout))
+    every = max(every_steps // n_envs, 1)
+    evaluation = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=every, log_path=str(run_dir / "eval"),
+                              best_model_save_path=None, deterministic=True, verbose=0)
+    callbacks = [CheckpointCallback(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="model",
+                                    save_vecnormalize=False), evaluation]
+    if verbose:
+        callbacks.append(_Report(evaluation))
+        print(f"training {config.get('algorithm', 'PPO')} for {timesteps} steps ({n_envs} sub-environments), "
+              f"an evaluation of {episodes} held-out episodes every {every * n_envs} steps", flush=True)
     start = time.perf_counter()
-    model.learn(total_timesteps=timesteps, callback=callbacks, progress_bar=progress_bar)
+    model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=progress_bar)
     wall = time.perf_counter() - start
     model.save(run_dir / "model.zip")
-    env.save(str(run_dir / "vecnormalize.pkl"))
-    record = dict(config, seed=seed, trained_timesteps=int(model.num_timesteps), wall_time_s=round(wall, 1),
-                  steps_per_s=round(model.num_timesteps / wall, 1))
-    evaluations = run_dir / "eval" / "evaluations.npz"
-    if evaluations.exists():
-        log = np.load(evaluations)
-        if "successes" in log and len(log["successes"]):
-            record["eval_success_rate"] = [round(float(np.mean(s)), 3) for s in log["successes"]]
+    stats = env.obs_rms
+    Normalizer(stats.mean.astype(np.float64), stats.var.astype(np.float64), float(env.clip_obs), float(env.epsilon)).save(
+        run_dir / "normalizer.npz")
+    record = dict(config, seed=seed, observed_obstacles=EnvView(env).layout.observed_obstacles, n_timesteps=budget, trained_timesteps=int(model.num_timesteps), wall_time_s=round(wall, 1),
+                  steps_per_s=round(model.num_timesteps / wall, 1), eval=dict(eval_settings, every_timesteps=every * n_envs,
+                                                                               episodes=episodes),
+                  versions=_versions())
+    log = run_dir / "eval" / "evaluations.npz"
+    if log.exists():
+        with np.load(log) as data:
+            if "successes" in data and len(data["successes"]):
+                record["eval_success_rate"] = [round(float(np.mean(s)), 3) for s in data["successes"]]
+                record["eval_timesteps"] = [int(t) for t in data["timesteps"]]
     with open(run_dir / "config.yml", "w") as f:
         yaml.safe_dump(record, f, sort_keys=False)
     env.close()
     eval_env.close()
     return run_dir
+
+
+def _versions() -> dict[str, str]:
+    import gymnasium
+    import stable_baselines3
+
+    return {"drone-rad": str(drone_rad_env.__version__), "gymnasium": str(gymnasium.__version__), "numba": str(numba.__version__),
+            "numpy": np.__version__, "stable-baselines3": stable_baselines3.__version__, "torch": str(torch.__version__)}

@@ -1,11 +1,11 @@
-"""A stable-baselines3 ``VecEnv`` over a natively batched Gymnasium ``VectorEnv``.
+"""A stable-baselines3 ``VecEnv`` over natively batched Gymnasium ``VectorEnv``s.
 
 SB3 trains only on its own ``VecEnv`` type. ``DummyVecEnv`` would step ``N`` scalar envs one
-by one in Python; this adapter instead steps the whole :class:`~drone_rad_env.DroneRadVectorEnv`
-batch in one numpy pass and only translates the conventions: SB3 resets an ended
-sub-environment in the same step and reports the last observation in
-``info["terminal_observation"]`` (the vector env is run with ``AutoresetMode.SAME_STEP``),
-and it wants a list of per-environment info dicts.
+by one in Python; this adapter instead steps whole :class:`~drone_rad_env.DroneRadVectorEnv`
+batches (one, or several side by side, e.g. one per tier of a training mixture) and only
+translates the conventions: SB3 resets an ended sub-environment in the same step and reports the
+last observation in ``info["terminal_observation"]`` (the vector envs run with
+``AutoresetMode.SAME_STEP``), and it wants a list of per-environment info dicts.
 """
 
 from __future__ import annotations
@@ -23,27 +23,34 @@ _INFO_KEYS = ("is_success", "cause", "distance")
 
 
 class VectorEnvAdapter(VecEnv):
-    """Wraps a Gymnasium ``VectorEnv`` whose ``autoreset_mode`` is ``SAME_STEP``.
+    """Wraps Gymnasium ``VectorEnv``s whose ``autoreset_mode`` is ``SAME_STEP``, side by side.
 
     Args:
-        env: the vector environment.
-        seed: seed of the first reset (sub-environment ``i`` gets ``seed + i``).
+        envs: a vector environment, or several with the same spaces (their sub-environments
+            follow each other: the first env's, then the second's ...).
+        seed: seed of the first reset (sub-environment ``i`` of the whole gets ``seed + i``).
     """
 
-    def __init__(self, env: gym.vector.VectorEnv, seed: int | None = None):
-        if env.metadata.get("autoreset_mode") != AutoresetMode.SAME_STEP:
-            raise ValueError("VectorEnvAdapter needs a vector env with autoreset_mode=AutoresetMode.SAME_STEP")
-        self.env = env
-        super().__init__(env.num_envs, env.single_observation_space, env.single_action_space)
-        self.render_mode = env.render_mode
+    def __init__(self, envs: gym.vector.VectorEnv | list[gym.vector.VectorEnv], seed: int | None = None):
+        self.envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]
+        first = self.envs[0]
+        for env in self.envs:
+            if env.metadata.get("autoreset_mode") != AutoresetMode.SAME_STEP:
+                raise ValueError("VectorEnvAdapter needs vector envs with autoreset_mode=AutoresetMode.SAME_STEP")
+            if env.single_observation_space != first.single_observation_space or env.single_action_space != first.single_action_space:
+                raise ValueError("the vector envs of a VectorEnvAdapter must share their observation and action spaces")
+        self._offsets = np.cumsum([0] + [env.num_envs for env in self.envs])
+        super().__init__(int(self._offsets[-1]), first.single_observation_space, first.single_action_space)
+        self.render_mode = first.render_mode
         self._seed = seed
         self._actions: np.ndarray | None = None
 
     def reset(self) -> np.ndarray:
-        obs, _ = self.env.reset(seed=self._seed)
+        observations = [env.reset(seed=None if self._seed is None else self._seed + int(offset))[0]
+                        for env, offset in zip(self.envs, self._offsets)]
         self._seed = None  # like DummyVecEnv: a seed applies to the next reset only
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return obs
+        return np.concatenate(observations)
 
     def seed(self, seed: int | None = None):
         self._seed = seed
@@ -53,55 +60,101 @@ class VectorEnvAdapter(VecEnv):
         self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
 
     def step_wait(self):
-        obs, reward, terminated, truncated, info = self.env.step(self._actions)
-        done = terminated | truncated
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        if done.any():
-            final_obs, final = info["final_obs"], info["final_info"]
-            for i in np.flatnonzero(done):
-                entry = {key: final[key][i].item() if hasattr(final[key][i], "item") else final[key][i] for key in _INFO_KEYS if key in final}
-                entry["terminal_observation"] = final_obs[i]
-                entry["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-                infos[i] = entry
-        return obs, reward.astype(np.float32), done, infos
+        observations, rewards, dones, infos = [], [], [], []
+        for env, start, stop in zip(self.envs, self._offsets[:-1], self._offsets[1:]):
+            obs, reward, terminated, truncated, info = env.step(self._actions[start:stop])
+            done = terminated | truncated
+            batch_infos: list[dict[str, Any]] = [{} for _ in range(env.num_envs)]
+            if done.any():
+                final_obs, final = info["final_obs"], info["final_info"]
+                for i in np.flatnonzero(done):
+                    entry = {key: _item(final[key][i]) for key in _INFO_KEYS if key in final}
+                    entry["terminal_observation"] = final_obs[i]
+                    entry["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                    batch_infos[i] = entry
+            observations.append(obs)
+            rewards.append(reward)
+            dones.append(done)
+            infos += batch_infos
+        return np.concatenate(observations), np.concatenate(rewards).astype(np.float32), np.concatenate(dones), infos
 
     def close(self) -> None:
-        self.env.close()
+        for env in self.envs:
+            env.close()
 
     def render(self, mode: str | None = None):
-        frames = self.env.render()
+        frames = self.envs[0].render()
         return None if frames is None else frames[0]
 
     def get_images(self):
-        frames = self.env.render()
-        return [] if frames is None else list(frames)
+        images = []
+        for env in self.envs:
+            frames = env.render()
+            images += [] if frames is None else list(frames)
+        return images
 
-    # -- attribute access, as SB3's wrappers and callbacks use it ------------------------------
+    # -- attribute access, as SB3's wrappers and callbacks (and the experts' EnvView) use it ---------
 
     def _indices(self, indices) -> list[int]:
         if indices is None:
             return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
+        if isinstance(indices, (int, np.integer)):
+            return [int(indices)]
+        return [int(i) for i in indices]
+
+    def _owner(self, i: int) -> tuple[gym.vector.VectorEnv, int]:
+        k = int(np.searchsorted(self._offsets, i, side="right") - 1)
+        return self.envs[k], i - int(self._offsets[k])
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        value = getattr(self.env.unwrapped, attr_name)
-        return [value for _ in self._indices(indices)]
+        return [getattr(self._owner(i)[0].unwrapped, attr_name) for i in self._indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        setattr(self.env.unwrapped, attr_name, value)
+        for i in self._indices(indices):
+            setattr(self._owner(i)[0].unwrapped, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        result = getattr(self.env.unwrapped, method_name)(*method_args, **method_kwargs)
-        return [result for _ in self._indices(indices)]
+        """Each sub-environment's share of the method's result: a batch method of a vector env
+        (``known_scene()``, ``posterior()``, ``true_source()``) answers for all of its rows at once,
+        of which sub-environment ``i`` gets row ``i``."""
+        results: dict[int, Any] = {}
+        out = []
+        for i in self._indices(indices):
+            env, row = self._owner(i)
+            if id(env) not in results:
+                results[id(env)] = getattr(env.unwrapped, method_name)(*method_args, **method_kwargs)
+            out.append(_row(results[id(env)], row))
+        return out
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False for _ in self._indices(indices)]
 
 
-def make_vec_env(num_envs: int, seed: int | None = None, env_id: str = "DroneRad-v0", **env_kwargs) -> VectorEnvAdapter:
-    """``num_envs`` sub-environments of ``env_id`` as one SB3 ``VecEnv``, stepped in one numpy pass."""
-    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
-                       autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)
-    return VectorEnvAdapter(env, seed=seed)
+def _item(value):
+    return value.item() if hasattr(value, "item") else value
+
+
+def _row(result, i: int):
+    """Row ``i`` of a batch result (an object with ``row``, or an array), or the result itself."""
+    if hasattr(result, "row"):
+        return result.row(i)
+    if isinstance(result, np.ndarray) and result.ndim >= 1:
+        return result[i : i + 1]
+    return result
+
+
+def make_vec_env(num_envs: int | list[tuple[int, dict]], seed: int | None = None, env_id: str = "DroneRad-v1",
+                 wrap=None, **env_kwargs) -> VectorEnvAdapter:
+    """Sub-environments of ``env_id`` as one SB3 ``VecEnv``, each group stepped in one compiled call.
+
+    ``num_envs`` is a count (with ``env_kwargs``), or a list of ``(count, keywords)`` groups (a
+    training mixture, e.g. one group per tier). ``wrap`` (e.g. the action layer's vector
+    wrapper) is applied to each group's vector env.
+    """
+    groups = num_envs if isinstance(num_envs, list) else [(num_envs, env_kwargs)]
+    envs = []
+    for count, keywords in groups:
+        env = gym.make_vec(env_id, num_envs=int(count), vectorization_mode="vector_entry_point",
+                           autoreset_mode=AutoresetMode.SAME_STEP, **keywords)
+        envs.append(wrap(env) if wrap is not None else env)
+    return VectorEnvAdapter(envs, seed=seed)

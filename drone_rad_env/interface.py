@@ -37,6 +37,16 @@ def _concatenate(parts):
     return type(first)(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(first)})
 
 
+def _concatenate_scenes(parts):
+    """Rows of several scenes; sub-environments with fewer obstacle slots get empty ones."""
+    slots = max(p.obstacles.shape[1] for p in parts)
+    padded = [
+        KnownScene(np.pad(p.obstacles, ((0, 0), (0, slots - p.obstacles.shape[1]), (0, 0))), p.arena, p.background)
+        for p in parts
+    ]
+    return _concatenate(padded)
+
+
 @dataclass(frozen=True)
 class KnownScene:
     """What the drone knows of its scene, one row per sub-environment.
@@ -186,7 +196,7 @@ class EnvView:
         return getattr(self.env.unwrapped, method)()
 
     def known_scene(self) -> KnownScene:
-        return self._call("known_scene", _concatenate)
+        return self._call("known_scene", _concatenate_scenes)
 
     def posterior(self) -> Posterior:
         return self._call("posterior", Posterior.concatenate)

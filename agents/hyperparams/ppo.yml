@@ -1,10 +1,18 @@
-# PPO hyperparameters, keyed by environment id (the layout of rl-baselines3-zoo's ppo.yml).
-# `drone-rad train` reads the entry of its --env (default DroneRad-v0); every run copies the
-# entry it used into its run folder.
-DroneRad-v0:
+# Agent hyperparameters, keyed by environment id (the layout of rl-baselines3-zoo's ppo.yml).
+# `drone-rad train` reads the entry of its --env (default DroneRad-v1); every run copies the
+# entry it used, with what ran, into its run folder's config.yml.
+DroneRad-v1:
+  algorithm: PPO
+  observation: all         # every feature, the belief's among them
   n_timesteps: 4000000
-  n_envs: 256              # sub-environments stepped as one numpy batch
-  torch_threads: 2         # the machine's two cores
+  n_envs: 256              # sub-environments, stepped as compiled batches (one per mixture group)
+  mixture:                 # the training scenes: shares of the sub-environments, DroneRad-v1 keywords
+    - {share: 0.35, keywords: {}}                        # default: 0-4 obstacles, 5e3-5e4 cps m^2
+    - {share: 0.15, keywords: {attenuation: [0.0, 2.0]}} # obstacles of mu 0-2 /m
+    - {share: 0.2, keywords: {tier: weak}}
+    - {share: 0.15, keywords: {tier: shielded}}
+    - {share: 0.15, keywords: {tier: cluttered}}
+  torch_threads: 1
   policy: MlpPolicy
   policy_kwargs:
     net_arch: [128, 128]
@@ -19,17 +27,16 @@ DroneRad-v0:
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  normalize:               # VecNormalize, saved with the model
+  normalize:               # VecNormalize; its observation statistics are saved as normalizer.npz
     norm_obs: true
     norm_reward: true
     clip_obs: 10.0
-  env_kwargs:              # DroneRad-v0 keywords for training (evaluation always uses the defaults)
-    attenuation: [0.0, 2.0]  # obstacles of mu 0-2 /m: the default (mu 0) and the attenuating condition both in reach
   guidance:                # the action layer (agents/guidance.py)
-    max_accel: 4.0
+    max_accel: 5.0
     obstacle_margin: 0.5
     wall_margin: 0.5
     rate: 2.0
+    braking: 3.0
   eval:
     every_timesteps: 500000
     episodes: 64
