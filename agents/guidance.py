@@ -20,8 +20,8 @@ same with ``n`` its normal. Far from everything the drone may fly as fast as it 
 something it brakes just in time. The closest acceleration to the command that meets every
 condition and the acceleration limits is the solution of a 2-D quadratic program; it lies at the
 command, on one constraint line, or at the crossing of two, so :func:`safe_acceleration`
-enumerates those candidates for the whole batch at once (a general QP solver would solve one
-small problem per call, a thousand times a step). A drone at rest pushing straight at an
+enumerates those candidates in a compiled loop over the batch (a general QP solver would pay
+its set-up for one small problem per drone, a thousand times a step). A drone at rest pushing straight at an
 obstacle would be held there forever; :func:`escape_deadlock` turns such a command aside.
 """
 
@@ -29,9 +29,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from itertools import combinations
 
 import gymnasium as gym
+import numba
 import numpy as np
 
 from baselines.pd import PDGains, attitude_loop
@@ -75,43 +75,124 @@ class GuidanceSettings:
                 raise ValueError(f"GuidanceSettings.{f.name} must be a finite positive number, got {value!r}")
 
 
-def _barrier(h: np.ndarray, approach: np.ndarray, settings: GuidanceSettings) -> np.ndarray:
-    """The braking barrier's lower bound on ``n . a`` (before the curvature term) for gaps ``h`` and approach speeds."""
-    gap = np.maximum(h, _MIN_GAP)
-    reach = np.sqrt(2.0 * settings.braking * gap)  # the fastest approach that braking can still stop
-    return settings.braking * approach / reach - settings.rate * (reach - approach)
+def _settings_array(settings: GuidanceSettings) -> np.ndarray:
+    return np.array([settings.max_accel, settings.obstacle_margin, settings.wall_margin, settings.rate, settings.braking])
 
 
-def _constraints(frame: Frame, settings: GuidanceSettings) -> tuple[np.ndarray, np.ndarray]:
-    """Half-planes ``normal . a >= bound``: normals ``[n, M, 2]`` and bounds ``[n, M]``."""
-    position, velocity = frame.state[:, 0:2], frame.state[:, 3:5]
-    normals, bounds = [], []
-    for k in range(frame.obstacles.shape[1]):
-        offset = position - frame.obstacles[:, k, 0:2]
-        distance = np.maximum(np.linalg.norm(offset, axis=1), 1e-6)
-        normal = offset / distance[:, None]
-        h = distance - frame.obstacles[:, k, 2] - settings.obstacle_margin
-        outward = np.sum(normal * velocity, axis=1)
-        across_sq = np.maximum(np.sum(velocity * velocity, axis=1) - outward * outward, 0.0)
-        bound = _barrier(h, -outward, settings) - across_sq / distance
-        present = frame.obstacle_present[:, k]
-        normals.append(np.where(present[:, None], normal, 0.0))
-        bounds.append(np.where(present, bound, -np.inf))  # an empty slot constrains nothing
-    margin = settings.wall_margin
-    walls = (  # normal, distance to the wall, velocity toward the inside
-        ((1.0, 0.0), position[:, 0] - frame.bounds[:, 0], velocity[:, 0]),
-        ((-1.0, 0.0), frame.bounds[:, 1] - position[:, 0], -velocity[:, 0]),
-        ((0.0, 1.0), position[:, 1] - frame.bounds[:, 2], velocity[:, 1]),
-        ((0.0, -1.0), frame.bounds[:, 3] - position[:, 1], -velocity[:, 1]),
-    )
-    for normal, distance, inward in walls:
-        normals.append(np.broadcast_to(np.array(normal), position.shape))
-        bounds.append(_barrier(distance - margin, -inward, settings))
-    limit = settings.max_accel
-    for normal in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)):  # |a_x|, |a_y| <= max_accel
-        normals.append(np.broadcast_to(np.array(normal), position.shape))
-        bounds.append(np.full(len(position), -limit))
-    return np.stack(normals, axis=1), np.stack(bounds, axis=1)
+# The filter runs once per sub-environment and control step, in training and in every evaluation:
+# as numpy array code its call overhead alone was ~0.6 ms a step for one drone, so it is compiled.
+@numba.njit(cache=True, inline="always")
+def _barrier(h: float, approach: float, rate: float, braking: float) -> float:
+    """The braking barrier's lower bound on ``n . a`` (before the curvature term) for a gap ``h`` and an approach speed."""
+    reach = math.sqrt(2.0 * braking * max(h, _MIN_GAP))  # the fastest approach that braking can still stop
+    return braking * approach / reach - rate * (reach - approach)
+
+
+@numba.njit(cache=True)
+def _constraints(state, obstacles, bounds, s):
+    """Half-planes ``normal . a >= bound`` of one drone: normals ``[M, 2]``, bounds ``[M]``, which are active ``[M]``."""
+    max_accel, obstacle_margin, wall_margin, rate, braking = s[0], s[1], s[2], s[3], s[4]
+    px, py, vx, vy = state[0], state[1], state[3], state[4]
+    k = obstacles.shape[0]
+    normals = np.zeros((k + 8, 2))
+    limit = np.empty(k + 8)
+    active = np.ones(k + 8, dtype=np.bool_)
+    for j in range(k):
+        if not obstacles[j, 2] > 0.0:  # an empty slot constrains nothing
+            active[j] = False
+            limit[j] = 0.0
+            continue
+        ox, oy = px - obstacles[j, 0], py - obstacles[j, 1]
+        distance = max(math.hypot(ox, oy), 1e-6)
+        nx, ny = ox / distance, oy / distance
+        outward = nx * vx + ny * vy
+        across_sq = max(vx * vx + vy * vy - outward * outward, 0.0)
+        normals[j, 0], normals[j, 1] = nx, ny
+        limit[j] = _barrier(distance - obstacles[j, 2] - obstacle_margin, -outward, rate, braking) - across_sq / distance
+    walls = ((1.0, 0.0, px - bounds[0], vx), (-1.0, 0.0, bounds[1] - px, -vx),
+             (0.0, 1.0, py - bounds[2], vy), (0.0, -1.0, bounds[3] - py, -vy))  # normal, distance, inward speed
+    for w in range(4):
+        nx, ny, distance, inward = walls[w]
+        normals[k + w, 0], normals[k + w, 1] = nx, ny
+        limit[k + w] = _barrier(distance - wall_margin, -inward, rate, braking)
+    for w in range(4):  # |a_x|, |a_y| <= max_accel
+        nx, ny = walls[w][0], walls[w][1]
+        normals[k + 4 + w, 0], normals[k + 4 + w, 1] = nx, ny
+        limit[k + 4 + w] = -max_accel
+    return normals, limit, active
+
+
+@numba.njit(cache=True)
+def _violation(normals, limit, active, ax, ay):
+    worst = -np.inf
+    for m in range(len(limit)):
+        if active[m]:
+            worst = max(worst, limit[m] - (normals[m, 0] * ax + normals[m, 1] * ay))
+    return worst
+
+
+@numba.njit(cache=True, inline="always")
+def _better(best, x, y, cx, cy, normals, limit, active):
+    """``best`` ``(x, y, score, feasible)`` or the candidate ``(x, y)``, whichever is better; on a tie the earlier."""
+    violation = _violation(normals, limit, active, x, y)
+    feasible = violation <= 1e-9
+    score = (x - cx) ** 2 + (y - cy) ** 2 if feasible else violation  # the closest feasible, else the least violating
+    if (feasible and not best[3]) or (feasible == best[3] and score < best[2]):
+        return x, y, score, feasible
+    return best
+
+
+@numba.njit(cache=True)
+def _filter_one(state, obstacles, bounds, cx, cy, s):
+    """The closest acceleration to ``(cx, cy)`` meeting every half-plane, or the least violating candidate.
+
+    The candidates, in a fixed order: the command, its projection on each constraint line, the
+    crossing of each pair of lines.
+    """
+    normals, limit, active = _constraints(state, obstacles, bounds, s)
+    m = len(limit)
+    best = _better((cx, cy, np.inf, False), cx, cy, cx, cy, normals, limit, active)
+    for j in range(m):
+        if active[j]:
+            shortfall = max(limit[j] - (normals[j, 0] * cx + normals[j, 1] * cy), 0.0)
+            best = _better(best, cx + shortfall * normals[j, 0], cy + shortfall * normals[j, 1], cx, cy, normals, limit, active)
+    for i in range(m):
+        for j in range(i + 1, m):
+            det = normals[i, 0] * normals[j, 1] - normals[i, 1] * normals[j, 0]
+            if active[i] and active[j] and abs(det) > 1e-9:
+                x = (limit[i] * normals[j, 1] - limit[j] * normals[i, 1]) / det
+                y = (normals[i, 0] * limit[j] - normals[j, 0] * limit[i]) / det
+                best = _better(best, x, y, cx, cy, normals, limit, active)
+    return best[0], best[1]
+
+
+@numba.njit(cache=True)
+def _filter_batch(states, obstacles, bounds, commands, s):
+    safe = np.empty_like(commands)
+    for i in range(len(commands)):
+        safe[i, 0], safe[i, 1] = _filter_one(states[i], obstacles[i], bounds[i], commands[i, 0], commands[i, 1], s)
+    return safe
+
+
+@numba.njit(cache=True)
+def _escape_batch(states, obstacles, bounds, commands, safe, s):
+    out = safe.copy()
+    cos, sin = math.cos(math.pi / 3), math.sin(math.pi / 3)
+    for i in range(len(commands)):
+        cx, cy = commands[i, 0], commands[i, 1]
+        strength = math.hypot(cx, cy)
+        if not (math.hypot(states[i, 3], states[i, 4]) < 0.3 and strength > 0.25 * s[0]
+                and math.hypot(safe[i, 0], safe[i, 1]) < 0.3 * strength):
+            continue
+        tx, ty = _filter_one(states[i], obstacles[i], bounds[i], cx * cos - cy * sin, cx * sin + cy * cos, s)
+        if math.hypot(tx, ty) > math.hypot(safe[i, 0], safe[i, 1]):
+            out[i, 0], out[i, 1] = tx, ty
+    return out
+
+
+def _frame_arrays(frame: Frame):
+    return (np.ascontiguousarray(frame.state, dtype=np.float64), np.ascontiguousarray(frame.obstacles, dtype=np.float64),
+            np.ascontiguousarray(frame.bounds, dtype=np.float64))
 
 
 def safe_acceleration(frame: Frame, command: np.ndarray, settings: GuidanceSettings = GuidanceSettings()) -> np.ndarray:
@@ -120,30 +201,8 @@ def safe_acceleration(frame: Frame, command: np.ndarray, settings: GuidanceSetti
     When the conditions contradict each other (the drone already too deep, too fast), the
     candidate with the smallest worst violation is taken.
     """
-    normals, bounds = _constraints(frame, settings)
-    n, m = bounds.shape
-    active = np.isfinite(bounds)
-    bounds = np.where(active, bounds, -1e12)  # an empty obstacle slot: a half-plane that holds everywhere
-    # the command projected onto each constraint line
-    shortfall = np.maximum(bounds - np.einsum("nmd,nd->nm", normals, command), 0.0)
-    projected = command[:, None, :] + shortfall[..., None] * normals
-    # the crossing of every pair of constraint lines
-    first, second = _pairs(m)
-    a, b = normals[:, first], normals[:, second]
-    ba, bb = bounds[:, first], bounds[:, second]
-    det = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    ok = (np.abs(det) > 1e-9) & active[:, first] & active[:, second]
-    safe_det = np.where(ok, det, 1.0)
-    crossing = np.stack([(ba * b[..., 1] - bb * a[..., 1]) / safe_det, (a[..., 0] * bb - b[..., 0] * ba) / safe_det], axis=-1)
-    crossing = np.where(ok[..., None], crossing, command[:, None, :])
-    candidates = np.concatenate([command[:, None, :], projected, crossing], axis=1)  # [n, C, 2]
-    violation = np.max(bounds[:, None, :] - np.einsum("ncd,nmd->ncm", candidates, normals), axis=2)
-    feasible = violation <= 1e-9
-    distance = np.sum((candidates - command[:, None, :]) ** 2, axis=2)
-    score = np.where(feasible, distance, np.inf)
-    fallback = ~feasible.any(axis=1)
-    score[fallback] = violation[fallback]
-    return candidates[np.arange(n), np.argmin(score, axis=1)]
+    command = np.ascontiguousarray(np.asarray(command, dtype=np.float64).reshape(-1, 2))
+    return _filter_batch(*_frame_arrays(frame), command, _settings_array(settings))
 
 
 def escape_deadlock(frame: Frame, command: np.ndarray, safe: np.ndarray, settings: GuidanceSettings = GuidanceSettings()) -> np.ndarray:
@@ -155,29 +214,9 @@ def escape_deadlock(frame: Frame, command: np.ndarray, safe: np.ndarray, setting
     counter-clockwise is filtered instead, when that keeps more of it: the drone slides around
     the obstacle, always to the same side.
     """
-    speed = np.hypot(frame.state[:, 3], frame.state[:, 4])
-    strength = np.hypot(command[:, 0], command[:, 1])
-    stuck = np.flatnonzero((speed < 0.3) & (strength > 0.25 * settings.max_accel)
-                           & (np.hypot(safe[:, 0], safe[:, 1]) < 0.3 * strength))
-    if stuck.size == 0:
-        return safe
-    cos, sin = math.cos(math.pi / 3), math.sin(math.pi / 3)
-    turned = command[stuck] @ np.array([[cos, sin], [-sin, cos]])
-    turned_safe = safe_acceleration(frame.rows(stuck), turned, settings)
-    better = np.hypot(turned_safe[:, 0], turned_safe[:, 1]) > np.hypot(safe[stuck, 0], safe[stuck, 1])
-    safe = safe.copy()
-    safe[stuck[better]] = turned_safe[better]
-    return safe
-
-
-_PAIRS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _pairs(m: int) -> tuple[np.ndarray, np.ndarray]:
-    if m not in _PAIRS:
-        pairs = np.array(list(combinations(range(m), 2)), dtype=np.int64).reshape(-1, 2)
-        _PAIRS[m] = (pairs[:, 0], pairs[:, 1])
-    return _PAIRS[m]
+    command = np.ascontiguousarray(np.asarray(command, dtype=np.float64).reshape(-1, 2))
+    safe = np.ascontiguousarray(np.asarray(safe, dtype=np.float64).reshape(-1, 2))
+    return _escape_batch(*_frame_arrays(frame), command, safe, _settings_array(settings))
 
 
 class GuidanceLayer:
