@@ -2,7 +2,8 @@
 
 The PPO policy does not output thrust and moment. It outputs a normalised acceleration command
 ``c`` in ``[-1, 1]^2`` (``a = max_accel * c``); a safety filter changes it as little as possible
-so that the drone keeps out of every obstacle's safety disc and inside the arena, and the
+so that the drone keeps out of every obstacle's safety disc and inside the arena, a shield
+checks it on the true dynamics, and the
 paper's attitude and thrust laws (eqs. 11-13, :func:`baselines.pd.attitude_loop`) turn it into
 ``[F, M]`` in the environment's own action space. The policy sees the environment's
 observation, unchanged; the filter sees every obstacle of the scene (the environment's known
@@ -21,8 +22,21 @@ something it brakes just in time. The closest acceleration to the command that m
 condition and the acceleration limits is the solution of a 2-D quadratic program; it lies at the
 command, on one constraint line, or at the crossing of two, so :func:`safe_acceleration`
 enumerates those candidates in a compiled loop over the batch (a general QP solver would pay
-its set-up for one small problem per drone, a thousand times a step). A drone at rest pushing straight at an
-obstacle would be held there forever; :func:`escape_deadlock` turns such a command aside.
+its set-up for one small problem per drone, a thousand times a step). A drone at rest pushing
+straight at an obstacle would be held there forever; :func:`escape_deadlock` turns such a
+command aside.
+
+The barrier shapes the command, but it reasons on a double integrator, and the drone is not
+one: its horizontal acceleration follows the tilt, which the attitude loop takes a few tenths
+of a second to turn, so a command that reverses too late still carries the drone into a wall.
+The last stage is therefore a *shield* that checks the real thing: from the drone's state it
+flies the environment's own dynamics (RK4, the control period, the same attitude law) one step
+under the filtered command and then under a backup that brakes to rest (``a = -k v``), and
+flies the command only if that backup flight keeps ``shield_margin`` from every obstacle and
+wall and comes to rest within ``shield_horizon``; otherwise a blend of the command with the
+backup's, or the backup itself. Since the backup was checked safe from the state the previous
+step led to, one always exists: the drone is kept clear whatever the policy commands, which
+the tests check with random full-scale commands.
 """
 
 from __future__ import annotations
@@ -34,9 +48,10 @@ import gymnasium as gym
 import numba
 import numpy as np
 
-from baselines.pd import PDGains, attitude_loop
+from baselines.pd import PDGains, attitude_control, attitude_loop
 from drone_rad_env.interface import EnvView, Frame
-from drone_rad_env.simulation import control_to_action
+from drone_rad_env.dynamics import rk4_step
+from drone_rad_env.simulation import action_to_control, control_to_action
 
 __all__ = ["GuidanceSettings", "GuidanceLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "escape_deadlock",
            "safe_acceleration"]
@@ -54,7 +69,11 @@ class GuidanceSettings:
         wall_margin: safety margin [m] inside the walls, above the ground, below the ceiling.
         rate: the barrier's rate ``lam`` [1/s].
         braking: the deceleration ``a_b`` [m/s^2] the barrier counts on to stop before a disc or a wall.
-        safety: False turns the filter off (the command is flown as is).
+        shield_margin: the shield's clearance [m]: the drone's centre this far outside every
+            obstacle and inside the walls, at every step of the backup flight.
+        shield_horizon: how long [s] the backup flight is checked; the drone must be at rest by then.
+        backup_gain: the backup's braking law ``a = -k v`` [1/s] (saturated at ``max_accel``).
+        safety: False turns the filter and the shield off (the command is flown as is).
     """
 
     max_accel: float = 5.0
@@ -62,6 +81,9 @@ class GuidanceSettings:
     wall_margin: float = 0.5
     rate: float = 2.0
     braking: float = 3.0
+    shield_margin: float = 0.25
+    shield_horizon: float = 2.5
+    backup_gain: float = 3.0
     safety: bool = True
 
     def __post_init__(self) -> None:
@@ -184,7 +206,21 @@ def _escape_batch(states, obstacles, bounds, commands, safe, s):
         if not (math.hypot(states[i, 3], states[i, 4]) < 0.3 and strength > 0.25 * s[0]
                 and math.hypot(safe[i, 0], safe[i, 1]) < 0.3 * strength):
             continue
-        tx, ty = _filter_one(states[i], obstacles[i], bounds[i], cx * cos - cy * sin, cx * sin + cy * cos, s)
+        # turn away from the nearest obstacle: the side where the turned command leans out of it
+        # (counter-clockwise on a tie, e.g. a command straight at its centre, or no obstacle)
+        nx = ny = 0.0
+        nearest = np.inf
+        for j in range(obstacles.shape[1]):
+            if obstacles[i, j, 2] > 0.0:
+                ox, oy = states[i, 0] - obstacles[i, j, 0], states[i, 1] - obstacles[i, j, 1]
+                distance = max(math.hypot(ox, oy), 1e-6)
+                if distance - obstacles[i, j, 2] < nearest:
+                    nearest, nx, ny = distance - obstacles[i, j, 2], ox / distance, oy / distance
+        ccw_x, ccw_y = cx * cos - cy * sin, cx * sin + cy * cos
+        cw_x, cw_y = cx * cos + cy * sin, -cx * sin + cy * cos
+        if nx * cw_x + ny * cw_y > nx * ccw_x + ny * ccw_y + 1e-9:
+            ccw_x, ccw_y = cw_x, cw_y
+        tx, ty = _filter_one(states[i], obstacles[i], bounds[i], ccw_x, ccw_y, s)
         if math.hypot(tx, ty) > math.hypot(safe[i, 0], safe[i, 1]):
             out[i, 0], out[i, 1] = tx, ty
     return out
@@ -211,12 +247,79 @@ def escape_deadlock(frame: Frame, command: np.ndarray, safe: np.ndarray, setting
     A drone at rest (below 0.3 m/s) whose firm command (over a quarter of ``max_accel``) the
     filter cancels to less than 30 % is pushing straight at an obstacle: the classic deadlock of
     a barrier filter, in which it would hover forever. There the command turned by 60 degrees
-    counter-clockwise is filtered instead, when that keeps more of it: the drone slides around
-    the obstacle, always to the same side.
+    is filtered instead, when that keeps more of it: the drone slides around the nearest
+    obstacle on the side the command leans to (counter-clockwise when it points at the centre).
     """
     command = np.ascontiguousarray(np.asarray(command, dtype=np.float64).reshape(-1, 2))
     safe = np.ascontiguousarray(np.asarray(safe, dtype=np.float64).reshape(-1, 2))
     return _escape_batch(*_frame_arrays(frame), command, safe, _settings_array(settings))
+
+
+_STOPPED = 0.3  # [m/s] the speed below which the backup flight counts as at rest
+_BLENDS = (1.0, 0.5, 0.25)  # shares of the filtered command tried before the bare backup
+
+
+@numba.njit(cache=True, inline="always")
+def _backup_accel(state, gain, limit):
+    """The backup's braking command: ``-k v`` on each axis, saturated."""
+    return min(max(-gain * state[3], -limit), limit), min(max(-gain * state[4], -limit), limit)
+
+
+@numba.njit(cache=True, inline="always")
+def _clear(state, obstacles, bounds, margin):
+    """Whether the drone's centre is ``margin`` outside every obstacle and inside the walls."""
+    x, y = state[0], state[1]
+    if x < bounds[0] + margin or x > bounds[1] - margin or y < bounds[2] + margin or y > bounds[3] - margin:
+        return False
+    for j in range(obstacles.shape[0]):
+        if obstacles[j, 2] > 0.0 and math.hypot(x - obstacles[j, 0], y - obstacles[j, 1]) < obstacles[j, 2] + margin:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _shield_batch(states, obstacles, bounds, accels, p, gains, low, high, dt, substeps, horizon, margin, backup_gain,
+                  max_accel, blends, controls):
+    """Thrust and moment ``controls`` ``[n, 2]`` for the accelerations ``accels`` ``[n, 2]``, each
+    flown only if braking from the state it leads to (the backup) stays clear and comes to rest.
+
+    The check flies the true dynamics (RK4, the env's control period and substeps) one step
+    under the candidate and ``horizon - 1`` steps under the backup. The candidates are the
+    command, then blends of it with the backup's command (``blends``), then the backup alone,
+    which is flown when nothing passes. Returns how many rows were changed.
+    """
+    trial = np.empty(6)
+    changed = 0
+    for i in range(states.shape[0]):
+        state = states[i]
+        bx, by = _backup_accel(state, backup_gain, max_accel)
+        thrust, moment = 0.0, 0.0
+        passed = False
+        for b in range(len(blends)):
+            w = blends[b]
+            ax, ay = w * accels[i, 0] + (1.0 - w) * bx, w * accels[i, 1] + (1.0 - w) * by
+            thrust, moment = attitude_control(state, ax, ay, p, gains)
+            thrust, moment = min(max(thrust, low[0]), high[0]), min(max(moment, low[1]), high[1])
+            trial[:] = state
+            rk4_step(trial, thrust, moment, dt, substeps, p, trial)
+            ok = _clear(trial, obstacles[i], bounds[i], margin)
+            k = 1
+            while ok and k < horizon:
+                cx, cy = _backup_accel(trial, backup_gain, max_accel)
+                f, m = attitude_control(trial, cx, cy, p, gains)
+                rk4_step(trial, min(max(f, low[0]), high[0]), min(max(m, low[1]), high[1]), dt, substeps, p, trial)
+                ok = _clear(trial, obstacles[i], bounds[i], margin)
+                k += 1
+            if ok and math.hypot(trial[3], trial[4]) <= _STOPPED:
+                passed = True
+                break
+        if not passed:
+            thrust, moment = attitude_control(state, bx, by, p, gains)
+            thrust, moment = min(max(thrust, low[0]), high[0]), min(max(moment, low[1]), high[1])
+        if not (passed and b == 0):
+            changed += 1
+        controls[i, 0], controls[i, 1] = thrust, moment
+    return changed
 
 
 class GuidanceLayer:
@@ -236,15 +339,25 @@ class GuidanceLayer:
         if not isinstance(self.settings, GuidanceSettings):
             raise ValueError(f"settings must be a GuidanceSettings, got {type(self.settings).__name__}")
         self.gains = PDGains() if gains is None else gains
+        self._horizon = max(int(math.ceil(self.settings.shield_horizon / self.config.control_period - 1e-9)), 1)
+        self.shielded = 0  # how many commands the shield has changed
 
     def act(self, observation: np.ndarray, command: np.ndarray) -> np.ndarray:
         """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]``."""
         frame = self.view.frame(observation)
         accel = self.settings.max_accel * np.clip(np.asarray(command, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
-        if self.settings.safety:
-            accel = escape_deadlock(frame, accel, safe_acceleration(frame, accel, self.settings), self.settings)
-        control = attitude_loop(frame.state, accel, self.config.params, self.gains)
-        return control_to_action(control, self.config.params).astype(np.float32)
+        params = self.config.params
+        if not self.settings.safety:
+            return control_to_action(attitude_loop(frame.state, accel, params, self.gains), params).astype(np.float32)
+        accel = escape_deadlock(frame, accel, safe_acceleration(frame, accel, self.settings), self.settings)
+        control = np.empty_like(accel)
+        low, high = action_to_control(-np.ones(2), params), action_to_control(np.ones(2), params)  # what the env flies
+        states, obstacles, bounds = _frame_arrays(frame)
+        self.shielded += _shield_batch(
+            states, obstacles, bounds, np.ascontiguousarray(accel), params.as_array(), self.gains.attitude_array(), low, high,
+            self.config.control_period, self.config.physics_substeps, self._horizon, self.settings.shield_margin,
+            self.settings.backup_gain, self.settings.max_accel, np.array(_BLENDS), control)
+        return control_to_action(control, params).astype(np.float32)
 
 
 class _GuidedSteps:

@@ -20,10 +20,13 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
+from numba import njit
 
-from drone_rad_env.dynamics import QuadrotorParams
+from drone_rad_env.dynamics import GRAVITY, INERTIA, MASS, MAX_MOMENT, MAX_THRUST, QuadrotorParams
 
-__all__ = ["PDGains", "attitude_loop", "pd_control", "position_loop"]
+__all__ = ["PDGains", "attitude_control", "attitude_loop", "pd_control", "position_loop"]
+
+_KP_THETA, _KV_THETA, _MAX_TILT, _MAX_CLIMB, _MAX_SINK = range(5)
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,10 @@ class PDGains:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"PDGains.{f.name} must be a finite positive number, got {value!r}")
 
+    def attitude_array(self) -> np.ndarray:
+        """``[kp_theta, kv_theta, max_tilt, max_climb_accel, max_sink_accel]``, the form :func:`attitude_control` takes."""
+        return np.array([self.kp_theta, self.kv_theta, self.max_tilt, self.max_climb_accel, self.max_sink_accel])
+
 
 def position_loop(state: np.ndarray, goal: np.ndarray, gains: PDGains = PDGains()) -> np.ndarray:
     """The commanded acceleration ``[..., 2]`` of eqs. 11 and 13 toward a set point ``goal`` ``[..., 2]``.
@@ -79,23 +86,46 @@ def position_loop(state: np.ndarray, goal: np.ndarray, gains: PDGains = PDGains(
     return accel
 
 
+@njit(cache=True, inline="always")
+def attitude_control(state, accel_x, accel_y, p, gains):
+    """Thrust and moment ``(F, M)`` that realise the planar acceleration ``(accel_x, accel_y)`` in ``state`` ``[6]``.
+
+    ``p`` is :meth:`QuadrotorParams.as_array`, ``gains`` :meth:`PDGains.attitude_array`; the
+    compiled form of :func:`attitude_loop`, for loops that fly the drone forward in time.
+    """
+    tilt = gains[_MAX_TILT]
+    theta_c = min(max(-accel_x / p[GRAVITY], -tilt), tilt)
+    accel_y = min(max(accel_y, -gains[_MAX_SINK]), gains[_MAX_CLIMB])
+    cos_theta = max(math.cos(state[2]), 0.5)
+    thrust = p[MASS] * (p[GRAVITY] + accel_y) / cos_theta
+    moment = -p[INERTIA] * (gains[_KP_THETA] * (theta_c - state[2]) - gains[_KV_THETA] * state[5])
+    thrust = min(max(thrust, 0.0), p[MAX_THRUST])
+    moment = min(max(moment, -p[MAX_MOMENT]), p[MAX_MOMENT])
+    return thrust, moment
+
+
+@njit(cache=True)
+def _attitude_batch(states, accels, p, gains, out):
+    for i in range(states.shape[0]):
+        out[i, 0], out[i, 1] = attitude_control(states[i], accels[i, 0], accels[i, 1], p, gains)
+
+
 def attitude_loop(state: np.ndarray, accel: np.ndarray, params: QuadrotorParams, gains: PDGains = PDGains()) -> np.ndarray:
     """Thrust and moment ``[..., 2]`` that realise a commanded planar acceleration ``[..., 2]``.
 
     Eq. 13 turns the horizontal acceleration into the roll command ``theta_c = -a_x / g``,
     eq. 11 the vertical one into thrust (divided by ``cos(theta)``), and eq. 12, with the
-    sign eq. 4 needs, drives ``theta`` to ``theta_c`` (``thetadot_c = 0``).
+    sign eq. 4 needs, drives ``theta`` to ``theta_c`` (``thetadot_c = 0``); the result is
+    clipped to the control limits.
     """
     state = np.asarray(state, dtype=np.float64)
     accel = np.asarray(accel, dtype=np.float64)
-    g = params.gravity
-    theta_c = np.clip(-accel[..., 0] / g, -gains.max_tilt, gains.max_tilt)
-    accel_y = np.clip(accel[..., 1], -gains.max_sink_accel, gains.max_climb_accel)
-    cos_theta = np.maximum(np.cos(state[..., 2]), 0.5)
-    control = np.empty(accel.shape)
-    control[..., 0] = params.mass * (g + accel_y) / cos_theta
-    control[..., 1] = -params.inertia * (gains.kp_theta * (theta_c - state[..., 2]) - gains.kv_theta * state[..., 5])
-    return np.clip(control, params.control_low, params.control_high)
+    shape = np.broadcast_shapes(state.shape[:-1], accel.shape[:-1])
+    states = np.ascontiguousarray(np.broadcast_to(state, shape + (6,)).reshape(-1, 6))
+    accels = np.ascontiguousarray(np.broadcast_to(accel, shape + (2,)).reshape(-1, 2))
+    out = np.empty((len(states), 2))
+    _attitude_batch(states, accels, params.as_array(), gains.attitude_array(), out)
+    return out.reshape(shape + (2,))
 
 
 def pd_control(state: np.ndarray, goal: np.ndarray, params: QuadrotorParams, gains: PDGains = PDGains()) -> np.ndarray:

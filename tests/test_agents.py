@@ -111,6 +111,41 @@ def test_a_drone_at_rest_pushing_at_an_obstacle_is_turned_aside():
     np.testing.assert_array_equal(escape_deadlock(moving, command, safe), safe)
 
 
+@pytest.mark.parametrize("tier", ["default", "cluttered"])
+def test_the_action_layer_keeps_the_drone_clear_whatever_it_is_commanded(tier):
+    """Random full-scale commands, held for a second at a time (the worst a policy can do: late
+    reversals at speed): not one collision and not one exit from the arena."""
+    n = 128
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v1", num_envs=n, tier=tier, vectorization_mode="vector_entry_point"))
+    env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    causes = []
+    for step in range(200):
+        if step % 10 == 0:
+            command = np.where(rng.uniform(size=(n, 1)) < 0.5, np.sign(rng.uniform(-1, 1, (n, 2))), rng.uniform(-1, 1, (n, 2)))
+        _, _, terminated, truncated, info = env.step(command)
+        causes += info["cause"][terminated | truncated].tolist()
+    assert env.layer.shielded > 0  # the shield had work to do
+    assert "collision" not in causes and "out_of_arena" not in causes, {c: causes.count(c) for c in set(causes)}
+
+
+def test_the_shield_leaves_a_safe_command_alone_and_brakes_before_a_wall():
+    """Mid-arena at rest a command is flown as the PD law makes it; at 5 m/s toward the right
+    wall (x = 10) 2 m away, more push would leave no room to brake: the shield brakes instead.
+    (A positive moment tilts the drone to accelerate toward +x.)"""
+    _, env = frame_at((2.0, 5.0, 0, 0, 0, 0))
+    layer, unfiltered = GuidanceLayer(env), GuidanceLayer(env, GuidanceSettings(safety=False))
+    obs, _ = env.reset(options={"scenario": Scenario(source=(8.0, 8.0), start=(2.0, 5.0, 0, 0, 0, 0))})
+    command = np.array([[0.4, 0.2]])
+    np.testing.assert_array_equal(layer.act(obs[None], command), unfiltered.act(obs[None], command))
+    assert layer.shielded == 0
+    obs, _ = env.reset(options={"scenario": Scenario(source=(0.0, 8.0), start=(8.0, 5.0, 0, 5.0, 0, 0))})
+    push = np.array([[1.0, 0.0]])
+    assert unfiltered.act(obs[None], push)[0, 1] > 0.0
+    assert layer.act(obs[None], push)[0, 1] < 0.0
+    assert layer.shielded == 1
+
+
 def test_the_action_layer_keeps_a_greedy_pilot_out_of_obstacles_it_does_not_observe():
     """Commands aimed straight at the true source through whatever is in the way, in cluttered
     scenes with a single observation slot: the filter sees every obstacle, no collision."""
