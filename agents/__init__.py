@@ -1,14 +1,35 @@
-"""The PPO agent: its action layer, training, the shipped checkpoint and the benchmark suite.
+"""The PPO agent: its action layer, training, the shipped checkpoint; and the evaluation home.
 
     import gymnasium as gym
     import drone_rad_env
     from agents import PPOAgent
-    env = gym.make("DroneRad-v0")
+    env = gym.make("DroneRad-v1")
     agent = PPOAgent.load(env)            # the shipped checkpoint
     action, _ = agent.predict(obs)        # stable-baselines3's predict, like the experts
+
+The names below are imported on first use (PEP 562), so that ``import agents.evaluation`` and
+``drone-rad --version`` do not load PyTorch and stable-baselines3.
 """
 
-from agents.agent import SHIPPED_CHECKPOINT, PPOAgent
-from agents.guidance import GuidanceLayer, GuidanceSettings, GuidanceVectorWrapper, GuidanceWrapper
+import importlib
 
 __all__ = ["SHIPPED_CHECKPOINT", "GuidanceLayer", "GuidanceSettings", "GuidanceVectorWrapper", "GuidanceWrapper", "PPOAgent"]
+
+_HOMES = {
+    "SHIPPED_CHECKPOINT": "agents.agent",
+    "PPOAgent": "agents.agent",
+    "GuidanceLayer": "agents.guidance",
+    "GuidanceSettings": "agents.guidance",
+    "GuidanceVectorWrapper": "agents.guidance",
+    "GuidanceWrapper": "agents.guidance",
+}
+
+
+def __getattr__(name: str):
+    if name in _HOMES:
+        return getattr(importlib.import_module(_HOMES[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted([*globals(), *__all__])

@@ -9,7 +9,9 @@ A checkpoint is a run folder of ``drone-rad train``: ``model.zip`` (the stable-b
 ``normalizer.npz`` (the observation normaliser's statistics as plain arrays) and ``config.yml``
 (what ran). Loading checks every file before anything runs and refuses a missing or damaged one
 with a ``ValueError`` that names it. ``model.zip`` is stable-baselines3's format, which unpickles
-parts of itself: load model files only from sources you trust.
+parts of itself: load model files only from sources you trust. A run of
+``drone-rad train --engine rllib`` holds ``rllib_module/`` (an RLlib RLModule, also unpickled
+when loaded) in place of ``model.zip`` and no normaliser (:mod:`agents.rllib`).
 """
 
 from __future__ import annotations
@@ -39,7 +41,8 @@ _CONFIG_KEYS = {
     "env_id", "algorithm", "observation", "n_timesteps", "n_envs", "torch_threads", "numba_threads", "policy",
     "policy_kwargs", "n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
     "ent_coef", "vf_coef", "max_grad_norm", "normalize", "env_kwargs", "mixture", "guidance", "eval", "seed",
-    "observed_obstacles", "trained_timesteps", "wall_time_s", "steps_per_s", "eval_success_rate", "eval_timesteps", "versions",
+    "observed_obstacles", "trained_timesteps", "wall_time_s", "env_runners", "envs_per_runner", "rollout_fragment_length",
+    "minibatch_size", "episode_return_mean", "steps_per_s", "eval_success_rate", "eval_timesteps", "versions",
 }
 """Every key a run's ``config.yml`` may hold."""
 
@@ -128,7 +131,7 @@ class PPOAgent:
 
     def __init__(self, model, normalizer: Normalizer | None, layer: GuidanceLayer, features: np.ndarray):
         self.model, self.normalizer, self.layer, self.features = model, normalizer, layer, features
-        self.recurrent = hasattr(model.policy, "lstm_actor")
+        self.recurrent = hasattr(getattr(model, "policy", None), "lstm_actor")
         self._lstm_state = None
         self._batch = 0
 
@@ -166,15 +169,17 @@ class PPOAgent:
                 raise ValueError(f"{folder} has no normalizer.npz, but its config.yml says the policy was trained on "
                                  "normalised observations: without the statistics it would act on the wrong inputs")
             normalizer = Normalizer.load(path, len(features))
-        model = _load_model(folder / "model.zip", config.get("algorithm", "PPO"))
+        algorithm = config.get("algorithm", "PPO")
+        model_path = folder / ("rllib_module" if algorithm == "RLlibPPO" else "model.zip")
+        model = _load_model(model_path, algorithm)
         expected = (len(features),)
         if model.observation_space.shape != expected:
             raise ValueError(
-                f"{folder / 'model.zip'} was trained on observations of shape {model.observation_space.shape}, but the "
+                f"{model_path} was trained on observations of shape {model.observation_space.shape}, but the "
                 f"environment gives {expected} (observed_obstacles={layer.layout.observed_obstacles}; train with the same slots)"
             )
         if model.action_space.shape != (2,):
-            raise ValueError(f"{folder / 'model.zip'} acts in {model.action_space}, the action layer needs commands of shape (2,)")
+            raise ValueError(f"{model_path} acts in {model.action_space}, the action layer needs commands of shape (2,)")
         return cls(model, normalizer, layer, features)
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
@@ -202,7 +207,13 @@ class PPOAgent:
 
 
 def _load_model(path: Path, algorithm: str):
-    """The stable-baselines3 model in ``path``, or a ``ValueError`` naming it."""
+    """The model in ``path`` (stable-baselines3's, or an RLlib RLModule's folder), or a ``ValueError`` naming it."""
+    if algorithm == "RLlibPPO":
+        if not path.is_dir():
+            raise ValueError(f"{path.parent} has no {path.name}/; an RLlib run folder of `drone-rad train --engine rllib` holds one")
+        from agents.rllib import RLlibPolicy
+
+        return RLlibPolicy(path)
     if not path.exists():
         raise ValueError(f"{path.parent} has no model.zip; a checkpoint is a run folder of `drone-rad train`")
     if not zipfile.is_zipfile(path):
@@ -215,7 +226,7 @@ def _load_model(path: Path, algorithm: str):
         except ImportError:
             raise ValueError(f"{path} is a RecurrentPPO model: install sb3-contrib (pip install \"drone-rad[contrib]\")") from None
     else:
-        raise ValueError(f"{path.parent / 'config.yml'}: algorithm must be 'PPO' or 'RecurrentPPO', got {algorithm!r}")
+        raise ValueError(f"{path.parent / 'config.yml'}: algorithm must be 'PPO', 'RecurrentPPO' or 'RLlibPPO', got {algorithm!r}")
     try:
         return algorithm_class.load(path, device="cpu")
     except Exception as e:  # a damaged archive fails in many ways inside SB3 and torch; each is this file's fault

@@ -1,17 +1,31 @@
-"""``baselines.paper.reproduce_figures``: the paper's figures 1-5 from the PD and iLQR experts."""
+"""agents.evaluation.paper: the paper's figures 1-5 from the PD and iLQR experts, and the README's numbers."""
+
+from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
-from baselines.paper import FIGURES, reproduce_figures
+from agents.evaluation.paper import FIGURES, RUNS, capture_sentence, reproduce_figures
 
-RUNS = ("pd_open", "ilqr_high_open", "ilqr_low_open", "ilqr_high_obstacle")
+README = Path(__file__).resolve().parents[1] / "README.md"
 
 
-def test_reproduce_figures_writes_the_five_figures_and_every_run_captures(tmp_path, capsys):
-    output = tmp_path / "figures"  # created by reproduce_figures
-    times = reproduce_figures(output)
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory):
+    """The figures' folder, the times to capture and what reproduce_figures printed."""
+    import contextlib
+    import io
 
+    output = tmp_path_factory.mktemp("paper") / "figures"  # created by reproduce_figures
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        times = reproduce_figures(output)
+    return output, times, printed.getvalue()
+
+
+def test_reproduce_figures_writes_the_five_figures(paper):
+    output, _, _ = paper
     assert FIGURES == (
         "figure1_pd_trajectory.png", "figure2_ilqr_trajectories.png", "figure3_ilqr_controls.png",
         "figure4_obstacle_trajectories.png", "figure5_obstacle_controls.png",
@@ -26,11 +40,22 @@ def test_reproduce_figures_writes_the_five_figures_and_every_run_captures(tmp_pa
         assert width > 400 and height > 300
         assert pixels.std() > 5, f"{name} is blank"
 
+
+def test_every_paper_run_captures_and_is_printed(paper):
+    _, times, printed = paper
     assert set(times) == set(RUNS)
     for name in RUNS:
         assert times[name] is not None, f"{name} did not capture the source"
         assert 0.0 < times[name] < 30.0
-    printed = capsys.readouterr().out
-    for name in RUNS:
-        assert name in printed
-        assert f"captured in {times[name]:.1f} s" in printed
+        assert name in printed and f"captured in {times[name]:.1f} s" in printed
+    assert f"times to capture: {capture_sentence(times)}" in printed
+
+
+def test_the_readme_quotes_the_times_the_code_prints(paper):
+    """The README's sentence of the paper's times to capture is the one ``drone-rad paper`` prints."""
+    _, times, _ = paper
+    readme = " ".join(README.read_text().split())  # line breaks in the Markdown do not matter
+    sentence = capture_sentence(times)
+    if sentence not in readme:
+        pytest.fail(f"README.md does not quote what `drone-rad paper` prints now: {sentence!r}; run "
+                    "`drone-rad paper --output docs/figures` and update the README's sentence", pytrace=False)

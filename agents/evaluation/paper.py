@@ -1,37 +1,30 @@
-"""The paper's figures 1-5, flown in ``DroneRad-v0`` by the PD and iLQR experts (``drone-rad paper``).
+"""The paper's figures 1-5, flown in ``DroneRad-v1`` by the PD and iLQR experts (``drone-rad paper``).
 
-Every run is ``gym.make("DroneRad-v0", scenario=..., noise="none")`` (the paper's noiseless
-sensor), reset with seed 0 and flown by an expert until the episode ends. The drone starts at
-rest at (0, 0), the source is at (5, 5); ``paper_obstacle`` adds the non-attenuating obstacle of
-radius 0.5 m at (1, 5) of section 5.2.2.
+Every run is one episode of the suite's episode loop (:func:`~agents.evaluation.episodes.run_chunk`)
+in ``DroneRad-v1`` with ``scenario=...`` and ``noise="none"`` (the paper's noiseless sensor),
+seed 0, flown by an expert until the episode ends. The drone starts at rest at (0, 0), the
+source is at (5, 5); ``paper_obstacle`` adds the non-attenuating obstacle of radius 0.5 m at
+(1, 5) of section 5.2.2.
 
-======================================  =====================================================
-file                                    what it shows (paper figure)
-======================================  =====================================================
-``figure1_pd_trajectory.png``           Fig. 1: the PD expert's trajectory (eqs. 11-13).
-``figure2_ilqr_trajectories.png``       Fig. 2: iLQR with the high-cost weights (left,
-                                        ``Q = diag[10,10,10,2,2,2]``, ``Qf = 100 I``) and the
-                                        low-cost ones (right, ``Q = diag[3,3,3,.6,.6,.6]``,
-                                        ``Qf = 30 I``); ``R = 0.1 I``, T = 5 s, dt = 0.2 s.
-``figure3_ilqr_controls.png``           Fig. 3: thrust F and moment M of those two runs.
-``figure4_obstacle_trajectories.png``   Fig. 4: iLQR (high cost) in open space (left) and with
-                                        the obstacle (right), whose danger region (radius +
-                                        the iLQR ``obstacle_margin``) is the dashed circle.
-``figure5_obstacle_controls.png``       Fig. 5: thrust F and moment M of those two runs.
-======================================  =====================================================
+The files, in the order of the paper's figures:
+
+- ``figure1_pd_trajectory.png``: Fig. 1, the PD expert's trajectory (eqs. 11-13).
+- ``figure2_ilqr_trajectories.png``: Fig. 2, iLQR with the high-cost weights (left,
+  Q = diag[10,10,10,2,2,2], Qf = 100 I) and the low-cost ones (right, Q = diag[3,3,3,.6,.6,.6],
+  Qf = 30 I); R = 0.1 I, T = 5 s, dt = 0.2 s.
+- ``figure3_ilqr_controls.png``: Fig. 3, thrust F and moment M of those two runs.
+- ``figure4_obstacle_trajectories.png``: Fig. 4, iLQR (high cost) in open space (left) and with
+  the obstacle (right), whose danger region (radius + the iLQR ``obstacle_margin``) is the
+  dashed circle.
+- ``figure5_obstacle_controls.png``: Fig. 5, thrust F and moment M of those two runs.
 
 On the trajectories, dots mark where the readings were taken (the mean position over each
-reading's integration interval, where the estimator places it) and crosses the Levenberg-
-Marquardt estimates of the source (eq. 1) after each reading, from the third on; filled
-crosses are estimates flagged reliable. Controls are in physical units
+reading's integration interval) and crosses the belief's estimate of the source after each
+reading; filled crosses are estimates flagged reliable. Controls are in physical units
 (``env.unwrapped.action_to_control``), held over each 0.1 s control period.
 
-Measured times to capture (seed 0, noiseless): PD 11.9 s; iLQR high cost 6.5 s; iLQR low cost
-6.6 s; iLQR high cost with the obstacle 6.5 s. The experts first explore (up, sideways, then an
-inward spiral toward the estimate) and fly to (5, 5) once the estimate is reliable; with the
-obstacle the iLQR path bends around the danger region at the obstacle's height and keeps
-about 0.6 m (the margin) from its surface, where the paper's iLQR entered it.
-:func:`reproduce_figures` prints these numbers for the current code.
+:func:`reproduce_figures` prints the runs' times to capture in one sentence
+(:func:`capture_sentence`), the sentence the README quotes; a test holds the README to it.
 """
 
 from __future__ import annotations
@@ -40,21 +33,20 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import gymnasium as gym
 import matplotlib
 
 matplotlib.use("Agg")  # files only, no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-import drone_rad_env  # noqa: E402,F401  (registers DroneRad-v0)
-from agents.plots import draw_scene, plot_controls  # noqa: E402
+from agents.evaluation.episodes import Chunk, run_chunk  # noqa: E402
+from agents.evaluation.plots import draw_scene, plot_controls  # noqa: E402
 from baselines.ilqr import ILQRSettings  # noqa: E402
 from baselines.ilqr_expert import ILQRExpert  # noqa: E402
 from baselines.pd_expert import PDExpert  # noqa: E402
 from drone_rad_env.scenarios import Scenario  # noqa: E402
 
-__all__ = ["FIGURES", "Flight", "fly", "reproduce_figures"]
+__all__ = ["FIGURES", "RUNS", "Flight", "capture_sentence", "fly", "reproduce_figures"]
 
 FIGURES = (
     "figure1_pd_trajectory.png",
@@ -64,6 +56,9 @@ FIGURES = (
     "figure5_obstacle_controls.png",
 )
 """The files :func:`reproduce_figures` writes, in the order of the paper's figures."""
+
+RUNS = ("pd_open", "ilqr_high_open", "ilqr_low_open", "ilqr_high_obstacle")
+"""The paper's four runs, as :func:`reproduce_figures` names them."""
 
 HIGH_COST = "iLQR, Q = diag[10,10,10,2,2,2], Qf = 100 I"
 LOW_COST = "iLQR, Q = diag[3,3,3,0.6,0.6,0.6], Qf = 30 I"
@@ -82,8 +77,8 @@ class Flight:
         controls: thrust and moment ``[T, 2]`` [N, N m] applied at each step.
         dt: the control period [s].
         readings: where each reading was taken ``[R, 2]`` (mean position over its interval).
-        estimates: the source estimate after each reading that had one ``[E, 2]``.
-        reliable: whether each of those estimates was flagged reliable ``[E]``.
+        estimates: the source estimate after each reading ``[R, 2]``.
+        reliable: whether each of those estimates was flagged reliable ``[R]``.
         cause: why the episode ended ('capture', 'collision', 'out_of_arena', 'time_limit').
     """
 
@@ -118,32 +113,18 @@ class Flight:
         return min(gaps, default=float("inf"))
 
 
-def fly(scenario: str, make_expert: Callable[[gym.Env], object], label: str, seed: int = 0) -> Flight:
-    """Fly one noiseless episode of ``scenario`` with the expert ``make_expert(env)`` until it ends."""
-    env = gym.make("DroneRad-v0", scenario=scenario, noise="none")
-    sim = env.unwrapped
-    expert = make_expert(env)
-    obs, info = env.reset(seed=seed)
-    per_reading = sim.config.steps_per_measurement
-    states, controls = [sim.state], []
-    readings, estimates, reliable = [sim.state[:2]], [], []
-    while True:
-        action, _ = expert.predict(obs, deterministic=True)
-        controls.append(sim.action_to_control(np.clip(action, -1.0, 1.0)))
-        obs, _, terminated, truncated, info = env.step(action)
-        states.append(sim.state)
-        if info["new_reading"]:
-            readings.append(np.mean([s[:2] for s in states[-per_reading:]], axis=0))
-            if np.isfinite(info["estimate_std"]):  # the estimator runs from the third reading on
-                estimates.append(info["estimate"])
-                reliable.append(info["estimate_reliable"])
-        if terminated or truncated:
-            break
-    env.close()
+def fly(scenario: str, make_expert: Callable[[object], object], label: str, seed: int = 0) -> Flight:
+    """Fly one noiseless episode of the preset ``scenario`` with the expert ``make_expert(env)`` until it ends.
+
+    The episode is a chunk of one in the suite's episode loop (a vector env of one), which
+    equals the scalar env reset with the same seed.
+    """
+    chunk = Chunk(condition="paper", env={"scenario": scenario, "noise": "none"}, policy=label, first_seed=seed, count=1)
+    (record,) = run_chunk(chunk, make_expert, trace=True)
+    trace = record.trace
     return Flight(
-        label=label, scenario=sim.scenario, states=np.array(states), controls=np.array(controls),
-        dt=sim.config.control_period, readings=np.array(readings), estimates=np.array(estimates).reshape(-1, 2),
-        reliable=np.array(reliable, dtype=bool), cause=info["cause"],
+        label=label, scenario=trace.scenario, states=trace.states, controls=trace.controls, dt=trace.dt,
+        readings=trace.readings, estimates=trace.estimates, reliable=trace.reliable, cause=record.cause,
     )
 
 
@@ -255,7 +236,20 @@ def reproduce_figures(output: Path) -> dict[str, float | None]:
         "Figure 5: iLQR controls, open space vs obstacle" + (" (the curves coincide)" if same else ""),
     )
 
+    times = {name: flight.capture_time for name, flight in runs.items()}
     print(f"figures 1-5 in {output}/")
     for name, flight in runs.items():
         print(f"  {name:20s} {flight.label:45s} {flight.scenario.name:15s} {_outcome(flight)}")
-    return {name: flight.capture_time for name, flight in runs.items()}
+    print(f"times to capture: {capture_sentence(times)}")
+    return times
+
+
+def capture_sentence(times: dict[str, float | None]) -> str:
+    """The runs' times to capture as the README quotes them:
+    ``"PD 11.9 s; iLQR high cost 6.5 s, low cost 6.6 s; iLQR with the obstacle 6.5 s"``."""
+
+    def t(name: str) -> str:
+        return "not captured" if times[name] is None else f"{times[name]:.1f} s"
+
+    return (f"PD {t('pd_open')}; iLQR high cost {t('ilqr_high_open')}, low cost {t('ilqr_low_open')}; "
+            f"iLQR with the obstacle {t('ilqr_high_obstacle')}")

@@ -1,0 +1,158 @@
+"""Figures: trajectories over the arena, controls over time, the ranking per tier, and GIFs of flights.
+
+Files only (matplotlib's Agg backend): every function writes one file and returns its path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only, no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+
+from drone_rad_env.scenarios import Scenario  # noqa: E402
+
+__all__ = ["POLICY_COLORS", "draw_scene", "plot_controls", "plot_ranking", "plot_trajectories", "policy_color", "save_gif"]
+
+POLICY_COLORS = {"PD": "tab:orange", "iLQR": "tab:blue", "Info": "tab:purple", "PPO": "tab:green", "Oracle": "0.25"}
+"""Each built-in policy's colour in every figure; other policies take matplotlib's later cycle colours."""
+_OTHER_COLORS = ("tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:red")
+
+
+def policy_color(policy: str, policies: Sequence[str] = ()) -> str:
+    """The colour of ``policy``: its own for the built-in ones, else one by its place in ``policies``."""
+    if policy in POLICY_COLORS:
+        return POLICY_COLORS[policy]
+    others = [p for p in policies if p not in POLICY_COLORS]
+    index = others.index(policy) if policy in others else 0
+    return _OTHER_COLORS[index % len(_OTHER_COLORS)]
+
+
+def draw_scene(ax, scenario: Scenario, danger_margin: float | None = None) -> None:
+    """The arena, obstacles (and their danger regions), start and source on ``ax``."""
+    arena = scenario.arena
+    ax.add_patch(plt.Rectangle((arena.x_min, 0.0), arena.width, arena.ceiling, fill=False, lw=0.8, color="0.6"))
+    ax.axhline(0.0, color="0.45", lw=1.5)
+    for ob in scenario.obstacles:
+        ax.add_patch(Circle(ob.center, ob.radius, color="0.35" if ob.mu == 0 else "#46567a", alpha=0.85, lw=0))
+        if danger_margin:
+            ax.add_patch(Circle(ob.center, ob.radius + danger_margin, fill=False, ls="--", lw=0.8, color="tab:red"))
+    ax.plot(*scenario.start_position, "ks", ms=6, label="start")
+    ax.plot(*scenario.source, marker="*", color="#d62878", ms=14, ls="none", label="source")
+    ax.set_xlim(arena.x_min - 0.3, arena.x_max + 0.3)
+    ax.set_ylim(-0.3, arena.ceiling + 0.3)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def plot_trajectories(
+    path: Path,
+    panels: Sequence[tuple[Scenario, dict[str, np.ndarray], str]],
+    title: str,
+    danger_margin: float | None = None,
+    zoom: bool = False,
+) -> Path:
+    """One panel per scenario, each overlaying the trajectories ``{label: [T, 2]}``; saved as PNG."""
+    cols = min(len(panels), 2)
+    rows = int(np.ceil(len(panels) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(6.2 * cols, 4.6 * rows), squeeze=False)
+    labels = list(dict.fromkeys(label for _, trajectories, _ in panels for label in trajectories))
+    for ax, (scenario, trajectories, subtitle) in zip(axes.flat, panels):
+        draw_scene(ax, scenario, danger_margin)
+        for label, xy in trajectories.items():
+            color = policy_color(label, labels)
+            ax.plot(xy[:, 0], xy[:, 1], color=color, lw=1.8, label=label)
+            ax.plot(xy[-1, 0], xy[-1, 1], "o", color=color, ms=4)
+        if zoom:
+            points = np.concatenate([*trajectories.values(), [scenario.source, scenario.start_position]])
+            low, high = points.min(axis=0) - 1.0, points.max(axis=0) + 1.0
+            ax.set_xlim(low[0], high[0])
+            ax.set_ylim(max(low[1], -0.3), high[1])
+        ax.set_title(subtitle, fontsize=10)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    axes.flat[0].legend(loc="upper left", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_controls(path: Path, series: dict[str, tuple[np.ndarray, np.ndarray]], title: str) -> Path:
+    """Thrust and moment over time for each ``{label: (time [T], controls [T, 2])}``; saved as PNG."""
+    fig, (ax_f, ax_m) = plt.subplots(2, 1, figsize=(7.5, 5.2), sharex=True)
+    for label, (t, u) in series.items():
+        ax_f.step(t, u[:, 0], where="post", lw=1.4, label=label)
+        ax_m.step(t, u[:, 1], where="post", lw=1.4, label=label)
+    ax_f.set_ylabel("thrust F [N]")
+    ax_m.set_ylabel("moment M [N m]")
+    ax_m.set_xlabel("time [s]")
+    ax_f.legend(fontsize=8)
+    ax_f.grid(alpha=0.3)
+    ax_m.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_ranking(path: Path, summaries: Sequence, conditions: Sequence[str], reference: str = "Oracle") -> Path:
+    """Per condition (a column each): success with its Wilson interval (top) and the search
+    overhead with its paired bootstrap interval (bottom) of every policy; saved as PNG.
+
+    ``summaries`` are :class:`~agents.evaluation.tables.Summary` rows. The reference's own
+    overhead is 1 by definition and is drawn as the dashed line instead of a bar.
+    """
+    conditions = [c for c in conditions if any(s.condition == c for s in summaries)]
+    if not conditions:
+        raise ValueError("plot_ranking needs summaries of at least one of the conditions")
+    policies = list(dict.fromkeys(s.policy for s in summaries if s.condition in conditions))
+    fig, axes = plt.subplots(2, len(conditions), figsize=(3.3 * len(conditions) + 0.8, 6.4), squeeze=False,
+                             sharey="row", layout="constrained")
+    for column, condition in enumerate(conditions):
+        rows = {s.policy: s for s in summaries if s.condition == condition}
+        top, bottom = axes[0, column], axes[1, column]
+        for x, policy in enumerate(policies):
+            s = rows.get(policy)
+            if s is None:
+                continue
+            color = policy_color(policy, policies)
+            top.bar(x, 100 * s.success_rate, color=color, width=0.7)
+            top.errorbar(x, 100 * s.success_rate, yerr=[[100 * (s.success_rate - s.success_low)],
+                                                         [100 * (s.success_high - s.success_rate)]],
+                         color="black", capsize=3, lw=1)
+            if policy != reference and np.isfinite(s.overhead):
+                error = [[s.overhead - s.overhead_low], [s.overhead_high - s.overhead]] if np.isfinite(s.overhead_low) else None
+                bottom.bar(x, s.overhead, color=color, width=0.7)
+                if error is not None:
+                    bottom.errorbar(x, s.overhead, yerr=error, color="black", capsize=3, lw=1)
+        episodes = max((s.episodes for s in rows.values()), default=0)
+        top.set_title(f"{condition} ({episodes} scenes)", fontsize=10)
+        bottom.axhline(1.0, color="0.3", ls="--", lw=1)
+        for ax in (top, bottom):
+            ax.set_xticks(range(len(policies)), policies, rotation=45, ha="right", fontsize=8)
+            ax.grid(axis="y", alpha=0.3)
+        top.set_ylim(0, 105)
+    axes[0, 0].set_ylabel("success [%] (Wilson 95 %)")
+    axes[1, 0].set_ylabel(f"time over the {reference}'s\n(paired bootstrap 95 %)")
+    fig.suptitle(f"Success and search overhead per policy (the {reference}: dashed line)", fontsize=11)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def save_gif(path: Path, frames: Sequence[np.ndarray], fps: int = 10) -> Path:
+    """Frames ``[H, W, 3]`` uint8 as an animated GIF (Pillow, which matplotlib already needs)."""
+    from PIL import Image
+
+    images = [Image.fromarray(frame) for frame in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0, optimize=True)
+    return path
