@@ -37,7 +37,10 @@ What it reports (:class:`SourceEstimate`): the estimate, the strength, the posit
 disc about the estimate that holds 90 % of the posterior mass), the position entropy, the mass
 of the dominant mode (the posterior within ``mode_separation`` of the estimate), the best
 cell of the rest (the second mode) and its mass, and ``reliable``: the credible radius is at
-most ``reliable_radius`` (1 m). A mirror ambiguity shows as two modes and a wide radius.
+most ``reliable_radius`` (1 m), the point estimate is a fit (three readings or more) and the fit
+explains the readings (its chi-square within what counting noise leaves: readings that no source
+of the prior explains, such as no signal above the background anywhere, are never reliable). A
+mirror ambiguity shows as two modes and a wide radius.
 
 Every problem of a batch is computed independently and identically, which is what lets the
 scalar and the vector environment agree bit for bit.
@@ -76,7 +79,8 @@ class BeliefSettings:
             range widened by this factor at each end.
         relative_error: fractional calibration uncertainty of a reading, added in quadrature.
         credible_mass: the posterior mass of the credible disc (0.9: the 90 % credible radius).
-        reliable_radius: an estimate is reliable when its credible radius is at most this [m].
+        reliable_radius: an estimate is reliable when its credible radius is at most this [m]
+            (and its fit explains the readings).
         mode_separation: posterior mass within this distance [m] of the estimate is its mode's.
         max_iterations: Levenberg-Marquardt iteration limit of the point estimate's refinement.
     """
@@ -285,9 +289,50 @@ def log_strength_integral(a, b, k_low, k_high):
     if t_high > max(beta, 0.0) + 9.0:
         return first  # the integrand beyond k_high is below e^-40 of its peak
     second = _log_tail(beta, t_high)
-    if second >= first:  # the range is a sliver
-        return math.log(math.log(k_high / k_low)) - 0.5 * (t_low * t_low) + beta * t_low
+    if first - second < 1.0:
+        # the range holds less than two thirds of the tail above t_low (below the integrand's peak, or a
+        # sliver): the difference of the two tails would cancel to the tables' rounding; integrate it
+        return _log_range(beta, t_low, t_high)
     return first + math.log1p(-math.exp(second - first))
+
+
+_RANGE_PANELS = 6
+"""Panels on each side of the integrand's largest point in :func:`_log_range`, each twice as wide as the last."""
+_RANGE_NODES, _RANGE_WEIGHTS = np.polynomial.legendre.leggauss(6)
+
+
+@njit(cache=True)
+def _log_range(beta, t_low, t_high):
+    """``log int_{t_low}^{t_high} exp(-tau^2 / 2 + beta tau) dtau / tau`` by Gauss-Legendre in ``log tau``.
+
+    The exponent ``-(tau - beta)^2 / 2 + beta^2 / 2`` is largest at ``tau* = beta`` clamped to the
+    range; on either side of it the range is cut where the integrand has fallen by ``e^-40`` and
+    covered by panels that widen geometrically away from ``tau*``, so that a sharp peak at either
+    end of the range is resolved as finely as a broad one (within 3e-4 of the log, 1e-5 mostly).
+    """
+    peak = min(max(beta, t_low), t_high)
+    s_peak = math.log(peak)
+    top = -0.5 * peak * peak + beta * peak  # the exponent's largest value on the range
+    reach = math.sqrt((peak - beta) ** 2 + 80.0)  # |tau - beta| where the exponent is 40 below top
+    below = beta - reach
+    s_from = math.log(below) if below > t_low else math.log(t_low)
+    s_to = min(math.log(beta + reach), math.log(t_high))
+    total = 0.0
+    for side in range(2):
+        length = (s_peak - s_from) if side == 0 else (s_to - s_peak)
+        if not length > 0.0:
+            continue
+        unit = length / (2.0 ** _RANGE_PANELS - 1.0)
+        for q in range(_RANGE_PANELS):
+            near, far = unit * (2.0 ** q - 1.0), unit * (2.0 ** (q + 1) - 1.0)
+            half, middle = 0.5 * (far - near), 0.5 * (far + near)
+            for k in range(_RANGE_NODES.shape[0]):
+                offset = middle + half * _RANGE_NODES[k]
+                t = math.exp(s_peak - offset if side == 0 else s_peak + offset)
+                total += half * _RANGE_WEIGHTS[k] * math.exp(-0.5 * t * t + beta * t - top)
+    if not total > 0.0:  # a range of no width
+        return top + math.log(max(math.log(t_high / t_low), 1e-300))
+    return top + math.log(total)
 
 
 # -- the noise model ------------------------------------------------------------------------------
@@ -300,10 +345,10 @@ def reading_terms(reading, dwell, background, counting, relative_error):
     counts = reading * dwell
     if counting:
         net = (counts + min(counts, 1.0)) / dwell - background
-        variance = (counts + 1.0) / (dwell * dwell)
+        variance = (counts + 1.0) / max(dwell * dwell, 1e-300)  # (dwell^2 underflows below 1e-154 s)
     else:
         net = reading - background
-        variance = max(counts, 1.0) / (dwell * dwell)
+        variance = max(counts, 1.0) / max(dwell * dwell, 1e-300)
     relative = relative_error * reading
     return net, variance + relative * relative
 
@@ -895,6 +940,14 @@ def _explains(chi2, count, params):
     return chi2 <= 1e-6
 
 
+@njit(cache=True)
+def _consistent(chi2, count):
+    """Whether a fit's chi-square is within what counting noise could leave (the bound of
+    :func:`_explains` with counting statistics, which noiseless readings meet too)."""
+    dof = max(count - 3, 1)
+    return chi2 <= dof + 4.0 * math.sqrt(2.0 * dof) + 10.0
+
+
 MODES = 4
 """Distinct fits a summary hands to the next as warm starts (the posterior's basins)."""
 _MAX_FITS = 40
@@ -1125,10 +1178,16 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
             n_components += 1
     # 5. normalise: the cells (but those a sharp mode holds) and the sharp modes
     replace_sq = (1.5 * max(hx, hy)) ** 2
+    # the masses are summed relative to e^shift: 1 (the peak cell's scale), unless a sharp mode
+    # outweighs the best cell by so much that its mass would overflow (a fit far better than every
+    # cell centre: thousands of counts a reading within a few metres of the source)
+    shift = 0.0
+    for m in range(n_components):
+        shift = max(shift, components[m, 0] - 600.0)
     total = 0.0
     for m in range(n_components):
-        total += math.exp(components[m, 0])
-    mass = np.empty(n_active)  # each cell's mass relative to the peak cell's, then normalised
+        total += math.exp(components[m, 0] - shift)
+    mass = np.empty(n_active)  # each cell's mass relative to the peak cell's (times e^-shift), then normalised
     mean_x = mean_y = 0.0
     kept = 0
     for c in range(n_active):
@@ -1142,7 +1201,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
             log_mass[iy, ix] = -np.inf
             continue
         log_mass[iy, ix] = log_mass[iy, ix] - peak + log_area
-        m_c = math.exp(log_mass[iy, ix])
+        m_c = math.exp(log_mass[iy, ix] - shift)
         total += m_c
         mean_x += m_c * cx
         mean_y += m_c * cy
@@ -1150,8 +1209,8 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         active[kept] = active[c]
         kept += 1
     n_active = kept
-    log_total = math.log(total)
-    inverse_total = 1.0 / total
+    log_total = math.log(total) + shift
+    inverse_total = 1.0 / total  # of the shifted masses
     for m in range(n_components):
         components[m, 0] = math.exp(components[m, 0] - log_total)  # now the mode's posterior mass
     if fitted:
@@ -1268,7 +1327,11 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     report[ENTROPY] = entropy
     report[MODE_MASS] = min(mode_mass, 1.0)
     report[SECOND_X], report[SECOND_Y], report[SECOND_MASS] = second_x, second_y, min(second_mass, 1.0)
-    report[RELIABLE] = 1.0 if radius <= settings[1] else 0.0
+    # reliable: a tight posterior whose fit explains the readings. Without a fit (fewer than three
+    # readings) the cells alone can show a ridge thinner than a cell as a few cell centres, and readings
+    # that no source of the prior explains (no signal above the background anywhere) are not tight
+    # about the truth either.
+    report[RELIABLE] = 1.0 if fitted and radius <= settings[1] and _consistent(chi2, count) else 0.0
     report[CHI2] = chi2
     report[ITERATIONS] = tally[1]
     report[CONVERGED] = converged
@@ -1362,7 +1425,8 @@ class SourceEstimate:
             repeated when there is no mass elsewhere).
         second_mode_mass: posterior mass within ``mode_separation`` of the second mode, outside
             the first.
-        reliable: ``credible_radius <= reliable_radius`` (1 m).
+        reliable: ``credible_radius <= reliable_radius`` (1 m), from a fit (three readings or more)
+            that explains the readings.
         chi_square: the weighted sum of squared residuals at the estimate.
         converged: the refinement met its tolerance.
         n_readings: readings used.
@@ -1432,7 +1496,14 @@ DEFAULT_STRENGTH_RANGE = (5.0e3, 5.0e4)
 """The default environment's source strengths [cps m^2], the default prior's centre."""
 
 
+_FAR = 1.0e6
+"""Positions farther than this [m] outside the arena count as this far: a reading from there carries no
+information either way, and their squares stay finite."""
+
+
 def _finite_array(value, name: str, shape=None) -> np.ndarray:
+    if np.asarray(value).dtype.kind not in "biuf":  # complex numbers, strings and objects are not
+        raise ValueError(f"{name} must be real numbers, got {value!r}")
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -1466,7 +1537,8 @@ def estimate_sources(
     """The posterior of ``B`` sources at once, each from its own readings (see the module docstring).
 
     Args:
-        positions: measurement positions ``[B, n, 2]`` [m] (each reading's mean position).
+        positions: measurement positions ``[B, n, 2]`` [m] (each reading's mean position); a NaN
+            position is a missing reading, one farther than 1e6 m outside the arena counts as that far.
         readings: readings ``[B, n]`` [cps], count rates over ``dwell``; a NaN reading is a
             missing one and is left out.
         valid: which readings to use ``[B, n]`` (a padded history); all finite ones when None.
@@ -1494,9 +1566,10 @@ def estimate_sources(
         A batched :class:`SourceEstimate`.
 
     Raises:
-        ValueError: malformed shapes, a non-finite or negative background, ``dwell <= 0``, a
-            non-finite obstacle row or attenuation, a NaN path variance, a negative reading, or a
-            bad strength range, each named.
+        ValueError: malformed shapes, numbers that are not real, a non-finite or negative
+            background, ``dwell <= 0``, a non-finite obstacle row or attenuation, a NaN path
+            variance, path rows whose weights do not sum to 1, a negative reading, a bad strength
+            range or ``min_distance``, each named.
     """
     settings = BeliefSettings() if settings is None else settings
     if not isinstance(settings, BeliefSettings):
@@ -1510,6 +1583,9 @@ def estimate_sources(
         raise ValueError(f"dwell must be a finite positive number of seconds, got {dwell!r}")
     if noise not in ("poisson", "none"):
         raise ValueError(f"noise must be 'poisson' or 'none', got {noise!r}")
+    if isinstance(min_distance, bool) or not (isinstance(min_distance, (int, float, np.integer, np.floating))
+                                              and math.isfinite(min_distance) and min_distance > 0):
+        raise ValueError(f"min_distance must be a finite positive number of metres, got {min_distance!r}")
     background = _finite_array(background, "background", (n_problems,))
     if not (np.isfinite(background).all() and (background >= 0).all()):
         raise ValueError(f"background must be finite and non-negative, got {background}")
@@ -1552,14 +1628,31 @@ def estimate_sources(
         if not np.isfinite(ends).all():
             raise ValueError("path_ends must be finite (start x, start y, end x, end y) per reading")
         paths[..., PATH_START_X:PATH_END_Y + 1] = ends
+    use = np.isfinite(readings) & np.isfinite(positions).all(axis=-1)
+    if valid is not None:
+        valid = np.asarray(valid)
+        if valid.shape != use.shape:
+            raise ValueError(f"valid must have the shape of readings {use.shape}, got {valid.shape}")
+        use &= valid.astype(bool)
     if path_rows is not None:
         rows = _finite_array(path_rows, "path_rows", (n_problems, n_points, PATH_WIDTH))
         if not np.isfinite(rows).all():
             raise ValueError("path_rows must be finite")
+        used = rows[use]
+        weights = used[:, [PATH_A + PATH_WEIGHT, PATH_B + PATH_WEIGHT]]
+        variances = used[:, [PATH_A + PATH_XX, PATH_A + PATH_YY, PATH_B + PATH_XX, PATH_B + PATH_YY]]
+        if (weights < 0).any() or (np.abs(weights.sum(axis=1) - 1.0) > 1e-9).any() or (variances < 0).any():
+            raise ValueError("path_rows must have halves' weights that are non-negative and sum to 1 and non-negative "
+                             "variances (xx, yy) in each row of a used reading")
         paths = np.array(rows)
-    use = np.isfinite(readings) & np.isfinite(positions).all(axis=-1)
-    if valid is not None:
-        use &= np.asarray(valid, dtype=bool)
+        for column in (PATH_A + PATH_XX, PATH_B + PATH_XX):  # as path_variance's: at most 1e12 m^2
+            paths[..., column : column + 3] = np.clip(paths[..., column : column + 3], -1e12, 1e12)
+    # positions far outside the arena carry no information either way: held at _FAR, the squares stay finite
+    far_low = np.stack([arena[:, 0] - _FAR, np.full(n_problems, -_FAR)], axis=-1)[:, None]
+    far_high = np.stack([arena[:, 1] + _FAR, arena[:, 2] + _FAR], axis=-1)[:, None]
+    positions = np.clip(positions, far_low, far_high)
+    for column in (PATH_A + PATH_X, PATH_B + PATH_X, PATH_START_X, PATH_END_X):
+        paths[..., column : column + 2] = np.clip(paths[..., column : column + 2], far_low, far_high)
     # the used readings first, in order (the kernels read the first count of each row)
     order = np.argsort(~use, axis=1, kind="stable")
     rows = np.arange(n_problems)[:, None]
@@ -1607,14 +1700,10 @@ def estimate_source(positions, readings, **kwargs) -> SourceEstimate:
         >>> np.round(est.position, 4), bool(est.reliable)
         (array([3., 2.]), True)
     """
-    positions = np.asarray(positions, dtype=np.float64)
-    readings = np.asarray(readings, dtype=np.float64)
     batched = {}
     for name, value in kwargs.items():
-        if name in ("background", "valid", "path_variance", "path_ends", "path_rows", "initial") and value is not None:
+        if name in ("background", "valid", "path_variance", "path_ends", "path_rows", "initial", "obstacles") and value is not None:
             batched[name] = np.asarray(value)[None]
-        elif name == "obstacles" and value is not None:
-            batched[name] = np.asarray(value, dtype=np.float64)[None]
         else:
             batched[name] = value
-    return estimate_sources(positions[None], readings[None], **batched)[0]
+    return estimate_sources(np.asarray(positions)[None], np.asarray(readings)[None], **batched)[0]

@@ -19,6 +19,7 @@ from drone_rad_env.simulation import BatchSimulation, action_to_control, control
 __all__ = ["DroneRadEnv", "DroneRadVectorEnv"]
 
 _RESET_OPTIONS = ("scenario",)
+_AUTORESET_NAMES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
 
 
 def _check_actions(action, shape: tuple[int, ...]) -> np.ndarray:
@@ -416,12 +417,13 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         self._sim = None
         if isinstance(num_envs, (bool, np.bool_)) or not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, "next_step", "same_step"):
+        # the names "next_step" and "same_step" too (AutoresetMode's own values are "NextStep" and "SameStep")
+        mode = _AUTORESET_NAMES.get(autoreset_mode, autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
             raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
         self.num_envs = int(num_envs)
         self._setup(self.num_envs, render_mode, keywords)
-        self.metadata = {**self.metadata, "autoreset_mode": AutoresetMode(autoreset_mode),
-                         "render_fps": self._config.render_fps}
+        self.metadata = {**self.metadata, "autoreset_mode": mode, "render_fps": self._config.render_fps}
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.single_observation_space = self._spaces()
@@ -479,7 +481,8 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
             measured = measured | ended
             ended = np.zeros(self.num_envs, dtype=np.bool_)
         self._autoreset = ended
-        info = self._info(truncated & ~restart if final is None else truncated, measured)
+        # (with SAME_STEP the ended ones have started their next episode: their info is its first)
+        info = self._info(truncated & ~restart if final is None else truncated & ~final[2], measured)
         if final is not None:
             final_obs, final_info, done = final
             info["final_obs"] = _final_observations(final_obs, done)

@@ -50,6 +50,7 @@ NOISE_MODELS = ("none", "poisson")
 
 EXACT_POISSON_LIMIT = 1.0e5
 """Expected counts up to which :func:`poisson_count` inverts the Poisson distribution exactly."""
+_LARGEST = np.finfo(np.float64).max
 
 
 @njit(cache=True)
@@ -140,8 +141,8 @@ def poisson_count(lam, u1, u2):
     """A Poisson(``lam``) count from two uniforms in ``[0, 1)``.
 
     Up to :data:`EXACT_POISSON_LIMIT` expected counts, the exact inversion of the Poisson
-    distribution at ``u1`` (``u2`` unused): the smallest ``k`` with ``F(k) > u1``, searched
-    from the mode, ``O(sqrt(lam))`` terms. Above it, the normal quantile of ``(u1, u2)`` with the
+    distribution at ``u1`` (``u2`` unused): the smallest ``k`` with ``F(k) > u1``, in
+    ``O(sqrt(lam))`` terms, exact in both tails. Above it, the normal quantile of ``(u1, u2)`` with the
     Cornish-Fisher correction for the Poisson skew, ``lam + sqrt(lam) z + (z^2 - 1) / 6``
     (within a count of exact where the spread is hundreds of counts), so that a very strong
     source still gives a finite reading.
@@ -153,29 +154,46 @@ def poisson_count(lam, u1, u2):
     if not lam > 0.0:
         return 0.0
     if lam > EXACT_POISSON_LIMIT:
+        lam = min(lam, _LARGEST)  # an infinite expectation counts as the largest finite one
         z = _standard_normal(u1, u2)
-        return max(math.floor(lam + math.sqrt(lam) * z + (z * z - 1.0) / 6.0 + 0.5), 0.0)
-    mode = math.floor(lam)
+        # np.floor, not math.floor: numba's math.floor returns an int64, which overflows above 9.2e18
+        return max(np.floor(lam + math.sqrt(lam) * z + (z * z - 1.0) / 6.0 + 0.5), 0.0)
+    mode = float(math.floor(lam))
     p_mode = math.exp(mode * math.log(lam) - lam - math.lgamma(mode + 1.0))
-    # F(mode): the pmf summed downward from the mode until the terms no longer count
-    cdf, p, k = p_mode, p_mode, mode
-    while k > 0.0 and p > 1e-18 * cdf:
+    # The pmf summed from the mode down and up until its terms no longer count (1e-25 of the
+    # whole, far below the smallest uniform, 2^-53, that the generators give): F(mode) and
+    # 1 - F(mode), both off by p_mode's rounding (relative 1e-10 at large lam), which their total
+    # takes out. Each tail is then searched from its far end, where its sum is exact: a CDF
+    # accumulated towards 1 cannot resolve the upper tail (1 - u1 of 1e-8 or less).
+    below, p, low = p_mode, p_mode, mode
+    while low > 0.0 and p > 1e-25 * below:
+        p *= low / lam
+        low -= 1.0
+        below += p
+    p_low = p
+    above, p, high = 0.0, p_mode, mode
+    while True:
+        high += 1.0
+        p *= lam / high
+        above += p
+        if p <= 1e-25 * (below + above):
+            break
+    total = below + above
+    if u1 * total < below:  # at or below the mode: F(k) summed up from the bottom, the first k with F(k) > u1
+        target = u1 * total
+        k, p, cdf = low, p_low, p_low
+        while cdf <= target and k < mode:
+            k += 1.0
+            p *= lam / k
+            cdf += p
+        return k
+    # above the mode: the survival S(k) = 1 - F(k) summed down from the top, the first k with S(k) < 1 - u1
+    target = (1.0 - u1) * total
+    k, survival = high, 0.0
+    while k > mode + 1.0 and survival + p < target:  # S(k - 1) = S(k) + p_k is below it too: step down
+        survival += p
         p *= k / lam
         k -= 1.0
-        cdf += p
-    if u1 < cdf:  # at or below the mode: step down while F(k - 1) still exceeds u1
-        k, p = mode, p_mode
-        while k > 0.0 and cdf - p > u1:
-            cdf -= p
-            p *= k / lam
-            k -= 1.0
-        return k
-    k, p = mode, p_mode
-    limit = mode + 50.0 * math.sqrt(lam) + 50.0  # F is within rounding of 1 long before this
-    while cdf <= u1 and k < limit:
-        k += 1.0
-        p *= lam / k
-        cdf += p
     return k
 
 

@@ -106,3 +106,38 @@ def test_bad_step_arguments(quad):
         quad.step(np.zeros(6), quad.hover_control, dt=0.1, substeps=0)
     with pytest.raises(ValueError, match="shape"):
         quad.step(np.zeros(4), quad.hover_control, dt=0.1)
+
+
+def test_limits_and_clipping(quad):
+    p = quad.params
+    np.testing.assert_array_equal(p.control_low, [0.0, -p.max_moment])
+    np.testing.assert_array_equal(p.control_high, [p.max_thrust, p.max_moment])
+    np.testing.assert_array_equal(quad.clip_control(np.array([[-1.0, 1.0], [50.0, -1.0], [3.0, 0.01]])),
+                                  [[0.0, p.max_moment], [p.max_thrust, -p.max_moment], [3.0, 0.01]])
+    np.testing.assert_array_equal(p.as_array(), [p.mass, p.inertia, p.gravity, p.max_thrust, p.max_moment])
+    assert quad.hover_control[0] == pytest.approx(p.mass * p.gravity)
+
+
+def test_the_kernel_steps_in_place():
+    from drone_rad_env.dynamics import rk4_step
+
+    p = QuadrotorParams().as_array()
+    state = np.array([0.0, 5.0, 0.1, 1.0, 0.5, 2.0])
+    out = np.empty(6)
+    rk4_step(state, 6.0, 0.01, 0.1, 2, p, out)
+    rk4_step(state, 6.0, 0.01, 0.1, 2, p, state)  # out may be the state itself
+    np.testing.assert_array_equal(state, out)
+
+
+@pytest.mark.parametrize("kwargs", [{"mass": True}, {"inertia": "small"}, {"gravity": None}])
+def test_parameters_must_be_numbers(kwargs):
+    with pytest.raises(ValueError, match=f"QuadrotorParams.{next(iter(kwargs))} must be a number"):
+        QuadrotorParams(**kwargs)
+
+
+def test_numpy_parameters_are_accepted_and_a_bad_params_object_refused():
+    assert QuadrotorParams(mass=np.float32(0.5)).mass == 0.5
+    with pytest.raises(ValueError, match="params must be a QuadrotorParams"):
+        PlanarQuadrotor({"mass": 1.0})
+    with pytest.raises(ValueError, match="dt"):
+        PlanarQuadrotor().step(np.zeros(6), np.zeros(2), dt=True)

@@ -1,88 +1,210 @@
+"""The environments: both checkers, determinism, vector = scalar bit for bit, episode ends, the Gymnasium
+plumbing (pickling, spec, rendering, video), bad input and the documented interface."""
+
+import gc
+import math
 import pickle
+import sys
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from gymnasium.utils.env_checker import data_equivalence
+from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import drone_rad_env
-from drone_rad_env import ENV_IDS, DroneRadEnv, Obstacle, Scenario
+from drone_rad_env import ENV_IDS, TIER_IDS, DroneRadEnv, DroneRadVectorEnv, Obstacle, Scenario
+from drone_rad_env import simulation
 
-SETTINGS = [
-    {"noise": "none"},
-    {"noise": "poisson"},
-    {"noise": "poisson", "attenuation": True},
-    {"scenario": "paper_obstacle", "noise": "none"},
-]
+# -- the checkers ------------------------------------------------------------------------------------------
+
+
+def test_the_registered_ids():
+    assert ENV_IDS == ("DroneRad-v1", "DroneRad-Weak-v1", "DroneRad-Shielded-v1", "DroneRad-Cluttered-v1")
+    assert set(TIER_IDS) == {"weak", "shielded", "cluttered"}
+    for env_id in ENV_IDS:
+        spec = gym.spec(env_id)
+        assert spec.max_episode_steps == 300 and spec.vector_entry_point == "drone_rad_env.envs:DroneRadVectorEnv"
+    assert gym.make("DroneRad-Weak-v1").unwrapped.config.tier == "weak"
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
-@pytest.mark.parametrize("kwargs", SETTINGS, ids=lambda k: "-".join(f"{v}" for v in k.values()))
-def test_gymnasium_and_sb3_checkers_pass(env_id, kwargs):
-    env = gym.make(env_id, **kwargs)
+def test_both_checkers_pass_every_registered_id(env_id):
+    env = gym.make(env_id)
     gym_check_env(env.unwrapped)  # warnings are errors in this suite
     sb3_check_env(env.unwrapped)
-    env.close()
+
+
+SETTINGS = [
+    {"noise": "none"},
+    {"attenuation": True},
+    {"tier": "shielded", "noise": "none"},
+    {"scenario": "paper_open"},
+    {"scenario": "paper_obstacle", "attenuation": True},
+    {"observed_obstacles": 0},
+    {"observed_obstacles": 6},
+    {"max_obstacles": 0},
+    {"max_obstacles": 8},
+    {"min_obstacles": 8, "max_obstacles": 8, "obstacle_gap": 1.2},
+    {"measurement_interval": 0.5, "control_period": 0.25},
+]
+
+
+@pytest.mark.parametrize("keywords", SETTINGS, ids=lambda k: ",".join(f"{n}={v}" for n, v in k.items()))
+def test_both_checkers_pass_across_settings(keywords):
+    env = gym.make("DroneRad-v1", **keywords)
+    gym_check_env(env.unwrapped)
+    sb3_check_env(env.unwrapped)
+
+
+def test_the_belief_map_observation_passes_gymnasiums_checker():
+    env = gym.make("DroneRad-v1", observation="belief_map")
+    assert isinstance(env.observation_space, gym.spaces.Dict) and env.observation_space["belief"].shape == (20, 30)
+    gym_check_env(env.unwrapped)
+    obs, _ = env.reset(seed=0)
+    assert obs["belief"].max() == 1.0 and obs["belief"].min() >= 0.0  # the cells' masses over their peak
+    assert obs["features"].shape == (49,)
+
+
+@pytest.mark.xfail(strict=True, raises=UserWarning,
+                   reason="SB3's checker warns that the [20, 30] belief image is neither an image nor a 1-D vector; "
+                          "a flat [600] belief (which SB3's MultiInputPolicy flattens to anyway) would pass, but "
+                          "agents/evaluation/told.py reads the [NY, NX] shape")
+def test_the_belief_map_observation_passes_sb3s_checker():
+    sb3_check_env(gym.make("DroneRad-v1", observation="belief_map").unwrapped)
+
+
+# -- determinism and vector = scalar ---------------------------------------------------------------------------
+
+
+def random_actions(rng, n=None):
+    """Wild actions: the drones crash within seconds, so that episodes end often."""
+    shape = (2,) if n is None else (n, 2)
+    return np.clip(rng.normal(0.1, 0.6, shape), -1, 1).astype(np.float32)
 
 
 def rollout(env, seed, steps, action_seed=0):
     rng = np.random.default_rng(action_seed)
     out = [env.reset(seed=seed)]
     for _ in range(steps):
-        action = np.clip(rng.normal(0.0, 0.3, 2), -1, 1).astype(np.float32)
-        result = env.step(action)
+        result = env.step(random_actions(rng))
         out.append(result)
         if result[2] or result[3]:
             out.append(env.reset())
     return out
 
 
-def test_same_seed_same_episode_bit_for_bit():
-    a = rollout(gym.make("DroneRad-v0"), seed=3, steps=200)
-    b = rollout(gym.make("DroneRad-v0"), seed=3, steps=200)
-    c = rollout(gym.make("DroneRad-v0"), seed=4, steps=200)
-    assert gym.utils.env_checker.data_equivalence(a, b, exact=True)
-    assert not gym.utils.env_checker.data_equivalence(a, c)
+def test_the_same_seed_gives_the_same_episodes_bit_for_bit():
+    a = rollout(gym.make("DroneRad-v1", attenuation=True), seed=3, steps=300)
+    b = rollout(gym.make("DroneRad-v1", attenuation=True), seed=3, steps=300)
+    c = rollout(gym.make("DroneRad-v1", attenuation=True), seed=4, steps=300)
+    assert sum(len(step) == 2 for step in a) >= 4  # several episodes
+    assert data_equivalence(a, b, exact=True)
+    assert not data_equivalence(a, c)
 
 
-@pytest.mark.parametrize("kwargs", [{"noise": "poisson"}, {"noise": "poisson", "attenuation": True}, {"noise": "none"}])
-def test_vector_env_equals_scalar_envs_step_for_step(kwargs):
-    n, seed = 5, 17
-    envs = gym.make_vec("DroneRad-v0", num_envs=n, **kwargs)
-    singles = [gym.make("DroneRad-v0", **kwargs) for _ in range(n)]
+def test_reset_without_a_seed_continues_the_stream():
+    env = gym.make("DroneRad-v1")
+    first = env.reset(seed=5)
+    second = env.reset()
+    env2 = gym.make("DroneRad-v1")
+    assert data_equivalence(env2.reset(seed=5), first, exact=True)
+    assert data_equivalence(env2.reset(), second, exact=True)
+    assert not data_equivalence(first, second)
+
+
+def assert_info_row(vector_info, i, scalar_info):
+    for key, value in scalar_info.items():
+        assert vector_info[f"_{key}"][i], key
+        np.testing.assert_array_equal(vector_info[key][i], value, err_msg=key)
+
+
+def compare_vector_with_scalars(mode, keywords, n=4, seed=17, steps=250, actions_of=random_actions):
+    envs = gym.make_vec("DroneRad-v1", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode=mode, **keywords)
+    mode = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}.get(mode, mode)
+    assert envs.metadata["autoreset_mode"] == mode
+    # (gym.make's max_episode_steps is its TimeLimit's: another limit is the env's own keyword, as documented)
+    singles = [DroneRadEnv(**keywords) if "max_episode_steps" in keywords else gym.make("DroneRad-v1", **keywords) for _ in range(n)]
     obs, info = envs.reset(seed=seed)
     for i, env in enumerate(singles):
         single_obs, single_info = env.reset(seed=seed + i)
         np.testing.assert_array_equal(obs[i], single_obs)
-        np.testing.assert_array_equal(info["estimate"][i], single_info["estimate"])
+        assert_info_row(info, i, single_info)
     rng = np.random.default_rng(0)
-    pending_reset = np.zeros(n, dtype=bool)
+    pending = np.zeros(n, dtype=bool)  # NEXT_STEP: the sub-environments that reset on this step
     ended = 0
-    for _ in range(400):
-        actions = np.clip(rng.normal(0.0, 0.25, (n, 2)), -1, 1).astype(np.float32)
+    for _ in range(steps):
+        actions = actions_of(rng, n)
         obs, reward, terminated, truncated, info = envs.step(actions)
         for i, env in enumerate(singles):
-            if pending_reset[i]:  # next-step autoreset: the vector env resets where the scalar one is reset
-                single = (*env.reset(), )
-                np.testing.assert_array_equal(obs[i], single[0])
-                assert reward[i] == 0 and not terminated[i] and not truncated[i]
-                pending_reset[i] = False
+            if pending[i]:  # the vector env's reset step: the action is ignored
+                single_obs, single_info = env.reset()
+                np.testing.assert_array_equal(obs[i], single_obs)
+                assert reward[i] == 0.0 and not terminated[i] and not truncated[i]
+                assert_info_row(info, i, single_info)
+                pending[i] = False
                 continue
             s_obs, s_reward, s_term, s_trunc, s_info = env.step(actions[i])
-            np.testing.assert_array_equal(obs[i], s_obs)
             assert reward[i] == np.float32(s_reward)
             assert (terminated[i], truncated[i]) == (s_term, s_trunc)
-            assert info["cause"][i] == s_info["cause"] and info["is_success"][i] == s_info["is_success"]
-            np.testing.assert_array_equal(info["estimate"][i], s_info["estimate"])
-            if s_term or s_trunc:
-                pending_reset[i] = True
+            if (s_term or s_trunc) and mode == AutoresetMode.SAME_STEP:
                 ended += 1
-    assert ended >= n  # the comparison crossed episode boundaries
+                assert info["_final_obs"][i] and info["_final_info"][i]
+                np.testing.assert_array_equal(info["final_obs"][i], s_obs)
+                for key, value in s_info.items():
+                    np.testing.assert_array_equal(info["final_info"][key][i], value, err_msg=key)
+                s_obs, s_info = env.reset()  # the vector env has started the next episode already
+            np.testing.assert_array_equal(obs[i], s_obs)
+            assert_info_row(info, i, s_info)
+            if (s_term or s_trunc) and mode == AutoresetMode.NEXT_STEP:
+                ended += 1
+                pending[i] = True
+    assert ended >= 2 * n  # the comparison crossed several episode ends in every sub-environment (on average)
 
 
-def make(scenario, **kwargs):
-    return gym.make("DroneRad-v0", scenario=scenario, noise="none", **kwargs)
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP], ids=["next_step", "same_step"])
+@pytest.mark.parametrize("keywords", [{}, {"tier": "shielded"}, {"noise": "none", "attenuation": True, "max_episode_steps": 40}],
+                         ids=["default", "shielded", "noiseless-short"])
+def test_the_vector_env_equals_scalar_envs_bit_for_bit(mode, keywords):
+    compare_vector_with_scalars(mode, keywords)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, "next_step", "same_step"], ids=str)
+def test_the_vector_env_equals_scalar_envs_through_truncations(mode):
+    # hovering until the time limit: every episode ends truncated (the SAME_STEP info once called the
+    # next episode's first step a "time_limit" too)
+    compare_vector_with_scalars(mode, {"scenario": "paper_open", "max_episode_steps": 7}, n=3, steps=40,
+                                actions_of=lambda rng, n: np.zeros((n, 2), dtype=np.float32))
+
+
+def test_the_parallel_kernel_equals_the_serial_one(monkeypatch):
+    n = simulation.PARALLEL_BATCH
+    parallel = DroneRadVectorEnv(n, tier="cluttered")
+    if parallel._sim._kernel() is not simulation._batch_parallel:
+        pytest.skip("numba's threading layer here cannot run the parallel kernel from several threads")
+    serial = DroneRadVectorEnv(n, tier="cluttered")
+    monkeypatch.setattr(simulation, "PARALLEL_BATCH", 10**9)
+    assert serial._sim._kernel() is simulation._batch_serial
+    monkeypatch.undo()
+    results = []
+    for env, limit in ((parallel, simulation.PARALLEL_BATCH), (serial, 10**9)):
+        monkeypatch.setattr(simulation, "PARALLEL_BATCH", limit)
+        rng = np.random.default_rng(1)
+        out = [env.reset(seed=9)]
+        for _ in range(60):
+            out.append(env.step(random_actions(rng, n)))
+        results.append(out)
+        monkeypatch.undo()
+    assert data_equivalence(results[0], results[1], exact=True)
+
+
+# -- episode ends ----------------------------------------------------------------------------------------------
+
+
+def make(scenario, **keywords):
+    return gym.make("DroneRad-v1", scenario=scenario, noise="none", **keywords)
 
 
 def run_until_done(env, action, limit=400):
@@ -93,6 +215,21 @@ def run_until_done(env, action, limit=400):
     raise AssertionError("the episode did not end")
 
 
+def test_the_time_limit_truncates():
+    env = gym.make("DroneRad-v1", scenario=Scenario(source=(8.0, 8.0), start=(0.0, 3.0)))
+    env.reset(seed=0)
+    for step in range(1, 301):
+        obs, _, terminated, truncated, info = env.step(np.zeros(2, dtype=np.float32))  # hover holds exactly
+        assert not terminated and truncated == (step == 300)
+    assert info["cause"] == "time_limit" and obs[env.unwrapped.layout.index("time_left")] == 0.0
+    short = DroneRadEnv(scenario="paper_open", max_episode_steps=15)  # the env's own clock, without TimeLimit
+    short.reset(seed=0)
+    assert [short.step(np.zeros(2))[3] for _ in range(15)] == [False] * 14 + [True]
+    envs = DroneRadVectorEnv(3, scenario="paper_open", max_episode_steps=15)
+    envs.reset(seed=0)
+    assert [bool(envs.step(np.zeros((3, 2)))[3].all()) for _ in range(15)] == [False] * 14 + [True]
+
+
 def test_capture_terminates_with_success():
     env = make(Scenario(source=(5.0, 5.0), start=(5.0, 5.3)))
     env.reset(seed=0)
@@ -101,201 +238,270 @@ def test_capture_terminates_with_success():
     assert reward > 5.0  # the capture bonus
 
 
+def test_passing_the_source_fast_is_no_capture():
+    env = make(Scenario(source=(5.0, 5.0), start=(5.0, 3.0)))
+    env.reset(seed=0)
+    for _ in range(12):  # full thrust: it climbs through the source at over 4 m/s
+        *_, terminated, _, info = env.step(np.array([1.0, 0.0], dtype=np.float32))
+        assert not (terminated and info["cause"] == "capture")
+
+
 def test_collision_terminates():
     env = make(Scenario(source=(8.0, 8.0), start=(1.0, 6.2), obstacles=(Obstacle((1.0, 5.0), 0.5),)))
     env.reset(seed=0)
-    reward, terminated, truncated, info = run_until_done(env, [-1.0, 0.0])  # no thrust: it falls onto the obstacle
+    reward, terminated, _, info = run_until_done(env, [-1.0, 0.0])  # no thrust: it falls onto the obstacle
     assert terminated and info["cause"] == "collision" and not info["is_success"] and reward < -5
 
 
-def test_leaving_through_the_ground_terminates():
-    env = make(Scenario(source=(8.0, 8.0), start=(1.0, 1.0)))
+@pytest.mark.parametrize("start, action, check", [
+    ((1.0, 1.0), [-1.0, 0.0], lambda s: s[1] < 0.0),  # the ground
+    ((1.0, 9.0), [1.0, 0.0], lambda s: s[1] > 10.0),  # the ceiling
+    ((-4.5, 5.0), [0.3, -0.3], lambda s: s[0] < -5.0),  # the left wall (a negative moment tilts it to -x)
+])
+def test_leaving_the_arena_terminates(start, action, check):
+    env = make(Scenario(source=(8.0, 8.0), start=start))
     env.reset(seed=0)
-    _, terminated, _, info = run_until_done(env, [-1.0, 0.0])
-    assert terminated and info["cause"] == "out_of_arena"
-    assert env.unwrapped.state[1] < 0.0
+    _, terminated, _, info = run_until_done(env, action)
+    assert terminated and info["cause"] == "out_of_arena" and check(env.unwrapped.state)
 
 
-def test_leaving_through_a_wall_terminates():
-    env = make(Scenario(source=(8.0, 8.0), start=(-4.5, 5.0)))
+# -- Gymnasium plumbing -----------------------------------------------------------------------------------------
+
+
+def test_pickling_before_and_after_render():
+    env = gym.make("DroneRad-v1", render_mode="rgb_array")
+    env.reset(seed=2)
+    for _ in range(5):
+        env.step(np.array([0.1, 0.0], dtype=np.float32))
+    frame = env.render()
+    clone = pickle.loads(pickle.dumps(env))
+    action = np.array([0.2, 0.1], dtype=np.float32)
+    assert data_equivalence(env.step(action), clone.step(action), exact=True)
+    np.testing.assert_array_equal(clone.render().shape, frame.shape)  # the clone draws afresh
+    envs = gym.make_vec("DroneRad-v1", num_envs=2, render_mode="rgb_array")
+    envs.reset(seed=0)
+    envs.render()
+    clone = pickle.loads(pickle.dumps(envs))
+    assert data_equivalence(envs.step(np.zeros((2, 2))), clone.step(np.zeros((2, 2))), exact=True)
+
+
+def test_spec_to_json_and_back():
+    env = gym.make("DroneRad-v1", tier="weak", noise="none", observed_obstacles=2)
+    spec = gym.envs.registration.EnvSpec.from_json(env.spec.to_json())
+    assert spec == env.spec
+    assert gym.make(spec).unwrapped.config == env.unwrapped.config
+
+
+def test_close_twice():
+    env = gym.make("DroneRad-v1", render_mode="rgb_array")
     env.reset(seed=0)
-    _, terminated, _, info = run_until_done(env, [0.1, 0.3])  # tilts left and drifts out
-    assert terminated and info["cause"] == "out_of_arena"
+    env.render()
+    env.close()
+    env.close()
+    envs = gym.make_vec("DroneRad-v1", num_envs=2, render_mode="rgb_array")
+    envs.reset(seed=0)
+    envs.render()
+    envs.close()
+    envs.close()
 
 
-def count_steps_to_the_end(env):
-    env.reset(seed=0)
-    steps = 0
-    while True:
-        obs, _, terminated, truncated, info = env.step(np.zeros(2, dtype=np.float32))
-        steps += 1
-        if terminated or truncated:
-            return steps, terminated, truncated, info, obs
-
-
-@pytest.mark.parametrize("limit", [25, 300])
-def test_time_limit_truncates(limit):
-    env = DroneRadEnv(scenario="paper_open", noise="none", max_episode_steps=limit)
-    steps, terminated, truncated, info, obs = count_steps_to_the_end(env)
-    assert truncated and not terminated and steps == limit and info["cause"] == "time_limit"
-    assert obs[env.layout.index("time_left")] == 0.0
-
-
-def test_registered_time_limit_agrees_with_the_env_clock():
-    env = make("paper_open")
-    assert env.spec.max_episode_steps == env.unwrapped.config.max_episode_steps == 300
-    steps, _, truncated, info, _ = count_steps_to_the_end(env)
-    assert truncated and steps == 300 and info["cause"] == "time_limit"
-
-
-def test_info_and_reading_schedule():
-    env = make("paper_open")
-    obs, info = env.reset(seed=0)
-    assert set(info) >= {"is_success", "cause", "distance", "estimate", "estimate_std", "estimate_reliable", "reading", "new_reading"}
-    assert info["distance"] == pytest.approx(np.hypot(5, 5))
-    new = []
-    for _ in range(35):
-        _, _, _, _, info = env.step(np.array([0.2, 0.0], dtype=np.float32))
-        new.append(info["new_reading"])
-    assert np.flatnonzero(new).tolist() == [9, 19, 29]  # every 1 s at 0.1 s per step
-    assert info["estimate_std"] < np.inf  # three readings: the estimator has run
-
-
-def test_action_to_control_is_affine_with_hover_at_zero():
-    env = gym.make("DroneRad-v0")
-    p = env.unwrapped.config.params
-    np.testing.assert_allclose(env.unwrapped.action_to_control(np.zeros(2)), [p.hover_thrust, 0.0])
-    np.testing.assert_allclose(env.unwrapped.action_to_control(np.array([[1.0, -1.0], [-1.0, 1.0]])),
-                               [[p.max_thrust, -p.max_moment], [0.0, p.max_moment]])
-    np.testing.assert_allclose(env.unwrapped.control_to_action(env.unwrapped.action_to_control(np.array([0.3, -0.2]))), [0.3, -0.2])
-
-
-def test_observation_decodes_back_to_the_state():
-    env = gym.make("DroneRad-v0", noise="none")
-    obs, _ = env.reset(seed=5)
-    for _ in range(23):
-        obs, *_ = env.step(np.array([0.1, 0.02], dtype=np.float32))
-    sim = env.unwrapped
-    decoded = sim.layout.decode(obs)
-    state, sc = sim.state, sim.scenario
-    np.testing.assert_allclose(decoded.walls, [state[0] - sc.arena.x_min, sc.arena.x_max - state[0], state[1], sc.arena.ceiling - state[1]], atol=1e-5)
-    np.testing.assert_allclose(decoded.theta, state[2], atol=1e-6)
-    np.testing.assert_allclose(decoded.velocity, state[3:5], atol=1e-5)
-    np.testing.assert_allclose(decoded.angular_rate, state[5], atol=1e-5)
-    np.testing.assert_allclose(decoded.background, sc.background, rtol=1e-5)
-    for slot, present in zip(decoded.obstacles, decoded.obstacle_present):
-        if present:
-            centers = [np.array(o.center) - state[:2] for o in sc.obstacles]
-            assert min(np.abs(c - slot[:2]).max() for c in centers) < 1e-5
-
-
-@pytest.mark.parametrize(
-    "kwargs, match",
-    [
-        ({"scenario": "paper_closed"}, "unknown scenario preset"),
-        ({"noise": "gaussian"}, "noise"),
-        ({"measurement_interval": 0.25}, "whole multiple"),
-        ({"control_period": -0.1}, "control_period"),
-        ({"attenuation": -1.0}, "attenuation"),
-        ({"max_obstacles": -2}, "max_obstacles"),
-        ({"wind": 3.0}, r"unknown keyword argument\(s\) \['wind'\]"),
-        ({"reward_weights": {"speed": 1.0}}, "reward_weights"),
-    ],
-)
-def test_bad_constructor_arguments_are_named(kwargs, match):
-    with pytest.raises(ValueError, match=match):
-        gym.make("DroneRad-v0", **kwargs)
-
-
-def test_bad_render_mode_is_named():
+def test_rgb_array_frames():
+    env = gym.make("DroneRad-v1", render_mode="rgb_array", attenuation=True)
+    env.reset(seed=1)
+    first = env.render()
+    assert first.dtype == np.uint8 and first.shape == (480, 640, 3)
+    for _ in range(10):
+        env.step(np.array([0.2, 0.05], dtype=np.float32))
+    assert not np.array_equal(env.render(), first)  # the drone moved, a reading arrived
+    envs = gym.make_vec("DroneRad-v1", num_envs=2, render_mode="rgb_array")
+    envs.reset(seed=0)
+    frames = envs.render()
+    assert len(frames) == 2 and all(f.shape == (480, 640, 3) for f in frames)
     with pytest.raises(ValueError, match="render_mode"):
         DroneRadEnv(render_mode="ascii")
     with pytest.raises(ValueError, match="render_mode"):
-        drone_rad_env.DroneRadVectorEnv(num_envs=2, render_mode="human")
+        DroneRadVectorEnv(2, render_mode="human")  # the vector env draws headless only
 
 
-def test_bad_actions_are_rejected_and_the_env_stays_usable():
-    env = gym.make("DroneRad-v0")
+def test_render_without_a_mode_warns():
+    env = gym.make("DroneRad-v1")
     env.reset(seed=0)
-    before = env.unwrapped.state
-    for bad, match in [(np.array([np.nan, 0.0]), "finite"), (np.array([np.inf, 0.0]), "finite"), (np.zeros(3), "shape"), ("up", "action")]:
-        with pytest.raises(ValueError, match=match):
-            env.unwrapped.step(bad)
-        np.testing.assert_array_equal(env.unwrapped.state, before)  # nothing half-changed
-    env.step(np.zeros(2, dtype=np.float32))
+    with pytest.warns(UserWarning, match="render method without specifying any render mode"):
+        assert env.unwrapped.render() is None
 
 
-def test_bad_reset_options_are_rejected_and_the_env_stays_usable():
-    env = gym.make("DroneRad-v0")
-    env.reset(seed=0)
-    with pytest.raises(ValueError, match="unknown reset option"):
-        env.reset(options={"start": (0, 0)})
-    with pytest.raises(ValueError, match="Obstacle.radius"):
-        env.reset(options={"scenario": Scenario(source=(5, 5), obstacles=((1.0, 1.0, -0.5),))})
-    with pytest.raises(ValueError, match="source .* inside obstacle"):
-        env.reset(options={"scenario": Scenario(source=(1, 5), obstacles=((1.0, 5.0, 0.5),))})
-    with pytest.raises(ValueError, match="more than max_obstacles"):
-        gym.make("DroneRad-v0", max_obstacles=1).reset(options={"scenario": Scenario(source=(5, 5), obstacles=((1, 1, 0.2), (3, 1, 0.2)))})
-    obs, _ = env.reset(options={"scenario": "paper_obstacle"})
-    assert env.unwrapped.scenario.name == "paper_obstacle"
-    env.step(np.zeros(2, dtype=np.float32))
-
-
-def test_vector_env_bad_input():
-    envs = gym.make_vec("DroneRad-v0", num_envs=3)
-    with pytest.raises(RuntimeError, match="reset"):
-        envs.step(np.zeros((3, 2)))
-    envs.reset(seed=0)
-    with pytest.raises(ValueError, match="shape"):
-        envs.step(np.zeros((2, 2)))
-    with pytest.raises(ValueError, match="finite"):
-        envs.step(np.full((3, 2), np.nan))
-    with pytest.raises(ValueError, match="num_envs"):
-        drone_rad_env.DroneRadVectorEnv(num_envs=0)
-    with pytest.raises(ValueError, match="3 environments"):
-        envs.reset(seed=[1, 2])
-    envs.step(np.zeros((3, 2)))
-
-
-def test_vector_env_reset_with_scenarios():
-    envs = gym.make_vec("DroneRad-v0", num_envs=2)
-    envs.reset(seed=0, options={"scenario": ["paper_open", "paper_obstacle"]})
-    assert [s.name for s in envs.unwrapped.scenarios] == ["paper_open", "paper_obstacle"]
-
-
-def test_pickle_spec_and_close():
-    env = gym.make("DroneRad-v0", noise="none")
-    env.reset(seed=1)
-    clone = pickle.loads(pickle.dumps(env))
-    a = env.step(np.array([0.2, 0.1], dtype=np.float32))
-    b = clone.step(np.array([0.2, 0.1], dtype=np.float32))
-    assert gym.utils.env_checker.data_equivalence(a, b, exact=True)
-    spec = gym.spec("DroneRad-v0")
-    assert gym.envs.registration.EnvSpec.from_json(spec.to_json()) == spec
-    assert spec.max_episode_steps == 300 and spec.vector_entry_point is not None
-    env.close()
-    env.close()
-
-
-def test_rgb_array_rendering_and_record_video(tmp_path):
-    env = gym.make("DroneRad-v0", scenario="paper_obstacle", render_mode="rgb_array")
+@pytest.mark.parametrize("period", [0.1, 2.5])
+def test_record_video(tmp_path, period):
+    pytest.importorskip("moviepy")
+    env = gym.make("DroneRad-v1", render_mode="rgb_array", scenario="paper_obstacle", control_period=period,
+                   measurement_interval=2 * period, max_episode_steps=12)
+    assert env.metadata["render_fps"] == max(1, round(1 / period))
+    folder = tmp_path / "videos"
+    env = gym.wrappers.RecordVideo(env, str(folder), episode_trigger=lambda e: True, disable_logger=True)
     env.reset(seed=0)
     for _ in range(12):
-        env.step(np.array([0.3, 0.0], dtype=np.float32))
-    frame = env.render()
-    assert frame.dtype == np.uint8 and frame.shape == (480, 640, 3)
-    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 8  # something is drawn
-    env.close()
-    env.close()
-    pytest.importorskip("moviepy")
-    video = gym.wrappers.RecordVideo(
-        gym.make("DroneRad-v0", render_mode="rgb_array"), str(tmp_path / "videos"), episode_trigger=lambda e: True,
-        disable_logger=True,
-    )
-    video.reset(seed=0)
-    for _ in range(15):
-        _, _, terminated, truncated, _ = video.step(video.action_space.sample() * 0.1)
+        *_, terminated, truncated, _ = env.step(np.zeros(2, dtype=np.float32))
         if terminated or truncated:
             break
-    video.close()
-    assert list((tmp_path / "videos").glob("*.mp4"))
+    env.close()
+    videos = list(folder.glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 0
+
+
+# -- bad input --------------------------------------------------------------------------------------------------------
+
+
+BAD_ACTIONS = [
+    np.array([np.nan, 0.0]), np.array([0.0, np.inf]), np.zeros(3), np.zeros((1, 2)), np.zeros(1), 0.5,
+    np.array([0.1 + 1j, 0.0]), ["0.1", "0.2"], np.array(["a", "b"]), np.array([True, False]), [True, False], None,
+    {"thrust": 0.1},
+]
+
+
+@pytest.mark.parametrize("action", BAD_ACTIONS, ids=lambda a: repr(a)[:30])
+def test_bad_actions_raise_and_leave_the_env_usable(action):
+    env, reference = gym.make("DroneRad-v1"), gym.make("DroneRad-v1")
+    env.reset(seed=0)
+    reference.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(action)
+    good = np.array([0.1, -0.05], dtype=np.float32)
+    assert data_equivalence(env.step(good), reference.step(good), exact=True)  # as if nothing had happened
+
+
+@pytest.mark.parametrize("actions", [np.full((3, 2), np.nan), np.zeros((2, 2)), np.zeros(6), np.zeros((3, 2), dtype=complex),
+                                     np.zeros((3, 2), dtype=bool), np.full((3, 2), "x")], ids=repr)
+def test_bad_vector_actions_raise_and_leave_the_env_usable(actions):
+    envs, reference = DroneRadVectorEnv(3), DroneRadVectorEnv(3)
+    envs.reset(seed=0)
+    reference.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        envs.step(actions)
+    good = np.full((3, 2), 0.1)
+    assert data_equivalence(envs.step(good), reference.step(good), exact=True)
+
+
+def test_actions_are_clipped_and_zero_is_hover():
+    env = gym.make("DroneRad-v1")
+    env.reset(seed=0)
+    params = env.unwrapped.config.params
+    np.testing.assert_allclose(env.unwrapped.action_to_control(np.zeros(2)), [params.hover_thrust, 0.0])
+    np.testing.assert_allclose(env.unwrapped.action_to_control(np.array([5.0, -5.0])), env.unwrapped.action_to_control(np.array([1.0, -1.0])))
+    control = np.array([7.0, 0.02])
+    np.testing.assert_allclose(env.unwrapped.action_to_control(env.unwrapped.control_to_action(control)), control)
+    reference = gym.make("DroneRad-v1")
+    reference.reset(seed=0)
+    assert data_equivalence(env.step(np.array([3.0, -2.0])), reference.step(np.array([1.0, -1.0])), exact=True)
+
+
+def test_a_refused_reset_does_not_reseed():
+    env, reference = gym.make("DroneRad-v1"), gym.make("DroneRad-v1")
+    env.reset(seed=1)
+    reference.reset(seed=1)
+    with pytest.raises(ValueError, match="bogus"):
+        env.reset(seed=2, options={"bogus": 1})
+    assert data_equivalence(env.reset(), reference.reset(), exact=True)  # the old stream continues
+    envs, reference = DroneRadVectorEnv(2), DroneRadVectorEnv(2)
+    envs.reset(seed=1)
+    reference.reset(seed=1)
+    with pytest.raises(ValueError, match="scenario"):
+        envs.reset(seed=2, options={"scenario": "paper_closed"})
+    assert data_equivalence(envs.reset(), reference.reset(), exact=True)
+
+
+@pytest.mark.parametrize("options, match", [
+    ("paper_open", "options must be a dict"),
+    ({"bogus": 1}, r"unknown reset option\(s\) \['bogus'\]"),
+    ({"scenario": "paper_closed"}, r"options\['scenario'\] must be a preset"),
+    ({"scenario": 3}, r"options\['scenario'\] must be a preset"),
+    ({"scenario": Scenario(source=(5.0, 5.0), obstacles=tuple(Obstacle((x, 8.0), 0.3) for x in range(-4, 6, 2)))}, "max_obstacles"),
+])
+def test_bad_reset_options_are_named(options, match):
+    env = gym.make("DroneRad-v1")
+    with pytest.raises(ValueError, match=match):
+        env.reset(seed=0, options=options)
+
+
+def test_vector_reset_options():
+    envs = DroneRadVectorEnv(2)
+    with pytest.raises(ValueError, match="lists 1 scenarios for 2"):
+        envs.reset(options={"scenario": ["paper_open"]})
+    with pytest.raises(ValueError, match="3 seeds for 2"):
+        envs.reset(seed=[1, 2, 3])
+    envs.reset(seed=0, options={"scenario": ["paper_open", Scenario(source=(2.0, 3.0), name="mine")]})
+    assert [s.name for s in envs.scenarios] == ["paper_open", "mine"]
+    np.testing.assert_array_equal(envs.true_source(), [[5.0, 5.0], [2.0, 3.0]])
+
+
+def test_a_scenario_given_at_reset_runs_once():
+    env = gym.make("DroneRad-v1")
+    env.reset(seed=0, options={"scenario": "paper_obstacle"})
+    assert env.unwrapped.scenario.name == "paper_obstacle"
+    env.reset()
+    assert env.unwrapped.scenario.name == "random"
+
+
+@pytest.mark.parametrize("strength", [1.0e15, 1.0e300])
+def test_a_very_strong_source_runs(strength):
+    env = gym.make("DroneRad-v1", scenario=Scenario(source=(1.0, 4.0), strength=strength, start=(0.0, 3.0), background=30.0))
+    obs, info = env.reset(seed=0)
+    for _ in range(40):
+        obs, reward, terminated, _, info = env.step(np.array([0.15, 0.0], dtype=np.float32))
+        assert np.isfinite(obs).all() and math.isfinite(reward) and math.isfinite(info["reading"])
+        if terminated:
+            break
+    assert info["reading"] > 1e10
+
+
+# -- the documented interface -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("make_env, n", [(lambda: gym.make("DroneRad-v1", max_obstacles=6), 1), (lambda: DroneRadVectorEnv(3, max_obstacles=6), 3)],
+                         ids=["scalar", "vector"])
+def test_scene_posterior_and_truth_need_a_reset(make_env, n):
+    env = make_env().unwrapped
+    for method in (env.known_scene, env.posterior, env.true_source):
+        with pytest.raises(RuntimeError, match="reset"):
+            method()
+    env.reset(seed=4)
+    scene, posterior, truth = env.known_scene(), env.posterior(), env.true_source()
+    assert len(scene) == len(posterior) == len(truth) == n
+    assert scene.obstacles.shape == (n, 6, 4) and scene.arena.shape == (n, 3) and scene.background.shape == (n,)
+    assert posterior.log_mass.shape == (n, 20, 30) and posterior.estimate.position.shape == (n, 2)
+    np.testing.assert_allclose(np.exp(posterior.log_mass).sum(axis=(1, 2)), 1.0, atol=1e-9)
+    sim = env._sim
+    np.testing.assert_array_equal(truth, sim.scene[:, :2])
+    truth[:] = 0.0  # copies: the env's own are untouched
+    assert not np.all(env.true_source() == 0.0)
+
+
+def test_the_reset_info_and_observation_describe_the_start():
+    env = gym.make("DroneRad-v1")
+    obs, info = env.reset(seed=3)
+    assert info["new_reading"] and info["cause"] == "" and not info["is_success"]
+    assert info["distance"] == pytest.approx(np.linalg.norm(env.unwrapped.state[:2] - env.unwrapped.true_source()[0]))
+    assert set(info) >= {"is_success", "cause", "distance", "estimate", "estimate_std", "estimate_radius", "estimate_reliable",
+                         "reading", "new_reading", "reward_terms"}
+    assert obs[env.unwrapped.layout.index("time_left")] == 1.0
+
+
+def test_a_refused_constructor_is_closed_cleanly(monkeypatch):
+    unraisable = []
+    monkeypatch.setattr(sys, "unraisablehook", unraisable.append)
+
+    def refuse(**keywords):
+        with pytest.raises(ValueError):
+            DroneRadVectorEnv(**keywords)
+
+    for keywords in ({"num_envs": 0}, {"num_envs": 2, "noise": "bogus"}, {"num_envs": 2, "render_mode": "human"},
+                     {"num_envs": 2, "autoreset_mode": "sometimes"}, {"num_envs": 2, "colour": "red"}):
+        refuse(**keywords)
+    with pytest.raises(ValueError):
+        gym.make_vec("DroneRad-v1", num_envs=2, vectorization_mode="vector_entry_point", noise="bogus")
+    gc.collect()
+    assert not unraisable, [(u.exc_type, u.exc_value) for u in unraisable]
+
+
+def test_the_package_exports():
+    for name in drone_rad_env.__all__:
+        assert hasattr(drone_rad_env, name), name
