@@ -82,6 +82,7 @@ def main() -> None:
     parser.add_argument("--policies", nargs="+", default=["iLQR", "Info", "PD"])
     parser.add_argument("--episodes", type=int, default=128, help="episodes per condition and policy")
     parser.add_argument("--chunk-size", type=int, default=None, help="episodes per chunk (default: the protocol's)")
+    parser.add_argument("--checkpoint", default=None, help="the PPO run folder (default: the shipped checkpoint)")
     parser.add_argument("--workers", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-local", action="store_true", help="skip the two local runs")
@@ -94,7 +95,7 @@ def main() -> None:
     protocol = load_protocol().select(args.conditions, episodes=args.episodes)
     if args.chunk_size:
         protocol = dataclasses.replace(protocol, chunk_size=args.chunk_size)
-    chunks = plan_chunks(protocol, args.policies)
+    chunks = plan_chunks(protocol, args.policies, args.checkpoint)
     episodes = sum(c.count for c in chunks)
     told = " (each also flown told the source)" if protocol.told_the_source else ""
     print(f"suite        {', '.join(args.conditions)} x {', '.join(args.policies)}: {episodes} episodes{told} in "

@@ -73,8 +73,9 @@ THREAD_VARIABLES = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NU
                     "NUMBA_NUM_THREADS": "1"}
 """The environment of every task's worker: one thread for numpy's BLAS, numba and torch."""
 
-POLICY_COST = {"Info": 7.0, "iLQR": 5.0, "Oracle": 3.0, "PPO": 2.0, "PD": 1.0}
-"""Relative wall time per episode, for the submission order only (costliest chunks first)."""
+POLICY_COST = {"Info": 34.0, "iLQR": 21.0, "PPO": 19.0, "Oracle": 13.0, "PD": 3.5}
+"""Wall time per episode [ms] on one thread, told flight included, for the submission order only
+(costliest chunks first): the means over the four tiers measured by ``benchmarks/bench_ray.py``."""
 
 _PLAIN_SCALARS = (str, int, float, bool, type(None))
 _ENV_IDS: tuple[str, ...] | None = None
