@@ -175,7 +175,7 @@ def train_rllib(
     torch.set_num_threads(threads)
     started = not ray.is_initialized()
     if started:  # a local instance: one CPU per env runner, no dashboard; token authentication stays on
-        ray.init(num_cpus=max(config["env_runners"], 1), include_dashboard=False, log_to_driver=verbose > 1,
+        ray.init(address="local", num_cpus=max(config["env_runners"], 1), include_dashboard=False, log_to_driver=verbose > 1,
                  runtime_env={"env_vars": {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads),
                                            "NUMBA_NUM_THREADS": "1"}})
     register_env(_ENV_NAME, make_guided_vector_env)

@@ -39,7 +39,7 @@ from drone_rad_env.task import CAUSES, REWARD_TERMS, RUNNING, outcome, reward_te
 __all__ = ["BatchSimulation", "action_to_control", "control_to_action", "PARALLEL_BATCH"]
 
 PARALLEL_BATCH = 64
-"""Batches at least this large run the parallel kernel."""
+"""The parallel kernel runs the steps on which at least this many sub-environments update their belief."""
 
 # columns of the per-batch constant row
 (_C_DT, _C_SUBSTEPS, _C_SPM, _C_CAPTURE_RADIUS, _C_CAPTURE_SPEED, _C_MAX_STEPS, _C_POISSON, _C_INTERVAL, _C_R_MIN,
@@ -324,7 +324,7 @@ class BatchSimulation:
         self.streams.ensure()
         generate = given is None
         start, source, obstacles, arena = self._empty if given is None else given
-        kernel = self._kernel()
+        kernel = self._kernel(reset, advance)
         kernel(reset, advance, actions, generate, start, source, obstacles, arena, self._generator, self._constants, self._params,
                self._weights, self._strength_prior, self._belief_settings, self.config.belief.relative_error,
                self.streams.pool, self.streams.cursor, self.state, self.steps,
@@ -332,10 +332,14 @@ class BatchSimulation:
                self.paths, self.counts, self.last_reading, self.cells, self.prior, self.belief_params, self.log_mass,
                self.report, self.modes, self.image, self.cause, self.distance, self.terms, self.order, self.observations)
 
-    def _kernel(self):
-        if self.num_envs >= PARALLEL_BATCH and _parallel_is_safe():
-            return _batch_parallel
-        return _batch_serial
+    def _kernel(self, reset: np.ndarray, advance: bool):
+        """The parallel kernel when at least ``PARALLEL_BATCH`` sub-environments update their belief
+        this step (a reading, or a reset's first one): the belief is nine tenths of the work, and
+        on the other steps the threads' start-up would cost more than it saves."""
+        if self.num_envs < PARALLEL_BATCH or not _parallel_is_safe():
+            return _batch_serial
+        due = reset | (advance & ((self.steps + 1) % self.config.steps_per_measurement == 0))
+        return _batch_parallel if np.count_nonzero(due) >= PARALLEL_BATCH else _batch_serial
 
     # -- reports ----------------------------------------------------------------------------------------
 

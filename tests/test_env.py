@@ -182,11 +182,12 @@ def test_the_vector_env_equals_scalar_envs_through_truncations(mode):
 def test_the_parallel_kernel_equals_the_serial_one(monkeypatch):
     n = simulation.PARALLEL_BATCH
     parallel = DroneRadVectorEnv(n, tier="cluttered")
-    if parallel._sim._kernel() is not simulation._batch_parallel:
+    every_row = np.ones(n, dtype=bool)
+    if parallel._sim._kernel(every_row, False) is not simulation._batch_parallel:
         pytest.skip("numba's threading layer here cannot run the parallel kernel from several threads")
     serial = DroneRadVectorEnv(n, tier="cluttered")
     monkeypatch.setattr(simulation, "PARALLEL_BATCH", 10**9)
-    assert serial._sim._kernel() is simulation._batch_serial
+    assert serial._sim._kernel(every_row, False) is simulation._batch_serial
     monkeypatch.undo()
     results = []
     for env, limit in ((parallel, simulation.PARALLEL_BATCH), (serial, 10**9)):
