@@ -90,13 +90,15 @@ def _count(value, key: str) -> int:
 def mixture_groups(config: dict[str, Any], n_envs: int | None = None) -> list[tuple[int, dict]]:
     """``(count, keywords)`` per condition of the training mixture, the counts summing to ``n_envs``.
 
-    ``config["mixture"]`` is a list of ``{share, keywords}``; without one, every sub-environment
-    runs ``config["env_kwargs"]`` (the defaults when absent).
+    ``config["mixture"]`` is a list of ``{share, keywords}``, each group's keywords over
+    ``config["env_kwargs"]`` (the keywords every group shares); without one, every
+    sub-environment runs ``config["env_kwargs"]`` (the defaults when absent).
     """
     n_envs = int(config["n_envs"] if n_envs is None else n_envs)
     mixture = config.get("mixture")
+    common = dict(config.get("env_kwargs", {}) or {})
     if not mixture:
-        return [(n_envs, dict(config.get("env_kwargs", {}) or {}))]
+        return [(n_envs, common)]
     if not isinstance(mixture, list) or not all(isinstance(m, dict) and "share" in m for m in mixture):
         raise ValueError(f"mixture must be a list of {{share, keywords}}, got {mixture!r}")
     shares = np.array([float(m["share"]) for m in mixture])
@@ -106,7 +108,7 @@ def mixture_groups(config: dict[str, Any], n_envs: int | None = None) -> list[tu
     counts[np.argsort(-(shares / shares.sum() * n_envs - counts))[: n_envs - counts.sum()]] += 1  # largest remainders
     groups = []
     for count, m in zip(counts, mixture):
-        keywords = dict(m.get("keywords", {}) or {})
+        keywords = {**common, **(m.get("keywords", {}) or {})}
         drone_rad_env.DroneRadConfig.from_keywords(**keywords)  # a bad keyword is named here, not mid-training
         if count > 0:
             groups.append((int(count), keywords))

@@ -182,7 +182,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     | 10      | known background, ``log10(1 + cps) / 6``                    | 0   | 2   |
     | 11-12   | the estimate (the posterior's refined maximum) minus the drone | -3 | 3  |
     | 13-14   | the same in metres, clipped to +-1 m (fine approach)        | -1  | 1   |
-    | 15      | 1 when the estimate is reliable (90 % radius at most 1 m)   | 0   | 1   |
+    | 15      | 1 when the estimate is reliable (90 % radius <= 1 m, a fit) | 0   | 1   |
     | 16      | root of the posterior's second moments about the estimate   | 0   | 2   |
     | 17      | 90 % credible radius about the estimate                     | 0   | 2   |
     | 18      | posterior mass within 2 m of the estimate (the mode's)      | 0   | 1   |
@@ -209,8 +209,11 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     Per step: ``progress * (d_prev - d) - time - control * |a|^2 / 2`` where ``d`` is the
     distance to the true source, plus ``capture`` (10) on capture and minus ``crash`` (10) on
     a collision or on leaving the arena; defaults ``progress = 1 /m``, ``time = 0.01``,
-    ``control = 0.01``. All are set by ``reward_weights``; ``info["reward_terms"]`` holds the
-    five terms of each step in that order (``drone_rad_env.task.REWARD_TERMS``).
+    ``control = 0.01``. A sixth term, ``information * (H_prev - H)`` for the position entropy
+    ``H`` a reading removes from the posterior, is a potential-based shaping term, off
+    (``information = 0``) by default. All are set by ``reward_weights``;
+    ``info["reward_terms"]`` holds the six terms of each step in that order
+    (``drone_rad_env.task.REWARD_TERMS``).
 
     ## Starting State
 
@@ -297,7 +300,8 @@ class DroneRadEnv(_SearchEnv, gym.Env):
       its obstacle counts (uniform in ``min_obstacles .. max_obstacles``), takes the
       ``source_strength``, ``background`` and tier keywords, and draws from a different stream;
       counts are drawn by inverting the Poisson distribution (finite for any source);
-      ``info`` gains ``estimate_radius`` and ``reward_terms``.
+      ``info`` gains ``estimate_radius`` and ``reward_terms``, and the reward an optional
+      information term (off by default).
     * v0: Initial version.
     """
 

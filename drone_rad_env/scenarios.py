@@ -279,7 +279,10 @@ def sample_scene(pool, cursor, g, start, source, obstacles):
     are in the way) and anywhere; a proposal is kept when it keeps ``clearance`` from the start,
     the source, the walls, the ground and the ceiling, and ``min_gap`` from the obstacles kept,
     until the count is reached. A scene that cannot reach its count within its proposals is
-    drawn again (a new start, source and count), at most four times in all.
+    drawn again (a new start, source and count), at most four times in all; the fourth draw
+    keeps the obstacles it placed. Where the count is crowded for the gap that stays short now
+    and then: with the default 1.5 m gap, 8 obstacles come out in 1653 of 20000 scenes against
+    the uniform draw's 2222; the tiers (0-4 at 1.5 m, 5-8 at 1.2 m) reach their counts.
     """
     k_slots = obstacles.shape[0]
     count = 0
@@ -357,8 +360,9 @@ class ScenarioGenerator:
     """Seeded random scenarios: the family behind ``DroneRad-v1``'s default resets.
 
     The drone starts at rest, airborne, low in the arena; the source lies at least
-    ``min_source_distance`` away; the obstacle count is uniform in ``min_obstacles ..
-    max_obstacles`` and every scene reaches it (see :func:`sample_scene` for the placement).
+    ``min_source_distance`` away; the obstacle count is drawn uniform in ``min_obstacles ..
+    max_obstacles``, and the scenes reach it but where a count is crowded for ``min_gap``
+    (see :func:`sample_scene` for the placement and the figures).
     Obstacles keep ``clearance`` from the start, the source, the walls, the ground and the
     ceiling and ``min_gap`` from each other, so that a way around each of them always exists.
 

@@ -34,10 +34,12 @@ from drone_rad_env.observation import ObservationLayout, encode
 from drone_rad_env.radiation import expected_rate
 from drone_rad_env.scenarios import Scenario, ScenarioBatch, sample_scene
 from drone_rad_env.streams import RandomStreams
-from drone_rad_env.task import CAUSES, REWARD_TERMS, RUNNING, outcome, reward_terms
+from drone_rad_env.task import CAUSES, REWARD_TERMS, RUNNING, information_term, outcome, reward_terms
 
 __all__ = ["BatchSimulation", "action_to_control", "control_to_action", "PARALLEL_BATCH"]
 
+_INFORMATION = REWARD_TERMS.index("information")
+_ENTROPY = _belief.ENTROPY
 PARALLEL_BATCH = 64
 """The parallel kernel runs the steps on which at least this many sub-environments update their belief."""
 
@@ -113,9 +115,11 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
             rate = expected_rate(x, y, scene[i, 0], scene[i, 1], scene[i, 2], obstacles[i], scene[i, 3], r_min)
             _sensor.accumulate(interval[i], x, y, rate, 1.0, (steps[i] - 1) % spm >= spm // 2)
             if steps[i] % spm == 0:
+                entropy_before = report[i, _ENTROPY]
                 _measure(i, x, y, pool, cursor, interval, positions, readings, paths, counts, last_reading, cells,
                          prior, belief_params, obstacles, attenuating, log_mass, report, modes, image, dwell, poisson,
                          belief_settings)
+                terms[i, _INFORMATION] = information_term(entropy_before, report[i, _ENTROPY], weights)
         else:
             continue
         phase = (steps[i] % spm) / spm
@@ -230,7 +234,7 @@ class BatchSimulation:
     ``positions`` ``[n, C, 2]``, ``readings`` ``[n, C]``, ``paths`` ``[n, C, 5]``, ``counts``
     ``[n]``); the belief (``report`` ``[n, N_REPORT]``, the columns of
     :mod:`drone_rad_env.belief`, and ``log_mass`` ``[n, NY, NX]``, the cells' normalised log
-    posterior); the task (``cause``, ``distance``, ``terms`` ``[n, 5]``); ``observations``
+    posterior); the task (``cause``, ``distance``, ``terms`` ``[n, 6]``); ``observations``
     ``[n, D]``.
     """
 

@@ -5,9 +5,14 @@ slower than ``capture_speed``), on *collision* (the drone's centre inside an obs
 leaving the arena (past a wall, through the ceiling or below the ground). Each step earns::
 
     progress * (d_prev - d) - time - control * |a|^2 / 2  (+ capture on a capture, - crash on a crash)
+      + information * (H_prev - H)
 
-with ``d`` the distance to the true source and ``a`` the normalised action; the five terms of
-every step are reported by name in ``info["reward_terms"]`` (:data:`REWARD_TERMS`).
+with ``d`` the distance to the true source, ``a`` the normalised action and ``H`` the entropy
+of the belief's position posterior [nats], floored at :data:`ENTROPY_FLOOR` (it changes only
+when a reading arrives). The information term is 0 by default: a potential-based shaping term
+(its potential ``-information * H``) that a learner may switch on to be paid for readings that
+narrow the posterior, without changing which policy captures fastest. The six terms of every
+step are reported by name in ``info["reward_terms"]`` (:data:`REWARD_TERMS`).
 """
 
 from __future__ import annotations
@@ -18,27 +23,32 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numba import njit
 
-__all__ = ["RewardWeights", "CAUSES", "REWARD_TERMS", "outcome", "reward_terms"]
+__all__ = ["RewardWeights", "CAUSES", "ENTROPY_FLOOR", "REWARD_TERMS", "information_term", "outcome", "reward_terms"]
 
 CAUSES = ("", "capture", "collision", "out_of_arena")
 """Why an episode terminated, by code: 0 still flying, then capture, collision, out of arena."""
 RUNNING, CAPTURE, COLLISION, OUT_OF_ARENA = range(4)
 
-REWARD_TERMS = ("progress", "time", "control", "capture", "crash")
+REWARD_TERMS = ("progress", "time", "control", "capture", "crash", "information")
 """The reward's terms, signed as they add up: progress [1/m x m], the time and control costs
-(negative), the capture bonus, the crash penalty (negative)."""
+(negative), the capture bonus, the crash penalty (negative), the information gained [1/nat x nat]."""
+
+ENTROPY_FLOOR = -5.0
+"""[nats] Below this position entropy (a posterior about 3 cm across) a narrower one earns no more information."""
 
 
 @dataclass(frozen=True)
 class RewardWeights:
     """The reward's weights: ``progress * (d_prev - d) - time - control * |a|^2 / 2``, plus
-    ``capture`` on success and minus ``crash`` on a collision or on leaving the arena."""
+    ``capture`` on success and minus ``crash`` on a collision or on leaving the arena, and
+    ``information`` per nat of position entropy a reading removes (0: off)."""
 
     progress: float = 1.0
     time: float = 0.01
     control: float = 0.01
     capture: float = 10.0
     crash: float = 10.0
+    information: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -51,7 +61,7 @@ class RewardWeights:
 
     def as_array(self) -> np.ndarray:
         """The weights in the order of :data:`REWARD_TERMS`."""
-        return np.array([self.progress, self.time, self.control, self.capture, self.crash])
+        return np.array([self.progress, self.time, self.control, self.capture, self.crash, self.information])
 
 
 @njit(cache=True)
@@ -73,10 +83,18 @@ def outcome(state, source, obstacles, arena, capture_radius, capture_speed):
 
 @njit(cache=True)
 def reward_terms(previous_distance, distance, action, cause, weights, out):
-    """The step's reward terms (:data:`REWARD_TERMS`) into ``out`` ``[5]``; returns their sum."""
+    """The step's reward terms (:data:`REWARD_TERMS`) into ``out`` ``[6]``, the information term 0
+    (:func:`information_term` adds it once the step's reading is in); returns their sum."""
     out[0] = weights[0] * (previous_distance - distance)
     out[1] = -weights[1]
     out[2] = -weights[2] * 0.5 * (action[0] * action[0] + action[1] * action[1])
     out[3] = weights[3] if cause == CAPTURE else 0.0
     out[4] = -weights[4] if cause == COLLISION or cause == OUT_OF_ARENA else 0.0
+    out[5] = 0.0
     return out[0] + out[1] + out[2] + out[3] + out[4]
+
+
+@njit(cache=True)
+def information_term(entropy_before, entropy_after, weights):
+    """The information term of a step whose reading took the position entropy from ``entropy_before`` to ``entropy_after``."""
+    return weights[5] * (max(entropy_before, ENTROPY_FLOOR) - max(entropy_after, ENTROPY_FLOOR))

@@ -506,3 +506,13 @@ def test_a_refused_constructor_is_closed_cleanly(monkeypatch):
 def test_the_package_exports():
     for name in drone_rad_env.__all__:
         assert hasattr(drone_rad_env, name), name
+
+
+def test_python_m_drone_rad_env_lists_every_id_and_its_tier(capsys):
+    from drone_rad_env.__main__ import main
+
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    for env_id in drone_rad_env.ENV_IDS:
+        assert env_id in out
+    assert "source_strength=(200.0, 1000.0)" in out and "attenuation=(3.0, 10.0)" in out

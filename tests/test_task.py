@@ -6,6 +6,7 @@ import pytest
 
 import drone_rad_env  # noqa: F401 (registers the ids)
 from drone_rad_env import REWARD_TERMS, Obstacle, RewardWeights, Scenario
+from drone_rad_env.task import ENTROPY_FLOOR
 from drone_rad_env.task import CAPTURE, CAUSES, COLLISION, OUT_OF_ARENA, RUNNING, outcome, reward_terms
 
 ARENA = np.array([-5.0, 10.0, 10.0])
@@ -68,7 +69,7 @@ def test_collision_counts_before_leaving_the_arena_before_capture():
     assert judge(state(9.9, 5.0), NO_OBSTACLES, at_the_wall)[0] == CAPTURE
 
 
-WEIGHTS = RewardWeights(progress=2.0, time=0.05, control=0.3, capture=7.0, crash=11.0).as_array()
+WEIGHTS = RewardWeights(progress=2.0, time=0.05, control=0.3, capture=7.0, crash=11.0, information=0.4).as_array()
 
 
 def terms_of(previous, distance, action, cause):
@@ -78,16 +79,16 @@ def terms_of(previous, distance, action, cause):
 
 
 def test_reward_weights_are_in_the_terms_order():
-    assert REWARD_TERMS == ("progress", "time", "control", "capture", "crash")
-    np.testing.assert_array_equal(WEIGHTS, [2.0, 0.05, 0.3, 7.0, 11.0])
+    assert REWARD_TERMS == ("progress", "time", "control", "capture", "crash", "information")
+    np.testing.assert_array_equal(WEIGHTS, [2.0, 0.05, 0.3, 7.0, 11.0, 0.4])
 
 
-def test_the_five_reward_terms_and_their_sum():
+def test_the_step_reward_terms_and_their_sum():
     total, out = terms_of(4.0, 3.5, [0.6, -0.8], RUNNING)
-    np.testing.assert_allclose(out, [2.0 * 0.5, -0.05, -0.3 * 0.5 * 1.0, 0.0, 0.0], rtol=1e-15)
+    np.testing.assert_allclose(out, [2.0 * 0.5, -0.05, -0.3 * 0.5 * 1.0, 0.0, 0.0, 0.0], rtol=1e-15)
     assert total == pytest.approx(out.sum(), abs=1e-15)
     total, out = terms_of(3.0, 3.2, [0.0, 0.0], RUNNING)
-    np.testing.assert_allclose(out, [-0.4, -0.05, 0.0, 0.0, 0.0])  # moving away costs progress
+    np.testing.assert_allclose(out, [-0.4, -0.05, 0.0, 0.0, 0.0, 0.0])  # moving away costs progress
 
 
 @pytest.mark.parametrize("cause, capture, crash", [(CAPTURE, 7.0, 0.0), (COLLISION, 0.0, -11.0), (OUT_OF_ARENA, 0.0, -11.0),
@@ -103,7 +104,7 @@ def test_capture_bonus_and_crash_penalty(cause, capture, crash):
 
 def check_terms(info, reward):
     terms = info["reward_terms"]
-    assert terms.shape == (5,) and np.isfinite(terms).all()
+    assert terms.shape == (6,) and np.isfinite(terms).all()
     assert float(terms.sum()) == pytest.approx(reward, abs=1e-12)
     return terms
 
@@ -113,7 +114,7 @@ def test_reward_terms_sum_to_the_reward_in_the_env():
     env = gym.make("DroneRad-v1", reward_weights=weights)
     rng = np.random.default_rng(0)
     _, info = env.reset(seed=1)
-    np.testing.assert_array_equal(info["reward_terms"], np.zeros(5))  # nothing earned at reset
+    np.testing.assert_array_equal(info["reward_terms"], np.zeros(6))  # nothing earned at reset
     distance, crashes = info["distance"], 0
     for _ in range(400):
         action = rng.uniform(-1, 1, 2).astype(np.float32)
@@ -124,12 +125,39 @@ def test_reward_terms_sum_to_the_reward_in_the_env():
         assert terms[2] == pytest.approx(-0.2 * 0.5 * float(np.sum(np.clip(action.astype(np.float64), -1, 1) ** 2)), rel=1e-12)
         assert terms[3] == (5.0 if info["cause"] == "capture" else 0.0)
         assert terms[4] == (-8.0 if info["cause"] in ("collision", "out_of_arena") else 0.0)
+        assert terms[5] == 0.0  # the information term is off by default
         crashes += terms[4] != 0
         distance = info["distance"]
         if terminated or truncated:
             _, info = env.reset()
             distance = info["distance"]
     assert crashes > 0  # random actions crash: the penalty was seen
+
+
+def test_the_information_term_pays_for_the_entropy_a_reading_removes():
+    """Potential-based: the term of each reading step is ``w (H_before - H_after)`` with the
+    entropies floored at ENTROPY_FLOOR, 0 on the other steps, so over an episode the terms sum
+    to ``w (H_0 - H_end)``."""
+    from baselines import ILQRExpert
+
+    env = gym.make("DroneRad-v1", reward_weights={"information": 0.7})
+    expert = ILQRExpert(env)
+    obs, info = env.reset(seed=3)
+    entropy = max(float(env.unwrapped.posterior().estimate.entropy[0]), ENTROPY_FLOOR)
+    first, paid = entropy, 0.0
+    for _ in range(60):
+        obs, reward, terminated, truncated, info = env.step(expert.predict(obs)[0])
+        check_terms(info, reward)
+        after = max(float(env.unwrapped.posterior().estimate.entropy[0]), ENTROPY_FLOOR)
+        if info["new_reading"]:
+            assert info["reward_terms"][5] == pytest.approx(0.7 * (entropy - after), abs=1e-12)
+        else:
+            assert info["reward_terms"][5] == 0.0 and after == entropy
+        paid += info["reward_terms"][5]
+        entropy = after
+        if terminated or truncated:
+            break
+    assert paid == pytest.approx(0.7 * (first - entropy), abs=1e-9) and paid > 1.0  # the flight narrowed the posterior
 
 
 def test_capture_earns_the_bonus_in_the_env():

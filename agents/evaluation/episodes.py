@@ -9,14 +9,10 @@ policy acting on the whole batch. Episode ``i`` of the chunk is the scene the en
 draws from seed ``first_seed + i``, the same for every policy, whatever the chunk's size.
 
 So :func:`run_chunk` is a plain function of its inputs and its records are data sorted by
-seed: the chunks of :func:`plan_chunks`, run anywhere and in any order (a later Ray layer runs
-them as tasks) and merged with :func:`merge_records`, give exactly the records of one local
-run, every field but the wall time. In outline (Ray is not a dependency; this is the shape it
-fits)::
-
-    task = ray.remote(run_chunk)
-    futures = [task.remote(chunk) for chunk in plan_chunks(protocol)]
-    records = merge_records(ray.get(futures))   # == run_chunks(plan_chunks(protocol))
+seed: the chunks of :func:`plan_chunks`, run anywhere and in any order and merged with
+:func:`merge_records`, give exactly the records of one local run, every field but the wall
+time. That is what :mod:`agents.evaluation.distributed` does on Ray (``drone-rad compare
+--ray``), one task per chunk.
 
 For the experts, which act on each batch row alone, the records do not even depend on how
 the seeds are cut into chunks; a learned policy's batched forward pass may round differently

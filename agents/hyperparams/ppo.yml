@@ -6,6 +6,8 @@ DroneRad-v1:
   observation: all         # every feature, the belief's among them
   n_timesteps: 4000000
   n_envs: 256              # sub-environments, stepped as compiled batches (one per mixture group)
+  env_kwargs:              # DroneRad-v1 keywords of every group: paid per nat of posterior entropy a reading removes
+    reward_weights: {information: 0.5}
   mixture:                 # the training scenes: shares of the sub-environments, DroneRad-v1 keywords
     - {share: 0.35, keywords: {}}                        # default: 0-4 obstacles, 5e3-5e4 cps m^2
     - {share: 0.15, keywords: {attenuation: [0.0, 2.0]}} # obstacles of mu 0-2 /m
