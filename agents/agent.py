@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from agents.files import read_yaml
 from agents.guidance import GuidanceLayer, GuidanceSettings
 
 __all__ = ["SHIPPED_CHECKPOINT", "PPOAgent", "Normalizer", "read_run_config", "RUN_FILES", "policy_features"]
@@ -90,13 +90,7 @@ class Normalizer:
 
 def read_run_config(path: Path) -> dict[str, Any]:
     """A run's ``config.yml`` as a dict, or a ``ValueError`` naming the file and what is wrong."""
-    try:
-        with open(path) as f:
-            config = yaml.safe_load(f)
-    except OSError as e:
-        raise ValueError(f"{path} cannot be read: {e}") from None
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path} is not valid YAML: {e}") from None
+    config = read_yaml(path)
     if not isinstance(config, dict):
         raise ValueError(f"{path} must hold a mapping of settings, got {type(config).__name__}")
     unknown = sorted(set(config) - _CONFIG_KEYS)

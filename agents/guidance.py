@@ -42,7 +42,7 @@ the tests check with random full-scale commands.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numba
@@ -52,6 +52,7 @@ from baselines.pd import PDGains, attitude_control, attitude_loop
 from drone_rad_env.interface import EnvView, Frame
 from drone_rad_env.dynamics import rk4_step
 from drone_rad_env.simulation import action_to_control, control_to_action
+from drone_rad_env.validation import number_fields
 
 __all__ = ["GuidanceSettings", "GuidanceLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "escape_deadlock",
            "safe_acceleration"]
@@ -87,14 +88,9 @@ class GuidanceSettings:
     safety: bool = True
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == "safety":
-                if not isinstance(value, (bool, np.bool_)):
-                    raise ValueError(f"GuidanceSettings.safety must be a bool, got {value!r}")
-            elif isinstance(value, (bool, np.bool_)) or not (isinstance(value, (int, float, np.integer, np.floating))
-                                                             and math.isfinite(value) and value > 0):
-                raise ValueError(f"GuidanceSettings.{f.name} must be a finite positive number, got {value!r}")
+        if not isinstance(self.safety, (bool, np.bool_)):
+            raise ValueError(f"GuidanceSettings.safety must be a bool, got {self.safety!r}")
+        number_fields(self, skip=("safety",))
 
 
 def _settings_array(settings: GuidanceSettings) -> np.ndarray:

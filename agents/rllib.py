@@ -20,7 +20,6 @@ and stopped by :func:`train_rllib`; to train on a cluster, connect first (``ray.
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from pathlib import Path
@@ -52,17 +51,10 @@ def _require_rllib():
 
 def load_rllib_hyperparams(env_id: str = "DroneRad-v1", path: str | Path | None = None) -> dict[str, Any]:
     """The RLlib hyperparameters of ``env_id`` from a YAML file keyed by env id (the shipped one by default)."""
+    from agents.files import hyperparameters_of
+
     path = RLLIB_HYPERPARAMS if path is None else Path(path)
-    try:
-        table = yaml.safe_load(path.read_text())
-    except OSError as e:
-        raise ValueError(f"{path} cannot be read: {e}") from None
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path} is not valid YAML: {e}") from None
-    if not isinstance(table, dict) or env_id not in table:
-        raise ValueError(f"{path} has no hyperparameters for {env_id!r}; it has {sorted(table) if isinstance(table, dict) else table!r}")
-    config = copy.deepcopy(table[env_id])
-    config["env_id"] = env_id
+    config = hyperparameters_of(path, env_id)
     config.setdefault("algorithm", "RLlibPPO")
     missing = [key for key in _REQUIRED if key not in config]
     if missing:

@@ -15,7 +15,6 @@ from ``info["is_success"]``), and with ``tensorboard=True`` a ``tb/`` log.
 
 from __future__ import annotations
 
-import copy
 import importlib.util
 import math
 import time
@@ -34,6 +33,7 @@ from gymnasium import spaces
 import drone_rad_env
 from drone_rad_env.interface import EnvView
 from agents.agent import Normalizer, policy_features
+from agents.files import hyperparameters_of
 from agents.guidance import GuidanceSettings, GuidanceVectorWrapper
 from agents.vec_env import make_vec_env
 
@@ -51,17 +51,7 @@ _ENV_ID = "DroneRad-v1"
 def load_hyperparams(env_id: str = _ENV_ID, path: str | Path | None = None) -> dict[str, Any]:
     """The hyperparameters of ``env_id`` from a YAML file keyed by env id (the shipped one by default)."""
     path = HYPERPARAMS if path is None else Path(path)
-    try:
-        with open(path) as f:
-            table = yaml.safe_load(f)
-    except OSError as e:
-        raise ValueError(f"{path} cannot be read: {e}") from None
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path} is not valid YAML: {e}") from None
-    if not isinstance(table, dict) or env_id not in table:
-        raise ValueError(f"{path} has no hyperparameters for {env_id!r}; it has {sorted(table) if isinstance(table, dict) else table!r}")
-    config = copy.deepcopy(table[env_id])
-    config["env_id"] = env_id
+    config = hyperparameters_of(path, env_id)
     missing = [key for key in _REQUIRED if key not in config]
     if missing:
         raise ValueError(f"hyperparameters for {env_id!r} in {path} lack {missing}")

@@ -69,6 +69,8 @@ import numpy as np
 from numba import njit
 
 from drone_rad_env.dynamics import QuadrotorParams, rk4_step, rk4_step_jacobians
+from drone_rad_env.validation import finite_number as _number
+from drone_rad_env.validation import integer as _integer
 
 __all__ = [
     "PRESETS",
@@ -127,30 +129,6 @@ def _square_matrix(value: Any, n: int, name: str, *, definite: bool) -> np.ndarr
         raise ValueError(f"{name} must be positive semi-definite, eigenvalues {eigenvalues}")
     array.setflags(write=False)
     return array
-
-
-def _number(value: Any, name: str, *, low: float | None = None, strict: bool = False, high: float | None = None,
-            high_strict: bool = False) -> float:
-    """``value`` as a finite float within the given bounds, or a ValueError naming ``name``."""
-    if isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(number):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    if low is not None and (number <= low if strict else number < low):
-        raise ValueError(f"{name} must be {'>' if strict else '>='} {low}, got {value!r}")
-    if high is not None and (number >= high if high_strict else number > high):
-        raise ValueError(f"{name} must be {'<' if high_strict else '<='} {high}, got {value!r}")
-    return number
-
-
-def _integer(value: Any, name: str, low: int) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    return int(value)
 
 
 def _weight_values(owner: str, Q: Any, Qf: Any, R: Any, gamma: Any, obstacle_margin: Any, wall_margin: Any,

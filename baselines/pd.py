@@ -17,12 +17,13 @@ command instead of a flip.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
 from drone_rad_env.dynamics import GRAVITY, INERTIA, MASS, MAX_MOMENT, MAX_THRUST, QuadrotorParams
+from drone_rad_env.validation import number_fields
 
 __all__ = ["PDGains", "attitude_control", "attitude_loop", "pd_control", "position_loop"]
 
@@ -59,10 +60,7 @@ class PDGains:
     max_speed: float = 3.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"PDGains.{f.name} must be a finite positive number, got {value!r}")
+        number_fields(self)
 
     def attitude_array(self) -> np.ndarray:
         """``[kp_theta, kv_theta, max_tilt, max_climb_accel, max_sink_accel]``, the form :func:`attitude_control` takes."""

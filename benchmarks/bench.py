@@ -1,7 +1,7 @@
 """DroneRad performance, as ratios against references measured in the same run.
 
     python benchmarks/bench.py                 # every section
-    python benchmarks/bench.py env estimator   # some of them
+    python benchmarks/bench.py env belief      # some of them
 
 Absolute timings on a shared machine drift; a ratio against a reference timed minutes apart in
 the same process does not drift as much, so every section prints both. Each measurement is the
@@ -18,8 +18,9 @@ from collections.abc import Callable
 import gymnasium as gym
 import numpy as np
 
-import drone_rad_env  # noqa: F401  (registers DroneRad-v0)
+import drone_rad_env  # noqa: F401  (registers DroneRad-v1)
 
+ENV_ID = "DroneRad-v1"
 REPEATS = 5
 
 
@@ -75,43 +76,88 @@ def vector_steps_per_second(env_id: str, num_envs: int) -> float:
     return median_rate(work)
 
 
+def flown_steps_per_second(num_envs: int, steps: int = 300) -> float:
+    """Steps/s of the vector env flown by a scripted PD pilot that circles each drone's start
+    (0.5 m, 6 s a turn) for whole episodes, so that every reading and every refit happens."""
+    from baselines.pd import pd_control
+    from drone_rad_env.simulation import control_to_action
+
+    env = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point")
+    params = env.unwrapped.config.params
+    rates = []
+    for repeat in range(REPEATS):
+        env.reset(seed=repeat)
+        hold = env.unwrapped.state[:, :2].copy()
+        stepping = 0.0
+        for k in range(steps):
+            t = k * env.unwrapped.config.control_period
+            goal = hold + 0.5 * np.array([np.cos(2 * np.pi * t / 6) - 1.0, np.sin(2 * np.pi * t / 6)])
+            action = control_to_action(pd_control(env.unwrapped.state, goal, params), params).astype(np.float32)
+            start = time.perf_counter()
+            env.step(action)
+            stepping += time.perf_counter() - start
+        rates.append(steps * num_envs / stepping)
+    return statistics.median(rates)
+
+
 def section_env() -> None:
+    """The scalar and vector env against CartPole-v1's, random actions (resets included), and flown."""
     cartpole = scalar_steps_per_second("CartPole-v1")
-    drone = scalar_steps_per_second("DroneRad-v0")
-    print(f"scalar env   DroneRad-v0 {drone:10.0f} steps/s   CartPole-v1 {cartpole:10.0f} steps/s   ratio {drone / cartpole:.3f}")
-    env = gym.make("DroneRad-v0")
+    drone = scalar_steps_per_second(ENV_ID)
+    print(f"scalar env   {ENV_ID} {drone:10.0f} steps/s   CartPole-v1 {cartpole:10.0f} steps/s   ratio {drone / cartpole:.3f}")
+    env = gym.make(ENV_ID)
     env.reset(seed=0)
     reset = median_time(env.reset, repeats=500)
     cart = gym.make("CartPole-v1")
     cart.reset(seed=0)
     cart_reset = median_time(cart.reset, repeats=500)
-    print(f"reset        DroneRad-v0 {reset * 1e6:10.1f} us        CartPole-v1 {cart_reset * 1e6:10.1f} us        ratio {reset / cart_reset:.1f}")
-    for n in (1024,):
-        cv = vector_steps_per_second("CartPole-v1", n)
-        dv = vector_steps_per_second("DroneRad-v0", n)
-        print(f"vector env   num_envs={n}: DroneRad {dv:10.0f} steps/s   CartPole {cv:10.0f} steps/s   ratio {dv / cv:.3f}")
+    print(f"reset        {ENV_ID} {reset * 1e6:10.1f} us        CartPole-v1 {cart_reset * 1e6:10.1f} us        ratio {reset / cart_reset:.1f}")
+    n = 1024
+    cv = vector_steps_per_second("CartPole-v1", n)
+    dv = vector_steps_per_second(ENV_ID, n)
+    print(f"vector env   num_envs={n}, random actions: DroneRad {dv:10.0f} steps/s   CartPole {cv:10.0f} steps/s   ratio {dv / cv:.3f}")
+    flown = flown_steps_per_second(n)
+    print(f"vector env   num_envs={n}, flown (PD circles, every reading and refit): DroneRad {flown:10.0f} steps/s   "
+          f"ratio to CartPole's vector env {flown / cv:.4f} (DroneRad-v0: 0.0127)")
 
 
-def section_estimator() -> None:
-    from drone_rad_env.estimation import estimate_sources
+def _belief_problems(n: int, m: int, mu: tuple[float, float], seed: int = 0):
+    """``n`` scenes of the default generator (obstacles of attenuation ``mu``), each with ``m``
+    noisy readings taken at rest along a random walk through its arena."""
+    from drone_rad_env.radiation import dose_rate, sample_readings
+    from drone_rad_env.scenarios import MAX_UNIFORMS_PER_SCENE, ScenarioGenerator
+
+    rng = np.random.default_rng(seed)
+    scenes = ScenarioGenerator(mu_range=mu).sample_batch(rng.random((n, MAX_UNIFORMS_PER_SCENE)))
+    steps = rng.normal(0.0, 0.8, (n, m, 2))
+    steps[:, 0] = 0.0
+    points = scenes.start[:, None, :2] + np.cumsum(steps, axis=1)
+    points[..., 0] = np.clip(points[..., 0], -4.5, 9.5)
+    points[..., 1] = np.clip(points[..., 1], 0.5, 9.5)
+    rates = dose_rate(points, scenes.source[:, None], scenes.strength[:, None], scenes.obstacles[:, None], scenes.background[:, None])
+    readings = sample_readings(rates, 1.0, "poisson", rng.uniform(size=rates.shape + (2,)))
+    return scenes, points, readings
+
+
+def section_belief() -> None:
+    """The belief's refit of 1024 problems x 60 readings with obstacles, cold and warm, against one
+    vectorised evaluation of the measurement model over the same arrays."""
+    from drone_rad_env.belief import estimate_sources
     from drone_rad_env.radiation import dose_rate
 
-    rng = np.random.default_rng(0)
     n, m = 1024, 60
-    source = rng.uniform([0, 1], [10, 9], (n, 2))
-    strength = np.exp(rng.uniform(np.log(5e3), np.log(5e4), n))
-    background = rng.uniform(20, 80, n)
-    points = rng.uniform([-5, 0], [10, 10], (n, m, 2))
-    readings = rng.poisson(dose_rate(points, source[:, None], strength[:, None], None, background[:, None])).astype(float)
-    bounds = np.array([-5.0, 10.0, 0.0, 10.0])
-    cold = median_time(lambda: estimate_sources(points, readings, background=background, bounds=bounds), repeats=10)
-    first = estimate_sources(points, readings, background=background, bounds=bounds)
-    warm = median_time(lambda: estimate_sources(points, readings, background=background, bounds=bounds, initial=first.position), repeats=10)
-    error = np.linalg.norm(first.position - source, axis=1)
-    # reference in the same run: one vectorised pass of the model itself over the same arrays
-    model = median_time(lambda: dose_rate(points, source[:, None], strength[:, None], None, background[:, None]), repeats=30)
-    print(f"estimator    {n} problems x {m} readings: cold {cold * 1e3:.1f} ms, warm {warm * 1e3:.1f} ms "
-          f"(= {cold / model:.0f} and {warm / model:.0f} evaluations of the model); median error {np.median(error):.3f} m")
+    for label, mu in (("obstacles, no attenuation", (0.0, 0.0)), ("attenuating obstacles", (0.5, 2.0))):
+        scenes, points, readings = _belief_problems(n, m, mu)
+        kwargs = dict(background=scenes.background, obstacles=scenes.obstacles)
+        first = estimate_sources(points, readings, **kwargs)  # compiles or loads the cache
+        cold = median_time(lambda: estimate_sources(points, readings, **kwargs), repeats=REPEATS)
+        warm = median_time(lambda: estimate_sources(points, readings, initial=first.position, **kwargs), repeats=REPEATS)
+        model = median_time(lambda: dose_rate(points, scenes.source[:, None], scenes.strength[:, None], scenes.obstacles[:, None],
+                                              scenes.background[:, None]), repeats=30)
+        error = np.linalg.norm(first.position - scenes.source, axis=1)
+        print(f"belief       {n} problems x {m} readings, {label}: cold {cold * 1e3:.1f} ms, warm {warm * 1e3:.1f} ms "
+              f"(= {cold / model:.0f} and {warm / model:.0f} evaluations of the model); median error {np.median(error):.3f} m, "
+              f"reliable {np.mean(first.reliable):.0%}")
 
 
 def section_ilqr() -> None:
@@ -165,22 +211,11 @@ def section_ilqr() -> None:
                   f"= {seconds / jacobians:5.1f} Jacobian passes  (cost {result.cost:.2f}, {result.status})")
 
 
-def _expert_episode(env, expert, seed: int) -> tuple[float, float, str]:
-    """(simulated seconds, wall seconds, cause) of one expert episode in a scalar env."""
-    start = time.perf_counter()
-    obs, _ = env.reset(seed=seed)
-    steps = 0
-    while True:
-        action, _ = expert.predict(obs)
-        obs, _, terminated, truncated, info = env.step(action)
-        steps += 1
-        if terminated or truncated:
-            break
-    return steps * env.unwrapped.config.control_period, time.perf_counter() - start, info["cause"]
-
-
 def section_experts() -> None:
-    """Real-time factor of whole expert episodes (simulated time / wall time), scalar env, against the env alone."""
+    """Real-time factor of whole expert episodes (simulated time / wall time), one episode per
+    batch, against the env alone. The episodes are the suite's: one-episode chunks of
+    :func:`agents.evaluation.run_chunk`."""
+    from agents.evaluation import Chunk, run_chunk
     from baselines import ILQRExpert, PDExpert
 
     experts = {"PD": PDExpert, "iLQR": ILQRExpert}
@@ -188,18 +223,17 @@ def section_experts() -> None:
               ("paper_obstacle", {"scenario": "paper_obstacle", "noise": "none"}, [0] * REPEATS),
               ("random, median of 10", {}, list(range(10)))]
     for label, kwargs, seeds in setups:
-        env = gym.make("DroneRad-v0", **kwargs)
+        env = gym.make("DroneRad-v1", **kwargs)
         for name, make in experts.items():
-            expert = make(env)
-            runs = [_expert_episode(env, expert, seed) for seed in seeds]
-            simulated = statistics.median(r[0] for r in runs)
-            wall = statistics.median(r[1] for r in runs)
-            factor = statistics.median(r[0] / r[1] for r in runs)
+            runs = [run_chunk(Chunk(label, kwargs, name, seed, 1), make)[0] for seed in seeds]
+            simulated = statistics.median(r.time_s for r in runs)
+            wall = statistics.median(r.wall_time_s for r in runs)
+            factor = statistics.median(r.time_s / r.wall_time_s for r in runs)
             # reference in the same run: the env alone, hovering for the same number of steps
             steps = round(simulated / env.unwrapped.config.control_period)
             hover = np.zeros(2, dtype=np.float32)
             env_alone = median_time(lambda: (env.reset(seed=seeds[0]), [env.step(hover) for _ in range(steps)]), repeats=REPEATS)
-            captured = sum(r[2] == "capture" for r in runs)
+            captured = sum(r.success for r in runs)
             print(f"experts      {name:4s} {label:20s} {simulated:5.1f} s simulated in {wall:6.3f} s = {factor:4.0f}x real time"
                   f"  (the env alone {env_alone * 1e3:5.1f} ms: expert + env = {wall / env_alone:4.1f}x env; captured {captured}/{len(runs)})")
 
@@ -222,7 +256,7 @@ def section_training() -> None:
     from agents.train import load_hyperparams, make_model, make_training_env
 
     config = load_hyperparams()
-    torch.set_num_threads(int(config.get("torch_threads", 2)))
+    torch.set_num_threads(int(config.get("torch_threads", 1)))
     rollout = config["n_envs"] * config["n_steps"]
 
     def dronerad():
@@ -234,11 +268,11 @@ def section_training() -> None:
     for _ in range(2):  # twice, interleaved, so that drift shows
         ours = _training_rate(dronerad, 8 * rollout)
         reference = _training_rate(cartpole, 4 * 2048 * 3)
-        print(f"training     PPO DroneRad-v0 ({config['n_envs']} envs, one native vector env) {ours:8.0f} steps/s   "
+        print(f"training     PPO {ENV_ID} ({config['n_envs']} envs, one native vector env) {ours:8.0f} steps/s   "
               f"SB3 default PPO CartPole-v1 (4 DummyVecEnv) {reference:7.0f} steps/s   ratio {ours / reference:5.2f}")
 
 
-SECTIONS = {"env": section_env, "estimator": section_estimator, "ilqr": section_ilqr, "experts": section_experts,
+SECTIONS = {"env": section_env, "belief": section_belief, "ilqr": section_ilqr, "experts": section_experts,
             "training": section_training}
 
 

@@ -54,7 +54,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numba import njit
 
-from drone_rad_env.radiation import MIN_DISTANCE, chord_with_gradient, transmission_at
+from drone_rad_env.radiation import MIN_DISTANCE, chord_with_gradient
 
 __all__ = [
     "BeliefSettings",

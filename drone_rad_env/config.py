@@ -20,6 +20,7 @@ from drone_rad_env.dynamics import QuadrotorParams
 from drone_rad_env.radiation import MIN_DISTANCE, NOISE_MODELS
 from drone_rad_env.scenarios import PRESETS, Arena, Scenario, ScenarioGenerator
 from drone_rad_env.task import RewardWeights
+from drone_rad_env.validation import finite_number, integer
 
 __all__ = ["DroneRadConfig", "TIERS", "OBSERVATIONS", "DEFAULT_ATTENUATION_RANGE"]
 
@@ -58,21 +59,6 @@ def _pair(value: Any, name: str, *, positive: bool) -> tuple[float, float]:
     return low, high
 
 
-def _number(value: Any, name: str, *, positive: bool = True) -> float:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
-        raise ValueError(f"{name} must be a finite {'positive' if positive else 'non-negative'} number, got {value!r}")
-    return value
-
-
-def _count(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def attenuation_range(attenuation: Any) -> tuple[float, float]:
     """The ``mu`` range [1/m] that an ``attenuation`` keyword means (bool, one value or a pair)."""
     if attenuation is True or isinstance(attenuation, np.bool_) and bool(attenuation):
@@ -80,7 +66,7 @@ def attenuation_range(attenuation: Any) -> tuple[float, float]:
     if attenuation is False or attenuation is None or isinstance(attenuation, np.bool_):
         return (0.0, 0.0)
     if isinstance(attenuation, (int, float, np.integer, np.floating)):
-        mu = _number(attenuation, "attenuation", positive=False)
+        mu = finite_number(attenuation, "attenuation", low=0.0)
         return (mu, mu)
     return _pair(attenuation, "attenuation", positive=False)
 
@@ -151,18 +137,18 @@ class DroneRadConfig:
         attenuation_range(self.attenuation)  # validates
         put("source_strength", _pair(self.source_strength, "source_strength", positive=True))
         put("background", _pair(self.background, "background", positive=False))
-        put("min_obstacles", _count(self.min_obstacles, "min_obstacles", 0))
-        put("max_obstacles", _count(self.max_obstacles, "max_obstacles", 0))
+        put("min_obstacles", integer(self.min_obstacles, "min_obstacles", 0))
+        put("max_obstacles", integer(self.max_obstacles, "max_obstacles", 0))
         if self.min_obstacles > self.max_obstacles:
             raise ValueError(f"min_obstacles ({self.min_obstacles}) must not exceed max_obstacles ({self.max_obstacles})")
-        put("obstacle_gap", _number(self.obstacle_gap, "obstacle_gap", positive=False))
-        put("observed_obstacles", _count(self.observed_obstacles, "observed_obstacles", 0))
+        put("obstacle_gap", finite_number(self.obstacle_gap, "obstacle_gap", low=0.0))
+        put("observed_obstacles", integer(self.observed_obstacles, "observed_obstacles", 0))
         if self.observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {self.observation!r}")
         for name in ("measurement_interval", "control_period", "capture_radius", "capture_speed", "min_distance"):
-            put(name, _number(getattr(self, name), name))
-        put("physics_substeps", _count(self.physics_substeps, "physics_substeps", 1))
-        put("max_episode_steps", _count(self.max_episode_steps, "max_episode_steps", 1))
+            put(name, finite_number(getattr(self, name), name, low=0.0, strict=True))
+        put("physics_substeps", integer(self.physics_substeps, "physics_substeps", 1))
+        put("max_episode_steps", integer(self.max_episode_steps, "max_episode_steps", 1))
         ratio = self.measurement_interval / self.control_period
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(

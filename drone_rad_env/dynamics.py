@@ -19,10 +19,12 @@ moment limits).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
+from drone_rad_env.validation import number_fields
 
 __all__ = [
     "QuadrotorParams",
@@ -62,13 +64,7 @@ class QuadrotorParams:
     max_moment: float = 0.05
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise ValueError(f"QuadrotorParams.{f.name} must be a number, got {value!r}")
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"QuadrotorParams.{f.name} must be a finite positive number, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+        number_fields(self)
         if self.max_thrust <= self.hover_thrust:
             raise ValueError(
                 f"QuadrotorParams.max_thrust ({self.max_thrust} N) must exceed the hover thrust "

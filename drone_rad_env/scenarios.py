@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from drone_rad_env.validation import finite_number
+
 __all__ = ["Arena", "Obstacle", "Scenario", "ScenarioBatch", "ScenarioGenerator", "PRESETS", "make_preset", "sample_scene",
            "MAX_UNIFORMS_PER_SCENE"]
 
@@ -28,19 +30,6 @@ def _finite_pair(value: Any, name: str) -> tuple[float, float]:
     return pair
 
 
-def _finite_number(value: Any, name: str, *, minimum: float | None = None, strict: bool = False) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(number):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    if minimum is not None and (number <= minimum if strict else number < minimum):
-        relation = ">" if strict else ">="
-        raise ValueError(f"{name} must be {relation} {minimum}, got {value!r}")
-    return number
-
-
 @dataclass(frozen=True)
 class Arena:
     """The flight area: ``x_min <= x <= x_max`` and ``0 <= y <= ceiling``; ``y = 0`` is the ground."""
@@ -51,7 +40,7 @@ class Arena:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            object.__setattr__(self, f.name, _finite_number(getattr(self, f.name), f"Arena.{f.name}"))
+            object.__setattr__(self, f.name, finite_number(getattr(self, f.name), f"Arena.{f.name}"))
         if self.x_max <= self.x_min:
             raise ValueError(f"Arena.x_max ({self.x_max}) must exceed Arena.x_min ({self.x_min})")
         if self.ceiling <= 0:
@@ -88,8 +77,8 @@ class Obstacle:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", _finite_pair(self.center, "Obstacle.center"))
-        object.__setattr__(self, "radius", _finite_number(self.radius, "Obstacle.radius", minimum=0.0, strict=True))
-        object.__setattr__(self, "mu", _finite_number(self.mu, "Obstacle.mu", minimum=0.0))
+        object.__setattr__(self, "radius", finite_number(self.radius, "Obstacle.radius", low=0.0, strict=True))
+        object.__setattr__(self, "mu", finite_number(self.mu, "Obstacle.mu", low=0.0))
 
     def clearance(self, point: tuple[float, float]) -> float:
         """Distance from ``point`` to the obstacle's surface (negative inside)."""
@@ -129,8 +118,8 @@ class Scenario:
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
         set_("source", _finite_pair(self.source, "Scenario.source"))
-        set_("strength", _finite_number(self.strength, "Scenario.strength", minimum=0.0, strict=True))
-        set_("background", _finite_number(self.background, "Scenario.background", minimum=0.0))
+        set_("strength", finite_number(self.strength, "Scenario.strength", low=0.0, strict=True))
+        set_("background", finite_number(self.background, "Scenario.background", low=0.0))
         start = tuple(float(v) for v in np.asarray(self.start, dtype=np.float64).ravel())
         if len(start) == 2:
             start = start + (0.0,) * 4
@@ -411,7 +400,7 @@ class ScenarioGenerator:
                 )
             object.__setattr__(self, name, (low, high))
         for name in ("min_source_distance", "clearance", "min_gap"):
-            object.__setattr__(self, name, _finite_number(getattr(self, name), f"ScenarioGenerator.{name}", minimum=0.0))
+            object.__setattr__(self, name, finite_number(getattr(self, name), f"ScenarioGenerator.{name}", low=0.0))
         if self.start_height_range[1] >= self.arena.ceiling or self.start_height_range[0] <= 0:
             raise ValueError(
                 f"ScenarioGenerator.start_height_range {self.start_height_range} must lie between the ground and the ceiling {self.arena.ceiling}"

@@ -18,10 +18,12 @@ step are reported by name in ``info["reward_terms"]`` (:data:`REWARD_TERMS`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
+from drone_rad_env.validation import number_fields
 
 __all__ = ["RewardWeights", "CAUSES", "ENTROPY_FLOOR", "REWARD_TERMS", "information_term", "outcome", "reward_terms"]
 
@@ -51,13 +53,7 @@ class RewardWeights:
     information: float = 0.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise ValueError(f"RewardWeights.{f.name} must be a number, got {value!r}")
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"RewardWeights.{f.name} must be a finite non-negative number, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+        number_fields(self, strict=False)
 
     def as_array(self) -> np.ndarray:
         """The weights in the order of :data:`REWARD_TERMS`."""

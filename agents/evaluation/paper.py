@@ -30,7 +30,7 @@ reading; filled crosses are estimates flagged reliable. Controls are in physical
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import matplotlib
@@ -39,7 +39,7 @@ matplotlib.use("Agg")  # files only, no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from agents.evaluation.episodes import Chunk, run_chunk  # noqa: E402
+from agents.evaluation.episodes import Chunk, Trace, run_chunk  # noqa: E402
 from agents.evaluation.plots import draw_scene, plot_controls  # noqa: E402
 from baselines.ilqr import ILQRSettings  # noqa: E402
 from baselines.ilqr_expert import ILQRExpert  # noqa: E402
@@ -67,30 +67,16 @@ COLORS = ("tab:blue", "tab:orange")  # matplotlib's first two cycle colours, as 
 
 
 @dataclass(frozen=True)
-class Flight:
-    """One flown episode, in the world frame of the scenario.
+class Flight(Trace):
+    """One flown episode (its :class:`~agents.evaluation.episodes.Trace`), with what flew it and how it ended.
 
     Attributes:
         label: what flew it, for legends.
-        scenario: the episode's scenario.
-        states: true states ``[T+1, 6]``, from the reset to the last step.
-        controls: thrust and moment ``[T, 2]`` [N, N m] applied at each step.
-        dt: the control period [s].
-        readings: where each reading was taken ``[R, 2]`` (mean position over its interval).
-        estimates: the source estimate after each reading ``[R, 2]``.
-        reliable: whether each of those estimates was flagged reliable ``[R]``.
         cause: why the episode ended ('capture', 'collision', 'out_of_arena', 'time_limit').
     """
 
-    label: str
-    scenario: Scenario
-    states: np.ndarray
-    controls: np.ndarray
-    dt: float
-    readings: np.ndarray
-    estimates: np.ndarray
-    reliable: np.ndarray
-    cause: str
+    label: str = ""
+    cause: str = ""
 
     @property
     def duration(self) -> float:
@@ -101,11 +87,6 @@ class Flight:
     def capture_time(self) -> float | None:
         """Time to capture [s], or None when the source was not captured."""
         return round(self.duration, 6) if self.cause == "capture" else None
-
-    @property
-    def times(self) -> np.ndarray:
-        """Start time of each control period ``[T]`` [s]."""
-        return np.arange(len(self.controls)) * self.dt
 
     def min_clearance(self, margin: float = 0.0) -> float:
         """Smallest distance [m] from the path to an obstacle's surface grown by ``margin`` (inf without obstacles)."""
@@ -121,11 +102,7 @@ def fly(scenario: str, make_expert: Callable[[object], object], label: str, seed
     """
     chunk = Chunk(condition="paper", env={"scenario": scenario, "noise": "none"}, policy=label, first_seed=seed, count=1)
     (record,) = run_chunk(chunk, make_expert, trace=True)
-    trace = record.trace
-    return Flight(
-        label=label, scenario=trace.scenario, states=trace.states, controls=trace.controls, dt=trace.dt,
-        readings=trace.readings, estimates=trace.estimates, reliable=trace.reliable, cause=record.cause,
-    )
+    return Flight(**{f.name: getattr(record.trace, f.name) for f in fields(Trace)}, label=label, cause=record.cause)
 
 
 def _outcome(flight: Flight) -> str:
@@ -217,7 +194,6 @@ def reproduce_figures(output: Path) -> dict[str, float | None]:
         "Figure 3: iLQR controls, bigger vs smaller state cost",
     )
     margin = high.obstacle_margin
-    ob = ilqr_obstacle.scenario.obstacles[0]
     same = ilqr_obstacle.states.shape == ilqr_high.states.shape and np.allclose(ilqr_obstacle.states, ilqr_high.states)
     open_flight = replace(ilqr_high, label=f"{HIGH_COST}, open space")
     obstacle_flight = replace(ilqr_obstacle, label=f"{HIGH_COST}, obstacle")

@@ -1,0 +1,30 @@
+"""The agent's YAML files (hyperparameters, a run's ``config.yml``), read with errors that name them."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = ["hyperparameters_of", "read_yaml"]
+
+
+def read_yaml(path: str | Path) -> Any:
+    """The YAML document in ``path``, or a ``ValueError`` naming the file and what is wrong."""
+    try:
+        return yaml.safe_load(Path(path).read_text())
+    except OSError as e:
+        raise ValueError(f"{path} cannot be read: {e}") from None
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path} is not valid YAML: {e}") from None
+
+
+def hyperparameters_of(path: str | Path, env_id: str) -> dict[str, Any]:
+    """A copy of the entry ``env_id`` of a hyperparameter file keyed by env id (rl-baselines3-zoo's
+    layout), with ``env_id`` set; a ``ValueError`` naming the file when it has none."""
+    table = read_yaml(path)
+    if not isinstance(table, dict) or not isinstance(table.get(env_id), dict):
+        raise ValueError(f"{path} has no hyperparameters for {env_id!r}; it has {sorted(table) if isinstance(table, dict) else table!r}")
+    return dict(copy.deepcopy(table[env_id]), env_id=env_id)

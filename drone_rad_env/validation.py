@@ -1,0 +1,59 @@
+"""Checks of user input that every configuration shares: each names what it refuses, and why."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+from typing import Any
+
+import numpy as np
+
+__all__ = ["finite_number", "integer", "number_fields"]
+
+
+def finite_number(value: Any, name: str, *, low: float | None = None, strict: bool = False, high: float | None = None,
+                  high_strict: bool = False) -> float:
+    """``value`` as a finite float within the given bounds (``> low`` when ``strict``), or a
+    ``ValueError`` naming ``name`` and what it must be. A bool is not a number here."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    too_low = low is not None and (number <= low if strict else number < low)
+    too_high = high is not None and (number >= high if high_strict else number > high)
+    if math.isfinite(number) and not too_low and not too_high:
+        return number
+    raise ValueError(f"{name} must be {_requirement(low, strict, high, high_strict)}, got {value!r}")
+
+
+def _requirement(low, strict, high, high_strict) -> str:
+    if low == 0 and high is None:
+        return "a finite positive number" if strict else "a finite non-negative number"
+    bounds = [f"{'>' if strict else '>='} {low}"] if low is not None else []
+    bounds += [f"{'<' if high_strict else '<='} {high}"] if high is not None else []
+    return "a finite number" + (" " + " and ".join(bounds) if bounds else "")
+
+
+def integer(value: Any, name: str, low: int) -> int:
+    """``value`` as an int ``>= low`` (an integer type, not a bool), or a ``ValueError`` naming ``name``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def number_fields(instance: Any, *, strict: bool = True, skip: tuple[str, ...] = (), **bounds: float) -> None:
+    """Every field of the dataclass ``instance`` (but ``skip``) checked by :func:`finite_number`,
+    ``> 0`` (``>= 0`` unless ``strict``) or ``>= bounds[field]``, and stored as a float
+    (frozen dataclasses too); errors name ``Class.field``."""
+    owner = type(instance).__name__
+    for f in fields(instance):
+        if f.name in skip:
+            continue
+        name = f"{owner}.{f.name}"
+        if f.name in bounds:
+            value = finite_number(getattr(instance, f.name), name, low=bounds[f.name])
+        else:
+            value = finite_number(getattr(instance, f.name), name, low=0.0, strict=strict)
+        object.__setattr__(instance, f.name, value)
