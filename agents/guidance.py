@@ -54,8 +54,8 @@ from drone_rad_env.dynamics import rk4_step
 from drone_rad_env.simulation import action_to_control, control_to_action
 from drone_rad_env.validation import number_fields
 
-__all__ = ["GuidanceSettings", "GuidanceLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "escape_deadlock",
-           "safe_acceleration"]
+__all__ = ["GuidanceSettings", "GuidanceLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "chase_acceleration",
+           "escape_deadlock", "safe_acceleration"]
 
 _MIN_GAP = 1e-3  # [m] the barrier's distance is floored here, where its square root would be singular
 
@@ -74,6 +74,11 @@ class GuidanceSettings:
             obstacle and inside the walls, at every step of the backup flight.
         shield_horizon: how long [s] the backup flight is checked; the drone must be at rest by then.
         backup_gain: the backup's braking law ``a = -k v`` [1/s] (saturated at ``max_accel``).
+        residual: the command is a correction added to a chase of the belief's estimate
+            (:func:`chase_acceleration`) instead of the whole acceleration.
+        chase_braking: the deceleration [m/s^2] the chase plans its approach speed with.
+        chase_speed: the chase's top speed [m/s].
+        chase_gain: how fast [1/s] the chase closes on its desired velocity.
         safety: False turns the filter and the shield off (the command is flown as is).
     """
 
@@ -85,12 +90,17 @@ class GuidanceSettings:
     shield_margin: float = 0.25
     shield_horizon: float = 2.5
     backup_gain: float = 3.0
+    residual: bool = False
+    chase_braking: float = 2.5
+    chase_speed: float = 6.0
+    chase_gain: float = 5.0
     safety: bool = True
 
     def __post_init__(self) -> None:
-        if not isinstance(self.safety, (bool, np.bool_)):
-            raise ValueError(f"GuidanceSettings.safety must be a bool, got {self.safety!r}")
-        number_fields(self, skip=("safety",))
+        for name in ("residual", "safety"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"GuidanceSettings.{name} must be a bool, got {getattr(self, name)!r}")
+        number_fields(self, skip=("residual", "safety"))
 
 
 def _settings_array(settings: GuidanceSettings) -> np.ndarray:
@@ -251,6 +261,25 @@ def escape_deadlock(frame: Frame, command: np.ndarray, safe: np.ndarray, setting
     return _escape_batch(*_frame_arrays(frame), command, safe, _settings_array(settings))
 
 
+_CHASE_SLACK = 0.2  # [m] the chase plans to stop this short of the estimate, inside the capture radius
+
+
+def chase_acceleration(frame: Frame, settings: GuidanceSettings = GuidanceSettings()) -> np.ndarray:
+    """The chase of the belief's estimate ``[n, 2]`` [m/s^2]: the base a residual command corrects.
+
+    The desired velocity points at the estimate with the speed from which braking at
+    ``chase_braking`` stops at it (at most ``chase_speed``), ``sqrt(2 a (d - slack))``; the
+    chase closes on it at ``chase_gain``. Where the belief is tight this flies the drone to the
+    source about as fast as the drone can stop there; where it is not, the policy's correction
+    decides where to measure.
+    """
+    offset = frame.estimate - frame.state[:, 0:2]
+    distance = np.linalg.norm(offset, axis=1, keepdims=True)
+    speed = np.minimum(np.sqrt(2.0 * settings.chase_braking * np.maximum(distance - _CHASE_SLACK, 0.0)), settings.chase_speed)
+    desired = speed * offset / np.maximum(distance, 1e-9)
+    return np.clip(settings.chase_gain * (desired - frame.state[:, 3:5]), -settings.max_accel, settings.max_accel)
+
+
 _STOPPED = 0.3  # [m/s] the speed below which the backup flight counts as at rest
 _BLENDS = (1.0, 0.5, 0.25)  # shares of the filtered command tried before the bare backup
 
@@ -262,15 +291,14 @@ def _backup_accel(state, gain, limit):
 
 
 @numba.njit(cache=True, inline="always")
-def _clear(state, obstacles, bounds, margin):
-    """Whether the drone's centre is ``margin`` outside every obstacle and inside the walls."""
+def _clearance(state, obstacles, bounds):
+    """How far [m] the drone's centre is from the nearest wall or obstacle surface (negative inside)."""
     x, y = state[0], state[1]
-    if x < bounds[0] + margin or x > bounds[1] - margin or y < bounds[2] + margin or y > bounds[3] - margin:
-        return False
+    clearance = min(x - bounds[0], bounds[1] - x, y - bounds[2], bounds[3] - y)
     for j in range(obstacles.shape[0]):
-        if obstacles[j, 2] > 0.0 and math.hypot(x - obstacles[j, 0], y - obstacles[j, 1]) < obstacles[j, 2] + margin:
-            return False
-    return True
+        if obstacles[j, 2] > 0.0:
+            clearance = min(clearance, math.hypot(x - obstacles[j, 0], y - obstacles[j, 1]) - obstacles[j, 2])
+    return clearance
 
 
 @numba.njit(cache=True)
@@ -278,6 +306,8 @@ def _shield_batch(states, obstacles, bounds, accels, p, gains, low, high, dt, su
                   max_accel, blends, controls):
     """Thrust and moment ``controls`` ``[n, 2]`` for the accelerations ``accels`` ``[n, 2]``, each
     flown only if braking from the state it leads to (the backup) stays clear and comes to rest.
+    Clear is ``margin`` from every wall and obstacle surface, or, for a drone already closer
+    (a start on the ground), no closer than it is.
 
     The check flies the true dynamics (RK4, the env's control period and substeps) one step
     under the candidate and ``horizon - 1`` steps under the backup. The candidates are the
@@ -288,6 +318,8 @@ def _shield_batch(states, obstacles, bounds, accels, p, gains, low, high, dt, su
     changed = 0
     for i in range(states.shape[0]):
         state = states[i]
+        # a drone already closer than the margin (a start on the ground) must not get closer still
+        required = min(margin, _clearance(state, obstacles[i], bounds[i]))
         bx, by = _backup_accel(state, backup_gain, max_accel)
         thrust, moment = 0.0, 0.0
         passed = False
@@ -298,13 +330,13 @@ def _shield_batch(states, obstacles, bounds, accels, p, gains, low, high, dt, su
             thrust, moment = min(max(thrust, low[0]), high[0]), min(max(moment, low[1]), high[1])
             trial[:] = state
             rk4_step(trial, thrust, moment, dt, substeps, p, trial)
-            ok = _clear(trial, obstacles[i], bounds[i], margin)
+            ok = _clearance(trial, obstacles[i], bounds[i]) >= required
             k = 1
             while ok and k < horizon:
                 cx, cy = _backup_accel(trial, backup_gain, max_accel)
                 f, m = attitude_control(trial, cx, cy, p, gains)
                 rk4_step(trial, min(max(f, low[0]), high[0]), min(max(m, low[1]), high[1]), dt, substeps, p, trial)
-                ok = _clear(trial, obstacles[i], bounds[i], margin)
+                ok = _clearance(trial, obstacles[i], bounds[i]) >= required
                 k += 1
             if ok and math.hypot(trial[3], trial[4]) <= _STOPPED:
                 passed = True
@@ -342,6 +374,8 @@ class GuidanceLayer:
         """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]``."""
         frame = self.view.frame(observation)
         accel = self.settings.max_accel * np.clip(np.asarray(command, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
+        if self.settings.residual:
+            accel = np.clip(accel + chase_acceleration(frame, self.settings), -self.settings.max_accel, self.settings.max_accel)
         params = self.config.params
         if not self.settings.safety:
             return control_to_action(attitude_loop(frame.state, accel, params, self.gains), params).astype(np.float32)

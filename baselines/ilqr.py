@@ -1058,47 +1058,50 @@ def _backward(states, controls, jac_a, jac_b, cost, low, high, mu, gain_fb, gain
 
 
 @njit(cache=True, inline="always")
+def _product(x, y, out):
+    """``out = x @ y`` for small dense matrices (written out: numba's ``@`` allocates)."""
+    for i in range(x.shape[0]):
+        for j in range(y.shape[1]):
+            s = 0.0
+            for m in range(x.shape[1]):
+                s += x[i, m] * y[m, j]
+            out[i, j] = s
+
+
+@njit(cache=True, inline="always")
+def _transposed_product(x, y, base, out):
+    """``out = base + x^T @ y`` (``base`` None: zero) for small dense matrices."""
+    for i in range(x.shape[1]):
+        for j in range(y.shape[1]):
+            s = 0.0 if base is None else base[i, j]
+            for m in range(x.shape[0]):
+                s += x[m, i] * y[m, j]
+            out[i, j] = s
+
+
+@njit(cache=True, inline="always")
+def _transposed_apply(x, v, base, out):
+    """``out = base + x^T @ v`` for a small dense matrix and a vector."""
+    for i in range(x.shape[1]):
+        s = base[i]
+        for m in range(x.shape[0]):
+            s += x[m, i] * v[m]
+        out[i] = s
+
+
+@njit(cache=True, inline="always")
 def _q_terms(a, b, r, vx, vxx, lx, lu, lxx, va, vb, qx, qu, qxx, qux, quu):
     """The expansion of ``Q = l + V(f)``: ``Q_x, Q_u, Q_xx, Q_ux, Q_uu`` from ``V_x, V_xx`` and ``A, B``.
 
     ``l_ux = 0`` and ``l_uu = R``; ``Q_uu`` is symmetrised.
     """
-    for i in range(6):
-        for j in range(6):
-            s = 0.0
-            for m in range(6):
-                s += vxx[i, m] * a[m, j]
-            va[i, j] = s
-        for j in range(2):
-            s = 0.0
-            for m in range(6):
-                s += vxx[i, m] * b[m, j]
-            vb[i, j] = s
-    for i in range(6):
-        s = lx[i]
-        for m in range(6):
-            s += a[m, i] * vx[m]
-        qx[i] = s
-        for j in range(6):
-            s = lxx[i, j]
-            for m in range(6):
-                s += a[m, i] * va[m, j]
-            qxx[i, j] = s
-    for i in range(2):
-        s = lu[i]
-        for m in range(6):
-            s += b[m, i] * vx[m]
-        qu[i] = s
-        for j in range(6):
-            s = 0.0
-            for m in range(6):
-                s += b[m, i] * va[m, j]
-            qux[i, j] = s
-        for j in range(2):
-            s = r[i, j]
-            for m in range(6):
-                s += b[m, i] * vb[m, j]
-            quu[i, j] = s
+    _product(vxx, a, va)  # V_xx A
+    _product(vxx, b, vb)  # V_xx B
+    _transposed_apply(a, vx, lx, qx)  # l_x + A^T V_x
+    _transposed_apply(b, vx, lu, qu)  # l_u + B^T V_x
+    _transposed_product(a, va, lxx, qxx)  # l_xx + A^T V_xx A
+    _transposed_product(b, va, None, qux)  # B^T V_xx A
+    _transposed_product(b, vb, r, quu)  # R + B^T V_xx B
     sym = 0.5 * (quu[0, 1] + quu[1, 0])
     quu[0, 1], quu[1, 0] = sym, sym
 

@@ -11,7 +11,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import drone_rad_env  # noqa: F401
 from agents.agent import SHIPPED_CHECKPOINT, Normalizer, PPOAgent, policy_features
-from agents.guidance import GuidanceLayer, GuidanceSettings, GuidanceVectorWrapper, GuidanceWrapper, escape_deadlock, safe_acceleration
+from agents.guidance import (GuidanceLayer, GuidanceSettings, GuidanceVectorWrapper, chase_acceleration, escape_deadlock,
+                             safe_acceleration)
 from agents.vec_env import make_vec_env
 from drone_rad_env import EnvView, Scenario
 
@@ -52,6 +53,21 @@ def test_adapter_answers_the_environment_interface_row_by_row():
     true = view.true_source()
     assert true.shape == (4, 2)
     np.testing.assert_array_equal(true[2:], venv.envs[1].unwrapped.true_source())
+
+
+def causes_of_flight(env, act, seed, steps=300):
+    """Each sub-environment's first episode's end (its ``info["cause"]``), ``act(obs)`` giving the actions."""
+    obs, _ = env.reset(seed=seed)
+    done = np.zeros(env.num_envs, dtype=bool)
+    causes = np.empty(env.num_envs, dtype=object)
+    for _ in range(steps):
+        obs, _, terminated, truncated, info = env.step(act(obs))
+        ended = (terminated | truncated) & ~done
+        causes[ended] = info["cause"][ended]
+        done |= ended
+        if done.all():
+            break
+    return causes
 
 
 def frame_at(state, obstacles=()):
@@ -153,19 +169,29 @@ def test_the_action_layer_keeps_a_greedy_pilot_out_of_obstacles_it_does_not_obse
                                              noise="none", vectorization_mode="vector_entry_point"))
     env.reset(seed=11)
     source = env.unwrapped.true_source()
-    done = np.zeros(16, dtype=bool)
-    causes = np.empty(16, dtype=object)
-    for _ in range(300):
+
+    def greedy(_):
         state = env.unwrapped.state
-        command = np.clip(0.6 * (source - state[:, :2]) - 1.0 * state[:, 3:5], -1, 1)
-        _, _, terminated, truncated, info = env.step(command)
-        ended = (terminated | truncated) & ~done
-        causes[ended] = info["cause"][ended]
-        done |= ended
-        if done.all():
-            break
+        return np.clip(0.6 * (source - state[:, :2]) - 1.0 * state[:, 3:5], -1, 1)
+
+    causes = causes_of_flight(env, greedy, seed=11)
     assert "collision" not in causes.tolist() and "out_of_arena" not in causes.tolist(), causes
     assert (causes == "capture").sum() >= 13, causes
+
+
+def test_a_residual_layer_with_no_correction_chases_the_belief_to_the_source():
+    """The chase alone (a zero command) flies the paper's scenes, noiseless, to a capture; the
+    chase accelerates toward the estimate and brakes on it."""
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v1", num_envs=2, scenario="paper_obstacle", noise="none",
+                                             vectorization_mode="vector_entry_point"), GuidanceSettings(residual=True))
+    causes = causes_of_flight(env, lambda obs: np.zeros((2, 2)), seed=0)
+    assert causes.tolist() == ["capture", "capture"]
+    frame, _ = frame_at((0.0, 5.0, 0, 0, 0, 0))
+    frame.estimate[:] = [[4.0, 5.0]]
+    ahead = chase_acceleration(frame)
+    assert ahead[0, 0] == GuidanceSettings().max_accel and ahead[0, 1] == 0.0  # far, at rest: full push toward it
+    frame.state[:, 0], frame.state[:, 3] = 3.9, 3.0
+    assert chase_acceleration(frame)[0, 0] < 0.0  # 0.1 m short at 3 m/s: brake
 
 
 def test_guidance_layer_validation():
@@ -306,16 +332,6 @@ def test_shipped_checkpoint_reaches_its_success_rate_in_every_tier(tier):
     """Sixteen fixed held-out scenes per tier: at least 90 % captured, no collision."""
     env = gym.make_vec("DroneRad-v1", num_envs=16, tier=tier, vectorization_mode="vector_entry_point")
     agent = PPOAgent.load(env)
-    obs, _ = env.reset(seed=4_300_000)
-    done = np.zeros(16, dtype=bool)
-    causes = np.empty(16, dtype=object)
-    for _ in range(300):
-        action, _ = agent.predict(obs)
-        obs, _, terminated, truncated, info = env.step(action)
-        ended = (terminated | truncated) & ~done
-        causes[ended] = info["cause"][ended]
-        done |= ended
-        if done.all():
-            break
+    causes = causes_of_flight(env, lambda obs: agent.predict(obs)[0], seed=4_300_000)
     assert (causes == "capture").mean() >= 0.9, causes
     assert "collision" not in causes.tolist(), causes
