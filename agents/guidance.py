@@ -267,17 +267,54 @@ _CHASE_SLACK = 0.2  # [m] the chase plans to stop this short of the estimate, in
 def chase_acceleration(frame: Frame, settings: GuidanceSettings = GuidanceSettings()) -> np.ndarray:
     """The chase of the belief's estimate ``[n, 2]`` [m/s^2]: the base a residual command corrects.
 
-    The desired velocity points at the estimate with the speed from which braking at
-    ``chase_braking`` stops at it (at most ``chase_speed``), ``sqrt(2 a (d - slack))``; the
-    chase closes on it at ``chase_gain``. Where the belief is tight this flies the drone to the
+    The desired velocity points at the estimate, or past the first obstacle in the way along
+    its tangent, with the speed from which braking at ``chase_braking`` stops at the estimate
+    (at most ``chase_speed``), ``sqrt(2 a (d - slack))``; the chase closes on it at
+    ``chase_gain``. Where the belief is tight this flies the drone to the
     source about as fast as the drone can stop there; where it is not, the policy's correction
     decides where to measure.
     """
-    offset = frame.estimate - frame.state[:, 0:2]
-    distance = np.linalg.norm(offset, axis=1, keepdims=True)
-    speed = np.minimum(np.sqrt(2.0 * settings.chase_braking * np.maximum(distance - _CHASE_SLACK, 0.0)), settings.chase_speed)
-    desired = speed * offset / np.maximum(distance, 1e-9)
+    position = frame.state[:, 0:2]
+    waypoint = _detour(position, frame.estimate, frame.obstacles, settings.obstacle_margin + _DETOUR_CLEARANCE)
+    offset = waypoint - position
+    leg = np.linalg.norm(offset, axis=1, keepdims=True)
+    remaining = leg + np.linalg.norm(frame.estimate - waypoint, axis=1, keepdims=True)
+    speed = np.minimum(np.sqrt(2.0 * settings.chase_braking * np.maximum(remaining - _CHASE_SLACK, 0.0)), settings.chase_speed)
+    desired = speed * offset / np.maximum(leg, 1e-9)
     return np.clip(settings.chase_gain * (desired - frame.state[:, 3:5]), -settings.max_accel, settings.max_accel)
+
+
+_DETOUR_CLEARANCE = 0.3  # [m] the detour passes this far outside an obstacle's safety disc
+
+
+def _detour(position: np.ndarray, goal: np.ndarray, obstacles: np.ndarray, margin: float) -> np.ndarray:
+    """Where to head for ``goal`` ``[n, 2]``: the goal, or, when the straight way crosses an
+    obstacle's disc grown by ``margin``, the tangent point of the first such disc on the side
+    nearer the straight way (a one-step visibility graph)."""
+    n = len(position)
+    way = goal - position
+    length = np.maximum(np.linalg.norm(way, axis=1), 1e-9)
+    along = way / length[:, None]
+    centre = obstacles[..., 0:2]  # [n, K, 2]
+    radius = np.where(obstacles[..., 2] > 0, obstacles[..., 2] + margin, 0.0)  # [n, K]
+    rel = centre - position[:, None, :]
+    t = np.einsum("nkd,nd->nk", rel, along)  # how far along the way each centre lies
+    miss = np.abs(rel[..., 0] * along[:, None, 1] - rel[..., 1] * along[:, None, 0])  # its distance from the way
+    blocks = (radius > 0) & (miss < radius) & (t > 0) & (t - np.sqrt(np.maximum(radius**2 - miss**2, 0.0)) < length[:, None])
+    if not blocks.any():
+        return goal
+    first = np.argmin(np.where(blocks, t, np.inf), axis=1)
+    rows = np.arange(n)
+    c, r = rel[rows, first], radius[rows, first]  # the first blocking disc, relative to the drone
+    d = np.maximum(np.linalg.norm(c, axis=1), 1e-9)
+    # the tangent from the drone: at angle asin(r / d) off the line to the centre (along it when inside)
+    half = np.arcsin(np.clip(r / d, 0.0, 1.0))
+    side = np.sign(c[:, 0] * along[:, 1] - c[:, 1] * along[:, 0])  # pass on the side the way already leans to
+    side = np.where(side == 0, 1.0, side)
+    angle = np.arctan2(c[:, 1], c[:, 0]) + side * half
+    reach = np.sqrt(np.maximum(d * d - r * r, 0.0)) + 1e-3
+    tangent = position + reach[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return np.where(blocks.any(axis=1)[:, None], tangent, goal)
 
 
 _STOPPED = 0.3  # [m/s] the speed below which the backup flight counts as at rest

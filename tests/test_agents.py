@@ -194,6 +194,22 @@ def test_a_residual_layer_with_no_correction_chases_the_belief_to_the_source():
     assert chase_acceleration(frame)[0, 0] < 0.0  # 0.1 m short at 3 m/s: brake
 
 
+def test_the_chase_heads_for_a_tangent_of_the_first_obstacle_in_its_way():
+    from agents.guidance import _detour
+
+    position, goal = np.array([[0.0, 5.0], [0.0, 5.0]]), np.array([[4.0, 5.0], [0.0, 9.0]])
+    obstacles = np.zeros((2, 2, 4))
+    obstacles[:, 0] = (2.0, 5.2, 0.5, 0.0)  # across the first way, beside the second
+    obstacles[:, 1] = (3.0, 9.0, 0.4, 0.0)  # off both ways
+    waypoint = _detour(position, goal, obstacles, 0.8)
+    centre, radius = np.array([2.0, 5.2]), 1.3
+    w = waypoint[0]
+    assert abs(np.linalg.norm(w - centre) - radius) < 0.01  # on the grown disc
+    assert abs(np.dot(w - position[0], w - centre)) < 0.02  # where the line from the drone touches it
+    assert w[1] < 5.0  # on the side the straight way already leans to (below the centre)
+    np.testing.assert_array_equal(waypoint[1], goal[1])  # nothing in the second way
+
+
 def test_guidance_layer_validation():
     with pytest.raises(ValueError, match="max_accel"):
         GuidanceSettings(max_accel=-1.0)

@@ -34,6 +34,7 @@ DroneRad-v1:
     norm_reward: true
     clip_obs: 10.0
   guidance:                # the action layer (agents/guidance.py)
+    residual: true         # the policy corrects a chase of the belief's estimate
     max_accel: 5.0
     obstacle_margin: 0.5
     wall_margin: 0.5

@@ -34,7 +34,8 @@ DroneRad-v1:
     norm_obs: true
     norm_reward: true
     clip_obs: 10.0
-  guidance:
+  guidance:                # no residual: its chase reads the belief, which this baseline must not see
+    residual: false
     max_accel: 5.0
     obstacle_margin: 0.5
     wall_margin: 0.5

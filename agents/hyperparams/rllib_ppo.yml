@@ -21,7 +21,8 @@ DroneRad-v1:
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  guidance:
+  guidance:                # the shipped agent's action layer
+    residual: true
     max_accel: 5.0
     obstacle_margin: 0.5
     wall_margin: 0.5
