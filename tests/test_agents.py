@@ -342,7 +342,6 @@ def test_training_with_tensorboard_but_without_it_installed_names_the_extra(monk
         training.train(training.load_hyperparams(), tmp_path, total_timesteps=10, tensorboard=True)
 
 
-@pytest.mark.skipif(not (SHIPPED_CHECKPOINT / "normalizer.npz").exists(), reason="the shipped checkpoint is not built yet")
 @pytest.mark.parametrize("tier", ["default", "weak", "shielded", "cluttered"])
 def test_shipped_checkpoint_reaches_its_success_rate_in_every_tier(tier):
     """Sixteen fixed held-out scenes per tier: at least 90 % captured, no collision."""

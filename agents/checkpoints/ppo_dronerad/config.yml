@@ -1,6 +1,28 @@
+algorithm: PPO
+observation: all
 n_timesteps: 4000000
 n_envs: 256
-torch_threads: 2
+env_kwargs:
+  reward_weights:
+    information: 0.5
+mixture:
+- share: 0.35
+  keywords: {}
+- share: 0.15
+  keywords:
+    attenuation:
+    - 0.0
+    - 2.0
+- share: 0.2
+  keywords:
+    tier: weak
+- share: 0.15
+  keywords:
+    tier: shielded
+- share: 0.15
+  keywords:
+    tier: cluttered
+torch_threads: 1
 policy: MlpPolicy
 policy_kwargs:
   net_arch:
@@ -21,29 +43,44 @@ normalize:
   norm_obs: true
   norm_reward: true
   clip_obs: 10.0
-env_kwargs:
-  attenuation:
-  - 0.0
-  - 2.0
 guidance:
-  max_accel: 4.0
+  residual: true
+  max_accel: 5.0
   obstacle_margin: 0.5
   wall_margin: 0.5
   rate: 2.0
+  braking: 3.0
 eval:
-  every_timesteps: 500000
+  every_timesteps: 499968
   episodes: 64
-env_id: DroneRad-v0
+env_id: DroneRad-v1
 seed: 0
+observed_obstacles: 4
 trained_timesteps: 4005888
-wall_time_s: 780.7
-steps_per_s: 5131.3
+wall_time_s: 232.8
+steps_per_s: 17207.3
+versions:
+  drone-rad: 0.2.0
+  gymnasium: 1.4.0
+  numba: 0.68.1
+  numpy: 2.4.6
+  stable-baselines3: 2.9.2
+  torch: 2.13.0+cpu
 eval_success_rate:
 - 1.0
-- 0.984
-- 0.984
-- 1.0
-- 0.984
-- 0.984
 - 1.0
 - 1.0
+- 1.0
+- 1.0
+- 1.0
+- 1.0
+- 1.0
+eval_timesteps:
+- 499968
+- 999936
+- 1499904
+- 1999872
+- 2499840
+- 2999808
+- 3499776
+- 3999744
