@@ -82,10 +82,20 @@ class Normalizer:
         except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
             raise ValueError(f"{path} is not a normaliser's statistics (mean, var, clip, epsilon): {e}") from None
         if arrays["mean"].shape != (size,) or arrays["var"].shape != (size,):
-            raise ValueError(f"{path} holds statistics of {arrays['mean'].shape} features, the policy reads {size}")
+            raise ValueError(f"{path} holds statistics of {arrays['mean'].shape} and {arrays['var'].shape} features "
+                             f"(mean and var), the policy reads {size}")
+        for name in ("clip", "epsilon"):
+            if arrays[name].shape != ():
+                raise ValueError(f"{path}: {name} must be one number, got an array of shape {arrays[name].shape}")
         if not all(np.isfinite(a).all() for a in arrays.values()) or (arrays["var"] < 0).any():
             raise ValueError(f"{path} holds non-finite or negative statistics")
-        return cls(arrays["mean"], arrays["var"], float(arrays["clip"]), float(arrays["epsilon"]))
+        clip, epsilon = float(arrays["clip"]), float(arrays["epsilon"])
+        if clip <= 0 or epsilon < 0:
+            raise ValueError(f"{path}: clip must be positive and epsilon non-negative, got clip={clip!r}, epsilon={epsilon!r}")
+        if (arrays["var"] + epsilon <= 0).any():  # the scale sqrt(var + epsilon) divides the observations
+            raise ValueError(f"{path}: var + epsilon must be positive for every feature (epsilon={epsilon!r} and a zero "
+                             "variance leave a feature without a scale)")
+        return cls(arrays["mean"], arrays["var"], clip, epsilon)
 
 
 def read_run_config(path: Path) -> dict[str, Any]:
@@ -148,6 +158,9 @@ class PPOAgent:
         config = read_run_config(config_path)
         layer = GuidanceLayer(env, _guidance(config, config_path))
         slots = config.get("observed_obstacles", layer.layout.observed_obstacles)
+        if isinstance(slots, bool) or not isinstance(slots, int) or slots < 0:
+            raise ValueError(f"{config_path}: observed_obstacles must be the whole number of obstacle slots the policy "
+                             f"was trained with (0 or more), got {slots!r}")
         if slots != layer.layout.observed_obstacles:
             raise ValueError(f"{folder} was trained with observed_obstacles={slots}, the environment observes "
                              f"{layer.layout.observed_obstacles}: make the environment with observed_obstacles={slots}")
@@ -155,9 +168,15 @@ class PPOAgent:
             features = policy_features(layer.layout, config.get("observation", "all"))
         except ValueError as e:
             raise ValueError(f"{config_path}: {e}") from None
-        normalize = config.get("normalize", {}) or {}
+        normalize = config.get("normalize", {})
+        normalize = {} if normalize is None else normalize
+        if not isinstance(normalize, dict):
+            raise ValueError(f"{config_path}: 'normalize' must be a mapping (norm_obs, norm_reward, clip_obs), got {normalize!r}")
+        norm_obs = normalize.get("norm_obs", True)
+        if not isinstance(norm_obs, bool):  # a string such as "no" is true: the policy would get the wrong inputs
+            raise ValueError(f"{config_path}: normalize.norm_obs must be true or false, got {norm_obs!r}")
         normalizer = None
-        if normalize.get("norm_obs", True):
+        if norm_obs:
             path = folder / "normalizer.npz"
             if not path.exists():
                 raise ValueError(f"{folder} has no normalizer.npz, but its config.yml says the policy was trained on "

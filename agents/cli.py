@@ -134,7 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--output", default="runs/ppo", help="run folder (default: runs/ppo)")
     train.add_argument("--tensorboard", action="store_true", help="log to OUTPUT/tb")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
-    train.add_argument("--verbose", type=int, default=0)
+    train.add_argument("--verbose", type=int, default=1,
+                       help="1 prints the held-out success rate and mean reward at each evaluation (sb3) or each "
+                            "iteration's mean return (rllib), 0 nothing but the final line (default: 1)")
     train.set_defaults(run=_train)
 
     paper = commands.add_parser("paper", help="reproduce the paper's figures 1-5 as PNG files and print the times to capture")
@@ -144,12 +146,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; a ValueError ends as a one-line error and exit code 2."""
+    """Run the command line; a ValueError, or an OSError (an output folder that cannot be made,
+    a file that cannot be written), ends as a one-line error and exit code 2."""
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except ValueError as e:
-        message = " ".join(str(e).split())
+    except (ValueError, OSError) as e:
+        text = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.strerror and e.filename else str(e)
+        message = " ".join(text.split())
         print(f"drone-rad {args.command}: {message}", file=sys.stderr)
         return 2
 

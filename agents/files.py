@@ -17,6 +17,8 @@ def read_yaml(path: str | Path) -> Any:
         return yaml.safe_load(Path(path).read_text())
     except OSError as e:
         raise ValueError(f"{path} cannot be read: {e}") from None
+    except UnicodeDecodeError as e:  # a binary file (a model, an archive) given for a YAML one
+        raise ValueError(f"{path} is not a text file, as a YAML file is: {e}") from None
     except yaml.YAMLError as e:
         raise ValueError(f"{path} is not valid YAML: {e}") from None
 

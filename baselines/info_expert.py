@@ -19,6 +19,9 @@ time over its own.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +30,7 @@ from baselines.ilqr_expert import ILQRExpert
 from drone_rad_env.interface import Frame, Posterior
 from drone_rad_env.radiation import dose_rate
 
-__all__ = ["InfoExpert", "OracleExpert", "information_gain"]
+__all__ = ["ORACLE_LOOP", "InfoExpert", "OracleExpert", "information_gain"]
 
 
 def information_gain(log_mass: np.ndarray, expected_counts: np.ndarray) -> np.ndarray:
@@ -136,20 +139,30 @@ class InfoExpert(ILQRExpert):
         return self._safe_goal(goal[None], frame.bounds[slot : slot + 1], frame.obstacles[slot : slot + 1])[0]
 
 
+ORACLE_LOOP: Mapping[str, Any] = MappingProxyType(dict(
+    epsilon=0.3, delta=0.1, exploration_step=2.0, wall_margin=0.8, obstacle_margin=0.7, detours=True,
+))
+"""The oracle's replanning loop (:class:`~baselines.replanning.ReplanningExpert`) and detours
+(:class:`~baselines.ilqr_expert.ILQRExpert`), frozen at the values its reference times were
+measured with: a change of the loop's defaults for the other experts does not move the yardstick."""
+
+
 class OracleExpert(ILQRExpert):
     """The iLQR expert told the true source from the first step: the lower bound on the time to capture.
 
-    A reference, not a policy: it reads ``env.unwrapped.true_source()``. Its settings are the
-    frozen ``"oracle"`` preset of :data:`baselines.ilqr.PRESETS` (the paper's high-cost weights
-    with the speed limit), so that a faster or slower iLQR elsewhere does not move the yardstick.
+    A reference, not a policy: it reads ``env.unwrapped.true_source()``. Its settings are frozen,
+    so that a faster or slower iLQR elsewhere does not move the yardstick: the ``"oracle"`` preset
+    of :data:`baselines.ilqr.PRESETS` (the paper's high-cost weights with the speed limit) and the
+    loop's settings of :data:`ORACLE_LOOP`.
 
     Args:
         env: the DroneRad environment it will act in.
-        **kwargs: the replanning loop's settings.
+        **kwargs: replanning loop settings that replace those of :data:`ORACLE_LOOP` (the
+            benchmark's oracle takes none).
     """
 
     def __init__(self, env, **kwargs):
-        super().__init__(env, ILQRSettings.preset("oracle"), **kwargs)
+        super().__init__(env, ILQRSettings.preset("oracle"), **{**ORACLE_LOOP, **kwargs})
 
     def _target(self, slots: np.ndarray, frame: Frame) -> np.ndarray:
         return self.view.true_source()[slots]

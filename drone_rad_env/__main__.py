@@ -1,4 +1,4 @@
-"""``python -m drone_rad_env``: the registered ids and what each tier means; ``--check`` runs
+"""python -m drone_rad_env: the registered ids and what each tier means; --check runs
 Gymnasium's environment checker on each of them (scalar and vector).
 
     python -m drone_rad_env            # the ids, the tiers' keywords, the version

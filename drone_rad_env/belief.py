@@ -49,6 +49,7 @@ scalar and the vector environment agree bit for bit.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -1569,7 +1570,8 @@ def estimate_sources(
         ValueError: malformed shapes, numbers that are not real, a non-finite or negative
             background, ``dwell <= 0``, a non-finite obstacle row or attenuation, a NaN path
             variance, path rows whose weights do not sum to 1, a negative reading, a bad strength
-            range or ``min_distance``, each named.
+            range (also one the prior's margin widens beyond floats), an arena too large or too
+            small to grid, or a ``min_distance`` that is not positive or larger than the arena, each named.
     """
     settings = BeliefSettings() if settings is None else settings
     if not isinstance(settings, BeliefSettings):
@@ -1597,7 +1599,16 @@ def estimate_sources(
         raise ValueError(f"strength_range must be a pair (low, high), got {strength_range!r}") from None
     if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
         raise ValueError(f"strength_range must satisfy 0 < low <= high, finite, got {strength_range!r}")
-    arena = _arena_rows(arena, n_problems)
+    wide_low, wide_high = settings.prior_strength_range((low, high))
+    if not (wide_low >= sys.float_info.min and math.isfinite(wide_high)):  # the kernels take their logarithms
+        raise ValueError(f"strength_range {strength_range!r} widened by the prior's strength_margin "
+                         f"({settings.strength_margin}) is ({wide_low!r}, {wide_high!r}): it must stay positive normal "
+                         "floats, finite")
+    arena = _arena_rows(arena, n_problems, settings.grid)
+    diagonal = np.hypot(arena[:, 1] - arena[:, 0], arena[:, 2])
+    if (min_distance > diagonal).any():
+        raise ValueError(f"min_distance {min_distance!r} is larger than the arena (its diagonal is "
+                         f"{float(diagonal.min())!r} m): every reading would be within the stand-off of every cell")
     if obstacles is None:
         obstacles = np.zeros((n_problems, 0, 4))
     obstacles = _finite_array(obstacles, "obstacles")
@@ -1674,7 +1685,10 @@ def estimate_sources(
     return SourceEstimate.from_report(report)
 
 
-def _arena_rows(arena, n_problems: int) -> np.ndarray:
+def _arena_rows(arena, n_problems: int, grid: tuple[int, int]) -> np.ndarray:
+    """The arena rows ``[B, 3]``, checked to be arenas the kernels can grid into ``grid`` cells:
+    a cell's area must be a positive float and the squared distances across the arena (with
+    the band of ``_FAR`` about it that positions are held in) finite."""
     if hasattr(arena, "x_min"):
         arena = (arena.x_min, arena.x_max, arena.ceiling)
     rows = _finite_array(arena, "arena")
@@ -1683,6 +1697,13 @@ def _arena_rows(arena, n_problems: int) -> np.ndarray:
     rows = np.broadcast_to(rows, (n_problems, 3))
     if not (np.isfinite(rows).all() and (rows[:, 1] > rows[:, 0]).all() and (rows[:, 2] > 0).all()):
         raise ValueError(f"arena rows must be finite with x_max > x_min and ceiling > 0, got {rows}")
+    with np.errstate(over="ignore", under="ignore"):
+        width, ceiling = rows[:, 1] - rows[:, 0], rows[:, 2]
+        cell_area = (width / grid[0]) * (ceiling / grid[1])
+        span = (width + 2.0 * _FAR) ** 2 + (ceiling + 2.0 * _FAR) ** 2
+    if not (np.isfinite(width).all() and (cell_area > 0).all() and np.isfinite(span).all()):
+        raise ValueError(f"arena rows {rows} are too large or too small: a cell of the {grid[0]} x {grid[1]} grid must "
+                         "have a positive area and the squared distances across the arena must be finite")
     return np.ascontiguousarray(rows)
 
 

@@ -16,6 +16,7 @@ its 90 % credible radius, the mass of its mode, the second mode and the entropy)
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from typing import NamedTuple
@@ -170,8 +171,21 @@ class ObservationLayout:
         """``observation`` as a float64 batch ``[n, D]``, or a ``ValueError`` that says why it is not
         this layout's: a wrong shape, a non-finite value, or features off their invariants (the
         roll angle's sine and cosine off the unit circle, values outside their bounds), which is
-        what an observation wrapper such as ``NormalizeObservation`` leaves."""
-        obs = np.asarray(observation, dtype=np.float64)
+        what an observation wrapper such as ``NormalizeObservation`` leaves; a dict (the env's
+        ``observation="belief_map"``) and anything but real numbers are refused too."""
+        if isinstance(observation, Mapping):
+            raise ValueError(
+                f"{what} must be DroneRad's flat observation vector [n, {self.size}], got a dict with keys "
+                f"{sorted(map(str, observation))} (the env's observation=\"belief_map\"): this policy needs the flat "
+                "observation; make the env with observation=\"features\" (the default) or give the policy obs[\"features\"]"
+            )
+        try:
+            array = observation if isinstance(observation, np.ndarray) else np.asarray(observation)
+        except ValueError:  # ragged rows
+            raise ValueError(f"{what} must be an array [n, {self.size}] of real numbers, got ragged rows") from None
+        if array.dtype.kind not in "fiu":  # booleans, complex numbers, strings and objects are not observations
+            raise ValueError(f"{what} must be real numbers, got dtype {array.dtype}")
+        obs = np.asarray(array, dtype=np.float64)
         obs = obs[None] if obs.ndim == 1 else obs
         if obs.ndim != 2 or obs.shape[1] != self.size:
             raise ValueError(f"{what} must have shape [n, {self.size}] (DroneRad's layout with {self.observed_obstacles} "

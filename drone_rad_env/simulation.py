@@ -34,7 +34,7 @@ from drone_rad_env.observation import ObservationLayout, encode
 from drone_rad_env.radiation import expected_rate
 from drone_rad_env.scenarios import Scenario, ScenarioBatch, sample_scene
 from drone_rad_env.streams import RandomStreams
-from drone_rad_env.task import CAUSES, REWARD_TERMS, RUNNING, information_term, outcome, reward_terms
+from drone_rad_env.task import CAPTURE, CAUSES, REWARD_TERMS, RUNNING, information_term, outcome, reward_terms
 
 __all__ = ["BatchSimulation", "action_to_control", "control_to_action", "PARALLEL_BATCH"]
 
@@ -385,7 +385,7 @@ class BatchSimulation:
         report = self.report[index]
         cause = self.cause[index]
         return {
-            "is_success": cause == 1,
+            "is_success": cause == CAPTURE,
             "cause": np.array(CAUSES, dtype=object)[cause],
             "distance": self.distance[index].copy(),
             "estimate": report[:, _belief.EST_X : _belief.EST_Y + 1].copy(),

@@ -282,6 +282,14 @@ def test_the_agent_refuses_observations_that_are_not_the_environments_own(short_
     normalized, *_ = wrapped.step(np.zeros(2, dtype=np.float32))
     with pytest.raises(ValueError, match="NormalizeObservation"):
         PPOAgent.load(wrapped, short_run).predict(normalized)
+    with pytest.raises(ValueError, match="real numbers"):
+        agent.predict(obs + 0j)
+    with pytest.raises(ValueError, match="real numbers"):
+        agent.predict(obs.astype(str))
+    belief_map = gym.make("DroneRad-v1", observation="belief_map")
+    observation, _ = belief_map.reset(seed=0)
+    with pytest.raises(ValueError, match="flat observation"):
+        PPOAgent.load(belief_map, short_run).predict(observation)
 
 
 @pytest.mark.parametrize("damage, match", [
@@ -298,6 +306,18 @@ def test_the_agent_refuses_observations_that_are_not_the_environments_own(short_
     (lambda run: _edit_config(run, lambda c: c["guidance"].update(max_accel=-2)), "max_accel"),
     (lambda run: _edit_config(run, lambda c: c["guidance"].update(speed=9)), "speed"),
     (lambda run: (run / "config.yml").unlink(), "config.yml"),
+    (lambda run: (run / "config.yml").write_bytes(b"\x80\x81\xfe\xff binary"), "config.yml.*not a text file"),
+    (lambda run: _edit_config(run, lambda c: c.update(normalize=3)), "config.yml: 'normalize' must be a mapping"),
+    (lambda run: _edit_config(run, lambda c: c.update(normalize={"norm_obs": "no"})), "config.yml: normalize.norm_obs"),
+    (lambda run: _edit_config(run, lambda c: c.update(observed_obstacles="x")), "config.yml: observed_obstacles"),
+    (lambda run: _edit_config(run, lambda c: c.update(observed_obstacles=-1)), "config.yml: observed_obstacles"),
+    (lambda run: _edit_normalizer(run, clip=np.array([10.0, 10.0])), "normalizer.npz: clip must be one number"),
+    (lambda run: _edit_normalizer(run, clip=0.0), "normalizer.npz: clip must be positive"),
+    (lambda run: _edit_normalizer(run, epsilon=-1.0), "normalizer.npz: .*epsilon non-negative"),
+    (lambda run: _edit_normalizer(run, clip=np.inf), "normalizer.npz holds non-finite"),
+    (lambda run: _edit_normalizer(run, epsilon=0.0, var=lambda var: np.where(np.arange(len(var)) == 2, 0.0, var)),
+     "normalizer.npz: var \\+ epsilon"),
+    (lambda run: _edit_normalizer(run, var=lambda var: var[:-1]), "normalizer.npz holds statistics of"),
 ])
 def test_a_damaged_checkpoint_is_refused_naming_the_file(short_run, tmp_path, damage, match):
     run = tmp_path / "run"
@@ -322,6 +342,15 @@ def _edit_config(run, edit):
         yaml.safe_dump(config, f)
 
 
+def _edit_normalizer(run, **changes):
+    """Rewrite ``normalizer.npz`` with some arrays replaced (by a value, or a function of the old one)."""
+    with np.load(run / "normalizer.npz") as data:
+        arrays = {name: data[name] for name in data.files}
+    for name, change in changes.items():
+        arrays[name] = change(arrays[name]) if callable(change) else change
+    np.savez(run / "normalizer.npz", **arrays)
+
+
 def test_the_normalizer_saves_plain_arrays(tmp_path):
     normalizer = Normalizer(np.arange(3.0), np.ones(3), 5.0, 1e-8)
     normalizer.save(tmp_path / "n.npz")
@@ -342,6 +371,7 @@ def test_training_with_tensorboard_but_without_it_installed_names_the_extra(monk
         training.train(training.load_hyperparams(), tmp_path, total_timesteps=10, tensorboard=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("tier", ["default", "weak", "shielded", "cluttered"])
 def test_shipped_checkpoint_reaches_its_success_rate_in_every_tier(tier):
     """Sixteen fixed held-out scenes per tier: at least 90 % captured, no collision."""

@@ -304,6 +304,13 @@ READINGS = RNG.poisson(dose_rate(POINTS, np.array([3.0, 6.0]), 2.0e4, SHIELD, 30
     ({"settings": {"grid": (10, 10)}}, "settings"),
     ({"min_distance": 0.0}, "min_distance"),
     ({"min_distance": math.nan}, "min_distance"),
+    ({"min_distance": 1e300}, "min_distance .* larger than the arena"),
+    ({"min_distance": 20.0}, "min_distance .* larger than the arena"),  # the arena's diagonal is 18 m
+    ({"arena": (-1e200, 1e200, 1e200)}, "arena .*too large or too small"),
+    ({"arena": (-1e154, 1e154, 1e154)}, "arena .*too large or too small"),
+    ({"arena": (-1e-200, 1e-200, 1e-200), "min_distance": 1e-210}, "arena .*too large or too small"),
+    ({"strength_range": (1e308, 1e308)}, "strength_range .*widened"),
+    ({"strength_range": (1e-320, 1.0)}, "strength_range .*widened"),
 ])
 def test_invalid_arguments_are_value_errors_that_name_them(keywords, match):
     arguments = {"positions": POINTS, "readings": READINGS, "background": 30.0, **keywords}

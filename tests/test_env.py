@@ -239,6 +239,18 @@ def test_capture_terminates_with_success():
     assert reward > 5.0  # the capture bonus
 
 
+def test_is_success_is_the_capture_cause_by_its_named_code():
+    from drone_rad_env.task import CAPTURE, CAUSES
+
+    envs = DroneRadVectorEnv(len(CAUSES))
+    envs.reset(seed=0)
+    envs._sim.cause[:] = np.arange(len(CAUSES))
+    info = envs._sim.info()
+    assert CAUSES[CAPTURE] == "capture" and info["cause"].tolist() == list(CAUSES)
+    assert info["is_success"].tolist() == [cause == "capture" for cause in CAUSES]
+    envs.close()
+
+
 def test_passing_the_source_fast_is_no_capture():
     env = make(Scenario(source=(5.0, 5.0), start=(5.0, 3.0)))
     env.reset(seed=0)

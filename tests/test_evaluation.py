@@ -5,6 +5,7 @@ import json
 import math
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -14,7 +15,7 @@ import pytest
 import drone_rad_env
 from agents.cli import main
 from agents.evaluation import (Chunk, EpisodeRecord, TellTheSource, load_protocol, merge_records, paired_time_ratio,
-                               plan_chunks, run_chunk, summarise, wilson_interval, write_results)
+                               plan_chunks, resolve_policy, run_chunk, summarise, wilson_interval, write_results)
 from agents.evaluation import tables
 from agents.evaluation.plots import save_gif
 from baselines import ILQRExpert, PDExpert
@@ -265,8 +266,36 @@ def test_compare_runs_a_users_policy_given_as_module_factory(tmp_path, capsys):
     assert rows.count("test_evaluation:Hover") == 2  # paper and weak
     for name in ("summary.md", "episodes.csv", "results.json", "ranking.png", "trajectories_paper.png", "trajectories_weak.png"):
         assert (output / name).is_file(), name
-    hover = [e for e in json.loads((output / "results.json").read_text())["episodes"] if e["policy"] == "test_evaluation:Hover"]
+    document = json.loads((output / "results.json").read_text())
+    hover = [e for e in document["episodes"] if e["policy"] == "test_evaluation:Hover"]
     assert len(hover) == 4 and all(e["cause"] == "time_limit" and e["time_s"] == 30.0 for e in hover)
+    assert document["metadata"]["protocol"]["policies"] == ["PD", "Oracle", "test_evaluation:Hover"]  # what ran
+
+
+def test_a_users_policy_module_is_found_in_the_current_directory(tmp_path, monkeypatch):
+    """As ``python -m`` would: the console script has no current directory on sys.path."""
+    (tmp_path / "policy_in_the_cwd.py").write_text("def make(env):\n    return env\n")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    before = list(sys.path)
+    try:
+        factory = resolve_policy("policy_in_the_cwd:make")
+    finally:
+        sys.modules.pop("policy_in_the_cwd", None)
+    assert factory.__module__ == "policy_in_the_cwd" and factory("env") == "env"
+    assert sys.path == before  # restored
+
+
+class WrongShape(Hover):
+    """A user's policy that returns three numbers per observation."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return np.zeros((len(observation), 3), dtype=np.float32), state
+
+
+def test_a_policy_returning_actions_of_the_wrong_shape_is_named():
+    with pytest.raises(ValueError, match=r"policy 'mine:wrong' returned actions of shape \(2, 3\).*\[n, 2\]"):
+        run_chunk(Chunk("default", {}, "mine:wrong", 1_000_000, 2), WrongShape)
 
 
 @pytest.mark.parametrize("arguments, message", [
@@ -284,14 +313,37 @@ def test_compare_errors_are_one_line_and_exit_code_2(tmp_path, capsys, arguments
 
 
 def test_version_and_help_have_no_restructuredtext(capsys):
+    from drone_rad_env.__main__ import main as drone_rad_env_main
+
     with pytest.raises(SystemExit) as exit_:
         main(["--version"])
     assert exit_.value.code == 0 and capsys.readouterr().out.strip() == f"drone-rad {drone_rad_env.__version__}"
-    for command in ([], ["compare"], ["paper"], ["train"]):
+    for run, command in ((main, []), (main, ["compare"]), (main, ["paper"]), (main, ["train"]), (drone_rad_env_main, [])):
         with pytest.raises(SystemExit):
-            main([*command, "--help"])
+            run([*command, "--help"])
         text = capsys.readouterr().out
         assert "``" not in text and ":func:" not in text and ":class:" not in text
+
+
+def test_train_reports_its_progress_by_default():
+    from agents.cli import build_parser
+
+    assert build_parser().parse_args(["train"]).verbose == 1
+    assert build_parser().parse_args(["train", "--verbose", "0"]).verbose == 0
+
+
+@pytest.mark.parametrize("command", [
+    ["paper"],
+    ["compare", "--policies", "PD", "--conditions", "paper", "--no-progress", "--no-gif"],
+    ["train", "--timesteps", "1", "--no-progress"],
+])
+def test_an_output_folder_under_a_regular_file_is_a_one_line_error(tmp_path, capsys, command):
+    regular = tmp_path / "a_file"
+    regular.write_text("")
+    code = main([*command, "--output", str(regular / "out")])
+    error = capsys.readouterr().err
+    assert code == 2 and error.startswith(f"drone-rad {command[0]}: ") and error.count("\n") == 1
+    assert str(regular / "out") in error and "Not a directory" in error
 
 
 def test_nothing_in_the_environment_or_the_experts_imports_agents():

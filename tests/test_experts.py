@@ -74,6 +74,7 @@ def test_ilqr_captures_on_paper_obstacle_without_entering_the_obstacle():
 # ----------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_ilqr_success_rate_on_random_noisy_scenes_through_evaluate_policy():
     """The default DroneRad-v1 (0-4 obstacles, Poisson counts), 80 episodes over 4 envs."""
     n_envs, episodes, seed = 4, 80, 0
@@ -332,6 +333,37 @@ def test_experts_refuse_observations_that_are_not_the_environments_own():
         obs, *_ = env.step(np.zeros(2, dtype=np.float32))
     with pytest.raises(ValueError, match="NormalizeObservation"):
         expert.predict(obs)
+
+
+def test_experts_refuse_observations_that_are_not_real_numbers_or_not_flat():
+    env = gym.make("DroneRad-v1")
+    obs, _ = env.reset(seed=0)
+    belief_map = gym.make("DroneRad-v1", observation="belief_map")
+    observation, _ = belief_map.reset(seed=0)
+    for make in (PDExpert, ILQRExpert, InfoExpert):
+        expert = make(env)
+        for bad in (obs + 0j, obs.astype(str), obs > 0):
+            with pytest.raises(ValueError, match="real numbers"):
+                expert.predict(bad)
+        with pytest.raises(ValueError, match=r"dict with keys \['belief', 'features'\].*needs the flat observation"):
+            make(belief_map).predict(observation)
+        assert make(belief_map).predict(observation["features"])[0].shape == (2,)  # the same layout as the flat one
+
+
+def test_the_oracles_loop_settings_do_not_follow_the_loops_defaults(monkeypatch):
+    from baselines.ilqr_expert import ILQRExpert as ILQR
+    from baselines.info_expert import ORACLE_LOOP
+    from baselines.replanning import ReplanningExpert
+
+    env = gym.make("DroneRad-v1")
+    before = OracleExpert(env)
+    assert {name: getattr(before, name) for name in ORACLE_LOOP} == dict(ORACLE_LOOP)
+    changed = {name: value * 2 for name, value in ReplanningExpert.__init__.__kwdefaults__.items()}
+    monkeypatch.setattr(ReplanningExpert.__init__, "__kwdefaults__", changed)
+    monkeypatch.setattr(ILQR.__init__, "__defaults__", (None, False))
+    assert ILQRExpert(env).epsilon == 2 * ORACLE_LOOP["epsilon"] and not ILQRExpert(env).detours  # the defaults moved
+    oracle = OracleExpert(env)
+    assert {name: getattr(oracle, name) for name in ORACLE_LOOP} == dict(ORACLE_LOOP)
 
 
 def test_experts_see_every_obstacle_beyond_the_observations_slots():

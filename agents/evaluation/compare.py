@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -45,7 +45,7 @@ class CompareResult:
     """What a :func:`compare` run produced.
 
     Attributes:
-        protocol: the protocol as run (conditions, counts and seeds after the overrides).
+        protocol: the protocol as run (conditions, counts, seeds and policies after the overrides).
         policies: the rows, in order.
         records: every episode, merged (:func:`~agents.evaluation.episodes.merge_records`).
         summaries: a :class:`~agents.evaluation.tables.Summary` per condition and policy.
@@ -115,6 +115,7 @@ def compare(
         raise ValueError("give at least one policy")
     for spec in rows:
         check_policy_spec(spec)
+    protocol = replace(protocol, policies=tuple(rows))  # what ran, as results.json records it
     if not ray and (ray_address is not None or ray_workers is not None):
         raise ValueError("a Ray address or worker count needs ray=True (--ray)")
     if ray:

@@ -354,7 +354,7 @@ def _fly(chunk: Chunk, factory: PolicyFactory, *, told: bool, keep: set[int], fr
         position = base.state[:, :2]
         while active.any():
             action, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
-            action = np.clip(np.asarray(action, dtype=np.float64).reshape(n, 2), -1.0, 1.0)
+            action = np.clip(_actions(action, n, chunk.policy), -1.0, 1.0)
             obs, _, terminated, truncated, info = env.step(action)
             previous, position = position, base.state[:, :2]
             ended = terminated | truncated
@@ -377,6 +377,17 @@ def _fly(chunk: Chunk, factory: PolicyFactory, *, told: bool, keep: set[int], fr
     traces = {} if recorder is None else recorder.traces(scenarios, steps, dt)
     return {"scenarios": scenarios, "cause": [str(c) for c in cause], "time": [round(float(s) * dt, 6) for s in steps],
             "length": length, "effort": effort, "error": error, "wall": wall, "traces": traces}
+
+
+def _actions(action, n: int, spec: str) -> np.ndarray:
+    """The policy's actions as float64 ``[n, 2]``, or a ``ValueError`` naming the policy and what it returned."""
+    array = np.asarray(action)
+    if array.dtype.kind not in "fiu":
+        raise ValueError(f"policy {spec!r} returned actions of dtype {array.dtype}; they must be real numbers [n, 2]")
+    if array.shape != (n, 2):
+        raise ValueError(f"policy {spec!r} returned actions of shape {array.shape} for {n} observations; "
+                         f"predict() must return one action per observation row, shape [n, 2] = ({n}, 2)")
+    return array.astype(np.float64)
 
 
 class _Recorder:
