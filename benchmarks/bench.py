@@ -265,11 +265,24 @@ def section_training() -> None:
     def cartpole():
         return PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), seed=0, device="cpu")
 
+    def cartpole_same_updates():
+        # the shipped config's update schedule and network on CartPole: the same rollout size,
+        # epochs, minibatch and net, so the ratio is the environment's, not fewer gradient steps
+        return PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), n_steps=rollout // 4,
+                   batch_size=config["batch_size"], n_epochs=config["n_epochs"],
+                   policy_kwargs=dict(net_arch=list(config["policy_kwargs"]["net_arch"])), seed=0, device="cpu")
+
+    updates = config["n_epochs"] * rollout // config["batch_size"] / rollout
+    default_updates = 10 * 8192 // 64 / 8192
     for _ in range(2):  # twice, interleaved, so that drift shows
         ours = _training_rate(dronerad, 8 * rollout)
         reference = _training_rate(cartpole, 4 * 2048 * 3)
+        same = _training_rate(cartpole_same_updates, 3 * rollout)
         print(f"training     PPO {ENV_ID} ({config['n_envs']} envs, one native vector env) {ours:8.0f} steps/s   "
-              f"SB3 default PPO CartPole-v1 (4 DummyVecEnv) {reference:7.0f} steps/s   ratio {ours / reference:5.2f}")
+              f"SB3 default PPO CartPole-v1 (4 DummyVecEnv) {reference:7.0f} steps/s   ratio {ours / reference:5.2f} "
+              f"(minibatch updates per sample {updates:.4f} against {default_updates:.4f})")
+        print(f"training     the same against CartPole-v1 at the shipped config's updates per sample and network "
+              f"{same:7.0f} steps/s   ratio {ours / same:5.2f}")
 
 
 SECTIONS = {"env": section_env, "belief": section_belief, "ilqr": section_ilqr, "experts": section_experts,

@@ -5,6 +5,7 @@ Files only (matplotlib's Agg backend): every function writes one file and return
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -74,12 +75,12 @@ def plot_trajectories(
             low, high = points.min(axis=0) - 1.0, points.max(axis=0) + 1.0
             ax.set_xlim(low[0], high[0])
             ax.set_ylim(max(low[1], -0.3), high[1])
-        ax.set_title(subtitle, fontsize=10)
+        ax.set_title(textwrap.fill(subtitle, 70), fontsize=9)  # two lines rather than into the next panel
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     axes.flat[0].legend(loc="upper left", fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(h_pad=2.0)  # room for two-line panel titles under the row above's x label
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

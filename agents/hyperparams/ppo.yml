@@ -14,7 +14,8 @@ DroneRad-v1:
     - {share: 0.2, keywords: {tier: weak}}
     - {share: 0.15, keywords: {tier: shielded}}
     - {share: 0.15, keywords: {tier: cluttered}}
-  torch_threads: 1
+  torch_threads: 1         # measured, 300k steps: idle 15.4k steps/s (2 threads 18.8k); two busy loops beside it 2.9k (3.1k);
+                           # beside a test run 4.7k (3.0k): one thread loses a fifth idle and wins up to 1.6x under contention
   policy: MlpPolicy
   policy_kwargs:
     net_arch: [128, 128]
