@@ -1,4 +1,5 @@
-"""The iLQR planner (baselines.ilqr) and its initial guesses (baselines.guesses)."""
+"""The iLQR planner (baselines.ilqr): settings, the cost, the box QP, the LQ limit, the paper problem, obstacles,
+robustness and several guesses. Its initial guesses (baselines.guesses) are tested in test_guesses.py."""
 
 import dataclasses
 import math
@@ -6,15 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from baselines.guesses import (
-    detour_guess,
-    detour_waypoints,
-    hover_guess,
-    hover_lqr_gain,
-    replan_guesses,
-    tracking_guess,
-    warm_start,
-)
+from baselines.guesses import hover_guess, replan_guesses, tracking_guess, warm_start
 from baselines.ilqr import (
     PRESETS,
     CostWeights,
@@ -27,52 +20,10 @@ from baselines.ilqr import (
     ilqr,
 )
 from drone_rad_env import PlanarQuadrotor, QuadrotorParams
+from helpers import BOUNDS, GOAL, OBSTACLE, assert_valid_solution, plan
 
-BOUNDS = (-5.0, 10.0, 0.0, 10.0)
-GOAL = np.array([5.0, 5.0, 0.0, 0.0, 0.0, 0.0])
-OBSTACLE = np.array([[1.0, 5.0, 0.5]])
+
 OBSTACLES = np.array([[2.0, 3.0, 0.5], [6.0, 6.0, 0.8]])
-
-
-@pytest.fixture(scope="module")
-def settings():
-    return ILQRSettings.paper_high_cost()
-
-
-@pytest.fixture(scope="module")
-def dynamics(settings):
-    return settings.make_dynamics()
-
-
-def plan(settings, x0, guess=None, obstacles=None, bounds=BOUNDS, goal=GOAL, dynamics=None):
-    """iLQR from ``x0`` towards ``goal``, from the tracking guess unless one is given."""
-    dynamics = settings.make_dynamics() if dynamics is None else dynamics
-    if guess is None:
-        guess = tracking_guess(dynamics, settings, x0, goal)
-    cost = PaperCost(settings.weights, goal, dynamics.hover_control, obstacles, bounds)
-    return ilqr(cost, dynamics, x0, guess, settings.options)
-
-
-@pytest.fixture(scope="module")
-def paper_plan(settings):
-    """The paper case: from rest on the ground at (0, 0) to (5, 5), cold from the tracking guess."""
-    return plan(settings, np.zeros(6))
-
-
-def assert_valid_solution(result: ILQRSolution, settings):
-    horizon = settings.horizon
-    params = QuadrotorParams()
-    assert result.states.shape == (horizon + 1, 6)
-    assert result.controls.shape == (horizon, 2)
-    assert result.gains.shape == (horizon, 2, 6)
-    for array in (result.states, result.controls, result.gains, result.cost_history, result.guess_costs):
-        assert not array.flags.writeable
-    for array in (result.states, result.controls, result.gains):
-        assert np.all(np.isfinite(array))
-    assert not np.isnan(result.cost) and not np.any(np.isnan(result.cost_history))
-    assert np.all(result.controls >= params.control_low) and np.all(result.controls <= params.control_high)
-    assert isinstance(result.converged, bool) and isinstance(result.collision_free, bool)
-    assert np.all(np.diff(result.cost_history) <= 0.0)
 
 
 # Settings and presets
@@ -650,95 +601,3 @@ def test_several_guesses_return_the_best_independently(settings, dynamics):
     assert_same(pruned, singles[pruned.guess_index])
     assert pruned.cost == min(pruned.guess_costs) and pruned.cost >= batched.cost
     np.testing.assert_allclose(pruned.cost, batched.cost, rtol=1e-3)
-
-
-# Initial guesses
-
-
-def test_tracking_guess_is_within_limits_and_a_good_cold_start(settings, dynamics, paper_plan):
-    guess = tracking_guess(dynamics, settings, np.zeros(6), GOAL)
-    assert guess.shape == (settings.horizon, 2)
-    assert np.all(guess >= dynamics.control_low) and np.all(guess <= dynamics.control_high)
-    cold = plan(settings, np.zeros(6), hover_guess(dynamics, settings))
-    assert paper_plan.iterations < cold.iterations
-
-
-@pytest.mark.parametrize("steps", [1, 5])
-def test_warm_start_replans_in_few_iterations(settings, dynamics, paper_plan, steps):
-    x1 = paper_plan.states[steps]
-    result = plan(settings, x1, warm_start(dynamics, settings, x1, paper_plan, steps))
-    assert_valid_solution(result, settings)
-    assert result.converged and result.iterations <= 3
-    np.testing.assert_allclose(result.states[-1, :2], GOAL[:2], atol=0.05)
-
-
-def test_warm_start_from_a_perturbed_state(settings, dynamics, paper_plan):
-    rng = np.random.default_rng(8)
-    x1 = paper_plan.states[1] + 0.2 * rng.normal(size=6)
-    guess = warm_start(dynamics, settings, x1, paper_plan, 1)
-    assert np.all(guess >= dynamics.control_low) and np.all(guess <= dynamics.control_high)
-    result = plan(settings, x1, guess)
-    assert_valid_solution(result, settings)
-    cold = plan(settings, x1, hover_guess(dynamics, settings))
-    assert result.converged and result.iterations <= 4 and result.iterations < cold.iterations / 2
-    # past the previous horizon the hover LQR holds the plan's end
-    end = paper_plan.states[-1].copy()
-    end[2:] = 0.0
-    held = warm_start(dynamics, settings, end, paper_plan, settings.horizon)
-    np.testing.assert_array_equal(held, hover_guess(dynamics, settings))
-
-
-def test_hover_lqr_gain_stabilises_hover_anywhere_and_is_cached(settings, dynamics):
-    gain = hover_lqr_gain(dynamics, settings)
-    assert gain is hover_lqr_gain(dynamics, settings) and not gain.flags.writeable
-    assert hover_lqr_gain(settings.make_dynamics(), settings) is gain  # equal dynamics share the entry
-    for position in ([0.0, 0.0], [2.0, 3.0], [-4.0, 9.0]):
-        a, b = dynamics.jacobians(np.array([*position, 0, 0, 0, 0]), dynamics.hover_control)
-        assert np.abs(np.linalg.eigvals(a + b @ gain)).max() < 1.0  # one gain serves every position
-    # it is the optimum: no perturbation of it lowers the infinite-horizon cost of a disturbance
-    a, b = dynamics.jacobians(np.zeros(6), dynamics.hover_control)
-
-    def closed_loop_cost(k, x0):
-        x, total = x0.copy(), 0.0
-        for _ in range(400):
-            u = k @ x
-            total += x @ settings.Q @ x + u @ settings.R @ u
-            x = (a + b @ k) @ x
-        return total
-
-    x0 = np.array([1.0, -0.5, 0.1, 0.3, 0.0, 0.2])
-    best = closed_loop_cost(gain, x0)
-    rng = np.random.default_rng(0)
-    for _ in range(5):
-        assert closed_loop_cost(gain + 1e-3 * rng.normal(size=gain.shape), x0) >= best
-    other = hover_lqr_gain(dynamics, ILQRSettings.paper_low_cost())
-    assert not np.allclose(other, gain)
-
-
-def test_detour_waypoints_beside_the_first_blocking_obstacle():
-    margin = 0.6
-    position, goal = np.array([0.0, 5.0]), np.array([10.0, 5.0])
-    obstacles = np.array([[6.0, 5.2, 0.5], [3.0, 4.7, 0.4], [5.0, 9.0, 0.5], [-2.0, 5.0, 0.5]])
-    points = detour_waypoints(position, goal, obstacles, margin)
-    # the one at x = 3 blocks first; the one at x = 6 later; y = 9 is off the way; x = -2 behind
-    np.testing.assert_allclose(points, [[3.0, 4.7 + 0.4 + margin + 0.5], [3.0, 4.7 - 0.4 - margin - 0.5]])
-    assert detour_waypoints(position, goal, obstacles[2:], margin).shape == (0, 2)
-    assert detour_waypoints(position, goal, None, margin).shape == (0, 2)
-    assert detour_waypoints(position, position, obstacles, margin).shape == (0, 2)
-    assert detour_waypoints(np.array([np.nan, 0.0]), goal, obstacles, margin).shape == (0, 2)
-
-
-def test_replan_guesses_in_order(settings, dynamics, paper_plan):
-    x0 = np.array([0.0, 4.5, 0, 0, 0, 0])
-    guesses = replan_guesses(dynamics, settings, x0, GOAL, previous=paper_plan, steps_flown=2, obstacles=OBSTACLE)
-    waypoints = detour_waypoints(x0[:2], GOAL[:2], OBSTACLE, settings.obstacle_margin)
-    assert guesses.shape == (4, settings.horizon, 2) and len(waypoints) == 2
-    np.testing.assert_array_equal(guesses[0], tracking_guess(dynamics, settings, x0, GOAL))
-    np.testing.assert_array_equal(guesses[1], warm_start(dynamics, settings, x0, paper_plan, 2))
-    for guess, waypoint in zip(guesses[2:], waypoints):
-        np.testing.assert_array_equal(guess, detour_guess(dynamics, settings, x0, waypoint, GOAL))
-        assert np.all(guess >= dynamics.control_low) and np.all(guess <= dynamics.control_high)
-    # a detour flies past its waypoint: halfway through, the drone is nearer to it than at the start
-    half = dynamics.rollout(x0, guesses[2])[settings.horizon // 2]
-    assert np.linalg.norm(half[:2] - waypoints[0]) < np.linalg.norm(x0[:2] - waypoints[0])
-    assert replan_guesses(dynamics, settings, x0, GOAL, obstacles=OBSTACLE, detours=False).shape == (1, settings.horizon, 2)

@@ -14,20 +14,11 @@ from gymnasium.utils.env_checker import data_equivalence
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-import drone_rad_env
-from drone_rad_env import ENV_IDS, TIER_IDS, DroneRadEnv, DroneRadVectorEnv, Obstacle, Scenario
-from drone_rad_env import simulation
-
-# -- the checkers ------------------------------------------------------------------------------------------
+from drone_rad_env import ENV_IDS, DroneRadEnv, DroneRadVectorEnv, Obstacle, Scenario
+from helpers import random_actions
 
 
-def test_the_registered_ids():
-    assert ENV_IDS == ("DroneRad-v1", "DroneRad-Weak-v1", "DroneRad-Shielded-v1", "DroneRad-Cluttered-v1")
-    assert set(TIER_IDS) == {"weak", "shielded", "cluttered"}
-    for env_id in ENV_IDS:
-        spec = gym.spec(env_id)
-        assert spec.max_episode_steps == 300 and spec.vector_entry_point == "drone_rad_env.envs:DroneRadVectorEnv"
-    assert gym.make("DroneRad-Weak-v1").unwrapped.config.tier == "weak"
+# -- the checkers --------------------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -76,13 +67,7 @@ def test_the_belief_map_observation_passes_sb3s_checker():
     sb3_check_env(gym.make("DroneRad-v1", observation="belief_map").unwrapped)
 
 
-# -- determinism and vector = scalar ---------------------------------------------------------------------------
-
-
-def random_actions(rng, n=None):
-    """Wild actions: the drones crash within seconds, so that episodes end often."""
-    shape = (2,) if n is None else (n, 2)
-    return np.clip(rng.normal(0.1, 0.6, shape), -1, 1).astype(np.float32)
+# -- determinism and vector = scalar -------------------------------------------------------------------------
 
 
 def rollout(env, seed, steps, action_seed=0):
@@ -179,29 +164,7 @@ def test_the_vector_env_equals_scalar_envs_through_truncations(mode):
                                 actions_of=lambda rng, n: np.zeros((n, 2), dtype=np.float32))
 
 
-def test_the_parallel_kernel_equals_the_serial_one(monkeypatch):
-    n = simulation.PARALLEL_BATCH
-    parallel = DroneRadVectorEnv(n, tier="cluttered")
-    every_row = np.ones(n, dtype=bool)
-    if parallel._sim._kernel(every_row, False) is not simulation._batch_parallel:
-        pytest.skip("numba's threading layer here cannot run the parallel kernel from several threads")
-    serial = DroneRadVectorEnv(n, tier="cluttered")
-    monkeypatch.setattr(simulation, "PARALLEL_BATCH", 10**9)
-    assert serial._sim._kernel(every_row, False) is simulation._batch_serial
-    monkeypatch.undo()
-    results = []
-    for env, limit in ((parallel, simulation.PARALLEL_BATCH), (serial, 10**9)):
-        monkeypatch.setattr(simulation, "PARALLEL_BATCH", limit)
-        rng = np.random.default_rng(1)
-        out = [env.reset(seed=9)]
-        for _ in range(60):
-            out.append(env.step(random_actions(rng, n)))
-        results.append(out)
-        monkeypatch.undo()
-    assert data_equivalence(results[0], results[1], exact=True)
-
-
-# -- episode ends ----------------------------------------------------------------------------------------------
+# -- episode ends --------------------------------------------------------------------------------------------
 
 
 def make(scenario, **keywords):
@@ -239,18 +202,6 @@ def test_capture_terminates_with_success():
     assert reward > 5.0  # the capture bonus
 
 
-def test_is_success_is_the_capture_cause_by_its_named_code():
-    from drone_rad_env.task import CAPTURE, CAUSES
-
-    envs = DroneRadVectorEnv(len(CAUSES))
-    envs.reset(seed=0)
-    envs._sim.cause[:] = np.arange(len(CAUSES))
-    info = envs._sim.info()
-    assert CAUSES[CAPTURE] == "capture" and info["cause"].tolist() == list(CAUSES)
-    assert info["is_success"].tolist() == [cause == "capture" for cause in CAUSES]
-    envs.close()
-
-
 def test_passing_the_source_fast_is_no_capture():
     env = make(Scenario(source=(5.0, 5.0), start=(5.0, 3.0)))
     env.reset(seed=0)
@@ -278,7 +229,7 @@ def test_leaving_the_arena_terminates(start, action, check):
     assert terminated and info["cause"] == "out_of_arena" and check(env.unwrapped.state)
 
 
-# -- Gymnasium plumbing -----------------------------------------------------------------------------------------
+# -- Gymnasium plumbing --------------------------------------------------------------------------------------
 
 
 def test_pickling_before_and_after_render():
@@ -318,24 +269,6 @@ def test_close_twice():
     envs.close()
 
 
-def test_rgb_array_frames():
-    env = gym.make("DroneRad-v1", render_mode="rgb_array", attenuation=True)
-    env.reset(seed=1)
-    first = env.render()
-    assert first.dtype == np.uint8 and first.shape == (480, 640, 3)
-    for _ in range(10):
-        env.step(np.array([0.2, 0.05], dtype=np.float32))
-    assert not np.array_equal(env.render(), first)  # the drone moved, a reading arrived
-    envs = gym.make_vec("DroneRad-v1", num_envs=2, render_mode="rgb_array")
-    envs.reset(seed=0)
-    frames = envs.render()
-    assert len(frames) == 2 and all(f.shape == (480, 640, 3) for f in frames)
-    with pytest.raises(ValueError, match="render_mode"):
-        DroneRadEnv(render_mode="ascii")
-    with pytest.raises(ValueError, match="render_mode"):
-        DroneRadVectorEnv(2, render_mode="human")  # the vector env draws headless only
-
-
 def test_render_without_a_mode_warns():
     env = gym.make("DroneRad-v1")
     env.reset(seed=0)
@@ -361,7 +294,7 @@ def test_record_video(tmp_path, period):
     assert len(videos) == 1 and videos[0].stat().st_size > 0
 
 
-# -- bad input --------------------------------------------------------------------------------------------------------
+# -- bad input -----------------------------------------------------------------------------------------------
 
 
 BAD_ACTIONS = [
@@ -392,19 +325,6 @@ def test_bad_vector_actions_raise_and_leave_the_env_usable(actions):
         envs.step(actions)
     good = np.full((3, 2), 0.1)
     assert data_equivalence(envs.step(good), reference.step(good), exact=True)
-
-
-def test_actions_are_clipped_and_zero_is_hover():
-    env = gym.make("DroneRad-v1")
-    env.reset(seed=0)
-    params = env.unwrapped.config.params
-    np.testing.assert_allclose(env.unwrapped.action_to_control(np.zeros(2)), [params.hover_thrust, 0.0])
-    np.testing.assert_allclose(env.unwrapped.action_to_control(np.array([5.0, -5.0])), env.unwrapped.action_to_control(np.array([1.0, -1.0])))
-    control = np.array([7.0, 0.02])
-    np.testing.assert_allclose(env.unwrapped.action_to_control(env.unwrapped.control_to_action(control)), control)
-    reference = gym.make("DroneRad-v1")
-    reference.reset(seed=0)
-    assert data_equivalence(env.step(np.array([3.0, -2.0])), reference.step(np.array([1.0, -1.0])), exact=True)
 
 
 def test_a_refused_reset_does_not_reseed():
@@ -466,7 +386,7 @@ def test_a_very_strong_source_runs(strength):
     assert info["reading"] > 1e10
 
 
-# -- the documented interface -----------------------------------------------------------------------------------------
+# -- the documented interface --------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("make_env, n", [(lambda: gym.make("DroneRad-v1", max_obstacles=6), 1), (lambda: DroneRadVectorEnv(3, max_obstacles=6), 3)],
@@ -513,18 +433,3 @@ def test_a_refused_constructor_is_closed_cleanly(monkeypatch):
         gym.make_vec("DroneRad-v1", num_envs=2, vectorization_mode="vector_entry_point", noise="bogus")
     gc.collect()
     assert not unraisable, [(u.exc_type, u.exc_value) for u in unraisable]
-
-
-def test_the_package_exports():
-    for name in drone_rad_env.__all__:
-        assert hasattr(drone_rad_env, name), name
-
-
-def test_python_m_drone_rad_env_lists_every_id_and_its_tier(capsys):
-    from drone_rad_env.__main__ import main
-
-    assert main([]) == 0
-    out = capsys.readouterr().out
-    for env_id in drone_rad_env.ENV_IDS:
-        assert env_id in out
-    assert "source_strength=(200.0, 1000.0)" in out and "attenuation=(3.0, 10.0)" in out

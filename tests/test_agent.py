@@ -1,0 +1,133 @@
+"""agents.agent: the policy's features, the normalizer, checkpoints (refused when damaged) and the shipped model."""
+
+import shutil
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+from agents.agent import Normalizer, PPOAgent, policy_features
+from helpers import causes_of_flight
+
+
+def test_policy_features_without_the_belief():
+    layout = gym.make("DroneRad-v1").unwrapped.layout
+    names = [layout.features[i][0] for i in policy_features(layout, "belief_free")]
+    assert "reading" in names and "obstacle0_dx" in names and "time_left" in names
+    assert not any(name.startswith(("estimate", "credible", "mode_mass", "second_mode", "entropy")) for name in names)
+    assert len(policy_features(layout)) == layout.size
+    with pytest.raises(ValueError, match="belief_free"):
+        policy_features(layout, "none")
+
+
+def test_an_agent_runs_in_every_tier_and_refuses_another_slot_count(short_run):
+    for keywords in ({"tier": "cluttered"}, {"max_obstacles": 0}):
+        env = gym.make("DroneRad-v1", **keywords)
+        obs, _ = env.reset(seed=1)
+        assert PPOAgent.load(env, short_run).predict(obs)[0].shape == (2,)
+    with pytest.raises(ValueError, match="observed_obstacles"):
+        PPOAgent.load(gym.make("DroneRad-v1", observed_obstacles=6), short_run)
+
+
+def test_the_agent_refuses_observations_that_are_not_the_environments_own(short_run):
+    env = gym.make("DroneRad-v1")
+    agent = PPOAgent.load(env, short_run)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        agent.predict(np.full_like(obs, np.nan))
+    with pytest.raises(ValueError, match="shape"):
+        agent.predict(obs[:-1])
+    wrapped = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v1"))
+    normalized, _ = wrapped.reset(seed=0)
+    normalized, *_ = wrapped.step(np.zeros(2, dtype=np.float32))
+    with pytest.raises(ValueError, match="NormalizeObservation"):
+        PPOAgent.load(wrapped, short_run).predict(normalized)
+    with pytest.raises(ValueError, match="real numbers"):
+        agent.predict(obs + 0j)
+    with pytest.raises(ValueError, match="real numbers"):
+        agent.predict(obs.astype(str))
+    belief_map = gym.make("DroneRad-v1", observation="belief_map")
+    observation, _ = belief_map.reset(seed=0)
+    with pytest.raises(ValueError, match="flat observation"):
+        PPOAgent.load(belief_map, short_run).predict(observation)
+
+
+@pytest.mark.parametrize("damage, match", [
+    (lambda run: (run / "normalizer.npz").unlink(), "normalizer.npz"),
+    (lambda run: (run / "model.zip").write_bytes((run / "model.zip").read_bytes()[:300]), "model.zip"),
+    (lambda run: (run / "model.zip").write_bytes(b"not a model at all"), "model.zip"),
+    (lambda run: _garble_zip(run / "model.zip"), "model.zip"),
+    (lambda run: (run / "normalizer.npz").write_bytes((run / "normalizer.npz").read_bytes()[:100]), "normalizer.npz"),
+    (lambda run: np.savez(run / "normalizer.npz", mean=np.zeros(3), var=np.ones(3), clip=10.0, epsilon=1e-8), "normalizer.npz"),
+    (lambda run: (run / "normalizer.npz").write_bytes(b"\x80\x04K\x01."), "normalizer.npz"),  # a pickle, not arrays
+    (lambda run: (run / "config.yml").write_text("n_envs: [1, 2\n"), "config.yml"),
+    (lambda run: (run / "config.yml").write_text("- just\n- a list\n"), "config.yml"),
+    (lambda run: _edit_config(run, lambda c: c.update(surprise=1)), "surprise"),
+    (lambda run: _edit_config(run, lambda c: c["guidance"].update(max_accel=-2)), "max_accel"),
+    (lambda run: _edit_config(run, lambda c: c["guidance"].update(speed=9)), "speed"),
+    (lambda run: (run / "config.yml").unlink(), "config.yml"),
+    (lambda run: (run / "config.yml").write_bytes(b"\x80\x81\xfe\xff binary"), "config.yml.*not a text file"),
+    (lambda run: _edit_config(run, lambda c: c.update(normalize=3)), "config.yml: 'normalize' must be a mapping"),
+    (lambda run: _edit_config(run, lambda c: c.update(normalize={"norm_obs": "no"})), "config.yml: normalize.norm_obs"),
+    (lambda run: _edit_config(run, lambda c: c.update(observed_obstacles="x")), "config.yml: observed_obstacles"),
+    (lambda run: _edit_config(run, lambda c: c.update(observed_obstacles=-1)), "config.yml: observed_obstacles"),
+    (lambda run: _edit_normalizer(run, clip=np.array([10.0, 10.0])), "normalizer.npz: clip must be one number"),
+    (lambda run: _edit_normalizer(run, clip=0.0), "normalizer.npz: clip must be positive"),
+    (lambda run: _edit_normalizer(run, epsilon=-1.0), "normalizer.npz: .*epsilon non-negative"),
+    (lambda run: _edit_normalizer(run, clip=np.inf), "normalizer.npz holds non-finite"),
+    (lambda run: _edit_normalizer(run, epsilon=0.0, var=lambda var: np.where(np.arange(len(var)) == 2, 0.0, var)),
+     "normalizer.npz: var \\+ epsilon"),
+    (lambda run: _edit_normalizer(run, var=lambda var: var[:-1]), "normalizer.npz holds statistics of"),
+])
+def test_a_damaged_checkpoint_is_refused_naming_the_file(short_run, tmp_path, damage, match):
+    run = tmp_path / "run"
+    shutil.copytree(short_run, run)
+    damage(run)
+    with pytest.raises(ValueError, match=match):
+        PPOAgent.load(gym.make("DroneRad-v1"), run)
+
+
+def _garble_zip(path):
+    data = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as archive:
+        start = archive.infolist()[0].header_offset + 40
+    data[start : start + 200] = bytes(200)  # the first member's bytes zeroed: its checksum no longer holds
+    path.write_bytes(bytes(data))
+
+
+def _edit_config(run, edit):
+    config = yaml.safe_load((run / "config.yml").read_text())
+    edit(config)
+    with open(run / "config.yml", "w") as f:
+        yaml.safe_dump(config, f)
+
+
+def _edit_normalizer(run, **changes):
+    """Rewrite ``normalizer.npz`` with some arrays replaced (by a value, or a function of the old one)."""
+    with np.load(run / "normalizer.npz") as data:
+        arrays = {name: data[name] for name in data.files}
+    for name, change in changes.items():
+        arrays[name] = change(arrays[name]) if callable(change) else change
+    np.savez(run / "normalizer.npz", **arrays)
+
+
+def test_the_normalizer_saves_plain_arrays(tmp_path):
+    normalizer = Normalizer(np.arange(3.0), np.ones(3), 5.0, 1e-8)
+    normalizer.save(tmp_path / "n.npz")
+    loaded = Normalizer.load(tmp_path / "n.npz", 3)
+    np.testing.assert_array_equal(loaded(np.array([[10.0, 1.0, 2.0]])), [[5.0, 0.0, 0.0]])
+    with np.load(tmp_path / "n.npz", allow_pickle=False) as data:  # readable without unpickling anything
+        assert set(data.files) == {"mean", "var", "clip", "epsilon"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("tier", ["default", "weak", "shielded", "cluttered"])
+def test_shipped_checkpoint_reaches_its_success_rate_in_every_tier(tier):
+    """Sixteen fixed held-out scenes per tier: at least 90 % captured, no collision."""
+    env = gym.make_vec("DroneRad-v1", num_envs=16, tier=tier, vectorization_mode="vector_entry_point")
+    agent = PPOAgent.load(env)
+    causes = causes_of_flight(env, lambda obs: agent.predict(obs)[0], seed=4_300_000)
+    assert (causes == "capture").mean() >= 0.9, causes
+    assert "collision" not in causes.tolist(), causes

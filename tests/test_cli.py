@@ -1,0 +1,54 @@
+"""agents.cli, the drone-rad command line: one-line errors and exit code 2, --version and --help, train's defaults."""
+
+import pytest
+
+import drone_rad_env
+from agents.cli import main
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--policy", "no_such_module_here:make"], "no_such_module_here"),
+    (["--policy", "test_evaluation:Nothing"], "test_evaluation.Nothing"),
+    (["--policies", "LQR"], "unknown policy 'LQR'"),
+    (["--conditions", "hard"], "unknown condition"),
+    (["--episodes", "0"], "episodes"),
+])
+def test_compare_errors_are_one_line_and_exit_code_2(tmp_path, capsys, arguments, message):
+    code = main(["compare", "--policies", "PD", "--conditions", "paper", "--output", str(tmp_path), "--no-progress",
+                 *arguments])
+    error = capsys.readouterr().err
+    assert code == 2 and message in error and error.count("\n") == 1 and error.startswith("drone-rad compare: ")
+
+
+def test_version_and_help_have_no_restructuredtext(capsys):
+    from drone_rad_env.__main__ import main as drone_rad_env_main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0 and capsys.readouterr().out.strip() == f"drone-rad {drone_rad_env.__version__}"
+    for run, command in ((main, []), (main, ["compare"]), (main, ["paper"]), (main, ["train"]), (drone_rad_env_main, [])):
+        with pytest.raises(SystemExit):
+            run([*command, "--help"])
+        text = capsys.readouterr().out
+        assert "``" not in text and ":func:" not in text and ":class:" not in text
+
+
+def test_train_reports_its_progress_by_default():
+    from agents.cli import build_parser
+
+    assert build_parser().parse_args(["train"]).verbose == 1
+    assert build_parser().parse_args(["train", "--verbose", "0"]).verbose == 0
+
+
+@pytest.mark.parametrize("command", [
+    ["paper"],
+    ["compare", "--policies", "PD", "--conditions", "paper", "--no-progress", "--no-gif"],
+    ["train", "--timesteps", "1", "--no-progress"],
+])
+def test_an_output_folder_under_a_regular_file_is_a_one_line_error(tmp_path, capsys, command):
+    regular = tmp_path / "a_file"
+    regular.write_text("")
+    code = main([*command, "--output", str(regular / "out")])
+    error = capsys.readouterr().err
+    assert code == 2 and error.startswith(f"drone-rad {command[0]}: ") and error.count("\n") == 1
+    assert str(regular / "out") in error and "Not a directory" in error

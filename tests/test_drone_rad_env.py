@@ -1,0 +1,30 @@
+"""The package drone_rad_env: its registered ids, its exports and ``python -m drone_rad_env``."""
+
+import gymnasium as gym
+
+import drone_rad_env
+from drone_rad_env import ENV_IDS, TIER_IDS
+
+
+def test_the_registered_ids():
+    assert ENV_IDS == ("DroneRad-v1", "DroneRad-Weak-v1", "DroneRad-Shielded-v1", "DroneRad-Cluttered-v1")
+    assert set(TIER_IDS) == {"weak", "shielded", "cluttered"}
+    for env_id in ENV_IDS:
+        spec = gym.spec(env_id)
+        assert spec.max_episode_steps == 300 and spec.vector_entry_point == "drone_rad_env.envs:DroneRadVectorEnv"
+    assert gym.make("DroneRad-Weak-v1").unwrapped.config.tier == "weak"
+
+
+def test_the_package_exports():
+    for name in drone_rad_env.__all__:
+        assert hasattr(drone_rad_env, name), name
+
+
+def test_python_m_drone_rad_env_lists_every_id_and_its_tier(capsys):
+    from drone_rad_env.__main__ import main
+
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    for env_id in drone_rad_env.ENV_IDS:
+        assert env_id in out
+    assert "source_strength=(200.0, 1000.0)" in out and "attenuation=(3.0, 10.0)" in out

@@ -1,0 +1,159 @@
+"""agents.guidance: the action layer, its safety filter, deadlock escape, shield and residual chase."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from agents.guidance import (GuidanceLayer, GuidanceSettings, GuidanceVectorWrapper, chase_acceleration, escape_deadlock,
+                             safe_acceleration)
+from drone_rad_env import EnvView, Scenario
+from helpers import causes_of_flight
+
+
+def frame_at(state, obstacles=()):
+    """A one-row Frame (world coordinates, every obstacle) for a drone in the given state."""
+    env = gym.make("DroneRad-v1", noise="none")
+    scenario = Scenario(source=(8.0, 8.0), start=tuple(state), obstacles=tuple(obstacles))
+    obs, _ = env.reset(options={"scenario": scenario})
+    return EnvView(env).frame(obs[None]), env
+
+
+def test_safety_filter_leaves_a_safe_command_alone_and_corrects_an_unsafe_one():
+    frame, _ = frame_at((0.0, 5.0, 0, 0, 0, 0))
+    command = np.array([[1.0, 0.5]])
+    np.testing.assert_allclose(safe_acceleration(frame, command), command, atol=1e-12)
+    # flying at 3 m/s toward an obstacle 1 m ahead: the filter brakes
+    frame, _ = frame_at((0.0, 5.0, 0, 3.0, 0, 0), obstacles=[(2.0, 5.0, 0.5)])
+    safe = safe_acceleration(frame, np.array([[4.0, 0.0]]))
+    assert safe[0, 0] < -1.0
+    # near the ground, falling: the filter pushes up
+    frame, _ = frame_at((0.0, 0.7, 0, 0, -2.0, 0))
+    assert safe_acceleration(frame, np.array([[0.0, -4.0]]))[0, 1] > 0.0
+
+
+def test_braking_barrier_lets_the_drone_fly_fast_until_it_must_brake():
+    """The barrier ``b = sqrt(2 a_b h) - v_n`` kept by ``b' >= -lam b`` (``a_b = 3``, ``lam = 2``),
+    toward the right wall (x = 10, its margin 0.5), worked by hand:
+
+    - 1 m/s with 6 m of room: ``b = 5``, ``b' = -a_b v / sqrt(2 a_b h) - a = -0.5 - a >= -10``: full thrust allowed;
+    - 5 m/s with 6 m of room: ``b = 1``, ``-2.5 - a >= -2``: ``a = -0.5``, a gentle deceleration;
+    - 5 m/s with 3.5 m of room, past the point of braking (4.17 m): ``b = sqrt(21) - 5``,
+      ``a = -15 / sqrt(21) + 2 b``, harder than ``a_b``.
+    """
+    settings = GuidanceSettings()
+    full = np.array([[5.0, 0.0]])
+    slow, _ = frame_at((3.5, 5.0, 0, 1.0, 0, 0))
+    np.testing.assert_allclose(safe_acceleration(slow, full, settings), full, atol=1e-12)
+    fast, _ = frame_at((3.5, 5.0, 0, 5.0, 0, 0))
+    np.testing.assert_allclose(safe_acceleration(fast, full, settings), [[-0.5, 0.0]], atol=1e-6)
+    late, _ = frame_at((6.0, 5.0, 0, 5.0, 0, 0))
+    b = np.sqrt(21.0) - 5.0
+    np.testing.assert_allclose(safe_acceleration(late, full, settings), [[-15.0 / np.sqrt(21.0) + 2.0 * b, 0.0]], atol=1e-6)
+    assert safe_acceleration(late, full, settings)[0, 0] < -settings.braking
+
+
+def test_a_drone_at_rest_pushing_at_an_obstacle_is_turned_aside():
+    """At the edge of the safety disc (h = 0) a command straight at the obstacle is cancelled by
+    the filter; the deadlock escape turns it counter-clockwise, still within the barrier."""
+    obstacle = (2.0, 5.0, 0.5)
+    frame, _ = frame_at((1.0, 5.0, 0, 0, 0, 0), obstacles=[obstacle])
+    command = np.array([[4.0, 0.0]])
+    safe = safe_acceleration(frame, command)
+    assert np.hypot(*safe[0]) < 0.3  # the deadlock
+    escaped = escape_deadlock(frame, command, safe)
+    assert escaped[0, 1] > 2.0 and escaped[0, 0] <= 0.3  # sideways (up), not into the obstacle
+    np.testing.assert_allclose(safe_acceleration(frame, escaped), escaped, atol=1e-9)  # meets every barrier
+    moving, _ = frame_at((1.0, 5.0, 0, 0.0, 1.0, 0), obstacles=[obstacle])
+    np.testing.assert_array_equal(escape_deadlock(moving, command, safe), safe)
+
+
+@pytest.mark.parametrize("tier", ["default", "cluttered"])
+def test_the_action_layer_keeps_the_drone_clear_whatever_it_is_commanded(tier):
+    """Random full-scale commands, held for a second at a time (the worst a policy can do: late
+    reversals at speed): not one collision and not one exit from the arena."""
+    n = 128
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v1", num_envs=n, tier=tier, vectorization_mode="vector_entry_point"))
+    env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    causes = []
+    for step in range(200):
+        if step % 10 == 0:
+            command = np.where(rng.uniform(size=(n, 1)) < 0.5, np.sign(rng.uniform(-1, 1, (n, 2))), rng.uniform(-1, 1, (n, 2)))
+        _, _, terminated, truncated, info = env.step(command)
+        causes += info["cause"][terminated | truncated].tolist()
+    assert env.layer.shielded > 0  # the shield had work to do
+    assert "collision" not in causes and "out_of_arena" not in causes, {c: causes.count(c) for c in set(causes)}
+
+
+def test_the_shield_leaves_a_safe_command_alone_and_brakes_before_a_wall():
+    """Mid-arena at rest a command is flown as the PD law makes it; at 5 m/s toward the right
+    wall (x = 10) 2 m away, more push would leave no room to brake: the shield brakes instead.
+    (A positive moment tilts the drone to accelerate toward +x.)"""
+    _, env = frame_at((2.0, 5.0, 0, 0, 0, 0))
+    layer, unfiltered = GuidanceLayer(env), GuidanceLayer(env, GuidanceSettings(safety=False))
+    obs, _ = env.reset(options={"scenario": Scenario(source=(8.0, 8.0), start=(2.0, 5.0, 0, 0, 0, 0))})
+    command = np.array([[0.4, 0.2]])
+    np.testing.assert_array_equal(layer.act(obs[None], command), unfiltered.act(obs[None], command))
+    assert layer.shielded == 0
+    obs, _ = env.reset(options={"scenario": Scenario(source=(0.0, 8.0), start=(8.0, 5.0, 0, 5.0, 0, 0))})
+    push = np.array([[1.0, 0.0]])
+    assert unfiltered.act(obs[None], push)[0, 1] > 0.0
+    assert layer.act(obs[None], push)[0, 1] < 0.0
+    assert layer.shielded == 1
+
+
+def test_the_action_layer_keeps_a_greedy_pilot_out_of_obstacles_it_does_not_observe():
+    """Commands aimed straight at the true source through whatever is in the way, in cluttered
+    scenes with a single observation slot: the filter sees every obstacle, no collision."""
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v1", num_envs=16, tier="cluttered", observed_obstacles=1,
+                                             noise="none", vectorization_mode="vector_entry_point"))
+    env.reset(seed=11)
+    source = env.unwrapped.true_source()
+
+    def greedy(_):
+        state = env.unwrapped.state
+        return np.clip(0.6 * (source - state[:, :2]) - 1.0 * state[:, 3:5], -1, 1)
+
+    causes = causes_of_flight(env, greedy, seed=11)
+    assert "collision" not in causes.tolist() and "out_of_arena" not in causes.tolist(), causes
+    assert (causes == "capture").sum() >= 13, causes
+
+
+def test_a_residual_layer_with_no_correction_chases_the_belief_to_the_source():
+    """The chase alone (a zero command) flies the paper's scenes, noiseless, to a capture; the
+    chase accelerates toward the estimate and brakes on it."""
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v1", num_envs=2, scenario="paper_obstacle", noise="none",
+                                             vectorization_mode="vector_entry_point"), GuidanceSettings(residual=True))
+    causes = causes_of_flight(env, lambda obs: np.zeros((2, 2)), seed=0)
+    assert causes.tolist() == ["capture", "capture"]
+    frame, _ = frame_at((0.0, 5.0, 0, 0, 0, 0))
+    frame.estimate[:] = [[4.0, 5.0]]
+    ahead = chase_acceleration(frame)
+    assert ahead[0, 0] == GuidanceSettings().max_accel and ahead[0, 1] == 0.0  # far, at rest: full push toward it
+    frame.state[:, 0], frame.state[:, 3] = 3.9, 3.0
+    assert chase_acceleration(frame)[0, 0] < 0.0  # 0.1 m short at 3 m/s: brake
+
+
+def test_the_chase_heads_for_a_tangent_of_the_first_obstacle_in_its_way():
+    from agents.guidance import _detour
+
+    position, goal = np.array([[0.0, 5.0], [0.0, 5.0]]), np.array([[4.0, 5.0], [0.0, 9.0]])
+    obstacles = np.zeros((2, 2, 4))
+    obstacles[:, 0] = (2.0, 5.2, 0.5, 0.0)  # across the first way, beside the second
+    obstacles[:, 1] = (3.0, 9.0, 0.4, 0.0)  # off both ways
+    waypoint = _detour(position, goal, obstacles, 0.8)
+    centre, radius = np.array([2.0, 5.2]), 1.3
+    w = waypoint[0]
+    assert abs(np.linalg.norm(w - centre) - radius) < 0.01  # on the grown disc
+    assert abs(np.dot(w - position[0], w - centre)) < 0.02  # where the line from the drone touches it
+    assert w[1] < 5.0  # on the side the straight way already leans to (below the centre)
+    np.testing.assert_array_equal(waypoint[1], goal[1])  # nothing in the second way
+
+
+def test_guidance_layer_validation():
+    with pytest.raises(ValueError, match="max_accel"):
+        GuidanceSettings(max_accel=-1.0)
+    with pytest.raises(ValueError, match="braking"):
+        GuidanceSettings(braking=float("nan"))
+    with pytest.raises(ValueError, match="DroneRad"):
+        GuidanceLayer(gym.make("CartPole-v1"))

@@ -1,0 +1,99 @@
+"""baselines.ilqr_expert: the iLQR expert around the paper's obstacle, on random noisy scenes, in hard scenes and
+with every obstacle beyond the observation's slots."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from baselines import ILQRExpert, InfoExpert
+from drone_rad_env import Obstacle, Scenario, make_preset
+from helpers import fly, run_batch
+
+
+def test_ilqr_captures_on_paper_obstacle_without_entering_the_obstacle():
+    env = gym.make("DroneRad-v1", scenario="paper_obstacle", noise="none")
+    (obstacle,) = make_preset("paper_obstacle").obstacles
+    clearances = []
+
+    def check(env, expert, info):
+        distance = np.hypot(*(env.unwrapped.state[:2] - np.array(obstacle.center)))
+        clearances.append(distance - obstacle.radius)
+        assert info["cause"] != "collision"
+
+    info, steps = fly(env, ILQRExpert(env), on_step=check)
+    assert info["is_success"] and info["cause"] == "capture"
+    assert len(clearances) == steps
+    assert min(clearances) > 0.0, f"entered the obstacle's disc: clearance {min(clearances):.3f} m"
+
+
+# -- random scenes with obstacles and counting noise, through stable-baselines3 ------------------------------
+
+
+@pytest.mark.slow
+def test_ilqr_success_rate_on_random_noisy_scenes_through_evaluate_policy():
+    """The default DroneRad-v1 (0-4 obstacles, Poisson counts), 80 episodes over 4 envs."""
+    n_envs, episodes, seed = 4, 80, 0
+    vec_env = DummyVecEnv([lambda: Monitor(gym.make("DroneRad-v1")) for _ in range(n_envs)])
+    vec_env.seed(seed)
+    causes = []
+
+    def count(locals_, globals_):
+        if locals_["done"]:
+            info = locals_["info"]
+            assert "episode" in info  # the Monitor's record of a real episode end
+            causes.append((info["cause"], bool(info["is_success"])))
+
+    rewards, lengths = evaluate_policy(
+        ILQRExpert(vec_env), vec_env, n_eval_episodes=episodes, deterministic=True,
+        return_episode_rewards=True, callback=count,
+    )
+    vec_env.close()
+    assert len(rewards) == len(lengths) == len(causes) == episodes
+    successes = sum(success for _, success in causes)
+    assert all(success == (cause == "capture") for cause, success in causes)
+    assert {cause for cause, _ in causes} <= {"capture", "collision", "out_of_arena", "time_limit"}
+    summary = {cause: [c for c, _ in causes].count(cause) for cause, _ in causes}
+    assert successes / episodes >= 0.95, summary
+    assert summary.get("collision", 0) == 0, summary
+
+
+# -- the hard scenes of the random distribution --------------------------------------------------------------
+
+
+# An obstacle right on the line of sight from the start to a faint, distant source.
+BLOCKED_LINE_OF_SIGHT = Scenario(
+    source=(3.17, 8.33), strength=7255.0, start=(-2.57, 1.34, 0.0, 0.0, 0.0, 0.0),
+    obstacles=(Obstacle(center=(-0.71, 3.62), radius=0.76),), background=59.5,
+)
+
+
+# A faint source 12 m away behind four attenuating obstacles: the first readings are near
+# background and fit a strong source shielded behind the nearest obstacle.
+FAINT_BEHIND_SHIELDS = Scenario(
+    source=(8.66, 8.81), strength=9013.0, start=(-0.85, 1.56, 0.0, 0.0, 0.0, 0.0),
+    obstacles=(Obstacle(center=(5.79, 7.37), radius=0.66, mu=1.73), Obstacle(center=(-1.87, 4.25), radius=0.87, mu=0.55),
+               Obstacle(center=(1.38, 3.06), radius=0.86, mu=1.70), Obstacle(center=(1.53, 6.82), radius=0.59, mu=1.67)),
+    background=62.9,
+)
+
+
+@pytest.mark.parametrize("make", [ILQRExpert, InfoExpert], ids=["iLQR", "Info"])
+@pytest.mark.parametrize("scenario", [BLOCKED_LINE_OF_SIGHT, FAINT_BEHIND_SHIELDS], ids=["blocked", "shielded"])
+def test_experts_find_the_source_in_hard_scenes(scenario, make):
+    env = gym.make("DroneRad-v1", scenario=scenario, noise="none")
+    info, steps = fly(env, make(env))
+    assert info["cause"] == "capture", (info["cause"], info["estimate"])
+
+
+def test_experts_see_every_obstacle_beyond_the_observations_slots():
+    """Eight obstacles, one observation slot: the iLQR still plans around all of them."""
+    env = gym.make("DroneRad-v1", tier="cluttered", observed_obstacles=1)
+    expert = ILQRExpert(env)
+    obs, _ = env.reset(seed=3)
+    frame = expert.view.frame(obs)
+    assert frame.obstacle_present.sum() == len(env.unwrapped.scenario.obstacles) >= 5
+    times, causes = run_batch(ILQRExpert, 12, 4_200_000, tier="cluttered", observed_obstacles=1)
+    assert "collision" not in causes.tolist()

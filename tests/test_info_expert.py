@@ -1,0 +1,82 @@
+"""baselines.info_expert: the information gain, the information-seeking expert and the oracle."""
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from baselines import ILQRExpert, ILQRSettings, InfoExpert, OracleExpert
+from baselines.info_expert import information_gain
+from helpers import run_batch
+
+
+def test_information_gain_is_zero_when_every_cell_predicts_alike_and_the_entropy_when_all_differ():
+    log_mass = np.log(np.array([0.5, 0.25, 0.25]))
+    same = information_gain(log_mass, np.full((1, 3), 100.0))
+    np.testing.assert_allclose(same, 0.0, atol=1e-12)
+    apart = information_gain(log_mass, np.array([[10.0, 1000.0, 100000.0]]))  # far apart in every reading's noise
+    entropy = -(np.exp(log_mass) * log_mass).sum()
+    np.testing.assert_allclose(apart, entropy, rtol=1e-6)
+    between = information_gain(log_mass, np.array([[100.0, 110.0, 121.0]]))  # within a few sigma: partial
+    assert 0.0 < between[0] < entropy
+
+
+def test_information_seeking_expert_measures_where_the_posterior_is_uncertain_then_chases():
+    env = gym.make("DroneRad-v1")
+    expert = InfoExpert(env)
+    obs, info = env.reset(seed=5)
+    gains, chased = [], []
+    while True:
+        action, _ = expert.predict(obs)
+        if info["new_reading"]:
+            (gains if info["estimate_radius"] > expert.tight_radius else chased).append(expert.last_gains[0])
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert info["is_success"]
+    assert gains and np.isfinite(gains).all() and max(gains) > 0.05  # it chose points for what they tell
+    assert all(np.isnan(g) for g in chased)  # and chased a tight posterior without weighing information
+
+
+@pytest.mark.parametrize("tier", ["default", "weak", "shielded", "cluttered"])
+def test_information_seeking_expert_and_oracle_capture_in_every_tier(tier):
+    oracle, _ = run_batch(OracleExpert, 16, 4_000_000, tier=tier)
+    info, causes = run_batch(InfoExpert, 16, 4_000_000, tier=tier)
+    assert np.isfinite(oracle).all()
+    assert np.isfinite(info).sum() >= 15, list(causes)
+    assert "collision" not in causes.tolist() and "out_of_arena" not in causes.tolist()
+    shared = np.isfinite(info)
+    assert np.median(info[shared]) > np.median(oracle[shared])  # nobody beats the source's position handed over
+
+
+def test_oracle_reads_the_truth_with_frozen_settings_and_is_the_fastest():
+    env = gym.make_vec("DroneRad-v1", num_envs=2)
+    oracle = OracleExpert(env)
+    frozen = ILQRSettings.preset("oracle")
+    for f in dataclasses.fields(frozen):
+        assert np.array_equal(getattr(oracle.settings, f.name), getattr(frozen, f.name)), f.name
+    obs, _ = env.reset(seed=9)
+    oracle.predict(obs)
+    np.testing.assert_allclose(oracle.goal, env.unwrapped.true_source(), atol=1e-9)  # the truth, before any estimate
+    oracle_times, _ = run_batch(OracleExpert, 24, 4_100_000)
+    ilqr_times, _ = run_batch(ILQRExpert, 24, 4_100_000)
+    shared = np.isfinite(oracle_times) & np.isfinite(ilqr_times)
+    assert shared.sum() >= 22
+    assert np.median(oracle_times[shared]) < np.median(ilqr_times[shared])
+
+
+def test_the_oracles_loop_settings_do_not_follow_the_loops_defaults(monkeypatch):
+    from baselines.ilqr_expert import ILQRExpert as ILQR
+    from baselines.info_expert import ORACLE_LOOP
+    from baselines.replanning import ReplanningExpert
+
+    env = gym.make("DroneRad-v1")
+    before = OracleExpert(env)
+    assert {name: getattr(before, name) for name in ORACLE_LOOP} == dict(ORACLE_LOOP)
+    changed = {name: value * 2 for name, value in ReplanningExpert.__init__.__kwdefaults__.items()}
+    monkeypatch.setattr(ReplanningExpert.__init__, "__kwdefaults__", changed)
+    monkeypatch.setattr(ILQR.__init__, "__defaults__", (None, False))
+    assert ILQRExpert(env).epsilon == 2 * ORACLE_LOOP["epsilon"] and not ILQRExpert(env).detours  # the defaults moved
+    oracle = OracleExpert(env)
+    assert {name: getattr(oracle, name) for name in ORACLE_LOOP} == dict(ORACLE_LOOP)

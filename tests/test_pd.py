@@ -1,0 +1,62 @@
+"""baselines.pd: the PD law is stable under the env's zero-order hold, eq. 12's printed moment sign is not."""
+
+import numpy as np
+
+from baselines import pd_control
+from drone_rad_env import PlanarQuadrotor, QuadrotorParams
+
+
+CONTROL_PERIOD = 0.1  # the env's control period [s], the zero-order hold of every action
+
+
+PHYSICS_SUBSTEPS = 2  # the env's RK4 substeps per control period
+
+
+def pd_closed_loop(quad, goal, flip_moment=False):
+    """One env step of the PD law: ``s -> step(s, pd_control(s, goal), 0.1 s, 2 substeps)``."""
+
+    def step(state):
+        control = pd_control(state, goal, quad.params)
+        if flip_moment:  # eq. 12 with the sign as printed
+            control = control * np.array([1.0, -1.0])
+        return quad.step(state, control, CONTROL_PERIOD, PHYSICS_SUBSTEPS)
+
+    return step
+
+
+def jacobian(f, x, h=1e-6):
+    """Central finite differences of ``f`` at ``x``."""
+    columns = []
+    for i in range(len(x)):
+        dx = np.zeros_like(x)
+        dx[i] = h
+        columns.append((f(x + dx) - f(x - dx)) / (2 * h))
+    return np.stack(columns, axis=1)
+
+
+def test_pd_closed_loop_is_stable_and_the_printed_moment_sign_is_not():
+    quad = PlanarQuadrotor(QuadrotorParams())
+    goal = np.array([2.0, 3.0])
+    hover = np.array([*goal, 0.0, 0.0, 0.0, 0.0])
+    step = pd_closed_loop(quad, goal)
+    np.testing.assert_allclose(step(hover), hover, atol=1e-12)  # hover at the goal is a fixed point
+
+    moduli = np.abs(np.linalg.eigvals(jacobian(step, hover)))
+    assert moduli.max() < 1.0, moduli
+    assert moduli.max() < 0.99  # with a margin: not marginally stable
+
+    # A small perturbation from hover decays.
+    state = hover + np.array([0.2, -0.15, 0.05, 0.1, -0.1, 0.3])
+    initial = np.linalg.norm(state - hover)
+    norms = []
+    for _ in range(300):  # 30 s
+        state = step(state)
+        norms.append(np.linalg.norm(state - hover))
+    assert max(norms) < 5 * initial
+    assert norms[-1] < 1e-4 * initial
+
+    # Eq. 12 as printed (the opposite moment sign) makes the attitude loop, and so the whole loop, unstable.
+    flipped = pd_closed_loop(quad, goal, flip_moment=True)
+    np.testing.assert_allclose(flipped(hover), hover, atol=1e-12)
+    flipped_moduli = np.abs(np.linalg.eigvals(jacobian(flipped, hover)))
+    assert flipped_moduli.max() > 1.0, flipped_moduli

@@ -1,0 +1,145 @@
+"""baselines.replanning, Algorithm 1 as the PD and iLQR experts run it: captures, scalar = vector, the stop
+criterion, and the observations and arguments the experts refuse."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from baselines import ILQRExpert, ILQRSettings, InfoExpert, OracleExpert, PDExpert, PDGains
+from helpers import fly
+
+
+EXPERTS = {
+    "PD": lambda env: PDExpert(env),
+    "iLQR high cost": lambda env: ILQRExpert(env, settings=ILQRSettings.paper_high_cost()),
+    "iLQR low cost": lambda env: ILQRExpert(env, settings=ILQRSettings.paper_low_cost()),
+}
+
+
+# -- the paper's set-up --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(EXPERTS))
+def test_experts_capture_the_source_on_paper_open_without_noise(name):
+    env = gym.make("DroneRad-v1", scenario="paper_open", noise="none")
+    info, steps = fly(env, EXPERTS[name](env))
+    assert info["is_success"], f"{name}: {info['cause']} after {steps} steps"
+    assert info["cause"] == "capture"
+    assert info["distance"] <= env.unwrapped.config.capture_radius
+    assert steps < env.spec.max_episode_steps
+
+
+# -- scalar and vector envs ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["PD", "iLQR high cost"])
+def test_experts_act_the_same_in_the_scalar_and_the_vector_env(name):
+    seed, n, steps = 7, 3, 40
+    make = EXPERTS[name]
+    vec_env = gym.make_vec("DroneRad-v1", num_envs=n)
+    scalar_envs = [gym.make("DroneRad-v1") for _ in range(n)]
+    vec_expert, scalar_experts = make(vec_env), [make(env) for env in scalar_envs]
+    vec_obs, _ = vec_env.reset(seed=seed)
+    scalar_obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(scalar_envs)]
+    for _ in range(steps):
+        np.testing.assert_allclose(vec_obs, np.stack(scalar_obs), rtol=0, atol=1e-6)
+        vec_action, _ = vec_expert.predict(vec_obs)
+        scalar_action = [expert.predict(obs)[0] for expert, obs in zip(scalar_experts, scalar_obs)]
+        assert vec_action.shape == (n, 2) and scalar_action[0].shape == (2,)
+        np.testing.assert_allclose(vec_action, np.stack(scalar_action), rtol=0, atol=1e-6)
+        vec_obs, _, terminated, truncated, _ = vec_env.step(vec_action)
+        results = [env.step(action) for env, action in zip(scalar_envs, scalar_action)]
+        scalar_obs = [r[0] for r in results]
+        np.testing.assert_array_equal(terminated, [r[2] for r in results])
+        if terminated.any():  # the vector env restarts an ended one at the next step, the scalar env at reset
+            break
+    assert np.any(vec_action != 0.0)
+    vec_env.close()
+
+
+# -- the stop criterion of Algorithm 1 -----------------------------------------------------------------------
+
+
+def test_stop_criterion_is_reported_during_the_approach_on_paper_open():
+    """``|x_cur - x_g| <= epsilon`` and ``|x_g - x_gp| <= delta`` with a reliable estimate, at a reading.
+
+    With the default 0.5 m capture radius the episode ends by capture before this stricter test
+    holds, so the approach is continued with a 0.1 m capture radius.
+    """
+    env = gym.make("DroneRad-v1", scenario="paper_open", noise="none", capture_radius=0.1)
+    expert = PDExpert(env)
+    obs, info = env.reset(seed=0)
+    met = []
+    while True:
+        action, _ = expert.predict(obs)
+        if expert.stop_criterion_met[0]:
+            goal = expert.goal[0]
+            met.append((info["new_reading"], np.linalg.norm(env.unwrapped.state[:2] - goal), info["estimate_reliable"]))
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert info["is_success"]
+    assert met, "the stop criterion never held"
+    first_reading, distance, reliable = met[0]
+    assert first_reading and reliable  # it is tested when a reading arrives, with a reliable estimate
+    assert distance <= expert.epsilon
+    np.testing.assert_allclose(expert.goal[0], env.unwrapped.scenario.source, atol=0.5)
+
+
+# -- observations and argument checks ------------------------------------------------------------------------
+
+
+def test_experts_refuse_observations_that_are_not_the_environments_own():
+    env = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v1"))
+    expert = ILQRExpert(env)
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        obs, *_ = env.step(np.zeros(2, dtype=np.float32))
+    with pytest.raises(ValueError, match="NormalizeObservation"):
+        expert.predict(obs)
+
+
+def test_experts_refuse_observations_that_are_not_real_numbers_or_not_flat():
+    env = gym.make("DroneRad-v1")
+    obs, _ = env.reset(seed=0)
+    belief_map = gym.make("DroneRad-v1", observation="belief_map")
+    observation, _ = belief_map.reset(seed=0)
+    for make in (PDExpert, ILQRExpert, InfoExpert):
+        expert = make(env)
+        for bad in (obs + 0j, obs.astype(str), obs > 0):
+            with pytest.raises(ValueError, match="real numbers"):
+                expert.predict(bad)
+        with pytest.raises(ValueError, match=r"dict with keys \['belief', 'features'\].*needs the flat observation"):
+            make(belief_map).predict(observation)
+        assert make(belief_map).predict(observation["features"])[0].shape == (2,)  # the same layout as the flat one
+
+
+def test_bad_arguments_raise_value_errors_that_name_them():
+    env = gym.make("DroneRad-v1")
+    for name in ("epsilon", "delta", "exploration_step", "wall_margin", "obstacle_margin"):
+        with pytest.raises(ValueError, match=name):
+            PDExpert(env, **{name: -1.0})
+        with pytest.raises(ValueError, match=name):
+            ILQRExpert(env, **{name: float("nan")})
+    with pytest.raises(ValueError, match="kp_x"):
+        PDExpert(env, gains=PDGains(kp_x=0.0))
+    with pytest.raises(ValueError, match="dt"):
+        ILQRExpert(env, settings=ILQRSettings.paper_high_cost(dt=0.15))  # not a multiple of the 0.1 s period
+    with pytest.raises(ValueError, match="dt"):
+        ILQRExpert(env, settings=ILQRSettings.paper_high_cost(dt=0.05))  # shorter than one control period
+    with pytest.raises(ValueError, match="DroneRad"):
+        PDExpert(gym.make("CartPole-v1"))
+    for name in ("reach", "progress_weight", "tight_radius"):
+        with pytest.raises(ValueError, match=name):
+            InfoExpert(env, **{name: -1.0})
+
+    obs, _ = env.reset(seed=0)
+    for expert in (PDExpert(env), ILQRExpert(env), InfoExpert(env), OracleExpert(env)):
+        size = obs.shape[0]
+        for bad in (obs[:-1], np.zeros((2, size + 1)), np.zeros((2, 3, size)), obs[None, :, None]):
+            with pytest.raises(ValueError, match=rf"shape \[n, {size}\]"):
+                expert.predict(bad)
+        with pytest.raises(ValueError, match="finite"):
+            expert.predict(np.full(size, np.nan))
+        action, _ = expert.predict(obs)  # still usable after the errors
+        assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)

@@ -1,0 +1,92 @@
+"""agents.evaluation.tables: Wilson and paired bootstrap intervals, the summaries, results.json and the commit."""
+
+import json
+import math
+import re
+import subprocess
+
+import numpy as np
+import pytest
+
+import drone_rad_env
+from agents.evaluation import load_protocol, paired_time_ratio, summarise, wilson_interval, write_results
+from agents.evaluation import tables
+from helpers import _record
+
+
+# -- intervals ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("successes, trials, low, high", [
+    (81, 263, 0.2553, 0.3662), (15, 148, 0.0624, 0.1605), (0, 20, 0.0, 0.1611), (1, 29, 0.0061, 0.1718),
+    (29, 29, 0.8830, 1.0),
+])
+def test_wilson_interval_matches_newcombes_table(successes, trials, low, high):
+    """Newcombe (1998), Statistics in Medicine 17:857, Table I, method 3 (score, no continuity correction)."""
+    assert wilson_interval(successes, trials) == pytest.approx((low, high), abs=5e-5)
+
+
+def test_wilson_interval_refuses_impossible_counts():
+    for successes, trials in ((1, 0), (-1, 5), (6, 5)):
+        with pytest.raises(ValueError, match="successes"):
+            wilson_interval(successes, trials)
+
+
+def test_paired_bootstrap_covers_a_known_ratio_and_is_reproducible():
+    rng = np.random.default_rng(1)
+    reference = rng.uniform(2.0, 10.0, 300)
+    noise = np.exp(rng.normal(0.0, 0.2, 300))  # log-symmetric: the median ratio stays 1.5
+    records = [_record("Oracle", i, True, float(t)) for i, t in enumerate(reference)]
+    records += [_record("Info", i, True, float(1.5 * t * e)) for i, (t, e) in enumerate(zip(reference, noise))]
+    records += [_record("Info", 1000 + i, True, 1.0) for i in range(20)]  # the oracle flew none of these: not shared
+    records += [_record("Oracle", 2000 + i, True, 1.0) for i in range(20)] + [_record("Info", 2000 + i, False, 30.0) for i in range(20)]
+
+    ratio = paired_time_ratio(records, "c", "Info", "Oracle", resamples=2000, seed=3)
+    assert ratio.shared == 300
+    assert ratio.low < 1.5 < ratio.high and ratio.high - ratio.low < 0.4
+    assert ratio.low < ratio.ratio < ratio.high
+    assert paired_time_ratio(records, "c", "Info", "Oracle", resamples=2000, seed=3) == ratio
+    assert paired_time_ratio(records, "c", "Info", "Oracle", resamples=2000, seed=4) != ratio
+    assert paired_time_ratio(records, "other", "Info", "Oracle").shared == 0
+
+
+def test_summaries_count_the_causes_and_measure_the_overhead_against_the_reference():
+    records = [_record("Oracle", s, True, 2.0, told=2.0) for s in range(4)]
+    records += [_record("PD", 0, True, 6.0, told=3.0), _record("PD", 1, True, 4.0, told=3.0),
+                _record("PD", 2, False, 30.0), _record("PD", 3, False, 30.0)]
+    by_policy = {s.policy: s for s in summarise(records, resamples=200)}
+    pd, oracle = by_policy["PD"], by_policy["Oracle"]
+    assert (pd.episodes, pd.success_rate, pd.timeout_rate, pd.median_time_s) == (4, 0.5, 0.5, 5.0)
+    assert (pd.success_low, pd.success_high) == pytest.approx(wilson_interval(2, 4))
+    assert pd.median_told_time_s == 3.0 and pd.told_success_rate == 0.5
+    assert pd.overhead == pytest.approx(2.5) and pd.overhead_shared == 2
+    assert oracle.overhead == 1.0 and math.isnan(oracle.overhead_low)
+    table = tables.format_table([pd, oracle], "c")
+    assert "| PD | 50.0% [15.0, 85.0] |" in table and "2.50x [" in table
+
+
+# -- results -----------------------------------------------------------------------------------
+
+
+def test_results_json_records_the_versions_the_commit_and_the_protocol(tmp_path):
+    records = [_record("PD", 0, True, 4.0, told=3.0), _record("PD", 1, False, 30.0)]
+    summaries = summarise(records)
+    protocol = load_protocol()
+    paths = write_results(tmp_path, records, summaries, protocol=protocol)
+    document = json.loads(paths["results"].read_text())
+    meta = document["metadata"]
+    assert meta["package_version"] == drone_rad_env.__version__
+    assert meta["git_commit"] is None or re.fullmatch(r"[0-9a-f]{40}", meta["git_commit"])
+    assert set(meta["libraries"]) >= {"numpy", "numba", "gymnasium", "stable-baselines3", "torch"}
+    assert all(meta["libraries"][name] for name in ("numpy", "numba", "gymnasium", "stable-baselines3", "torch"))
+    assert meta["protocol"] == protocol.as_dict()
+    assert document["episodes"][1]["told_time_s"] is None  # NaN is null
+    assert paths["episodes"].read_text().splitlines()[0].startswith("condition,policy,seed,scenario")
+
+
+def test_git_commit_is_none_without_git(monkeypatch):
+    def no_git(*args, **kwargs):
+        raise FileNotFoundError("git")
+
+    monkeypatch.setattr(subprocess, "run", no_git)
+    assert tables.git_commit() is None

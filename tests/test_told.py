@@ -1,0 +1,33 @@
+"""agents.evaluation.told: told the source, the belief holds the truth and the iLQR expert flies the oracle's time."""
+
+import gymnasium as gym
+import numpy as np
+
+from agents.evaluation import Chunk, TellTheSource, run_chunk
+from baselines import ILQRExpert
+from drone_rad_env.interface import EnvView
+
+
+def test_told_the_source_puts_the_truth_in_the_belief():
+    env = TellTheSource(gym.make_vec("DroneRad-v1", num_envs=3, vectorization_mode="vector_entry_point", tier="weak"))
+    layout = env.unwrapped.layout
+    obs, _ = env.reset(seed=11)
+    for _ in range(7):
+        obs, *_ = env.step(np.tile([0.2, 0.0], (3, 1)))
+    frame = EnvView(env).frame(obs)  # decoded as the experts decode it, in world coordinates
+    np.testing.assert_allclose(frame.estimate, env.unwrapped.true_source(), atol=1e-4)
+    assert frame.estimate_reliable.all() and (frame.mode_mass == 1).all() and (frame.second_mode_mass == 0).all()
+    assert (frame.estimate_std == 0).all() and (frame.credible_radius == 0).all()
+    offset = env.unwrapped.true_source() - env.unwrapped.state[:, :2]
+    np.testing.assert_allclose(obs[:, layout.index("estimate_fine_dx")], np.clip(offset[:, 0], -1, 1), atol=1e-6)
+    assert env.observation_space.contains(obs)
+    env.close()
+
+
+def test_told_the_source_is_the_oracles_time_for_the_ilqr_expert():
+    """Told the truth, the iLQR expert flies to it: its told time is close to the oracle's own."""
+    chunk = Chunk("default", {}, "iLQR", 1_000_000, 4, told=True)
+    records = run_chunk(chunk, ILQRExpert)
+    oracle = run_chunk(Chunk("default", {}, "Oracle", 1_000_000, 4))
+    for told, reference in zip(records, oracle):
+        assert told.told_time_s <= reference.time_s + 1.5

@@ -1,0 +1,39 @@
+"""agents.train: a short training run records what ran and reloads; tensorboard without its extra is named."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+import drone_rad_env  # noqa: F401 (registers the ids)
+from agents.agent import PPOAgent
+
+
+def test_short_training_run_records_what_ran_and_reloads(short_run):
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    for name in ("model.zip", "normalizer.npz", "config.yml", "eval/evaluations.npz"):
+        assert (short_run / name).exists(), name
+    record = yaml.safe_load((short_run / "config.yml").read_text())
+    assert record["n_timesteps"] == 1500 and record["trained_timesteps"] == 1536  # three whole rollouts of 8 x 64
+    assert record["eval"]["every_timesteps"] <= 512  # scaled to the budget: evaluations happened
+    assert len(record["eval_success_rate"]) >= 2
+    env = Monitor(gym.make("DroneRad-v1"))
+    agent = PPOAgent.load(env, short_run)
+    obs, _ = env.reset(seed=0)
+    action, _ = agent.predict(obs)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
+    rewards, lengths = evaluate_policy(agent, env, n_eval_episodes=2, return_episode_rewards=True)
+    assert len(rewards) == 2
+
+
+def test_training_with_tensorboard_but_without_it_installed_names_the_extra(monkeypatch, tmp_path):
+    import importlib.util
+
+    from agents import train as training
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "tensorboard" else real(name, *a))
+    with pytest.raises(ValueError, match=r"drone-rad\[tensorboard\]"):
+        training.train(training.load_hyperparams(), tmp_path, total_timesteps=10, tensorboard=True)
