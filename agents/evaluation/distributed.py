@@ -73,7 +73,7 @@ THREAD_VARIABLES = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NU
                     "NUMBA_NUM_THREADS": "1"}
 """The environment of every task's worker: one thread for numpy's BLAS, numba and torch."""
 
-POLICY_COST = {"Info": 34.0, "iLQR": 21.0, "PPO": 19.0, "Oracle": 13.0, "PD": 3.5}
+POLICY_COST = {"Info": 29.6, "iLQR": 20.1, "Oracle": 11.7, "PPO": 7.0, "PD": 3.1}
 """Wall time per episode [ms] on one thread, told flight included, for the submission order only
 (costliest chunks first): the means over the four tiers measured by ``benchmarks/bench_ray.py``."""
 
