@@ -57,6 +57,24 @@ def policy_features(layout, observation: str = "all") -> np.ndarray:
     raise ValueError(f"observation must be 'all' or 'belief_free', got {observation!r}")
 
 
+def normalize_settings(config: dict[str, Any]) -> dict[str, Any]:
+    """The ``normalize`` section of a run's configuration with its defaults (``norm_obs`` and
+    ``norm_reward`` true, ``clip_obs`` 10), checked: training and loading read it alike, so a run
+    that trains is a run that loads. A string such as ``"no"`` would be true to VecNormalize."""
+    normalize = config.get("normalize", {})
+    normalize = {} if normalize is None else normalize
+    if not isinstance(normalize, dict):
+        raise ValueError(f"'normalize' must be a mapping (norm_obs, norm_reward, clip_obs), got {normalize!r}")
+    settings = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, **normalize}
+    for name in ("norm_obs", "norm_reward"):
+        if not isinstance(settings[name], bool):
+            raise ValueError(f"normalize.{name} must be true or false, got {settings[name]!r}")
+    clip = settings["clip_obs"]
+    if isinstance(clip, bool) or not isinstance(clip, (int, float)) or not clip > 0 or not np.isfinite(clip):
+        raise ValueError(f"normalize.clip_obs must be a positive number, got {clip!r}")
+    return settings
+
+
 @dataclass(frozen=True)
 class Normalizer:
     """The observation normaliser's statistics: ``clip((obs - mean) / sqrt(var + epsilon), -clip, clip)``."""
@@ -168,15 +186,12 @@ class PPOAgent:
             features = policy_features(layer.layout, config.get("observation", "all"))
         except ValueError as e:
             raise ValueError(f"{config_path}: {e}") from None
-        normalize = config.get("normalize", {})
-        normalize = {} if normalize is None else normalize
-        if not isinstance(normalize, dict):
-            raise ValueError(f"{config_path}: 'normalize' must be a mapping (norm_obs, norm_reward, clip_obs), got {normalize!r}")
-        norm_obs = normalize.get("norm_obs", True)
-        if not isinstance(norm_obs, bool):  # a string such as "no" is true: the policy would get the wrong inputs
-            raise ValueError(f"{config_path}: normalize.norm_obs must be true or false, got {norm_obs!r}")
+        try:
+            normalize = normalize_settings(config)
+        except ValueError as e:
+            raise ValueError(f"{config_path}: {e}") from None
         normalizer = None
-        if norm_obs:
+        if normalize["norm_obs"]:
             path = folder / "normalizer.npz"
             if not path.exists():
                 raise ValueError(f"{folder} has no normalizer.npz, but its config.yml says the policy was trained on "

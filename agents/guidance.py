@@ -275,7 +275,7 @@ def chase_acceleration(frame: Frame, settings: GuidanceSettings = GuidanceSettin
     decides where to measure.
     """
     position = frame.state[:, 0:2]
-    waypoint = _detour(position, frame.estimate, frame.obstacles, settings.obstacle_margin + _DETOUR_CLEARANCE)
+    waypoint = _detour(position, frame.estimate, frame.obstacles, settings.obstacle_margin, _DETOUR_CLEARANCE)
     offset = waypoint - position
     leg = np.linalg.norm(offset, axis=1, keepdims=True)
     remaining = leg + np.linalg.norm(frame.estimate - waypoint, axis=1, keepdims=True)
@@ -284,30 +284,36 @@ def chase_acceleration(frame: Frame, settings: GuidanceSettings = GuidanceSettin
     return np.clip(settings.chase_gain * (desired - frame.state[:, 3:5]), -settings.max_accel, settings.max_accel)
 
 
-_DETOUR_CLEARANCE = 0.3  # [m] the detour passes this far outside an obstacle's safety disc
+_DETOUR_CLEARANCE = 0.3  # [m] the detour's tangent passes this far outside an obstacle's safety disc
 
 
-def _detour(position: np.ndarray, goal: np.ndarray, obstacles: np.ndarray, margin: float) -> np.ndarray:
+def _detour(position: np.ndarray, goal: np.ndarray, obstacles: np.ndarray, margin: float, clearance: float) -> np.ndarray:
     """Where to head for ``goal`` ``[n, 2]``: the goal, or, when the straight way crosses an
-    obstacle's disc grown by ``margin``, the tangent point of the first such disc on the side
-    nearer the straight way (a one-step visibility graph)."""
+    obstacle's safety disc (its radius plus ``margin``), the tangent point of the first such disc,
+    grown by ``clearance``, on the side nearer the straight way (a one-step visibility graph).
+
+    Both discs shrink to leave the goal outside them: a goal beside an obstacle (an estimate
+    often is) is reached, not circled; the barrier filter keeps the drone clear of the rest."""
     n = len(position)
     way = goal - position
     length = np.maximum(np.linalg.norm(way, axis=1), 1e-9)
     along = way / length[:, None]
     centre = obstacles[..., 0:2]  # [n, K, 2]
-    radius = np.where(obstacles[..., 2] > 0, obstacles[..., 2] + margin, 0.0)  # [n, K]
+    present = obstacles[..., 2] > 0
+    room = 0.999 * np.linalg.norm(centre - goal[:, None, :], axis=2)  # the goal stays outside every disc
+    safety = np.where(present, np.minimum(obstacles[..., 2] + margin, room), 0.0)  # [n, K]
     rel = centre - position[:, None, :]
     t = np.einsum("nkd,nd->nk", rel, along)  # how far along the way each centre lies
     miss = np.abs(rel[..., 0] * along[:, None, 1] - rel[..., 1] * along[:, None, 0])  # its distance from the way
-    blocks = (radius > 0) & (miss < radius) & (t > 0) & (t - np.sqrt(np.maximum(radius**2 - miss**2, 0.0)) < length[:, None])
+    blocks = present & (miss < safety) & (t > 0) & (t - np.sqrt(np.maximum(safety**2 - miss**2, 0.0)) < length[:, None])
     if not blocks.any():
         return goal
     first = np.argmin(np.where(blocks, t, np.inf), axis=1)
     rows = np.arange(n)
-    c, r = rel[rows, first], radius[rows, first]  # the first blocking disc, relative to the drone
+    c = rel[rows, first]  # the first blocking disc's centre, relative to the drone
+    r = np.minimum(obstacles[rows, first, 2] + margin + clearance, room[rows, first])
     d = np.maximum(np.linalg.norm(c, axis=1), 1e-9)
-    # the tangent from the drone: at angle asin(r / d) off the line to the centre (along it when inside)
+    # the tangent from the drone: at angle asin(r / d) off the line to the centre (across it when inside)
     half = np.arcsin(np.clip(r / d, 0.0, 1.0))
     side = np.sign(c[:, 0] * along[:, 1] - c[:, 1] * along[:, 0])  # pass on the side the way already leans to
     side = np.where(side == 0, 1.0, side)

@@ -32,7 +32,7 @@ from gymnasium import spaces
 
 import drone_rad_env
 from drone_rad_env.interface import EnvView
-from agents.agent import Normalizer, policy_features
+from agents.agent import Normalizer, normalize_settings, policy_features
 from agents.files import hyperparameters_of
 from agents.guidance import GuidanceSettings, GuidanceVectorWrapper
 from agents.vec_env import make_vec_env
@@ -135,10 +135,9 @@ def make_training_env(config: dict[str, Any], n_envs: int, seed: int | None, *, 
     if len(columns) < layout.size:
         venv = _Features(venv, columns)
     venv = VecMonitor(venv, info_keywords=("is_success",))
-    norm = config.get("normalize", {})
-    return VecNormalize(venv, training=training, norm_obs=norm.get("norm_obs", True),
-                        norm_reward=norm.get("norm_reward", True) and training, clip_obs=norm.get("clip_obs", 10.0),
-                        gamma=config["gamma"])
+    norm = normalize_settings(config)
+    return VecNormalize(venv, training=training, norm_obs=norm["norm_obs"], norm_reward=norm["norm_reward"] and training,
+                        clip_obs=float(norm["clip_obs"]), gamma=config["gamma"])
 
 
 def make_model(config: dict[str, Any], env, seed: int | None, **kwargs):

@@ -141,13 +141,40 @@ def test_the_chase_heads_for_a_tangent_of_the_first_obstacle_in_its_way():
     obstacles = np.zeros((2, 2, 4))
     obstacles[:, 0] = (2.0, 5.2, 0.5, 0.0)  # across the first way, beside the second
     obstacles[:, 1] = (3.0, 9.0, 0.4, 0.0)  # off both ways
-    waypoint = _detour(position, goal, obstacles, 0.8)
+    waypoint = _detour(position, goal, obstacles, 0.5, 0.3)
     centre, radius = np.array([2.0, 5.2]), 1.3
     w = waypoint[0]
     assert abs(np.linalg.norm(w - centre) - radius) < 0.01  # on the grown disc
     assert abs(np.dot(w - position[0], w - centre)) < 0.02  # where the line from the drone touches it
     assert w[1] < 5.0  # on the side the straight way already leans to (below the centre)
     np.testing.assert_array_equal(waypoint[1], goal[1])  # nothing in the second way
+
+
+def test_the_detour_leaves_a_goal_beside_an_obstacle_outside_its_discs():
+    from agents.guidance import _detour
+
+    position, goal = np.array([[5.0, 1.0]]), np.array([[5.0, 5.75]])  # 0.25 m above the obstacle's surface
+    obstacles = np.array([[[5.0, 5.0, 0.5, 0.0]]])
+    waypoint = _detour(position, goal, obstacles, 0.5, 0.3)
+    assert np.linalg.norm(waypoint[0] - (5.0, 5.0)) < 0.75  # a tangent of a disc shrunk to leave the goal out
+    np.testing.assert_array_equal(_detour(np.array([[5.0, 5.8]]), goal, obstacles, 0.5, 0.3), goal)  # goal in plain view
+
+
+@pytest.mark.parametrize("source", [(5.0, 5.75), (5.0, 6.1)])
+def test_the_chase_told_the_source_captures_it_beside_an_obstacle(source):
+    """A source 0.25-0.6 m from an obstacle's surface, inside the detour's grown disc: reached, not circled."""
+    from agents.evaluation.told import TellTheSource
+
+    scene = Scenario(source=source, start=(5.0, 1.0, 0.0, 0.0, 0.0, 0.0), obstacles=((5.0, 5.0, 0.5),))
+    base = gym.make_vec("DroneRad-v1", num_envs=1, scenario=scene, noise="none", vectorization_mode="vector_entry_point")
+    envs = GuidanceVectorWrapper(TellTheSource(base), GuidanceSettings(residual=True))
+    envs.reset(seed=0)
+    for _ in range(300):
+        _, _, terminated, truncated, info = envs.step(np.zeros((1, 2)))
+        if terminated[0] or truncated[0]:
+            break
+    assert info["cause"][0] == "capture", info["cause"][0]
+    envs.close()
 
 
 def test_guidance_layer_validation():

@@ -37,3 +37,13 @@ def test_training_with_tensorboard_but_without_it_installed_names_the_extra(monk
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "tensorboard" else real(name, *a))
     with pytest.raises(ValueError, match=r"drone-rad\[tensorboard\]"):
         training.train(training.load_hyperparams(), tmp_path, total_timesteps=10, tensorboard=True)
+
+
+@pytest.mark.parametrize("normalize", [{"norm_obs": 1}, {"norm_reward": "no"}, {"clip_obs": -1.0}, 3])
+def test_a_normalize_section_that_loading_would_refuse_stops_training_before_it_runs(tmp_path, normalize):
+    from agents import train as training
+
+    config = dict(training.load_hyperparams(), normalize=normalize)
+    with pytest.raises(ValueError, match="normalize"):
+        training.train(config, tmp_path, total_timesteps=10)
+    assert not (tmp_path / "model.zip").exists()

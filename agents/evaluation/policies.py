@@ -91,21 +91,17 @@ def build_policy(factory: PolicyFactory, env, spec: str):
 
 
 def _import(module: str, attribute: str, spec: str):
-    """``module.attribute`` for the policy ``spec``. A user's module is imported with the current
-    directory first on ``sys.path``, as ``python -m`` would (the console script does not put it
-    there), so that ``drone-rad compare --policy mypolicy:make`` works from the module's own
-    folder; ``sys.path`` is restored after."""
+    """``module.attribute`` for the policy ``spec``. For a user's module the current directory
+    goes first on ``sys.path``, as ``python -m`` puts it there (the console script does not), so
+    that ``drone-rad compare --policy mypolicy:make`` works from the module's own folder; it stays
+    there, because the module may import its siblings later, in its factory or its ``predict``."""
     cwd = os.getcwd()
-    added = spec not in BUILTIN_POLICIES and cwd not in sys.path and "" not in sys.path
-    if added:
+    if spec not in BUILTIN_POLICIES and cwd not in sys.path and "" not in sys.path:
         sys.path.insert(0, cwd)
     try:
         target = importlib.import_module(module)
     except ImportError as e:
         raise ValueError(f"policy {spec!r} needs the module {module}, which cannot be imported: {e}") from None
-    finally:
-        if added and cwd in sys.path:
-            sys.path.remove(cwd)
     for name in attribute.split("."):
         try:
             target = getattr(target, name)

@@ -57,8 +57,8 @@ env_id: DroneRad-v1
 seed: 0
 observed_obstacles: 4
 trained_timesteps: 4005888
-wall_time_s: 232.8
-steps_per_s: 17207.3
+wall_time_s: 202.4
+steps_per_s: 19793.9
 versions:
   drone-rad: 0.2.0
   gymnasium: 1.4.0
