@@ -79,6 +79,10 @@ class GuidanceSettings:
         chase_braking: the deceleration [m/s^2] the chase plans its approach speed with.
         chase_speed: the chase's top speed [m/s].
         chase_gain: how fast [1/s] the chase closes on its desired velocity.
+        max_tilt: the attitude law's bound [rad] on the commanded roll, which bounds the
+            horizontal acceleration the drone can fly (``g tan(max_tilt)``).
+        attitude_kp, attitude_kv: the attitude law's stiffness [1/s^2] and damping [1/s]
+            (:class:`~baselines.pd.PDGains`' ``kp_theta``, ``kv_theta``).
         safety: False turns the filter and the shield off (the command is flown as is).
     """
 
@@ -94,6 +98,9 @@ class GuidanceSettings:
     chase_braking: float = 2.5
     chase_speed: float = 6.0
     chase_gain: float = 5.0
+    max_tilt: float = PDGains.max_tilt
+    attitude_kp: float = PDGains.kp_theta
+    attitude_kv: float = PDGains.kv_theta
     safety: bool = True
 
     def __post_init__(self) -> None:
@@ -400,7 +407,8 @@ class GuidanceLayer:
         env: the DroneRad environment (scalar, vector, wrapped, or an SB3 VecEnv over one); its
             configuration, observation layout and known scene are read.
         settings: the layer's settings.
-        gains: the PD inner loop's gains.
+        gains: the PD inner loop's gains (default: the PD expert's, with the settings' tilt bound
+            and attitude gains).
     """
 
     def __init__(self, env, settings: GuidanceSettings | None = None, gains: PDGains | None = None):
@@ -409,7 +417,8 @@ class GuidanceLayer:
         self.settings = GuidanceSettings() if settings is None else settings
         if not isinstance(self.settings, GuidanceSettings):
             raise ValueError(f"settings must be a GuidanceSettings, got {type(self.settings).__name__}")
-        self.gains = PDGains() if gains is None else gains
+        s = self.settings
+        self.gains = PDGains(max_tilt=s.max_tilt, kp_theta=s.attitude_kp, kv_theta=s.attitude_kv) if gains is None else gains
         self._horizon = max(int(math.ceil(self.settings.shield_horizon / self.config.control_period - 1e-9)), 1)
         self.shielded = 0  # how many commands the shield has changed
 

@@ -6,6 +6,7 @@ import pytest
 
 from agents.guidance import (GuidanceLayer, GuidanceSettings, GuidanceVectorWrapper, chase_acceleration, escape_deadlock,
                              safe_acceleration)
+from baselines.pd import PDGains
 from drone_rad_env import EnvView, Scenario
 from helpers import causes_of_flight
 
@@ -67,12 +68,22 @@ def test_a_drone_at_rest_pushing_at_an_obstacle_is_turned_aside():
     np.testing.assert_array_equal(escape_deadlock(moving, command, safe), safe)
 
 
+def _shipped_settings() -> GuidanceSettings:
+    from agents.train import load_hyperparams
+
+    return GuidanceSettings(**load_hyperparams()["guidance"])
+
+
+@pytest.mark.parametrize("settings", ["defaults", "shipped"])
 @pytest.mark.parametrize("tier", ["default", "cluttered"])
-def test_the_action_layer_keeps_the_drone_clear_whatever_it_is_commanded(tier):
+def test_the_action_layer_keeps_the_drone_clear_whatever_it_is_commanded(tier, settings):
     """Random full-scale commands, held for a second at a time (the worst a policy can do: late
-    reversals at speed): not one collision and not one exit from the arena."""
+    reversals at speed): not one collision and not one exit from the arena, with the layer's
+    defaults and with the shipped agent's settings (the command a correction of the chase)."""
     n = 128
-    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v1", num_envs=n, tier=tier, vectorization_mode="vector_entry_point"))
+    layer_settings = GuidanceSettings() if settings == "defaults" else _shipped_settings()
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v1", num_envs=n, tier=tier, vectorization_mode="vector_entry_point"),
+                                layer_settings)
     env.reset(seed=5)
     rng = np.random.default_rng(5)
     causes = []
@@ -175,6 +186,13 @@ def test_the_chase_told_the_source_captures_it_beside_an_obstacle(source):
             break
     assert info["cause"][0] == "capture", info["cause"][0]
     envs.close()
+
+
+def test_the_layers_attitude_law_takes_the_settings_tilt_bound_and_gains():
+    env = gym.make("DroneRad-v1")
+    layer = GuidanceLayer(env, GuidanceSettings(max_tilt=0.9, attitude_kp=100.0, attitude_kv=20.0))
+    assert (layer.gains.max_tilt, layer.gains.kp_theta, layer.gains.kv_theta) == (0.9, 100.0, 20.0)
+    assert GuidanceLayer(env).gains == PDGains()  # by default the PD expert's own
 
 
 def test_guidance_layer_validation():
