@@ -29,8 +29,9 @@ DEFAULT_ATTENUATION_RANGE = (0.5, 2.0)
 
 OBSERVATIONS = ("features", "belief_map")
 """``"features"``: the flat vector of :class:`~drone_rad_env.observation.ObservationLayout`.
-``"belief_map"``: a ``Dict`` of that vector (``"features"``) and the posterior's cell masses as a
-``[NY, NX]`` image scaled to its peak (``"belief"``), for SB3's ``MultiInputPolicy``."""
+``"belief_map"``: a ``Dict`` of that vector (``"features"``) and the posterior's cell masses
+scaled to their peak (``"belief"``), a flat ``[NY * NX]`` vector of the ``[NY, NX]`` image row by
+row (``reshape(NY, NX)`` gives the image back), for SB3's ``MultiInputPolicy``."""
 
 TIERS: dict[str, dict[str, Any]] = {
     "default": {},

@@ -127,14 +127,17 @@ class _SearchEnv:
         sim = self._sim
         features = sim.observations[index].copy()
         if self._config.observation == "belief_map":
-            return {"features": features, "belief": sim.image[index].copy()}
+            image = sim.image[index]
+            return {"features": features, "belief": image.reshape(len(image), -1).copy()}  # row by row
         return features
 
     def _spaces(self):
         features = self._sim.layout.space()
         if self._config.observation == "belief_map":
-            ny, nx = self._config.belief.grid[1], self._config.belief.grid[0]
-            return spaces.Dict({"features": features, "belief": spaces.Box(0.0, 1.0, (ny, nx), dtype=np.float32)})
+            # flat, as SB3's MultiInputPolicy would flatten it anyway (and as its checker asks of a
+            # vector that is not an image of 36 x 36 pixels or more)
+            nx, ny = self._config.belief.grid
+            return spaces.Dict({"features": features, "belief": spaces.Box(0.0, 1.0, (ny * nx,), dtype=np.float32)})
         return features
 
 

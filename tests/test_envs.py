@@ -5,6 +5,7 @@ import gc
 import math
 import pickle
 import sys
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -52,19 +53,17 @@ def test_both_checkers_pass_across_settings(keywords):
 
 def test_the_belief_map_observation_passes_gymnasiums_checker():
     env = gym.make("DroneRad-v1", observation="belief_map")
-    assert isinstance(env.observation_space, gym.spaces.Dict) and env.observation_space["belief"].shape == (20, 30)
+    assert isinstance(env.observation_space, gym.spaces.Dict) and env.observation_space["belief"].shape == (600,)
     gym_check_env(env.unwrapped)
     obs, _ = env.reset(seed=0)
     assert obs["belief"].max() == 1.0 and obs["belief"].min() >= 0.0  # the cells' masses over their peak
     assert obs["features"].shape == (49,)
 
 
-@pytest.mark.xfail(strict=True, raises=UserWarning,
-                   reason="SB3's checker warns that the [20, 30] belief image is neither an image nor a 1-D vector; "
-                          "a flat [600] belief (which SB3's MultiInputPolicy flattens to anyway) would pass, but "
-                          "agents/evaluation/told.py reads the [NY, NX] shape")
 def test_the_belief_map_observation_passes_sb3s_checker():
-    sb3_check_env(gym.make("DroneRad-v1", observation="belief_map").unwrapped)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # SB3's checker warns, it does not raise
+        sb3_check_env(gym.make("DroneRad-v1", observation="belief_map").unwrapped)
 
 
 # -- determinism and vector = scalar -------------------------------------------------------------------------

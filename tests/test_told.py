@@ -24,6 +24,21 @@ def test_told_the_source_puts_the_truth_in_the_belief():
     env.close()
 
 
+def test_told_the_source_the_belief_image_is_the_truths_cell_alone():
+    env = TellTheSource(gym.make_vec("DroneRad-v1", num_envs=2, observation="belief_map", vectorization_mode="vector_entry_point"))
+    obs, _ = env.reset(seed=3)
+    nx, ny = env.unwrapped.config.belief.grid
+    image = obs["belief"].reshape(2, ny, nx)  # flat, row by row
+    source, arena = env.unwrapped.true_source(), env.unwrapped.known_scene().arena
+    for i in range(2):
+        (iy,), (ix,) = np.nonzero(image[i])
+        assert image[i, iy, ix] == 1.0
+        assert arena[i, 0] + ix * (arena[i, 1] - arena[i, 0]) / nx <= source[i, 0] <= arena[i, 0] + (ix + 1) * (arena[i, 1] - arena[i, 0]) / nx
+        assert iy * arena[i, 2] / ny <= source[i, 1] <= (iy + 1) * arena[i, 2] / ny
+    assert env.observation_space.contains(obs)
+    env.close()
+
+
 def test_told_the_source_is_the_oracles_time_for_the_ilqr_expert():
     """Told the truth, the iLQR expert flies to it: its told time is close to the oracle's own."""
     chunk = Chunk("default", {}, "iLQR", 1_000_000, 4, told=True)

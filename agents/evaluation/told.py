@@ -84,9 +84,9 @@ class TellTheSource(VectorObservationWrapper):
         base = self.env.unwrapped
         arena = base.known_scene().arena  # [n, 3] x_min, x_max, ceiling
         source = base.true_source()
-        ny, nx = image.shape[1:]
+        nx, ny = base.config.belief.grid  # the image is flat, row by row
         ix = np.clip(((source[:, 0] - arena[:, 0]) / (arena[:, 1] - arena[:, 0]) * nx).astype(int), 0, nx - 1)
         iy = np.clip((source[:, 1] / arena[:, 2] * ny).astype(int), 0, ny - 1)
         out = np.zeros_like(image)
-        out[np.arange(len(out)), iy, ix] = 1.0
+        out[np.arange(len(out)), iy * nx + ix] = 1.0
         return out
