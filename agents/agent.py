@@ -17,7 +17,7 @@ when loaded) in place of ``model.zip`` and no normaliser (:mod:`agents.rllib`).
 from __future__ import annotations
 
 import zipfile
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -127,18 +127,6 @@ def read_run_config(path: Path) -> dict[str, Any]:
     return config
 
 
-def _guidance(config: dict, path: Path) -> GuidanceSettings:
-    values = config.get("guidance", {}) or {}
-    if not isinstance(values, dict):
-        raise ValueError(f"{path}: 'guidance' must be a mapping, got {values!r}")
-    known = {f.name for f in fields(GuidanceSettings)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"{path}: unknown guidance settings {unknown}; they are {sorted(known)}")
-    try:
-        return GuidanceSettings(**values)
-    except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
 
 
 class PPOAgent:
@@ -174,7 +162,11 @@ class PPOAgent:
         if not config_path.exists():
             raise ValueError(f"{folder} has no config.yml; a checkpoint is a run folder of `drone-rad train`")
         config = read_run_config(config_path)
-        layer = GuidanceLayer(env, _guidance(config, config_path))
+        try:
+            guidance = GuidanceSettings.from_mapping(config.get("guidance"))
+        except ValueError as e:
+            raise ValueError(f"{config_path}: {e}") from None
+        layer = GuidanceLayer(env, guidance)
         slots = config.get("observed_obstacles", layer.layout.observed_obstacles)
         if isinstance(slots, bool) or not isinstance(slots, int) or slots < 0:
             raise ValueError(f"{config_path}: observed_obstacles must be the whole number of obstacle slots the policy "
@@ -234,6 +226,21 @@ class PPOAgent:
         return (action[0] if single else action), state
 
 
+def sb3_algorithm(name: str):
+    """The stable-baselines3 (or sb3-contrib) class of a run's ``algorithm``: ``PPO`` or ``RecurrentPPO``."""
+    if name == "PPO":
+        from stable_baselines3 import PPO
+
+        return PPO
+    if name == "RecurrentPPO":
+        try:
+            from sb3_contrib import RecurrentPPO
+        except ImportError:
+            raise ValueError('the RecurrentPPO agent needs sb3-contrib: pip install "drone-rad[contrib]"') from None
+        return RecurrentPPO
+    raise ValueError(f"algorithm must be 'PPO' or 'RecurrentPPO' (or 'RLlibPPO' for an RLlib run), got {name!r}")
+
+
 def _load_model(path: Path, algorithm: str):
     """The model in ``path`` (stable-baselines3's, or an RLlib RLModule's folder), or a ``ValueError`` naming it."""
     if algorithm == "RLlibPPO":
@@ -246,15 +253,10 @@ def _load_model(path: Path, algorithm: str):
         raise ValueError(f"{path.parent} has no model.zip; a checkpoint is a run folder of `drone-rad train`")
     if not zipfile.is_zipfile(path):
         raise ValueError(f"{path} is not a zip archive (truncated or not a stable-baselines3 model)")
-    if algorithm == "PPO":
-        from stable_baselines3 import PPO as algorithm_class
-    elif algorithm == "RecurrentPPO":
-        try:
-            from sb3_contrib import RecurrentPPO as algorithm_class
-        except ImportError:
-            raise ValueError(f"{path} is a RecurrentPPO model: install sb3-contrib (pip install \"drone-rad[contrib]\")") from None
-    else:
-        raise ValueError(f"{path.parent / 'config.yml'}: algorithm must be 'PPO', 'RecurrentPPO' or 'RLlibPPO', got {algorithm!r}")
+    try:
+        algorithm_class = sb3_algorithm(algorithm)
+    except ValueError as e:
+        raise ValueError(f"{path.parent / 'config.yml'}: {e}") from None
     try:
         return algorithm_class.load(path, device="cpu")
     except Exception as e:  # a damaged archive fails in many ways inside SB3 and torch; each is this file's fault

@@ -8,7 +8,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ["hyperparameters_of", "read_yaml"]
+__all__ = ["hyperparameters_of", "read_yaml", "real_hyperparameter", "whole_hyperparameter"]
 
 
 def read_yaml(path: str | Path) -> Any:
@@ -30,3 +30,23 @@ def hyperparameters_of(path: str | Path, env_id: str) -> dict[str, Any]:
     if not isinstance(table, dict) or not isinstance(table.get(env_id), dict):
         raise ValueError(f"{path} has no hyperparameters for {env_id!r}; it has {sorted(table) if isinstance(table, dict) else table!r}")
     return dict(copy.deepcopy(table[env_id]), env_id=env_id)
+
+
+def whole_hyperparameter(value: Any, key: str, minimum: int = 1) -> int:
+    """A count read from YAML (which reads ``6e6`` as a string) as an int ``>= minimum``, or a
+    ``ValueError`` naming ``key``."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = float("nan")
+    if not (number >= minimum and number == int(number)):
+        raise ValueError(f"hyperparameter {key} must be a whole number >= {minimum}, got {value!r}")
+    return int(number)
+
+
+def real_hyperparameter(value: Any, key: str) -> float:
+    """A number read from YAML as a float, or a ``ValueError`` naming ``key``."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"hyperparameter {key} must be a number, got {value!r}") from None

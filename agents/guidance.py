@@ -42,7 +42,8 @@ the tests check with random full-scale commands.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any
 
 import gymnasium as gym
 import numba
@@ -108,6 +109,19 @@ class GuidanceSettings:
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"GuidanceSettings.{name} must be a bool, got {getattr(self, name)!r}")
         number_fields(self, skip=("residual", "safety"))
+
+    @classmethod
+    def from_mapping(cls, values: Any) -> GuidanceSettings:
+        """The settings of a configuration's ``guidance`` section (a mapping, or None for the
+        defaults): training, loading and RLlib read it alike; unknown keys are named."""
+        values = {} if values is None else values
+        if not isinstance(values, dict):
+            raise ValueError(f"'guidance' must be a mapping of the action layer's settings, got {values!r}")
+        known = [f.name for f in fields(cls)]
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ValueError(f"unknown guidance settings {unknown}; they are {sorted(known)}")
+        return cls(**values)
 
 
 def _settings_array(settings: GuidanceSettings) -> np.ndarray:
@@ -351,6 +365,13 @@ def _clearance(state, obstacles, bounds):
     return clearance
 
 
+@numba.njit(cache=True, inline="always")
+def _flown_control(state, ax, ay, p, gains, low, high):
+    """Thrust and moment of the attitude law for ``(ax, ay)``, clipped to what the env flies."""
+    thrust, moment = attitude_control(state, ax, ay, p, gains)
+    return min(max(thrust, low[0]), high[0]), min(max(moment, low[1]), high[1])
+
+
 @numba.njit(cache=True)
 def _shield_batch(states, obstacles, bounds, accels, p, gains, low, high, dt, substeps, horizon, margin, backup_gain,
                   max_accel, blends, controls):
@@ -376,24 +397,22 @@ def _shield_batch(states, obstacles, bounds, accels, p, gains, low, high, dt, su
         for b in range(len(blends)):
             w = blends[b]
             ax, ay = w * accels[i, 0] + (1.0 - w) * bx, w * accels[i, 1] + (1.0 - w) * by
-            thrust, moment = attitude_control(state, ax, ay, p, gains)
-            thrust, moment = min(max(thrust, low[0]), high[0]), min(max(moment, low[1]), high[1])
+            thrust, moment = _flown_control(state, ax, ay, p, gains, low, high)
             trial[:] = state
             rk4_step(trial, thrust, moment, dt, substeps, p, trial)
             ok = _clearance(trial, obstacles[i], bounds[i]) >= required
             k = 1
             while ok and k < horizon:
                 cx, cy = _backup_accel(trial, backup_gain, max_accel)
-                f, m = attitude_control(trial, cx, cy, p, gains)
-                rk4_step(trial, min(max(f, low[0]), high[0]), min(max(m, low[1]), high[1]), dt, substeps, p, trial)
+                f, m = _flown_control(trial, cx, cy, p, gains, low, high)
+                rk4_step(trial, f, m, dt, substeps, p, trial)
                 ok = _clearance(trial, obstacles[i], bounds[i]) >= required
                 k += 1
             if ok and math.hypot(trial[3], trial[4]) <= _STOPPED:
                 passed = True
                 break
         if not passed:
-            thrust, moment = attitude_control(state, bx, by, p, gains)
-            thrust, moment = min(max(thrust, low[0]), high[0]), min(max(moment, low[1]), high[1])
+            thrust, moment = _flown_control(state, bx, by, p, gains, low, high)
         if not (passed and b == 0):
             changed += 1
         controls[i, 0], controls[i, 1] = thrust, moment
@@ -420,6 +439,11 @@ class GuidanceLayer:
         s = self.settings
         self.gains = PDGains(max_tilt=s.max_tilt, kp_theta=s.attitude_kp, kv_theta=s.attitude_kv) if gains is None else gains
         self._horizon = max(int(math.ceil(self.settings.shield_horizon / self.config.control_period - 1e-9)), 1)
+        params = self.config.params
+        # what the compiled filter and shield take, fixed for the layer's life
+        self._settings_array, self._params_array, self._gains_array = _settings_array(s), params.as_array(), self.gains.attitude_array()
+        self._low, self._high = action_to_control(-np.ones(2), params), action_to_control(np.ones(2), params)  # what the env flies
+        self._blends = np.array(_BLENDS)
         self.shielded = 0  # how many commands the shield has changed
 
     def act(self, observation: np.ndarray, command: np.ndarray) -> np.ndarray:
@@ -431,14 +455,15 @@ class GuidanceLayer:
         params = self.config.params
         if not self.settings.safety:
             return control_to_action(attitude_loop(frame.state, accel, params, self.gains), params).astype(np.float32)
-        accel = escape_deadlock(frame, accel, safe_acceleration(frame, accel, self.settings), self.settings)
-        control = np.empty_like(accel)
-        low, high = action_to_control(-np.ones(2), params), action_to_control(np.ones(2), params)  # what the env flies
         states, obstacles, bounds = _frame_arrays(frame)
+        accel = np.ascontiguousarray(accel)
+        accel = _escape_batch(states, obstacles, bounds, accel, _filter_batch(states, obstacles, bounds, accel, self._settings_array),
+                              self._settings_array)
+        control = np.empty_like(accel)
         self.shielded += _shield_batch(
-            states, obstacles, bounds, np.ascontiguousarray(accel), params.as_array(), self.gains.attitude_array(), low, high,
+            states, obstacles, bounds, accel, self._params_array, self._gains_array, self._low, self._high,
             self.config.control_period, self.config.physics_substeps, self._horizon, self.settings.shield_margin,
-            self.settings.backup_gain, self.settings.max_accel, np.array(_BLENDS), control)
+            self.settings.backup_gain, self.settings.max_accel, self._blends, control)
         return control_to_action(control, params).astype(np.float32)
 
 

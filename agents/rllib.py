@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from agents.files import hyperparameters_of, real_hyperparameter, whole_hyperparameter
+
 __all__ = ["RLLIB_HYPERPARAMS", "RLlibPolicy", "load_rllib_hyperparams", "train_rllib"]
 
 RLLIB_HYPERPARAMS = Path(__file__).with_name("hyperparams") / "rllib_ppo.yml"
@@ -51,7 +53,6 @@ def _require_rllib():
 
 def load_rllib_hyperparams(env_id: str = "DroneRad-v1", path: str | Path | None = None) -> dict[str, Any]:
     """The RLlib hyperparameters of ``env_id`` from a YAML file keyed by env id (the shipped one by default)."""
-    from agents.files import hyperparameters_of
 
     path = RLLIB_HYPERPARAMS if path is None else Path(path)
     config = hyperparameters_of(path, env_id)
@@ -64,29 +65,16 @@ def load_rllib_hyperparams(env_id: str = "DroneRad-v1", path: str | Path | None 
     if config.get("observation", "all") != "all":
         raise ValueError(f"{path}: the RLlib agent reads every feature (observation: all), got {config['observation']!r}")
     for key in ("n_timesteps", "envs_per_runner", "rollout_fragment_length", "minibatch_size", "n_epochs"):
-        config[key] = _count(config[key], key, 1)
-    config["env_runners"] = _count(config["env_runners"], "env_runners", 0)
+        config[key] = whole_hyperparameter(config[key], key)
+    config["env_runners"] = whole_hyperparameter(config["env_runners"], "env_runners", minimum=0)
     for key in ("learning_rate", "gamma", "gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm"):
-        try:
-            config[key] = float(config[key])
-        except (TypeError, ValueError):
-            raise ValueError(f"hyperparameter {key} must be a number, got {config[key]!r}") from None
+        config[key] = real_hyperparameter(config[key], key)
     import drone_rad_env
     from agents.guidance import GuidanceSettings
 
     drone_rad_env.DroneRadConfig.from_keywords(**(config.get("env_kwargs") or {}))  # a bad keyword is named here
-    GuidanceSettings(**(config.get("guidance") or {}))
+    GuidanceSettings.from_mapping(config.get("guidance"))
     return config
-
-
-def _count(value, key: str, minimum: int) -> int:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        number = float("nan")
-    if not (number >= minimum and number == int(number)):
-        raise ValueError(f"hyperparameter {key} must be a whole number >= {minimum}, got {value!r}")
-    return int(number)
 
 
 def make_guided_vector_env(env_config: dict) -> Any:
@@ -100,7 +88,7 @@ def make_guided_vector_env(env_config: dict) -> Any:
     keywords = {k: v for k, v in dict(env_config).items() if k not in ("num_envs", "env_id", "guidance")}
     env = gym.make_vec(env_config.get("env_id", "DroneRad-v1"), num_envs=int(env_config.get("num_envs", 1)),
                        vectorization_mode="vector_entry_point", **keywords)
-    return GuidanceVectorWrapper(env, GuidanceSettings(**(env_config.get("guidance") or {})))
+    return GuidanceVectorWrapper(env, GuidanceSettings.from_mapping(env_config.get("guidance")))
 
 
 def _algorithm_config(config: dict[str, Any], seed: int):
@@ -159,7 +147,7 @@ def train_rllib(
 
     config = dict(config)
     if env_runners is not None:
-        config["env_runners"] = _count(env_runners, "env_runners", 0)
+        config["env_runners"] = whole_hyperparameter(env_runners, "env_runners", minimum=0)
     budget = int(config["n_timesteps"] if total_timesteps is None else total_timesteps)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)

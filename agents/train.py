@@ -32,8 +32,8 @@ from gymnasium import spaces
 
 import drone_rad_env
 from drone_rad_env.interface import EnvView
-from agents.agent import Normalizer, normalize_settings, policy_features
-from agents.files import hyperparameters_of
+from agents.agent import Normalizer, normalize_settings, policy_features, sb3_algorithm
+from agents.files import hyperparameters_of, real_hyperparameter, whole_hyperparameter
 from agents.guidance import GuidanceSettings, GuidanceVectorWrapper
 from agents.vec_env import make_vec_env
 
@@ -56,25 +56,13 @@ def load_hyperparams(env_id: str = _ENV_ID, path: str | Path | None = None) -> d
     if missing:
         raise ValueError(f"hyperparameters for {env_id!r} in {path} lack {missing}")
     for key in ("n_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs"):
-        config[key] = _count(config[key], key)
+        config[key] = whole_hyperparameter(config[key], key)
     for key in ("learning_rate", "gamma", "gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm"):
-        try:
-            config[key] = float(config[key])
-        except (TypeError, ValueError):
-            raise ValueError(f"hyperparameter {key} must be a number, got {config[key]!r}") from None
-    mixture_groups(config)  # validates the mixture
-    GuidanceSettings(**config.get("guidance", {}))  # and the action layer
+        config[key] = real_hyperparameter(config[key], key)
+    mixture_groups(config)  # validates the mixture,
+    GuidanceSettings.from_mapping(config.get("guidance"))  # the action layer
+    normalize_settings(config)  # and the normaliser, as loading the run will
     return config
-
-
-def _count(value, key: str) -> int:
-    try:
-        number = float(value)  # YAML 1.1 reads 6e6 as a string
-    except (TypeError, ValueError):
-        number = float("nan")
-    if not (number >= 1 and number == int(number)):
-        raise ValueError(f"hyperparameter {key} must be a positive whole number, got {value!r}")
-    return int(number)
 
 
 def mixture_groups(config: dict[str, Any], n_envs: int | None = None) -> list[tuple[int, dict]]:
@@ -127,7 +115,7 @@ class _Features(VecEnvWrapper):
 def make_training_env(config: dict[str, Any], n_envs: int, seed: int | None, *, training: bool = True) -> VecNormalize:
     """The SB3 ``VecEnv`` the agent trains on: the mixture's vector envs with the action layer, the
     policy's observation columns, monitoring, normalisation."""
-    guidance = GuidanceSettings(**config.get("guidance", {}))
+    guidance = GuidanceSettings.from_mapping(config.get("guidance"))
     venv = make_vec_env(mixture_groups(config, n_envs), seed=seed, env_id=config["env_id"],
                         wrap=lambda env: GuidanceVectorWrapper(env, guidance))
     layout = venv.get_attr("layout", [0])[0]
@@ -142,16 +130,7 @@ def make_training_env(config: dict[str, Any], n_envs: int, seed: int | None, *, 
 
 def make_model(config: dict[str, Any], env, seed: int | None, **kwargs):
     """The model of ``config`` (PPO, or sb3-contrib's RecurrentPPO) on ``env`` (CPU); ``kwargs`` go to its constructor."""
-    algorithm = config.get("algorithm", "PPO")
-    if algorithm == "PPO":
-        from stable_baselines3 import PPO as algorithm_class
-    elif algorithm == "RecurrentPPO":
-        try:
-            from sb3_contrib import RecurrentPPO as algorithm_class
-        except ImportError:
-            raise ValueError('the RecurrentPPO agent needs sb3-contrib: pip install "drone-rad[contrib]"') from None
-    else:
-        raise ValueError(f"algorithm must be 'PPO' or 'RecurrentPPO', got {algorithm!r}")
+    algorithm_class = sb3_algorithm(config.get("algorithm", "PPO"))
     return algorithm_class(config["policy"], env, seed=seed, device="cpu", policy_kwargs=dict(config.get("policy_kwargs", {})),
                            **{key: config[key] for key in _PPO_KEYS}, **kwargs)
 

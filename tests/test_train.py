@@ -47,3 +47,16 @@ def test_a_normalize_section_that_loading_would_refuse_stops_training_before_it_
     with pytest.raises(ValueError, match="normalize"):
         training.train(config, tmp_path, total_timesteps=10)
     assert not (tmp_path / "model.zip").exists()
+
+
+def test_hyperparameters_with_an_unknown_guidance_setting_are_refused_naming_it(tmp_path):
+    from agents import train as training
+
+    config = training.load_hyperparams()
+    path = tmp_path / "ppo.yml"
+    path.write_text(yaml.safe_dump({"DroneRad-v1": dict(config, guidance={**config["guidance"], "max_acel": 5.0})}))
+    with pytest.raises(ValueError, match=r"unknown guidance settings \['max_acel'\]"):
+        training.load_hyperparams(path=path)
+    path.write_text(yaml.safe_dump({"DroneRad-v1": dict(config, n_steps="many")}))
+    with pytest.raises(ValueError, match="hyperparameter n_steps must be a whole number"):
+        training.load_hyperparams(path=path)
