@@ -22,7 +22,6 @@ within the control limits; the roll-outs run the compiled RK4 step of
 from __future__ import annotations
 
 import math
-import weakref
 from typing import Any
 
 import numpy as np
@@ -78,7 +77,10 @@ def _riccati_gain(dynamics: QuadrotorDynamics, weights: CostWeights) -> np.ndarr
     return gain if np.all(np.isfinite(gain)) else np.zeros((_NU, _NX))
 
 
-_HOVER_GAINS: "weakref.WeakKeyDictionary[CostWeights, dict[QuadrotorDynamics, np.ndarray]]" = weakref.WeakKeyDictionary()
+_HOVER_GAINS: dict[tuple[bytes, bytes, QuadrotorDynamics], np.ndarray] = {}
+"""The hover gains by value of the weights and the dynamics (each expert builds its own settings,
+so a cache by identity would solve the Riccati equation again for every expert made)."""
+_HOVER_GAINS_KEPT = 64
 
 
 def hover_lqr_gain(dynamics: QuadrotorDynamics, settings: ILQRSettings) -> np.ndarray:
@@ -90,12 +92,16 @@ def hover_lqr_gain(dynamics: QuadrotorDynamics, settings: ILQRSettings) -> np.nd
     a Riccati solve per replan would add up). Zeros when there is no stabilising solution.
     """
     _check(dynamics, settings)
-    gains = _HOVER_GAINS.setdefault(settings.weights, {})
-    if dynamics not in gains:
-        gain = _riccati_gain(dynamics, settings.weights)
+    weights = settings.weights
+    key = (np.ascontiguousarray(weights.Q).tobytes(), np.ascontiguousarray(weights.R).tobytes(), dynamics)
+    gain = _HOVER_GAINS.get(key)
+    if gain is None:
+        gain = _riccati_gain(dynamics, weights)
         gain.setflags(write=False)
-        gains[dynamics] = gain
-    return gains[dynamics]
+        if len(_HOVER_GAINS) >= _HOVER_GAINS_KEPT:  # the oldest goes (a sweep over many weights stays bounded)
+            del _HOVER_GAINS[next(iter(_HOVER_GAINS))]
+        _HOVER_GAINS[key] = gain
+    return gain
 
 
 @njit(cache=True)

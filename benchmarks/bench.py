@@ -76,27 +76,34 @@ def vector_steps_per_second(env_id: str, num_envs: int) -> float:
     return median_rate(work)
 
 
-def flown_steps_per_second(num_envs: int, steps: int = 300) -> float:
-    """Steps/s of the vector env flown by a scripted PD pilot that circles each drone's start
-    (0.5 m, 6 s a turn) for whole episodes, so that every reading and every refit happens."""
+def fly_circles(num_envs: int, seed: int, steps: int = 300, **keywords) -> list[tuple[float, bool, int]]:
+    """A vector env flown by a scripted PD pilot that circles each drone's start (0.5 m, 6 s a
+    turn) for whole episodes, so that every reading and every refit happens: per step, its wall
+    time, whether every sub-environment took a reading in it, and the median readings held after it."""
     from baselines.pd import pd_control
     from drone_rad_env.simulation import control_to_action
 
-    env = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point")
-    params = env.unwrapped.config.params
+    env = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", **keywords)
+    params, sim = env.unwrapped.config.params, env.unwrapped._sim
+    env.reset(seed=seed)
+    hold = env.unwrapped.state[:, :2].copy()
+    record = []
+    for k in range(steps):
+        t = k * env.unwrapped.config.control_period
+        goal = hold + 0.5 * np.array([np.cos(2 * np.pi * t / 6) - 1.0, np.sin(2 * np.pi * t / 6)])
+        action = control_to_action(pd_control(env.unwrapped.state, goal, params), params).astype(np.float32)
+        start = time.perf_counter()
+        _, _, _, _, info = env.step(action)
+        record.append((time.perf_counter() - start, bool(info["new_reading"].all()), int(np.median(sim.counts))))
+    return record
+
+
+def flown_steps_per_second(num_envs: int, steps: int = 300) -> float:
+    """Steps/s of the vector env flown by :func:`fly_circles` (the median of the repeats)."""
     rates = []
     for repeat in range(REPEATS):
-        env.reset(seed=repeat)
-        hold = env.unwrapped.state[:, :2].copy()
-        stepping = 0.0
-        for k in range(steps):
-            t = k * env.unwrapped.config.control_period
-            goal = hold + 0.5 * np.array([np.cos(2 * np.pi * t / 6) - 1.0, np.sin(2 * np.pi * t / 6)])
-            action = control_to_action(pd_control(env.unwrapped.state, goal, params), params).astype(np.float32)
-            start = time.perf_counter()
-            env.step(action)
-            stepping += time.perf_counter() - start
-        rates.append(steps * num_envs / stepping)
+        record = fly_circles(num_envs, repeat, steps)
+        rates.append(steps * num_envs / sum(seconds for seconds, _, _ in record))
     return statistics.median(rates)
 
 
@@ -158,6 +165,20 @@ def section_belief() -> None:
         print(f"belief       {n} problems x {m} readings, {label}: cold {cold * 1e3:.1f} ms, warm {warm * 1e3:.1f} ms "
               f"(= {cold / model:.0f} and {warm / model:.0f} evaluations of the model); median error {np.median(error):.3f} m, "
               f"reliable {np.mean(first.reliable):.0%}")
+    # in flight the env refits incrementally: a reading adds its term to every cell and the
+    # posterior is summarised again (warm: the refinement starts from the last summary's modes)
+    for label, keywords in (("obstacles, no attenuation", {}), ("attenuating obstacles", {"attenuation": (0.5, 2.0)})):
+        extra: dict[str, list[float]] = {"readings 5-10": [], "readings 25-30": []}
+        for repeat in range(REPEATS):
+            record = fly_circles(n, repeat, **keywords)
+            quiet = statistics.median(seconds for seconds, reading, _ in record if not reading)
+            for seconds, reading, count in record:
+                band = "readings 5-10" if 5 <= count <= 10 else "readings 25-30" if 25 <= count <= 30 else None
+                if reading and band:
+                    extra[band].append(seconds - quiet)
+        figures = ", ".join(f"{band} {statistics.median(times) * 1e3:.1f} ms" for band, times in extra.items())
+        print(f"belief       in flight, {n} envs, {label}: one reading's update of every env's belief (a reading step "
+              f"less a step without one) {figures}")
 
 
 def section_ilqr() -> None:

@@ -53,8 +53,9 @@ import sys
 from dataclasses import dataclass, fields
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
+from drone_rad_env.parallel import PARALLEL_BATCH, parallel_is_safe, serial_and_parallel
 from drone_rad_env.radiation import MIN_DISTANCE, chord_with_gradient
 
 __all__ = [
@@ -1391,13 +1392,13 @@ def _report_nothing(params, report):
 # -- the batched, from-scratch form ---------------------------------------------------------------------
 
 
-@njit(cache=True)
 def _estimate_batch(positions, readings, paths, counts, params, obstacles, previous, settings, grid_x, grid_y,
                     report, log_mass):
+    """Every problem's posterior from all its readings, independently (compiled serial and parallel below)."""
     n = positions.shape[0]
-    cells = np.empty((3, grid_y, grid_x))
-    prior = np.empty((grid_y, grid_x), dtype=np.bool_)
-    for e in range(n):
+    for e in prange(n):
+        cells = np.empty((3, grid_y, grid_x))
+        prior = np.empty((grid_y, grid_x), dtype=np.bool_)
         attenuating = False
         for j in range(obstacles.shape[1]):
             if obstacles[e, j, 3] > 0.0 and obstacles[e, j, 2] > 0.0:
@@ -1407,6 +1408,9 @@ def _estimate_batch(positions, readings, paths, counts, params, obstacles, previ
             add_reading(cells, params[e], obstacles[e], attenuating, readings[e, i], paths[e, i])
         summarize(cells, prior, params[e], obstacles[e], attenuating, positions[e], readings[e], paths[e],
                   counts[e], previous[e], settings, log_mass[e], report[e])
+
+
+_estimate_serial, _estimate_parallel = serial_and_parallel(_estimate_batch)
 
 
 @dataclass(frozen=True)
@@ -1680,7 +1684,8 @@ def estimate_sources(
     grid_x, grid_y = settings.grid
     report = np.empty((n_problems, N_REPORT))
     log_mass = np.empty((n_problems, grid_y, grid_x))
-    _estimate_batch(packed_positions, packed_readings, packed_paths, counts, params, obstacles, previous,
+    kernel = _estimate_parallel if n_problems >= PARALLEL_BATCH and parallel_is_safe() else _estimate_serial
+    kernel(packed_positions, packed_readings, packed_paths, counts, params, obstacles, previous,
                     settings_row(settings), grid_x, grid_y, report, log_mass)
     return SourceEstimate.from_report(report)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -30,7 +31,8 @@ def _check_actions(action, shape: tuple[int, ...]) -> np.ndarray:
     array = np.asarray(array, dtype=np.float64)
     if array.shape != shape:
         raise ValueError(f"action must have shape {shape}, got {array.shape}")
-    if not np.isfinite(array).all():
+    # (the scalar env's two numbers checked as floats: the array check costs more than its step's Python)
+    if not (math.isfinite(array[0]) and math.isfinite(array[1]) if shape == (2,) else np.isfinite(array).all()):
         raise ValueError(f"action must be finite, got {array}")
     return array
 
@@ -357,15 +359,11 @@ class DroneRadEnv(_SearchEnv, gym.Env):
         return self._first_row(), float(sim.terms[0].sum()), terminated, truncated, self._info(truncated, bool(sim.measured[0]))
 
     def _first_row(self):
-        obs = self._observe()
+        obs = self._observe(slice(0, 1))
         return _row(obs, 0) if isinstance(obs, dict) else obs[0]
 
     def _info(self, truncated: bool, measured: bool) -> dict[str, Any]:
-        info = {key: value[0] for key, value in self._sim.info(slice(0, 1)).items()}
-        for key in ("distance", "estimate_std", "estimate_radius", "reading"):
-            info[key] = float(info[key])
-        info["is_success"] = bool(info["is_success"])
-        info["estimate_reliable"] = bool(info["estimate_reliable"])
+        info = self._sim.info_row(0)
         info["cause"] = info["cause"] or ("time_limit" if truncated else "")
         info["new_reading"] = measured
         return info
@@ -501,10 +499,13 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
 
     def _info(self, truncated: np.ndarray, measured: np.ndarray) -> dict[str, np.ndarray]:
         info = self._sim.info()
-        info["cause"] = np.where(truncated & (info["cause"] == ""), "time_limit", info["cause"]).astype(object)
+        if truncated.any():
+            cause = info["cause"]  # a fresh object array
+            cause[truncated & (cause == "")] = "time_limit"
         info["new_reading"] = measured.copy()
+        every = np.ones(self.num_envs, dtype=np.bool_)
         for key in list(info):
-            info[f"_{key}"] = np.ones(self.num_envs, dtype=np.bool_)
+            info[f"_{key}"] = every.copy()
         return info
 
     def render(self):

@@ -20,9 +20,8 @@ it serially.
 from __future__ import annotations
 
 import math
-import types
+from typing import Any
 
-import numba
 import numpy as np
 from numba import njit, prange
 
@@ -31,6 +30,7 @@ from drone_rad_env import sensor as _sensor
 from drone_rad_env.config import DroneRadConfig
 from drone_rad_env.dynamics import QuadrotorParams, rk4_step
 from drone_rad_env.observation import ObservationLayout, encode
+from drone_rad_env.parallel import PARALLEL_BATCH, parallel_is_safe, serial_and_parallel
 from drone_rad_env.radiation import expected_rate
 from drone_rad_env.scenarios import Scenario, ScenarioBatch, sample_scene
 from drone_rad_env.streams import RandomStreams
@@ -39,10 +39,8 @@ from drone_rad_env.task import CAPTURE, CAUSES, REWARD_TERMS, RUNNING, informati
 __all__ = ["BatchSimulation", "action_to_control", "control_to_action", "PARALLEL_BATCH"]
 
 _INFORMATION = REWARD_TERMS.index("information")
+_CAUSE_NAMES = np.array(CAUSES, dtype=object)
 _ENTROPY = _belief.ENTROPY
-PARALLEL_BATCH = 64
-"""The parallel kernel runs the steps on which at least this many sub-environments update their belief."""
-
 # columns of the per-batch constant row
 (_C_DT, _C_SUBSTEPS, _C_SPM, _C_CAPTURE_RADIUS, _C_CAPTURE_SPEED, _C_MAX_STEPS, _C_POISSON, _C_INTERVAL, _C_R_MIN,
  _C_SLOTS, _C_THRUST_SCALE, _C_THRUST_OFFSET, _C_MOMENT_SCALE) = range(13)
@@ -79,7 +77,8 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
                   pool, cursor, state, steps, scene, obstacles, arena, attenuating, interval, positions, readings,
                   paths, counts, last_reading, cells, prior, belief_params, log_mass, report, modes, image, cause,
                   distance, terms, order, observations):
-    """Start a new episode where ``reset``, and with ``advance`` step every other sub-environment by one control period.
+    """Start a new episode where ``reset``, and with ``advance`` step every other sub-environment by one
+    control period; returns the largest cursor of the random streams.
 
     A new episode draws its scene from the sub-environment's stream (``generate``) or takes
     the given one (row ``i`` of ``given_*``), then takes its first reading while the drone rests
@@ -125,19 +124,13 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
         phase = (steps[i] % spm) / spm
         encode(observations[i], state[i], arena[i], last_reading[i], scene[i, 3], report[i], obstacles[i], steps[i],
                max_steps, phase, slots, order[i])
+    deepest = 0  # the largest cursor: whether any pool needs refilling before the next call
+    for i in range(n):
+        deepest = max(deepest, cursor[i])
+    return deepest
 
 
-def _renamed(function, name: str):
-    """The same function under another name: numba caches compilations by name, and the serial
-    and the parallel compilation of one kernel must not share a cache entry."""
-    copy = types.FunctionType(function.__code__, function.__globals__, name, function.__defaults__, function.__closure__)
-    copy.__qualname__ = name
-    copy.__doc__ = function.__doc__
-    return copy
-
-
-_batch_serial = njit(cache=True)(_batch_kernel)
-_batch_parallel = njit(cache=True, parallel=True)(_renamed(_batch_kernel, "_batch_kernel_parallel"))
+_batch_serial, _batch_parallel = serial_and_parallel(_batch_kernel)
 
 
 @njit(cache=True)
@@ -221,9 +214,6 @@ def _start_episode(i, generate, given_start, given_source, given_obstacles, give
              belief_params, obstacles, attenuating, log_mass, report, modes, image, dwell, poisson, belief_settings)
 
 
-_THREADSAFE_LAYERS = ("tbb", "omp")
-
-
 class BatchSimulation:
     """``num_envs`` independent searches stepped together, in arrays with a leading sub-environment axis.
 
@@ -288,6 +278,17 @@ class BatchSimulation:
         self._generator = config.generator.parameters()
         self._fixed = config.fixed_scenario()
         self._no_actions = np.zeros((n, 2))
+        self._no_reset = np.zeros(n, dtype=np.bool_)
+        self._steps_per_measurement = config.steps_per_measurement
+        # the kernel's arguments after the step's own, in its order: built once (every array is
+        # allocated here and only written in place), as a step's Python overhead counts in a
+        # scalar env
+        self._arguments = (
+            self._generator, self._constants, self._params, self._weights, self._strength_prior, self._belief_settings,
+            config.belief.relative_error, self.streams.pool, self.streams.cursor, self.state, self.steps, self.scene,
+            self.obstacles, self.arena, self.attenuating, self.interval, self.positions, self.readings, self.paths,
+            self.counts, self.last_reading, self.cells, self.prior, self.belief_params, self.log_mass, self.report,
+            self.modes, self.image, self.cause, self.distance, self.terms, self.order, self.observations)
         self._empty = (np.zeros((n, 6)), np.zeros((n, 4)), np.zeros((n, k, 4)), np.zeros((n, 3)))
 
     # -- running --------------------------------------------------------------------------------------
@@ -307,7 +308,9 @@ class BatchSimulation:
     def step(self, actions: np.ndarray, reset: np.ndarray | None = None) -> None:
         """Advance every sub-environment by one control period under normalised ``actions``
         ``[n, 2]``, except those marked in ``reset``, which start new episodes (drawn scenes)."""
-        reset = np.zeros(self.num_envs, dtype=np.bool_) if reset is None else reset
+        if reset is None or not reset.any():
+            self._run(self._no_reset, True, actions, None)
+            return
         given = self._given(reset, [self._fixed] * int(reset.sum()) if self._fixed is not None else None)
         self._run(reset, True, actions, given)
         for i in np.flatnonzero(reset).tolist():
@@ -329,20 +332,15 @@ class BatchSimulation:
         generate = given is None
         start, source, obstacles, arena = self._empty if given is None else given
         kernel = self._kernel(reset, advance)
-        kernel(reset, advance, actions, generate, start, source, obstacles, arena, self._generator, self._constants, self._params,
-               self._weights, self._strength_prior, self._belief_settings, self.config.belief.relative_error,
-               self.streams.pool, self.streams.cursor, self.state, self.steps,
-               self.scene, self.obstacles, self.arena, self.attenuating, self.interval, self.positions, self.readings,
-               self.paths, self.counts, self.last_reading, self.cells, self.prior, self.belief_params, self.log_mass,
-               self.report, self.modes, self.image, self.cause, self.distance, self.terms, self.order, self.observations)
+        self.streams.deepest = kernel(reset, advance, actions, generate, start, source, obstacles, arena, *self._arguments)
 
     def _kernel(self, reset: np.ndarray, advance: bool):
         """The parallel kernel when at least ``PARALLEL_BATCH`` sub-environments update their belief
         this step (a reading, or a reset's first one): the belief is nine tenths of the work, and
         on the other steps the threads' start-up would cost more than it saves."""
-        if self.num_envs < PARALLEL_BATCH or not _parallel_is_safe():
+        if self.num_envs < PARALLEL_BATCH or not parallel_is_safe():
             return _batch_serial
-        due = reset | (advance & ((self.steps + 1) % self.config.steps_per_measurement == 0))
+        due = reset | (advance & ((self.steps + 1) % self._steps_per_measurement == 0))
         return _batch_parallel if np.count_nonzero(due) >= PARALLEL_BATCH else _batch_serial
 
     # -- reports ----------------------------------------------------------------------------------------
@@ -359,7 +357,7 @@ class BatchSimulation:
     @property
     def measured(self) -> np.ndarray:
         """Whether a reading arrived with the latest step (or reset) ``[n]``."""
-        return self.steps % self.config.steps_per_measurement == 0
+        return self.steps % self._steps_per_measurement == 0
 
     def scenario(self, i: int) -> Scenario:
         """Sub-environment ``i``'s current scene as a :class:`~drone_rad_env.Scenario`."""
@@ -386,7 +384,7 @@ class BatchSimulation:
         cause = self.cause[index]
         return {
             "is_success": cause == CAPTURE,
-            "cause": np.array(CAUSES, dtype=object)[cause],
+            "cause": _CAUSE_NAMES[cause],  # (fancy indexing: a fresh array)
             "distance": self.distance[index].copy(),
             "estimate": report[:, _belief.EST_X : _belief.EST_Y + 1].copy(),
             "estimate_std": np.sqrt(np.maximum(report[:, _belief.COV_XX] + report[:, _belief.COV_YY], 0.0)),
@@ -396,24 +394,19 @@ class BatchSimulation:
             "reward_terms": self.terms[index].copy(),
         }
 
-
-_PARALLEL_CHECKED: list[bool] = []
-
-
-def _parallel_is_safe() -> bool:
-    """Whether the parallel kernel may run: numba's threading layer must allow calls from several
-    Python threads at once (tbb or omp; the workqueue layer aborts the process if two collide)."""
-    if not _PARALLEL_CHECKED:
-        try:
-            layer = numba.threading_layer()
-        except ValueError:  # no parallel region has run yet: run a trivial one to choose the layer
-            _touch_threads(np.zeros(2))
-            layer = numba.threading_layer()
-        _PARALLEL_CHECKED.append(layer in _THREADSAFE_LAYERS)
-    return _PARALLEL_CHECKED[0]
-
-
-@njit(cache=True, parallel=True)
-def _touch_threads(x):
-    for i in prange(x.shape[0]):
-        x[i] += 1.0
+    def info_row(self, i: int) -> dict[str, Any]:
+        """Sub-environment ``i``'s row of :meth:`info`, as Python scalars (the two vectors as
+        fresh arrays): the scalar env's ``info``, without a batch's array operations per key."""
+        row = self.report[i].tolist()
+        cause = int(self.cause[i])
+        return {
+            "is_success": cause == CAPTURE,
+            "cause": CAUSES[cause],
+            "distance": float(self.distance[i]),
+            "estimate": self.report[i, _belief.EST_X : _belief.EST_Y + 1].copy(),
+            "estimate_std": math.sqrt(max(row[_belief.COV_XX] + row[_belief.COV_YY], 0.0)),
+            "estimate_radius": row[_belief.RADIUS],
+            "estimate_reliable": row[_belief.RELIABLE] > 0.5,
+            "reading": float(self.last_reading[i]),
+            "reward_terms": self.terms[i].copy(),
+        }

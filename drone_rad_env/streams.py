@@ -30,18 +30,25 @@ class RandomStreams:
         self.pool = np.zeros((n, POOL_SIZE))
         self.cursor = np.full(n, POOL_SIZE, dtype=np.int64)  # empty until seeded
         self.generators: list[np.random.Generator | None] = [None] * n
+        self.deepest = POOL_SIZE
+        """The largest cursor, as the last kernel call left it (the kernels return it), so that a
+        step whose pools are all full enough skips the refill check's array operations."""
 
     def seed(self, index, generators: list[np.random.Generator]) -> None:
         """Give sub-environments ``index`` new generators; their pools start afresh."""
         for i, generator in zip(np.arange(len(self.generators))[index], generators):
             self.generators[i] = generator
             self.cursor[i] = POOL_SIZE
+        self.deepest = POOL_SIZE
 
     def ensure(self) -> None:
         """Refill every pool that could run dry in the next step (or reset)."""
+        if self.deepest <= POOL_SIZE - RESERVE:
+            return
         for i in np.flatnonzero(self.cursor > POOL_SIZE - RESERVE).tolist():
             generator = self.generators[i]
             if generator is None:
                 raise RuntimeError("call reset() before step()")
             generator.random(out=self.pool[i])
             self.cursor[i] = 0
+        self.deepest = int(self.cursor.max())

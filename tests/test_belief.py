@@ -484,3 +484,23 @@ def test_a_batch_equals_its_problems_one_by_one():
     shared = estimate_sources(fl.positions[:3], readings[:3], background=fl.background[:3], obstacles=fl.obstacles[0],
                               path_rows=fl.paths[:3], strength_range=(300.0, 5.0e4))
     assert_same(shared[0], batch[0])
+
+
+def test_a_large_batch_runs_in_parallel_and_equals_the_serial_run(monkeypatch):
+    from drone_rad_env import parallel
+
+    if not parallel.parallel_is_safe():
+        pytest.skip("numba's threading layer here cannot run the parallel kernel from several threads")
+    n = parallel.PARALLEL_BATCH
+    fl = flights(n, 4, n_readings=6)
+    kwargs = dict(background=fl.background, obstacles=fl.obstacles, path_rows=fl.paths, strength_range=(300.0, 5.0e4))
+    calls = []
+    for name in ("_estimate_parallel", "_estimate_serial"):
+        kernel = getattr(belief, name)
+        monkeypatch.setattr(belief, name, lambda *args, kernel=kernel, name=name: (calls.append(name), kernel(*args)))
+    batched = estimate_sources(fl.positions, fl.readings, **kwargs)
+    monkeypatch.setattr(belief, "PARALLEL_BATCH", n + 1)
+    serial = estimate_sources(fl.positions, fl.readings, **kwargs)
+    assert calls == ["_estimate_parallel", "_estimate_serial"]
+    for f in range(n):
+        assert_same(batched[f], serial[f])

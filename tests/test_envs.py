@@ -99,7 +99,14 @@ def test_reset_without_a_seed_continues_the_stream():
     assert not data_equivalence(first, second)
 
 
+SCALAR_INFO_TYPES = {"is_success": bool, "cause": str, "distance": float, "estimate": np.ndarray, "estimate_std": float,
+                     "estimate_radius": float, "estimate_reliable": bool, "reading": float, "reward_terms": np.ndarray,
+                     "new_reading": bool}
+
+
 def assert_info_row(vector_info, i, scalar_info):
+    # the scalar env's info holds Python scalars (and two vectors), equal to the vector env's row
+    assert {key: type(value) for key, value in scalar_info.items()} == SCALAR_INFO_TYPES
     for key, value in scalar_info.items():
         assert vector_info[f"_{key}"][i], key
         np.testing.assert_array_equal(vector_info[key][i], value, err_msg=key)

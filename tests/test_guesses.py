@@ -45,6 +45,8 @@ def test_hover_lqr_gain_stabilises_hover_anywhere_and_is_cached(settings, dynami
     gain = hover_lqr_gain(dynamics, settings)
     assert gain is hover_lqr_gain(dynamics, settings) and not gain.flags.writeable
     assert hover_lqr_gain(settings.make_dynamics(), settings) is gain  # equal dynamics share the entry
+    # and equal settings built apart (every expert builds its own) share it too
+    assert hover_lqr_gain(settings.make_dynamics(), ILQRSettings.paper_high_cost()) is hover_lqr_gain(dynamics, ILQRSettings.paper_high_cost())
     for position in ([0.0, 0.0], [2.0, 3.0], [-4.0, 9.0]):
         a, b = dynamics.jacobians(np.array([*position, 0, 0, 0, 0]), dynamics.hover_control)
         assert np.abs(np.linalg.eigvals(a + b @ gain)).max() < 1.0  # one gain serves every position
