@@ -190,17 +190,24 @@ class ObservationLayout:
         if obs.ndim != 2 or obs.shape[1] != self.size:
             raise ValueError(f"{what} must have shape [n, {self.size}] (DroneRad's layout with {self.observed_obstacles} "
                              f"obstacle slots), got {np.shape(observation)}")
-        if not np.isfinite(obs).all():
+        problem = _check_rows(obs, self._check_low, self._check_high)
+        if problem == _NOT_FINITE:
             raise ValueError(f"{what} must be finite")
-        radius = np.hypot(obs[:, SIN_THETA], obs[:, COS_THETA])
-        tolerance = 1e-3
-        if (np.abs(radius - 1.0) > tolerance).any() or (obs < self.low - tolerance).any() or (obs > self.high + tolerance).any():
+        if problem == _NOT_OURS:
             raise ValueError(
                 f"{what} are not DroneRad's own: the roll angle's sine and cosine are off the unit circle or features lie "
                 "outside their bounds. Observation wrappers (NormalizeObservation, VecNormalize) change them; give the "
                 "experts the environment's observations, unwrapped"
             )
         return obs
+
+    @cached_property
+    def _check_low(self) -> np.ndarray:
+        return (self.low - _CHECK_TOLERANCE).astype(np.float64)
+
+    @cached_property
+    def _check_high(self) -> np.ndarray:
+        return (self.high + _CHECK_TOLERANCE).astype(np.float64)
 
     def decode(self, observation: np.ndarray) -> DecodedObservation:
         """Physical quantities from observations ``[..., D]`` (the inverse of :func:`encode`)."""
@@ -230,6 +237,29 @@ class ObservationLayout:
             time_left=obs[..., t],
             measurement_phase=obs[..., t + 1],
         )
+
+
+_CHECK_TOLERANCE = 1e-3
+"""How far off its invariants a feature may be and still be the environment's own (float32 rounding)."""
+_NOT_FINITE, _NOT_OURS = 1, 2
+
+
+@njit(cache=True)
+def _check_rows(obs, low, high):
+    """0 when every row of ``obs`` is finite and on the layout's invariants; ``_NOT_FINITE`` or ``_NOT_OURS``.
+    (Compiled: the experts check every step's observation, and as array operations the check
+    cost an expert's step more than tracking its plan.)"""
+    for i in range(obs.shape[0]):
+        for j in range(obs.shape[1]):
+            if not math.isfinite(obs[i, j]):
+                return _NOT_FINITE
+    for i in range(obs.shape[0]):
+        if abs(math.hypot(obs[i, SIN_THETA], obs[i, COS_THETA]) - 1.0) > _CHECK_TOLERANCE:
+            return _NOT_OURS
+        for j in range(obs.shape[1]):
+            if obs[i, j] < low[j] or obs[i, j] > high[j]:
+                return _NOT_OURS
+    return 0
 
 
 @njit(cache=True)

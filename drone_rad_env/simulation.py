@@ -43,8 +43,8 @@ _CAUSE_NAMES = np.array(CAUSES, dtype=object)
 _ENTROPY = _belief.ENTROPY
 # columns of the per-batch constant row
 (_C_DT, _C_SUBSTEPS, _C_SPM, _C_CAPTURE_RADIUS, _C_CAPTURE_SPEED, _C_MAX_STEPS, _C_POISSON, _C_INTERVAL, _C_R_MIN,
- _C_SLOTS, _C_THRUST_SCALE, _C_THRUST_OFFSET, _C_MOMENT_SCALE) = range(13)
-_N_CONSTANTS = 13
+ _C_SLOTS, _C_THRUST_SCALE, _C_THRUST_OFFSET, _C_MOMENT_SCALE, _C_IMAGES) = range(14)
+_N_CONSTANTS = 14
 
 
 def _thrust_scale(params: QuadrotorParams) -> float:
@@ -89,12 +89,13 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
     dt, substeps, spm = constants[_C_DT], int(constants[_C_SUBSTEPS]), int(constants[_C_SPM])
     dwell, poisson, r_min = constants[_C_INTERVAL], constants[_C_POISSON] > 0.5, constants[_C_R_MIN]
     slots, max_steps = int(constants[_C_SLOTS]), constants[_C_MAX_STEPS]
+    images = constants[_C_IMAGES] > 0.5
     for i in prange(n):
         if reset[i]:
             _start_episode(i, generate, given_start, given_source, given_obstacles, given_arena, generator, pool, cursor,
                            state, steps, scene, obstacles, arena, attenuating, interval, positions, readings, paths,
                            counts, last_reading, cells, prior, belief_params, log_mass, report, modes, image, cause, distance,
-                           terms, strength_prior, dwell, poisson, r_min, spm, relative_error, belief_settings)
+                           terms, strength_prior, dwell, poisson, r_min, spm, relative_error, belief_settings, images)
         elif advance:
             # fly: the action clipped to [-1, 1], mapped to thrust and moment, held for dt
             a0, a1 = min(max(actions[i, 0], -1.0), 1.0), min(max(actions[i, 1], -1.0), 1.0)
@@ -117,7 +118,7 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
                 entropy_before = report[i, _ENTROPY]
                 _measure(i, x, y, pool, cursor, interval, positions, readings, paths, counts, last_reading, cells,
                          prior, belief_params, obstacles, attenuating, log_mass, report, modes, image, dwell, poisson,
-                         belief_settings)
+                         belief_settings, images)
                 terms[i, _INFORMATION] = information_term(entropy_before, report[i, _ENTROPY], weights)
         else:
             continue
@@ -135,8 +136,9 @@ _batch_serial, _batch_parallel = serial_and_parallel(_batch_kernel)
 
 @njit(cache=True)
 def _measure(i, x, y, pool, cursor, interval, positions, readings, paths, counts, last_reading, cells, prior,
-             belief_params, obstacles, attenuating, log_mass, report, modes, image, dwell, poisson, belief_settings):
-    """Close sub-environment ``i``'s interval at ``(x, y)``: the reading, the posterior, a new interval."""
+             belief_params, obstacles, attenuating, log_mass, report, modes, image, dwell, poisson, belief_settings, images):
+    """Close sub-environment ``i``'s interval at ``(x, y)``: the reading, the posterior (and its image
+    when ``images``), a new interval."""
     u1, u2 = pool[i, cursor[i]], pool[i, cursor[i] + 1]
     cursor[i] += 2
     reading = _sensor.close_interval(interval[i], x, y, dwell, poisson, u1, u2, positions[i], readings[i], paths[i],
@@ -148,7 +150,8 @@ def _measure(i, x, y, pool, cursor, interval, positions, readings, paths, counts
         modes[i, :, :] = np.nan
     _belief.summarize(cells[i], prior[i], belief_params[i], obstacles[i], attenuating[i], positions[i], readings[i],
                       paths[i], n, modes[i], belief_settings, log_mass[i], report[i])
-    _belief_image(log_mass[i], image[i])
+    if images:
+        _belief_image(log_mass[i], image[i])
     _sensor.clear_interval(interval[i], x, y)
 
 
@@ -169,7 +172,7 @@ def _belief_image(log_mass, image):
 def _start_episode(i, generate, given_start, given_source, given_obstacles, given_arena, generator, pool, cursor, state,
                    steps, scene, obstacles, arena, attenuating, interval, positions, readings, paths, counts,
                    last_reading, cells, prior, belief_params, log_mass, report, modes, image, cause, distance, terms,
-                   strength_prior, dwell, poisson, r_min, spm, relative_error, belief_settings):
+                   strength_prior, dwell, poisson, r_min, spm, relative_error, belief_settings, images):
     """A new episode in sub-environment ``i``: its scene, the drone at rest at the start, the first reading."""
     if generate:
         counter = np.empty(1, dtype=np.int64)
@@ -211,7 +214,7 @@ def _start_episode(i, generate, given_start, given_source, given_obstacles, give
     _sensor.accumulate(interval[i], x, y, rate, float(spm // 2), False)
     _sensor.accumulate(interval[i], x, y, rate, float(spm - spm // 2), True)
     _measure(i, x, y, pool, cursor, interval, positions, readings, paths, counts, last_reading, cells, prior,
-             belief_params, obstacles, attenuating, log_mass, report, modes, image, dwell, poisson, belief_settings)
+             belief_params, obstacles, attenuating, log_mass, report, modes, image, dwell, poisson, belief_settings, images)
 
 
 class BatchSimulation:
@@ -224,11 +227,13 @@ class BatchSimulation:
     ``positions`` ``[n, C, 2]``, ``readings`` ``[n, C]``, ``paths`` ``[n, C, 5]``, ``counts``
     ``[n]``); the belief (``report`` ``[n, N_REPORT]``, the columns of
     :mod:`drone_rad_env.belief`, and ``log_mass`` ``[n, NY, NX]``, the cells' normalised log
-    posterior); the task (``cause``, ``distance``, ``terms`` ``[n, 6]``); ``observations``
-    ``[n, D]``.
+    posterior, and with ``images`` its image ``image`` ``[n, NY, NX]``, the cells' masses over
+    the peak's, which the observation ``"belief_map"`` and rendering show; without, it stays
+    zero and a reading costs a tenth less); the task (``cause``, ``distance``, ``terms``
+    ``[n, 6]``); ``observations`` ``[n, D]``.
     """
 
-    def __init__(self, num_envs: int, config: DroneRadConfig):
+    def __init__(self, num_envs: int, config: DroneRadConfig, images: bool = True):
         self.num_envs, self.config = num_envs, config
         n, c = num_envs, config.history_capacity
         k = max(config.max_obstacles, 1)
@@ -269,6 +274,7 @@ class BatchSimulation:
         constants[_C_INTERVAL], constants[_C_R_MIN], constants[_C_SLOTS] = config.measurement_interval, config.min_distance, config.observed_obstacles
         constants[_C_THRUST_SCALE], constants[_C_THRUST_OFFSET] = _thrust_scale(params), params.hover_thrust
         constants[_C_MOMENT_SCALE] = params.max_moment
+        constants[_C_IMAGES] = images
         self._constants = constants
         self._params = params.as_array()
         self._weights = config.reward_weights.as_array()

@@ -55,3 +55,24 @@ def test_actions_are_clipped_and_zero_is_hover():
     reference = gym.make("DroneRad-v1")
     reference.reset(seed=0)
     assert data_equivalence(env.step(np.array([3.0, -2.0])), reference.step(np.array([1.0, -1.0])), exact=True)
+
+
+def test_the_posterior_image_is_kept_only_where_something_shows_it():
+    from drone_rad_env.config import DroneRadConfig
+
+    config = DroneRadConfig.from_keywords()
+    shown, hidden = simulation.BatchSimulation(3, config, images=True), simulation.BatchSimulation(3, config, images=False)
+    for sim in (shown, hidden):
+        sim.streams.seed(slice(None), [np.random.default_rng(s) for s in range(3)])
+        sim.reset(np.ones(3, dtype=bool))
+        for _ in range(12):  # a reading in flight too
+            sim.step(np.zeros((3, 2)))
+    np.testing.assert_array_equal(shown.report, hidden.report)  # the belief itself is the same
+    np.testing.assert_array_equal(shown.observations, hidden.observations)
+    assert not hidden.image.any()
+    peak = np.exp(shown.log_mass - shown.log_mass.max(axis=(1, 2), keepdims=True))
+    np.testing.assert_allclose(shown.image, peak.astype(np.float32), rtol=1e-6)
+    # the envs keep it for the belief-map observation and for rendering only
+    assert not DroneRadVectorEnv(2)._sim._constants[simulation._C_IMAGES]
+    assert DroneRadVectorEnv(2, observation="belief_map")._sim._constants[simulation._C_IMAGES]
+    assert DroneRadVectorEnv(2, render_mode="rgb_array")._sim._constants[simulation._C_IMAGES]
