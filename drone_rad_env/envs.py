@@ -16,6 +16,7 @@ from drone_rad_env.config import DroneRadConfig
 from drone_rad_env.interface import KnownScene, Posterior
 from drone_rad_env.scenarios import PRESETS, Scenario, make_preset
 from drone_rad_env.simulation import BatchSimulation, action_to_control, control_to_action
+from drone_rad_env.task import RUNNING
 
 __all__ = ["DroneRadEnv", "DroneRadVectorEnv"]
 
@@ -351,13 +352,14 @@ class DroneRadEnv(_SearchEnv, gym.Env):
             raise RuntimeError("call reset() before step()")
         sim = self._sim
         sim.step(_check_actions(action, (2,))[None])
-        terminated = bool(sim.cause[0] != 0)
-        truncated = not terminated and bool(sim.steps[0] >= self._config.max_episode_steps)
+        steps = int(sim.steps[0])
+        terminated = int(sim.cause[0]) != RUNNING
+        truncated = not terminated and steps >= self._config.max_episode_steps
         if self.render_mode is not None:
             self._trajectory.append(sim.state[0, :2].copy())
-        if self.render_mode == "human":
-            self.render()
-        return self._first_row(), float(sim.terms[0].sum()), terminated, truncated, self._info(truncated, bool(sim.measured[0]))
+            if self.render_mode == "human":
+                self.render()
+        return self._first_row(), float(sim.terms[0].sum()), terminated, truncated, self._info(truncated, sim.reading_after(steps))
 
     def _first_row(self):
         obs = self._observe(slice(0, 1))
@@ -472,7 +474,7 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         sim = self._sim
         restart = self._autoreset
         sim.step(actions, restart)
-        terminated = sim.cause != 0
+        terminated = sim.cause != RUNNING
         truncated = ~terminated & (sim.steps >= self._config.max_episode_steps)
         terminated[restart] = False
         truncated[restart] = False

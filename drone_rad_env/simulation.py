@@ -363,7 +363,12 @@ class BatchSimulation:
     @property
     def measured(self) -> np.ndarray:
         """Whether a reading arrived with the latest step (or reset) ``[n]``."""
-        return self.steps % self._steps_per_measurement == 0
+        return self.reading_after(self.steps)
+
+    def reading_after(self, steps):
+        """Whether a reading arrives with the step that brings an episode to ``steps`` steps (an
+        int, or an array of them): one at the reset, then one every measurement interval."""
+        return steps % self._steps_per_measurement == 0
 
     def scenario(self, i: int) -> Scenario:
         """Sub-environment ``i``'s current scene as a :class:`~drone_rad_env.Scenario`."""
