@@ -129,7 +129,9 @@ def test_calibration_on_flights_in_the_env(env_calibration):
     # (1003); 1-3 m 0.926 (1298) / 0.905 (1415); > 3 m 0.961 (3632) / 0.971 (3830); among the reliable
     # 0.924 / 0.886; far-off reliable 0.71 % (9 of 1272) / 1.20 % (12 of 1003), judged against 1 % plus
     # three standard errors of a 1 % rate among that many (12 of 1003 is what a 1 % rate gives 30 % of
-    # the time).
+    # the time). On ten other seeds (1000-10000, about 4100 episodes each): far-off reliable 0.47 %
+    # (21 of 4422) / 0.58 % (19 of 3282, Wilson 95 % interval 0.37-0.90 %), among the reliable 0.917 /
+    # 0.879, reliable share 0.213 / 0.158.
     # Broad posteriors cover more than 95 % in the env by design: the prior is uniform over the arena
     # (issue 7), the generator keeps the source 1 m from the walls and 4 m from the start; on the
     # synthetic flights, whose sources follow the prior, the same band is 0.896.
