@@ -22,6 +22,7 @@ within the control limits; the roll-outs run the compiled RK4 step of
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any
 
 import numpy as np
@@ -81,6 +82,7 @@ _HOVER_GAINS: dict[tuple[bytes, bytes, QuadrotorDynamics], np.ndarray] = {}
 """The hover gains by value of the weights and the dynamics (each expert builds its own settings,
 so a cache by identity would solve the Riccati equation again for every expert made)."""
 _HOVER_GAINS_KEPT = 64
+_HOVER_GAINS_LOCK = threading.Lock()  # experts in several threads share the cache
 
 
 def hover_lqr_gain(dynamics: QuadrotorDynamics, settings: ILQRSettings) -> np.ndarray:
@@ -94,13 +96,15 @@ def hover_lqr_gain(dynamics: QuadrotorDynamics, settings: ILQRSettings) -> np.nd
     _check(dynamics, settings)
     weights = settings.weights
     key = (np.ascontiguousarray(weights.Q).tobytes(), np.ascontiguousarray(weights.R).tobytes(), dynamics)
-    gain = _HOVER_GAINS.get(key)
+    with _HOVER_GAINS_LOCK:
+        gain = _HOVER_GAINS.get(key)
     if gain is None:
         gain = _riccati_gain(dynamics, weights)
         gain.setflags(write=False)
-        if len(_HOVER_GAINS) >= _HOVER_GAINS_KEPT:  # the oldest goes (a sweep over many weights stays bounded)
-            del _HOVER_GAINS[next(iter(_HOVER_GAINS))]
-        _HOVER_GAINS[key] = gain
+        with _HOVER_GAINS_LOCK:
+            if len(_HOVER_GAINS) >= _HOVER_GAINS_KEPT:  # the oldest goes (a sweep over many weights stays bounded)
+                del _HOVER_GAINS[next(iter(_HOVER_GAINS))]
+            gain = _HOVER_GAINS.setdefault(key, gain)
     return gain
 
 

@@ -49,8 +49,8 @@ class _SearchEnv:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode
         self._config = config
-        # the posterior's image only where something shows it
-        self._sim = BatchSimulation(num_envs, config, images=config.observation == "belief_map" or render_mode is not None)
+        # the posterior's image kept at every reading only for the observation that shows it
+        self._sim = BatchSimulation(num_envs, config, images=config.observation == "belief_map")
 
     @property
     def config(self) -> DroneRadConfig:

@@ -10,6 +10,8 @@ compile their kernel twice and choose per call.
 
 from __future__ import annotations
 
+import os
+import threading
 import types
 
 import numba
@@ -23,6 +25,7 @@ PARALLEL_BATCH = 64
 
 _THREADSAFE_LAYERS = ("tbb", "omp")
 _PARALLEL_CHECKED: list[bool] = []
+_CHECKING = threading.Lock()  # the first check may run a parallel region: one thread at a time
 
 
 def serial_and_parallel(function):
@@ -43,13 +46,30 @@ def parallel_is_safe() -> bool:
     """Whether a parallel kernel may run: numba's threading layer must allow calls from several
     Python threads at once (tbb or omp; the workqueue layer aborts the process if two collide)."""
     if not _PARALLEL_CHECKED:
-        try:
-            layer = numba.threading_layer()
-        except ValueError:  # no parallel region has run yet: run a trivial one to choose the layer
-            _touch_threads(np.zeros(2))
-            layer = numba.threading_layer()
-        _PARALLEL_CHECKED.append(layer in _THREADSAFE_LAYERS)
+        with _CHECKING:
+            if not _PARALLEL_CHECKED:
+                try:
+                    layer = numba.threading_layer()
+                except ValueError:  # no parallel region has run yet: run a trivial one to choose the layer
+                    _touch_threads(np.zeros(2))
+                    layer = numba.threading_layer()
+                _PARALLEL_CHECKED.append(layer in _THREADSAFE_LAYERS)
     return _PARALLEL_CHECKED[0]
+
+
+def _after_fork_in_child() -> None:
+    """GNU OpenMP cannot run in a process forked from one that has used it (it terminates the
+    child): there the serial builds run (the same results, on one thread)."""
+    try:
+        layer = numba.threading_layer()
+    except ValueError:
+        return  # no parallel region ran before the fork: the child chooses its own layer
+    if layer == "omp":
+        _PARALLEL_CHECKED[:] = [False]
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 @njit(cache=True, parallel=True)

@@ -55,7 +55,7 @@ def picture(sim, i: int, trajectory: np.ndarray | None = None) -> Scene:
         readings=sim.positions[i, : sim.counts[i]].copy(), estimate=report[belief.EST_X : belief.EST_Y + 1].copy(),
         credible_radius=float(report[belief.RADIUS]), estimate_reliable=bool(report[belief.RELIABLE] > 0.5),
         time=float(sim.steps[i] * sim.config.control_period), reading=float(sim.last_reading[i]),
-        belief=sim.image[i].copy(),
+        belief=sim.belief_image(i),
     )
 
 

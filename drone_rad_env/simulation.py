@@ -228,9 +228,10 @@ class BatchSimulation:
     ``[n]``); the belief (``report`` ``[n, N_REPORT]``, the columns of
     :mod:`drone_rad_env.belief`, and ``log_mass`` ``[n, NY, NX]``, the cells' normalised log
     posterior, and with ``images`` its image ``image`` ``[n, NY, NX]``, the cells' masses over
-    the peak's, which the observation ``"belief_map"`` and rendering show; without, it stays
-    zero and a reading costs a tenth less); the task (``cause``, ``distance``, ``terms``
-    ``[n, 6]``); ``observations`` ``[n, D]``.
+    the peak's, which the observation ``"belief_map"`` shows, kept at every reading; without,
+    it stays zero, a reading costs a tenth less, and :meth:`belief_image` computes one on
+    demand); the task (``cause``, ``distance``, ``terms`` ``[n, 6]``); ``observations``
+    ``[n, D]``.
     """
 
     def __init__(self, num_envs: int, config: DroneRadConfig, images: bool = True):
@@ -275,6 +276,7 @@ class BatchSimulation:
         constants[_C_THRUST_SCALE], constants[_C_THRUST_OFFSET] = _thrust_scale(params), params.hover_thrust
         constants[_C_MOMENT_SCALE] = params.max_moment
         constants[_C_IMAGES] = images
+        self._images = images
         self._constants = constants
         self._params = params.as_array()
         self._weights = config.reward_weights.as_array()
@@ -404,6 +406,15 @@ class BatchSimulation:
             "reading": self.last_reading[index].copy(),
             "reward_terms": self.terms[index].copy(),
         }
+
+    def belief_image(self, i: int) -> np.ndarray:
+        """Sub-environment ``i``'s posterior image ``[NY, NX]`` (float32, a fresh array): the kept
+        one, or the same computed now from ``log_mass`` where images are not kept."""
+        if self._images:
+            return self.image[i].copy()
+        image = np.zeros(self.image.shape[1:], dtype=np.float32)
+        _belief_image(self.log_mass[i], image)
+        return image
 
     def info_row(self, i: int) -> dict[str, Any]:
         """Sub-environment ``i``'s row of :meth:`info`, as Python scalars (the two vectors as

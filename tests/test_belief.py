@@ -506,3 +506,28 @@ def test_a_large_batch_runs_in_parallel_and_equals_the_serial_run(monkeypatch):
     assert calls == ["_estimate_parallel", "_estimate_serial"]
     for f in range(n):
         assert_same(batched[f], serial[f])
+
+
+def test_a_forked_child_estimates_after_its_parent_ran_the_parallel_build():
+    # GNU OpenMP terminates a child forked from a process that used it; the child runs the serial build
+    import multiprocessing
+
+    from drone_rad_env import parallel
+
+    if "fork" not in multiprocessing.get_all_start_methods():
+        pytest.skip("no fork on this platform")
+    n = parallel.PARALLEL_BATCH
+    fl = flights(n, 5, n_readings=5)
+    kwargs = dict(background=fl.background, obstacles=fl.obstacles, path_rows=fl.paths, strength_range=(300.0, 5.0e4))
+    expected = estimate_sources(fl.positions, fl.readings, **kwargs).position
+    context = multiprocessing.get_context("fork")
+    queue = context.Queue()
+    child = context.Process(target=_estimate_into, args=(queue, fl, kwargs))
+    child.start()
+    child.join(timeout=120)
+    assert child.exitcode == 0
+    np.testing.assert_array_equal(queue.get(timeout=5), expected)
+
+
+def _estimate_into(queue, fl, kwargs):
+    queue.put(estimate_sources(fl.positions, fl.readings, **kwargs).position)

@@ -97,3 +97,36 @@ def test_replan_guesses_in_order(settings, dynamics, paper_plan):
     half = dynamics.rollout(x0, guesses[2])[settings.horizon // 2]
     assert np.linalg.norm(half[:2] - waypoints[0]) < np.linalg.norm(x0[:2] - waypoints[0])
     assert replan_guesses(dynamics, settings, x0, GOAL, obstacles=OBSTACLE, detours=False).shape == (1, settings.horizon, 2)
+
+
+def test_the_hover_gain_cache_is_shared_by_threads(monkeypatch):
+    import sys
+    import threading
+
+    from baselines import guesses
+
+    monkeypatch.setattr(guesses, "_HOVER_GAINS", {})
+    monkeypatch.setattr(guesses, "_HOVER_GAINS_KEPT", 8)
+    errors = []
+    dynamics = ILQRSettings.paper_high_cost().make_dynamics()
+
+    def work(offset):
+        try:
+            for k in range(12):
+                settings = ILQRSettings.paper_high_cost(R=0.1 + 0.001 * (k + 12 * offset))
+                gain = hover_lqr_gain(dynamics, settings)
+                assert gain.shape == (2, 6) and not gain.flags.writeable
+        except Exception as e:  # noqa: BLE001 (the test reports whatever a thread hit)
+            errors.append(repr(e))
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as possible, so that a race shows
+    try:
+        threads = [threading.Thread(target=work, args=(t,)) for t in range(4)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+    finally:
+        sys.setswitchinterval(interval)
+    assert errors == [] and len(guesses._HOVER_GAINS) <= 8

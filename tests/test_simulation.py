@@ -72,7 +72,11 @@ def test_the_posterior_image_is_kept_only_where_something_shows_it():
     assert not hidden.image.any()
     peak = np.exp(shown.log_mass - shown.log_mass.max(axis=(1, 2), keepdims=True))
     np.testing.assert_allclose(shown.image, peak.astype(np.float32), rtol=1e-6)
-    # the envs keep it for the belief-map observation and for rendering only
+    # without kept images, one is computed on demand (rendering asks so), the same as the kept one
+    for i in range(3):
+        np.testing.assert_array_equal(hidden.belief_image(i), shown.image[i])
+        np.testing.assert_array_equal(shown.belief_image(i), shown.image[i])
+    # the envs keep it for the belief-map observation only
     assert not DroneRadVectorEnv(2)._sim._constants[simulation._C_IMAGES]
+    assert not DroneRadVectorEnv(2, render_mode="rgb_array")._sim._constants[simulation._C_IMAGES]
     assert DroneRadVectorEnv(2, observation="belief_map")._sim._constants[simulation._C_IMAGES]
-    assert DroneRadVectorEnv(2, render_mode="rgb_array")._sim._constants[simulation._C_IMAGES]
