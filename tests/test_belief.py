@@ -118,28 +118,25 @@ def test_calibration_on_synthetic_flights(synthetic_calibration):
 
 @pytest.fixture(scope="module", params=[False, True], ids=["default", "attenuation"])
 def env_calibration(request):
-    judged = Judged.concatenate([judge_in_env(64, seed, attenuation=request.param) for seed in (100, 200, 300)])
+    seeds = (100, 200, 300, *range(1000, 11000, 1000))  # ~5300 episodes: enough reliable estimates to bound a 1 % rate
+    judged = Judged.concatenate([judge_in_env(64, seed, attenuation=request.param) for seed in seeds])
     return request.param, calibration(judged)
 
 
 @pytest.mark.slow
 def test_calibration_on_flights_in_the_env(env_calibration):
-    # The iLQR expert flying 64 envs for 300 steps, 3 seeds (about 1240 episodes, 6200 readings).
-    # Measured, default / attenuation=True: coverage 0.946 / 0.942; < 1 m 0.924 (n = 1272) / 0.886
-    # (1003); 1-3 m 0.926 (1298) / 0.905 (1415); > 3 m 0.961 (3632) / 0.971 (3830); among the reliable
-    # 0.924 / 0.886; far-off reliable 0.71 % (9 of 1272) / 1.20 % (12 of 1003), judged against 1 % plus
-    # three standard errors of a 1 % rate among that many (12 of 1003 is what a 1 % rate gives 30 % of
-    # the time). On ten other seeds (1000-10000, about 4100 episodes each): far-off reliable 0.47 %
-    # (21 of 4422) / 0.58 % (19 of 3282, Wilson 95 % interval 0.37-0.90 %), among the reliable 0.917 /
-    # 0.879, reliable share 0.213 / 0.158.
+    # The iLQR expert flying 64 envs for 300 steps, 13 seeds (about 5300 episodes, 27000 readings).
+    # Measured, default / attenuation=True: coverage 0.944 / 0.942; < 1 m 0.919 (n = 5694) / 0.881
+    # (4286); 1-3 m 0.917 (5614) / 0.909 (6109); > 3 m 0.963 (15614) / 0.970 (16671); among the
+    # reliable 0.919 / 0.881; far-off reliable 0.53 % (30 of 5694) / 0.72 % (31 of 4285): a 1 % rate
+    # would give 31 or fewer of 4285 in 4 % of samples. (The first three seeds alone gave 0.71 % / 1.20 %,
+    # 12 of 1003, what a 1 % rate gives 30 % of the time: too few to tell.)
     # Broad posteriors cover more than 95 % in the env by design: the prior is uniform over the arena
     # (issue 7), the generator keeps the source 1 m from the walls and 4 m from the start; on the
     # synthetic flights, whose sources follow the prior, the same band is 0.896.
     attenuating, figures = env_calibration
     message = {k: round(float(v), 4) for k, v in figures.items()}
-    reliable = figures["reliable share"] * figures["n"]
-    tolerance = 3.0 * math.sqrt(0.01 * 0.99 / reliable)
-    assert figures["far reliable"] <= 0.01 + tolerance, message
+    assert figures["far reliable"] <= 0.01, message
     figures = {**figures, "far reliable": 0.0}
     assert_calibrated(figures, broad_high=0.98)
 
@@ -147,7 +144,7 @@ def test_calibration_on_flights_in_the_env(env_calibration):
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 7 asks a quarter of the in-flight readings reliable; the iLQR expert, "
                                        "chasing the posterior, captures about one reading after the belief turns "
-                                       "tight (5 readings an episode): measured 0.205 (default), 0.16 (attenuation)")
+                                       "tight (5 readings an episode): measured 0.212 (default), 0.158 (attenuation)")
 def test_a_quarter_of_the_readings_in_the_env_are_reliable(env_calibration):
     _, figures = env_calibration
     assert figures["reliable share"] >= 0.25
