@@ -37,7 +37,7 @@ What it reports (:class:`SourceEstimate`): the estimate, the strength, the posit
 disc about the estimate that holds 90 % of the posterior mass), the position entropy, the mass
 of the dominant mode (the posterior within ``mode_separation`` of the estimate), the best
 cell of the rest (the second mode) and its mass, and ``reliable``: the credible radius is at
-most ``reliable_radius`` (1 m), the point estimate is a fit (three readings or more) and the fit
+most ``reliable_radius`` (2 m), the point estimate is a fit (three readings or more) and the fit
 explains the readings (its chi-square within what counting noise leaves: readings that no source
 of the prior explains, such as no signal above the background anywhere, are never reliable). A
 mirror ambiguity shows as two modes and a wide radius.
@@ -91,7 +91,7 @@ class BeliefSettings:
     strength_margin: float = 2.0
     relative_error: float = 0.01
     credible_mass: float = 0.9
-    reliable_radius: float = 1.0
+    reliable_radius: float = 2.0
     mode_separation: float = 2.0
     max_iterations: int = 30
 
@@ -1430,7 +1430,7 @@ class SourceEstimate:
             repeated when there is no mass elsewhere).
         second_mode_mass: posterior mass within ``mode_separation`` of the second mode, outside
             the first.
-        reliable: ``credible_radius <= reliable_radius`` (1 m), from a fit (three readings or more)
+        reliable: ``credible_radius <= reliable_radius`` (2 m), from a fit (three readings or more)
             that explains the readings.
         chi_square: the weighted sum of squared residuals at the estimate.
         converged: the refinement met its tolerance.

@@ -1,4 +1,4 @@
-"""``DroneRad-v1``: the scalar environment and its natively batched vector environment."""
+"""``DroneRad-v2``: the scalar environment and its natively batched vector environment."""
 
 from __future__ import annotations
 
@@ -189,7 +189,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     | 10      | known background, ``log10(1 + cps) / 6``                    | 0   | 2   |
     | 11-12   | the estimate (the posterior's refined maximum) minus the drone | -3 | 3  |
     | 13-14   | the same in metres, clipped to +-1 m (fine approach)        | -1  | 1   |
-    | 15      | 1 when the estimate is reliable (90 % radius <= 1 m, a fit) | 0   | 1   |
+    | 15      | 1 when the estimate is reliable (90 % radius <= 2 m, a fit) | 0   | 1   |
     | 16      | root of the posterior's second moments about the estimate   | 0   | 2   |
     | 17      | 90 % credible radius about the estimate                     | 0   | 2   |
     | 18      | posterior mass within 2 m of the estimate (the mode's)      | 0   | 1   |
@@ -260,7 +260,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ```python
     >>> import gymnasium as gym
     >>> import drone_rad_env
-    >>> env = gym.make("DroneRad-v1", scenario="paper_obstacle", noise="none")
+    >>> env = gym.make("DroneRad-v2", scenario="paper_obstacle", noise="none")
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape, info["cause"]
     ((49,), '')
@@ -289,9 +289,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ## Vectorized environment
 
     ```python
-    >>> envs = gym.make_vec("DroneRad-v1", num_envs=3)
+    >>> envs = gym.make_vec("DroneRad-v2", num_envs=3)
     >>> envs
-    DroneRadVectorEnv(DroneRad-v1, num_envs=3)
+    DroneRadVectorEnv(DroneRad-v2, num_envs=3)
 
     ```
 
@@ -300,6 +300,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
 
     ## Version History
 
+    * v2: ``estimate_reliable`` (and the observation's reliable feature) means a 90 % credible
+      radius within 2 m instead of 1 m: in flight a third of the readings are flagged instead
+      of a fifth, at most 1 % of them more than 3 m off the source.
     * v1: The source estimate is a Bayesian posterior (grid over the arena, strength
       marginalised, the Levenberg-Marquardt fit refining its maximum); the observation carries
       its credible radius, mode and entropy (49 features instead of 43) and its obstacle slots
@@ -375,7 +378,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
         if self.render_mode is None:
             gym.logger.warn(
                 "You are calling render method without specifying any render mode. "
-                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v1", render_mode="rgb_array")'
+                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v2", render_mode="rgb_array")'
             )
             return None
         if not self._started:

@@ -62,7 +62,7 @@ BELIEF_FEATURES = (
     ("estimate_dy", -3.0, 3.0, "estimated source y minus drone y, / 10 m"),
     ("estimate_fine_dx", -1.0, 1.0, "the same offset in metres, clipped to +-1 m"),
     ("estimate_fine_dy", -1.0, 1.0, "the same offset in metres, clipped to +-1 m"),
-    ("estimate_reliable", 0.0, 1.0, "1 when the 90 % credible radius is at most 1 m and the fit explains the readings"),
+    ("estimate_reliable", 0.0, 1.0, "1 when the 90 % credible radius is at most 2 m and the fit explains the readings"),
     ("estimate_std", 0.0, 2.0, "root of the posterior's second moments about the estimate, / 10 m"),
     ("credible_radius", 0.0, 2.0, "radius of the disc about the estimate holding 90 % of the posterior, / 10 m"),
     ("mode_mass", 0.0, 1.0, "posterior mass within 2 m of the estimate"),

@@ -13,7 +13,7 @@ KEYWORDS = {"tier": "cluttered", "min_obstacles": 7, "observed_obstacles": 4}  #
 
 
 def scalar():
-    return gym.make("DroneRad-v1", **KEYWORDS)
+    return gym.make("DroneRad-v2", **KEYWORDS)
 
 
 def vector():

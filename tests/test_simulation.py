@@ -45,14 +45,14 @@ def test_is_success_is_the_capture_cause_by_its_named_code():
 
 
 def test_actions_are_clipped_and_zero_is_hover():
-    env = gym.make("DroneRad-v1")
+    env = gym.make("DroneRad-v2")
     env.reset(seed=0)
     params = env.unwrapped.config.params
     np.testing.assert_allclose(env.unwrapped.action_to_control(np.zeros(2)), [params.hover_thrust, 0.0])
     np.testing.assert_allclose(env.unwrapped.action_to_control(np.array([5.0, -5.0])), env.unwrapped.action_to_control(np.array([1.0, -1.0])))
     control = np.array([7.0, 0.02])
     np.testing.assert_allclose(env.unwrapped.action_to_control(env.unwrapped.control_to_action(control)), control)
-    reference = gym.make("DroneRad-v1")
+    reference = gym.make("DroneRad-v2")
     reference.reset(seed=0)
     assert data_equivalence(env.step(np.array([3.0, -2.0])), reference.step(np.array([1.0, -1.0])), exact=True)
 

@@ -53,12 +53,12 @@ guidance:
 eval:
   every_timesteps: 499968
   episodes: 64
-env_id: DroneRad-v1
+env_id: DroneRad-v2
 seed: 0
 observed_obstacles: 4
 trained_timesteps: 4005888
-wall_time_s: 202.4
-steps_per_s: 19793.9
+wall_time_s: 552.0
+steps_per_s: 7256.7
 versions:
   drone-rad: 0.2.0
   gymnasium: 1.4.0
