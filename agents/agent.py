@@ -127,8 +127,6 @@ def read_run_config(path: Path) -> dict[str, Any]:
     return config
 
 
-
-
 class PPOAgent:
     """A trained policy (PPO, or sb3-contrib's RecurrentPPO) with its normaliser and action layer.
 

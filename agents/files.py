@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 from pathlib import Path
 from typing import Any
 
@@ -35,18 +36,26 @@ def hyperparameters_of(path: str | Path, env_id: str) -> dict[str, Any]:
 def whole_hyperparameter(value: Any, key: str, minimum: int = 1) -> int:
     """A count read from YAML (which reads ``6e6`` as a string) as an int ``>= minimum``, or a
     ``ValueError`` naming ``key``."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        number = float("nan")
+    number = _finite(value)
     if not (number >= minimum and number == int(number)):
         raise ValueError(f"hyperparameter {key} must be a whole number >= {minimum}, got {value!r}")
     return int(number)
 
 
 def real_hyperparameter(value: Any, key: str) -> float:
-    """A number read from YAML as a float, or a ``ValueError`` naming ``key``."""
+    """A finite number read from YAML as a float, or a ``ValueError`` naming ``key``."""
+    number = _finite(value)
+    if not math.isfinite(number):
+        raise ValueError(f"hyperparameter {key} must be a finite number, got {value!r}")
+    return number
+
+
+def _finite(value: Any) -> float:
+    """``value`` as a float, NaN for what is no number (a bool, a word) or not finite (``inf`` as a count)."""
+    if isinstance(value, bool):
+        return math.nan
     try:
-        return float(value)
+        number = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"hyperparameter {key} must be a number, got {value!r}") from None
+        return math.nan
+    return number if math.isfinite(number) else math.nan

@@ -53,7 +53,6 @@ def _require_rllib():
 
 def load_rllib_hyperparams(env_id: str = "DroneRad-v2", path: str | Path | None = None) -> dict[str, Any]:
     """The RLlib hyperparameters of ``env_id`` from a YAML file keyed by env id (the shipped one by default)."""
-
     path = RLLIB_HYPERPARAMS if path is None else Path(path)
     config = hyperparameters_of(path, env_id)
     config.setdefault("algorithm", "RLlibPPO")

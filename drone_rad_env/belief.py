@@ -1685,8 +1685,8 @@ def estimate_sources(
     report = np.empty((n_problems, N_REPORT))
     log_mass = np.empty((n_problems, grid_y, grid_x))
     kernel = _estimate_parallel if n_problems >= PARALLEL_BATCH and parallel_is_safe() else _estimate_serial
-    kernel(packed_positions, packed_readings, packed_paths, counts, params, obstacles, previous,
-                    settings_row(settings), grid_x, grid_y, report, log_mass)
+    kernel(packed_positions, packed_readings, packed_paths, counts, params, obstacles, previous, settings_row(settings),
+           grid_x, grid_y, report, log_mass)
     return SourceEstimate.from_report(report)
 
 

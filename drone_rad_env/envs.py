@@ -481,7 +481,7 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         truncated = ~terminated & (sim.steps >= self._config.max_episode_steps)
         terminated[restart] = False
         truncated[restart] = False
-        reward = sim.terms.sum(axis=1).astype(np.float32)
+        reward = sim.reward.astype(np.float32)
         reward[restart] = 0.0
         measured = sim.measured
         ended = terminated | truncated

@@ -90,7 +90,8 @@ def test_the_docstring_example():
 
 def assert_calibrated(figures, *, broad_high=0.95):
     """Issue 7's figures: the truth inside the 90 % credible radius in 85-95 % overall, per radius band and
-    among the reliable; at most 1 % of reliable estimates more than 3 m off; at least a quarter reliable."""
+    among the reliable; at most 1 % of reliable estimates more than 3 m off (the share flagged reliable has its
+    own tests)."""
     message = {k: round(float(v), 4) for k, v in figures.items()}
     for key in ("coverage", "coverage < 1 m", "coverage 1-3 m", "coverage reliable"):
         assert 0.85 <= figures[key] <= 0.95, (key, message)
@@ -134,11 +135,8 @@ def test_calibration_on_flights_in_the_env(env_calibration):
     # Broad posteriors cover more than 95 % in the env by design: the prior is uniform over the arena
     # (issue 7), the generator keeps the source 1 m from the walls and 4 m from the start; on the
     # synthetic flights, whose sources follow the prior, the same band is 0.896.
-    attenuating, figures = env_calibration
-    message = {k: round(float(v), 4) for k, v in figures.items()}
-    assert figures["far reliable"] <= 0.01, message
-    figures = {**figures, "far reliable": 0.0}
-    assert_calibrated(figures, broad_high=0.98)
+    _, figures = env_calibration
+    assert_calibrated(figures, broad_high=0.98)  # far-off reliable <= 1 % among its checks
 
 
 @pytest.mark.slow

@@ -95,5 +95,5 @@ def test_experts_see_every_obstacle_beyond_the_observations_slots():
     obs, _ = env.reset(seed=3)
     frame = expert.view.frame(obs)
     assert frame.obstacle_present.sum() == len(env.unwrapped.scenario.obstacles) >= 5
-    times, causes = run_batch(ILQRExpert, 12, 4_200_000, tier="cluttered", observed_obstacles=1)
+    _, causes = run_batch(ILQRExpert, 12, 4_200_000, tier="cluttered", observed_obstacles=1)
     assert "collision" not in causes.tolist()

@@ -60,3 +60,20 @@ def test_hyperparameters_with_an_unknown_guidance_setting_are_refused_naming_it(
     path.write_text(yaml.safe_dump({"DroneRad-v2": dict(config, n_steps="many")}))
     with pytest.raises(ValueError, match="hyperparameter n_steps must be a whole number"):
         training.load_hyperparams(path=path)
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("n_timesteps", ".inf", "n_timesteps must be a whole number"),  # YAML's infinity: was an OverflowError
+    ("n_envs", True, "n_envs must be a whole number"),
+    ("learning_rate", ".nan", "learning_rate must be a finite number"),
+    ("gamma", True, "gamma must be a finite number"),
+])
+def test_hyperparameters_that_are_not_finite_numbers_are_refused_naming_them(tmp_path, key, value, message):
+    from agents import train as training
+
+    config = training.load_hyperparams()
+    path = tmp_path / "ppo.yml"
+    text = yaml.safe_dump({"DroneRad-v2": dict(config, **{key: "VALUE"})}).replace("'VALUE'", str(value).lower())
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        training.load_hyperparams(path=path)

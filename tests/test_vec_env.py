@@ -40,7 +40,7 @@ def test_adapter_answers_the_environment_interface_row_by_row():
     venv.reset()
     view = EnvView(venv)
     scene = view.known_scene()
-    assert len(scene) == 4 and scene.obstacles.shape[1] == 8  # the max over... each group keeps its own slots
+    assert len(scene) == 4 and scene.obstacles.shape[1] == 8  # the groups' obstacle rows (4 and 8) padded to the larger
     true = view.true_source()
     assert true.shape == (4, 2)
     np.testing.assert_array_equal(true[2:], venv.envs[1].unwrapped.true_source())
