@@ -463,12 +463,15 @@ def clear_cells(cells, prior, params, obstacles):
             cells[2, iy, ix] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def add_reading(cells, params, obstacles, attenuating, reading, path):
     """Add one reading (its count rate and its ``path`` row) to every cell's sums ``A``, ``B``, ``C``.
 
     Cells that the prior excludes are updated too (it costs less than testing them); the
-    summary ignores them.
+    summary ignores them. Compiled with numpy's error model: Python's tests every division for
+    zero, which keeps the loop without obstacles from vectorising (3x slower); every divisor
+    here is positive (a distance floored at ``R_MIN``, a positive variance), so the results are
+    the same to the bit.
     """
     ny, nx = cells.shape[1], cells.shape[2]
     hx = (params[X_MAX] - params[X_MIN]) / nx
@@ -538,7 +541,7 @@ def add_reading(cells, params, obstacles, attenuating, reading, path):
                             if obstacles[j, 3] > 0.0 and obstacles[j, 2] > 0.0:
                                 optical += obstacles[j, 3] * _chord_along(obstacles[j, 0] - qx, obstacles[j, 1] - qy,
                                                                           obstacles[j, 2], ux, uy, length)
-                    t = math.exp(-optical)
+                    t = math.exp(-optical) if optical > 0.0 else 1.0  # (most lines of sight cross nothing: exp(-0) = 1)
                     if point == 0:
                         t_a = t
                     elif point == 1:
@@ -895,11 +898,12 @@ def _gaussian_disc_mass(radius, l1, l2):
     return inside / whole  # the same rule for the whole plane, so that the mass tends to exactly 1
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _profile_chi_square(cells, prior, k_low, k_high, q_cells):
     """Each cell's chi-square at its best strength in ``[k_low, k_high]`` into ``q_cells`` (1e300
-    outside the prior); returns the smallest. (``fastmath``: this branch-free loop over finite
-    sums vectorises.)"""
+    outside the prior); returns the smallest. (``fastmath`` and numpy's error model, whose
+    division does not test for zero, as Python's does: this branch-free loop over finite sums
+    vectorises.)"""
     ny, nx = prior.shape
     best = 1e300
     for iy in range(ny):
