@@ -36,7 +36,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.engine == "rllib":
         from agents.rllib import load_rllib_hyperparams, train_rllib
 
-        if args.n_envs or args.tensorboard:
+        if args.n_envs is not None or args.tensorboard:
             raise ValueError("--n-envs and --tensorboard are options of the sb3 engine; the RLlib engine takes --env-runners")
         config = load_rllib_hyperparams(args.env, args.config) if args.env else load_rllib_hyperparams(path=args.config)
         run = train_rllib(config, args.output, seed=args.seed, total_timesteps=args.timesteps, env_runners=args.env_runners,
@@ -48,7 +48,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.env_runners is not None:
         raise ValueError("--env-runners is an option of the rllib engine")
     config = load_hyperparams(args.env, args.config) if args.env else load_hyperparams(path=args.config)
-    if args.n_envs:
+    if args.n_envs is not None:
         config["n_envs"] = args.n_envs
     run = train(config, args.output, seed=args.seed, total_timesteps=args.timesteps, tensorboard=args.tensorboard,
                 progress_bar=not args.no_progress, verbose=args.verbose)

@@ -147,7 +147,8 @@ def train_rllib(
     config = dict(config)
     if env_runners is not None:
         config["env_runners"] = whole_hyperparameter(env_runners, "env_runners", minimum=0)
-    budget = int(config["n_timesteps"] if total_timesteps is None else total_timesteps)
+    budget = whole_hyperparameter(config["n_timesteps"] if total_timesteps is None else total_timesteps,
+                                  "n_timesteps" if total_timesteps is None else "total_timesteps")
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     threads = int(config.get("torch_threads", 1))

@@ -172,6 +172,10 @@ def train(
     Returns:
         The run folder.
     """
+    n_envs = whole_hyperparameter(config["n_envs"], "n_envs")
+    rollout = n_envs * whole_hyperparameter(config["n_steps"], "n_steps")
+    budget = whole_hyperparameter(config["n_timesteps"] if total_timesteps is None else total_timesteps,
+                                  "n_timesteps" if total_timesteps is None else "total_timesteps")
     if tensorboard and importlib.util.find_spec("tensorboard") is None:
         raise ValueError('--tensorboard needs the tensorboard package: pip install "drone-rad[tensorboard]"')
     run_dir = Path(run_dir)
@@ -180,8 +184,6 @@ def train(
     if config.get("numba_threads"):
         numba.set_num_threads(min(int(config["numba_threads"]), numba.config.NUMBA_NUM_THREADS))
     set_random_seed(seed)
-    n_envs, rollout = int(config["n_envs"]), int(config["n_envs"]) * int(config["n_steps"])
-    budget = int(config["n_timesteps"] if total_timesteps is None else total_timesteps)
     timesteps = max(math.ceil(budget / rollout), 1) * rollout
     env = make_training_env(config, n_envs, seed)
     eval_settings = dict(config.get("eval", {}) or {})

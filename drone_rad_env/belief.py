@@ -1576,7 +1576,7 @@ def estimate_sources(
 
     Raises:
         ValueError: malformed shapes, numbers that are not real, a non-finite or negative
-            background, ``dwell <= 0``, a non-finite obstacle row or attenuation, a NaN path
+            background, ``dwell <= 0``, an infinite reading or position, a non-finite obstacle row or attenuation, a NaN path
             variance, path rows whose weights do not sum to 1, a negative reading, a bad strength
             range (also one the prior's margin widens beyond floats), an arena too large or too
             small to grid, or a ``min_distance`` that is not positive or larger than the arena, each named.
@@ -1601,6 +1601,8 @@ def estimate_sources(
         raise ValueError(f"background must be finite and non-negative, got {background}")
     if np.any(readings < 0):
         raise ValueError("readings must be non-negative count rates")
+    if np.isinf(readings).any() or np.isinf(positions).any():  # NaN marks a missing reading; infinity is no reading
+        raise ValueError("readings and positions must be finite (NaN marks a missing reading), got an infinity")
     try:
         low, high = (float(v) for v in strength_range)
     except (TypeError, ValueError):

@@ -51,6 +51,8 @@ gap stays passable)."""
 
 def _pair(value: Any, name: str, *, positive: bool) -> tuple[float, float]:
     try:
+        if isinstance(value, (str, bytes)):  # (a string iterates over its characters: "12" is not (1, 2))
+            raise TypeError
         low, high = (float(v) for v in value)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a pair (low, high) of numbers, got {value!r}") from None
@@ -131,7 +133,7 @@ class DroneRadConfig:
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
         if not (isinstance(self.scenario, Scenario) or (isinstance(self.scenario, str) and (self.scenario == "random" or self.scenario in PRESETS))):
             raise ValueError(f"scenario must be 'random', one of the presets {sorted(PRESETS)} or a Scenario, got {self.scenario!r}")
-        if self.tier not in TIERS:
+        if not isinstance(self.tier, str) or self.tier not in TIERS:
             raise ValueError(f"tier must be one of {list(TIERS)}, got {self.tier!r}")
         if self.noise not in NOISE_MODELS:
             raise ValueError(f"noise must be one of {NOISE_MODELS}, got {self.noise!r}")
@@ -181,7 +183,7 @@ class DroneRadConfig:
         if unknown:
             raise ValueError(f"unknown keyword argument(s) {unknown}; the keywords are {sorted(known)}")
         tier = keywords.get("tier", "default")
-        if tier not in TIERS:
+        if not isinstance(tier, str) or tier not in TIERS:
             raise ValueError(f"tier must be one of {list(TIERS)}, got {tier!r}")
         return cls(**{**TIERS[tier], **keywords})
 

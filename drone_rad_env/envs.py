@@ -24,18 +24,26 @@ _RESET_OPTIONS = ("scenario",)
 _AUTORESET_NAMES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
 
 
-def _check_actions(action, shape: tuple[int, ...]) -> np.ndarray:
-    """Actions as float64 of ``shape``, or a ``ValueError`` naming what is wrong with them."""
+def _check_actions(action, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
+    """Actions (or ``name``) as float64 of ``shape``, or a ``ValueError`` naming what is wrong with them."""
     array = np.asarray(action) if not isinstance(action, np.ndarray) else action
     if array.dtype.kind not in "fiu":  # booleans, complex numbers, strings and objects are not actions
-        raise ValueError(f"action must be real numbers with shape {shape}, got {action!r} (dtype {array.dtype})")
+        raise ValueError(f"{name} must be real numbers with shape {shape}, got {action!r} (dtype {array.dtype})")
     array = np.asarray(array, dtype=np.float64)
     if array.shape != shape:
-        raise ValueError(f"action must have shape {shape}, got {array.shape}")
+        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
     # (the scalar env's two numbers checked as floats: the array check costs more than its step's Python)
     if not (math.isfinite(array[0]) and math.isfinite(array[1]) if shape == (2,) else np.isfinite(array).all()):
-        raise ValueError(f"action must be finite, got {array}")
+        raise ValueError(f"{name} must be finite, got {array}")
     return array
+
+
+def _pairs_shape(value, name: str) -> tuple[int, ...]:
+    """The shape of ``value`` if it holds pairs ``[..., 2]``, or a ``ValueError`` naming ``name``."""
+    shape = np.shape(value)
+    if not shape or shape[-1] != 2:
+        raise ValueError(f"{name} must have shape [..., 2], got {shape}")
+    return shape
 
 
 class _SearchEnv:
@@ -64,11 +72,12 @@ class _SearchEnv:
 
     def action_to_control(self, action: np.ndarray) -> np.ndarray:
         """Thrust and moment ``[..., 2]`` for normalised actions (clipped to [-1, 1] as the step clips them)."""
-        action = _check_actions(action, np.shape(action))
+        action = _check_actions(action, _pairs_shape(action, "action"))
         return action_to_control(np.clip(action, -1.0, 1.0), self._config.params)
 
     def control_to_action(self, control: np.ndarray) -> np.ndarray:
-        """The normalised action for ``[F, M]``, clipped to [-1, 1]."""
+        """The normalised action for ``[F, M]`` ``[..., 2]``, clipped to [-1, 1]."""
+        control = _check_actions(control, _pairs_shape(control, "control"), "control")
         return control_to_action(control, self._config.params)
 
     def known_scene(self) -> KnownScene:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import gymnasium as gym
 import numpy as np
 
 from drone_rad_env import belief as _belief
@@ -188,7 +189,11 @@ class EnvView:
             self.config = env.get_attr("config", [0])[0] if self._vec else getattr(env, "unwrapped", env).config
             self.layout = env.get_attr("layout", [0])[0] if self._vec else getattr(env, "unwrapped", env).layout
         except AttributeError:
-            raise ValueError(f"a DroneRad environment is needed, got {env!r}") from None
+            hint = ""
+            if isinstance(getattr(env, "unwrapped", env), gym.vector.VectorEnv):  # sync/async: each copy apart, no batch scene
+                hint = ('; for a batch, gym.make_vec("DroneRad-v2", n, vectorization_mode="vector_entry_point") (the '
+                        "DroneRad vector env) or an SB3 VecEnv of DroneRad envs, not gymnasium's sync or async vector env")
+            raise ValueError(f"a DroneRad environment is needed, got {env!r}{hint}") from None
 
     def _call(self, method: str, concatenate):
         if self._vec:

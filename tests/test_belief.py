@@ -376,14 +376,12 @@ def test_zero_spread_never_reports_zero_uncertainty():
             assert est.position_std > 0.05 and est.credible_radius > 0.1 and np.linalg.det(est.covariance) > 0.0
 
 
-@pytest.mark.parametrize("missing", ["nan reading", "inf reading", "nan position", "invalid"])
+@pytest.mark.parametrize("missing", ["nan reading", "nan position", "invalid"])
 def test_a_missing_reading_is_dropped_and_the_others_used(missing):
     keep = np.arange(10) != 4
     positions, readings, valid = POINTS.copy(), READINGS.copy(), None
     if missing == "nan reading":
         readings[4] = np.nan
-    elif missing == "inf reading":
-        readings[4] = np.inf
     elif missing == "nan position":
         positions[4] = np.nan
     else:
@@ -391,6 +389,17 @@ def test_a_missing_reading_is_dropped_and_the_others_used(missing):
     est = estimate_source(positions, readings, valid=valid, background=30.0, obstacles=SHIELD)
     assert est.n_readings == 9 and est.reliable
     assert_same(est, estimate_source(POINTS[keep], READINGS[keep], background=30.0, obstacles=SHIELD))
+
+
+@pytest.mark.parametrize("where", ["reading", "position"])
+def test_an_infinite_reading_or_position_is_refused_not_dropped(where):
+    positions, readings = POINTS.copy(), READINGS.copy()
+    if where == "reading":
+        readings[4] = np.inf
+    else:
+        positions[4, 0] = -np.inf
+    with pytest.raises(ValueError, match="infinity"):
+        estimate_source(positions, readings, background=30.0)
 
 
 def test_huge_readings_give_finite_results():

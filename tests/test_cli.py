@@ -52,3 +52,17 @@ def test_an_output_folder_under_a_regular_file_is_a_one_line_error(tmp_path, cap
     error = capsys.readouterr().err
     assert code == 2 and error.startswith(f"drone-rad {command[0]}: ") and error.count("\n") == 1
     assert str(regular / "out") in error and "Not a directory" in error
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--timesteps", "-5"], "total_timesteps must be a whole number >= 1"),
+    (["--timesteps", "0"], "total_timesteps must be a whole number >= 1"),
+    (["--n-envs", "0"], "n_envs must be a whole number >= 1"),
+    (["--n-envs", "-1"], "n_envs must be a whole number >= 1"),
+    (["--engine", "rllib", "--n-envs", "0"], "--n-envs and --tensorboard are options of the sb3 engine"),
+])
+def test_train_refuses_a_bad_budget_before_it_writes_anything(tmp_path, capsys, arguments, message):
+    output = tmp_path / "run"
+    code = main(["train", "--no-progress", "--output", str(output), *arguments])
+    error = capsys.readouterr().err
+    assert code == 2 and message in error and error.count("\n") == 1 and not output.exists()

@@ -15,6 +15,7 @@ BAD_VALUES = [
     ("scenario", 3, "scenario must be"),
     ("scenario", Scenario(source=(5.0, 5.0), obstacles=tuple(Obstacle((x, 8.0), 0.3) for x in range(-4, 6, 2))), "max_obstacles"),
     ("tier", "hard", "tier must be one of"),
+    ("tier", ["weak"], "tier must be one of"),
     ("noise", "gaussian", "noise must be one of"),
     ("attenuation", "yes", "attenuation must be a pair"),
     ("attenuation", -1.0, "attenuation must be a finite non-negative"),
@@ -22,6 +23,8 @@ BAD_VALUES = [
     ("attenuation", (0.0, math.inf), "attenuation"),
     ("source_strength", (0.0, 1.0), "source_strength must be a pair low <= high of finite positive"),
     ("source_strength", 5.0, "source_strength must be a pair"),
+    ("source_strength", "12", "source_strength must be a pair"),  # not the characters (1, 2)
+    ("background", "05", "background must be a pair"),
     ("source_strength", (1.0, 2.0, 3.0), "source_strength must be a pair"),
     ("background", (-1.0, 1.0), "background must be a pair low <= high of finite non-negative"),
     ("background", (math.nan, 1.0), "background"),

@@ -57,6 +57,15 @@ def test_actions_are_clipped_and_zero_is_hover():
     assert data_equivalence(env.step(np.array([3.0, -2.0])), reference.step(np.array([1.0, -1.0])), exact=True)
 
 
+@pytest.mark.parametrize("value, match", [([np.nan, 0.0], "must be finite"), ([1.0], r"must have shape \[\.\.\., 2\]"),
+                                          (3.0, r"must have shape \[\.\.\., 2\]"), (["a", "b"], "must be real numbers")])
+def test_the_action_maps_refuse_what_is_not_pairs_of_finite_numbers(value, match):
+    env = gym.make("DroneRad-v2").unwrapped
+    for method, name in ((env.control_to_action, "control"), (env.action_to_control, "action")):
+        with pytest.raises(ValueError, match=f"{name} {match}"):
+            method(value)
+
+
 def test_the_posterior_image_is_kept_only_where_something_shows_it():
     from drone_rad_env.config import DroneRadConfig
 
