@@ -53,7 +53,7 @@ from baselines.pd import PDGains, attitude_control, attitude_loop
 from drone_rad_env.interface import EnvView, Frame
 from drone_rad_env.dynamics import rk4_step
 from drone_rad_env.simulation import action_to_control, control_to_action
-from drone_rad_env.validation import number_fields
+from drone_rad_env.validation import finite_number, number_fields
 
 __all__ = ["GuidanceSettings", "GuidanceLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "chase_acceleration",
            "escape_deadlock", "safe_acceleration"]
@@ -80,6 +80,11 @@ class GuidanceSettings:
         chase_braking: the deceleration [m/s^2] the chase plans its approach speed with.
         chase_speed: the chase's top speed [m/s].
         chase_gain: how fast [1/s] the chase closes on its desired velocity.
+        chase_lag: the chase starts braking this much [s] of its approach speed earlier: the
+            drone's acceleration follows the commanded tilt a few tenths of a second late.
+        chase_stiffness: near the estimate the chase's speed is at most this times the distance
+            [1/s], so that it settles instead of chattering about the square root's steep end
+            (None: no such limit).
         max_tilt: the attitude law's bound [rad] on the commanded roll, which bounds the
             horizontal acceleration the drone can fly (``g tan(max_tilt)``).
         attitude_kp, attitude_kv: the attitude law's stiffness [1/s^2] and damping [1/s]
@@ -99,6 +104,8 @@ class GuidanceSettings:
     chase_braking: float = 2.5
     chase_speed: float = 6.0
     chase_gain: float = 5.0
+    chase_lag: float = 0.0
+    chase_stiffness: float | None = None
     max_tilt: float = PDGains.max_tilt
     attitude_kp: float = PDGains.kp_theta
     attitude_kv: float = PDGains.kv_theta
@@ -108,7 +115,10 @@ class GuidanceSettings:
         for name in ("residual", "safety"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"GuidanceSettings.{name} must be a bool, got {getattr(self, name)!r}")
-        number_fields(self, skip=("residual", "safety"))
+        number_fields(self, skip=("residual", "safety", "chase_stiffness"), chase_lag=0.0)
+        if self.chase_stiffness is not None:
+            object.__setattr__(self, "chase_stiffness",
+                               finite_number(self.chase_stiffness, "GuidanceSettings.chase_stiffness", low=0.0, strict=True))
 
     @classmethod
     def from_mapping(cls, values: Any) -> GuidanceSettings:
@@ -290,7 +300,8 @@ def chase_acceleration(frame: Frame, settings: GuidanceSettings = GuidanceSettin
 
     The desired velocity points at the estimate, or past the first obstacle in the way along
     its tangent, with the speed from which braking at ``chase_braking`` stops at the estimate
-    (at most ``chase_speed``), ``sqrt(2 a (d - slack))``; the chase closes on it at
+    (at most ``chase_speed``), ``sqrt(2 a (d - slack - lag v))`` with ``v`` the speed toward it
+    (and at most ``chase_stiffness * d``); the chase closes on it at
     ``chase_gain``. Where the belief is tight this flies the drone to the
     source about as fast as the drone can stop there; where it is not, the policy's correction
     decides where to measure.
@@ -300,7 +311,13 @@ def chase_acceleration(frame: Frame, settings: GuidanceSettings = GuidanceSettin
     offset = waypoint - position
     leg = np.linalg.norm(offset, axis=1, keepdims=True)
     remaining = leg + np.linalg.norm(frame.estimate - waypoint, axis=1, keepdims=True)
-    speed = np.minimum(np.sqrt(2.0 * settings.chase_braking * np.maximum(remaining - _CHASE_SLACK, 0.0)), settings.chase_speed)
+    room = remaining - _CHASE_SLACK
+    if settings.chase_lag > 0.0:
+        toward = np.sum(frame.state[:, 3:5] * offset, axis=1, keepdims=True) / np.maximum(leg, 1e-9)
+        room = room - settings.chase_lag * np.maximum(toward, 0.0)
+    speed = np.minimum(np.sqrt(2.0 * settings.chase_braking * np.maximum(room, 0.0)), settings.chase_speed)
+    if settings.chase_stiffness is not None:
+        speed = np.minimum(speed, settings.chase_stiffness * remaining)
     desired = speed * offset / np.maximum(leg, 1e-9)
     return np.clip(settings.chase_gain * (desired - frame.state[:, 3:5]), -settings.max_accel, settings.max_accel)
 

@@ -9,21 +9,28 @@ down to a few counts): the net rate ``y_i = (n_i + min(n_i, 1)) / tau - b`` with
 ``(n_i + 1) / tau^2``, plus a 1 % calibration error, plus the model error of placing a reading
 that averages the dose along its path at the path's mean (``2 Var_i / r^2`` of the signal, from
 the path's spread). Noiseless readings (``noise="none"``) keep ``y_i = r_i - b`` and the
-Poisson-equivalent variance as weights. Then::
+Poisson-equivalent variance as weights. The model error depends on where the source is, so
+the weights ``w_i(s) = 1 / sigma_i^2(s)`` do, and the Gaussian likelihood keeps its
+normalisation, ``prod_i sigma_i(s)^-1``: minus twice its logarithm is, up to a constant::
 
-    chi2(s, k) = sum_i w_i(s) (y_i - k g_i(s))^2 = A(s) k^2 - 2 B(s) k + C(s)
+    chi2(s, k) + D(s),  chi2(s, k) = sum_i w_i(s) (y_i - k g_i(s))^2 = A(s) k^2 - 2 B(s) k + C(s),
+                        D(s) = sum_i log(sigma_i^2(s) / v_i)
 
-is a quadratic in ``k`` whose coefficients are sums over readings: each new reading adds one
-term to ``A``, ``B`` and ``C`` of every position.
+(``v_i`` the counting and calibration variance, the same for every position; each term at most
+``log(1 + MAX_EXCESS)``, past which a reading tells nothing of the position). Without ``D`` a
+position whose readings the model cannot predict (a large model error: a shadow's edge crossed
+on the way) would explain them all for free, and win with a small chi-square. ``chi2`` is a
+quadratic in ``k`` whose coefficients are sums over readings, and ``D`` a sum too: each new
+reading adds one term to ``A``, ``B``, ``C`` and ``D`` of every position.
 
 The prior. Position uniform over the scene's own arena, outside its obstacles (a source is
 never inside one); strength log-uniform over ``[k_low, k_high]``, the environment's source
 strength range widened by ``strength_margin`` each way.
 
 The posterior is kept on a grid of cells over the arena (30 x 20 cells, 0.5 m in the default
-15 m x 10 m arena) holding ``A``, ``B`` and ``C``, updated incrementally (a reading costs
+15 m x 10 m arena) holding ``A``, ``B``, ``C`` and ``D``, updated incrementally (a reading costs
 ``cells x obstacles``, not ``cells x readings``). The strength is marginalised exactly per
-cell: ``int exp(-chi2 / 2) dk / k`` is ``exp(-C / 2) J(beta, t_low, t_high)`` with
+cell: ``int exp(-(chi2 + D) / 2) dk / k`` is ``exp(-(C + D) / 2) J(beta, t_low, t_high)`` with
 ``beta = B / sqrt(A)``, ``t = k sqrt(A)`` and ``J`` a one-dimensional integral read from a
 table computed once (:func:`log_strength_integral`). The point estimate is the paper's
 Levenberg-Marquardt fit of ``(x, y, log k)`` (eq. 1 / eq. 10) started from the posterior's
@@ -355,6 +362,10 @@ def reading_terms(reading, dwell, background, counting, relative_error):
     return net, variance + relative * relative
 
 
+CELL_SUMS = 4
+"""The sums a cell keeps, ``A``, ``B``, ``C`` and ``D`` (module docstring): ``cells`` arrays are ``[CELL_SUMS, NY, NX]``."""
+
+
 PATH_WEIGHT, PATH_X, PATH_Y, PATH_XX, PATH_XY, PATH_YY = range(6)
 PATH_A, PATH_B = 0, 6
 PATH_START_X, PATH_START_Y, PATH_END_X, PATH_END_Y = 12, 13, 14, 15
@@ -439,10 +450,12 @@ def path_average(xx, xy, yy, dx, dy, floor):
 
 @njit(cache=True)
 def clear_cells(cells, prior, params, obstacles):
-    """Empty sums ``cells`` ``[3, NY, NX]`` and the prior mask ``prior`` ``[NY, NX]`` of one problem.
+    """Empty sums ``cells`` ``[4, NY, NX]`` and the prior mask ``prior`` ``[NY, NX]`` of one problem.
 
     A cell is allowed when its centre lies outside every obstacle (a source is never inside one).
     """
+    if cells.shape[0] != CELL_SUMS or cells.shape[1:] != prior.shape:
+        raise ValueError("cells must have shape [CELL_SUMS, NY, NX], with the prior's NY, NX")
     ny, nx = prior.shape
     hx = (params[X_MAX] - params[X_MIN]) / nx
     hy = params[CEILING] / ny
@@ -461,11 +474,30 @@ def clear_cells(cells, prior, params, obstacles):
             cells[0, iy, ix] = 0.0
             cells[1, iy, ix] = 0.0
             cells[2, iy, ix] = 0.0
+            cells[3, iy, ix] = 0.0
+
+
+MAX_EXCESS = 1.0e6
+"""The largest ratio of a reading's model variance to its counting variance that ``D`` counts: a
+model error a thousand times the counting noise leaves the reading no information about the
+position, and a penalty that grew without bound would favour, among positions the model cannot
+predict at all (a path's spread of 1e12 m^2, say), those where the expansion errs least."""
+
+
+@njit(cache=True, inline="always")
+def _log_excess(x):
+    """A reading's term of ``D``, ``log(1 + min(x, MAX_EXCESS))`` for ``x >= 0`` the ratio of its
+    model variance to its counting variance: the series below 1e-4 (within 3e-13 of it,
+    relatively), libm's ``log1p`` above. Most cells' model variance is a small fraction of the
+    counting variance, and ``log1p`` costs some 30 ns, the rest of a cell's update a few."""
+    if x < 1e-4:
+        return x * (1.0 - x * (0.5 - x * (1.0 / 3.0)))
+    return math.log1p(min(x, MAX_EXCESS))
 
 
 @njit(cache=True, error_model="numpy")
 def add_reading(cells, params, obstacles, attenuating, reading, path):
-    """Add one reading (its count rate and its ``path`` row) to every cell's sums ``A``, ``B``, ``C``.
+    """Add one reading (its count rate and its ``path`` row) to every cell's sums ``A``, ``B``, ``C``, ``D``.
 
     Cells that the prior excludes are updated too (it costs less than testing them); the
     summary ignores them. Compiled with numpy's error model: Python's tests every division for
@@ -473,6 +505,8 @@ def add_reading(cells, params, obstacles, attenuating, reading, path):
     here is positive (a distance floored at ``R_MIN``, a positive variance), so the results are
     the same to the bit.
     """
+    if cells.shape[0] != CELL_SUMS:
+        raise ValueError("cells must have shape [CELL_SUMS, NY, NX]")
     ny, nx = cells.shape[1], cells.shape[2]
     hx = (params[X_MAX] - params[X_MIN]) / nx
     hy = params[CEILING] / ny
@@ -490,7 +524,8 @@ def add_reading(cells, params, obstacles, attenuating, reading, path):
     axx, axy, ayy = path[PATH_A + PATH_XX], path[PATH_A + PATH_XY], path[PATH_A + PATH_YY]
     wb, bx, by = path[PATH_B + PATH_WEIGHT], path[PATH_B + PATH_X], path[PATH_B + PATH_Y]
     bxx, bxy, byy = path[PATH_B + PATH_XX], path[PATH_B + PATH_XY], path[PATH_B + PATH_YY]
-    a_cells, b_cells, c_cells = cells[0], cells[1], cells[2]
+    a_cells, b_cells, c_cells, d_cells = cells[0], cells[1], cells[2], cells[3]
+    excess = np.empty(nx)  # a row's model variance over the counting variance
     for iy in range(ny):
         cy = (iy + 0.5) * hy
         ady, bdy = ay - cy, by - cy
@@ -509,11 +544,15 @@ def add_reading(cells, params, obstacles, attenuating, reading, path):
                 g = wa * a_law + wb * b_law
                 error = (wa * 9.0 * a_spread * a_spread * a_law + wb * 9.0 * b_spread * b_spread * b_law) / g
                 scale = min(signal, k_high * g)  # the model's error is of a signal the cell could give
-                w = 1.0 / (variance + error * error * scale * scale)
+                model = error * error * scale * scale
+                w = 1.0 / (variance + model)
                 wg = w * g
                 a_cells[iy, ix] += wg * g
                 b_cells[iy, ix] += wg * net
                 c_cells[iy, ix] += w * net_sq
+                excess[ix] = model / variance
+            for ix in range(nx):  # (apart: the logarithm's call and branch would keep the loop above from vectorising)
+                d_cells[iy, ix] += _log_excess(excess[ix])
         else:  # with the transmission along the path (path_transmission, written out: it runs per cell)
             for ix in range(nx):
                 cx = x0 + ix * hx
@@ -554,10 +593,12 @@ def add_reading(cells, params, obstacles, attenuating, reading, path):
                     shadow = (t_high - t_low) * _INV_SQRT12 * (wa * a_law + wb * b_law) / g
                     error_sq = law_error * law_error + shadow * shadow
                 scale = min(signal, k_high * (wa * a_law + wb * b_law) * t_high)  # a signal the cell could give
-                w = 1.0 / (variance + error_sq * scale * scale)
+                model = error_sq * scale * scale
+                w = 1.0 / (variance + model)
                 a_cells[iy, ix] += w * g * g
                 b_cells[iy, ix] += w * g * net
                 c_cells[iy, ix] += w * net_sq
+                d_cells[iy, ix] += _log_excess(model / variance)
 
 
 # -- the point estimate ---------------------------------------------------------------------------
@@ -648,10 +689,12 @@ def _fit_terms(x, y, log_k, positions, readings, paths, count, params, obstacles
 
 @njit(cache=True)
 def _fit_weights(x, y, positions, readings, paths, count, params, obstacles, attenuating, weights):
-    """The readings' weights ``1 / sigma^2`` for a source near ``(x, y)`` (the model error's geometry from there)."""
+    """The readings' weights ``1 / sigma^2`` for a source near ``(x, y)`` (the model error's geometry
+    from there); returns their ``D``, ``sum_i log(sigma_i^2 / v_i)`` (module docstring)."""
     floor = params[R_MIN] * params[R_MIN]
     k_high = math.exp(params[LOG_K_HIGH])
     dwell, background, counting, relative_error = params[DWELL], params[BACKGROUND], params[COUNTING] > 0.5, params[REL_ERROR]
+    log_excess = 0.0
     for i in range(count):
         net, variance = reading_terms(readings[i], dwell, background, counting, relative_error)
         g = error = 0.0
@@ -670,7 +713,10 @@ def _fit_weights(x, y, positions, readings, paths, count, params, obstacles, att
                 model_sq += (shadow / transmission) ** 2
             reach = g * min(transmission + math.sqrt(12.0) * shadow, 1.0)  # the brightest of the path's points
         scale = min(max(net, 0.0), k_high * reach)  # as the grid's: a signal the source could give
-        weights[i] = 1.0 / (variance + model_sq * scale * scale)
+        model = model_sq * scale * scale
+        weights[i] = 1.0 / (variance + model)
+        log_excess += _log_excess(model / variance)
+    return log_excess
 
 
 @njit(cache=True)
@@ -798,7 +844,8 @@ def _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, a
             weights, result):
     """Levenberg-Marquardt on ``(x, y, log k)`` from a start, within the arena and the strength prior.
 
-    ``result`` ``[6]`` receives ``(x, y, log k, chi2, iterations, converged)``; returns the
+    ``result`` ``[FIT_WIDTH]`` receives ``(x, y, log k, chi2, iterations, converged, D)``, ``D`` that
+    of the weights (fixed at the start, as the chi-square's); returns the
     normal matrix at the result ``[3, 4]`` (its left block ``J^T W J`` gives the covariance).
     Marquardt's diagonal scaling; a parameter on its bound whose step points outward is held
     there and the step is solved for the others (projection alone would crawl along the bound).
@@ -806,7 +853,7 @@ def _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, a
     low = np.array([params[X_MIN], 0.0, params[LOG_K_LOW]])
     high = np.array([params[X_MAX], params[CEILING], params[LOG_K_HIGH]])
     p = np.array([min(max(x, low[0]), high[0]), min(max(y, low[1]), high[1]), min(max(log_k, low[2]), high[2])])
-    _fit_weights(p[0], p[1], positions, readings, paths, count, params, obstacles, attenuating, weights)
+    log_excess = _fit_weights(p[0], p[1], positions, readings, paths, count, params, obstacles, attenuating, weights)
     normal = np.empty((3, 4))
     trial_normal = np.empty((3, 4))
     system = np.empty((3, 4))
@@ -869,7 +916,7 @@ def _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, a
         if lam > 1e10:
             break
     result[0], result[1], result[2], result[3] = p[0], p[1], p[2], chi2
-    result[4], result[5] = iterations, 1.0 if converged else 0.0
+    result[4], result[5], result[6] = iterations, 1.0 if converged else 0.0, log_excess
     return normal
 
 
@@ -900,7 +947,7 @@ def _gaussian_disc_mass(radius, l1, l2):
 
 @njit(cache=True, fastmath=True, error_model="numpy")
 def _profile_chi_square(cells, prior, k_low, k_high, q_cells):
-    """Each cell's chi-square at its best strength in ``[k_low, k_high]`` into ``q_cells`` (1e300
+    """Each cell's ``chi2 + D`` at its best strength in ``[k_low, k_high]`` into ``q_cells`` (1e300
     outside the prior); returns the smallest. (``fastmath`` and numpy's error model, whose
     division does not test for zero, as Python's does: this branch-free loop over finite sums
     vectorises.)"""
@@ -910,7 +957,7 @@ def _profile_chi_square(cells, prior, k_low, k_high, q_cells):
         for ix in range(nx):
             a, b, c = cells[0, iy, ix], cells[1, iy, ix], cells[2, iy, ix]
             k = min(max(b / max(a, 1e-300), k_low), k_high)
-            q = a * k * k - 2.0 * b * k + c
+            q = a * k * k - 2.0 * b * k + c + cells[3, iy, ix]
             q = q if prior[iy, ix] else 1e300
             q_cells[iy, ix] = q
             best = min(best, q)
@@ -958,14 +1005,22 @@ MODES = 4
 """Distinct fits a summary hands to the next as warm starts (the posterior's basins)."""
 _MAX_FITS = 40
 """Distinct fits a summary keeps: the starts of both rounds (up to 11) and the ring (24)."""
+FIT_WIDTH = 7
+"""A fit's row: ``(x, y, log k, chi2, iterations, converged, D)``."""
+
+
+@njit(cache=True)
+def _fit_score(fits, f):
+    """``chi2 + D`` of fit ``f``: minus twice its log likelihood, up to a constant (module docstring)."""
+    return fits[f, 3] + fits[f, 6]
 
 
 @njit(cache=True)
 def _best_fit(fits, n_fits):
-    """The index of the fit of the smallest chi-square."""
+    """The index of the fit of the smallest ``chi2 + D`` (the most likely)."""
     best = 0
     for f in range(1, n_fits):
-        if fits[f, 3] < fits[best, 3]:
+        if _fit_score(fits, f) < _fit_score(fits, best):
             best = f
     return best
 
@@ -991,10 +1046,10 @@ def _is_sharp(normal, width):
 def _fit_start(x, y, log_k, merge_only, positions, readings, paths, count, params, obstacles, attenuating,
                max_iterations, weights, fits, normals, tally):
     """Refine from one start; keep the fit as a new one, or in place of a kept fit that ended
-    within 0.3 m of it (one basin) when it fits better. ``tally`` counts ``[fits, iterations]``;
+    within 0.3 m of it (one basin) when it is more likely (a smaller ``chi2 + D``). ``tally`` counts ``[fits, iterations]``;
     with ``merge_only`` a fit that would be new is dropped (the ring of starts about the best
     fit only polishes)."""
-    fit = np.empty(6)
+    fit = np.empty(FIT_WIDTH)
     normal = _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, attenuating, max_iterations,
                      weights, fit)
     tally[1] += int(fit[4])
@@ -1002,13 +1057,13 @@ def _fit_start(x, y, log_k, merge_only, positions, readings, paths, count, param
         return
     for f in range(tally[0]):
         if (fits[f, 0] - fit[0]) ** 2 + (fits[f, 1] - fit[1]) ** 2 < 0.3 * 0.3:
-            if fit[3] < fits[f, 3]:
+            if fit[3] + fit[6] < _fit_score(fits, f):
                 fits[f, :] = fit
                 normals[f] = normal
             return
     best = _best_fit(fits, tally[0]) if tally[0] > 0 else -1
     if merge_only and best >= 0:
-        if fit[3] < fits[best, 3]:
+        if fit[3] + fit[6] < _fit_score(fits, best):
             fits[best, :] = fit
             normals[best] = normal
         return
@@ -1052,11 +1107,13 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     them, and treating every sharp basin alike keeps a wrong one from taking the mass of a right
     one whose peak fell between centres.
     """
+    if cells.shape[0] != CELL_SUMS or cells.shape[1:] != prior.shape:
+        raise ValueError("cells must have shape [CELL_SUMS, NY, NX], with the prior's NY, NX")
     ny, nx = prior.shape
     hx = (params[X_MAX] - params[X_MIN]) / nx
     hy = params[CEILING] / ny
     log_area = math.log(hx * hy)
-    a_cells, b_cells, c_cells = cells[0], cells[1], cells[2]
+    a_cells, b_cells, c_cells, d_cells = cells[0], cells[1], cells[2], cells[3]
     k_low, k_high = math.exp(params[LOG_K_LOW]), math.exp(params[LOG_K_HIGH])
     report[N_READINGS] = count
     # 1. each cell's chi-square minimised over the strength (a lower bound of what the cell can
@@ -1078,7 +1135,8 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
             if q > cut:
                 log_mass[iy, ix] = -np.inf
                 continue
-            value = -0.5 * c_cells[iy, ix] + log_strength_integral(a_cells[iy, ix], b_cells[iy, ix], k_low, k_high)
+            value = -0.5 * (c_cells[iy, ix] + d_cells[iy, ix]) + log_strength_integral(a_cells[iy, ix], b_cells[iy, ix],
+                                                                                        k_low, k_high)
             log_mass[iy, ix] = value
             peak = max(peak, value)
             active[n_active] = iy * nx + ix
@@ -1102,7 +1160,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     # 3. the fits: Levenberg-Marquardt from the previous estimate, the grid's basins that carry
     # posterior weight and the closed-form guess; when the best fit does not explain the readings,
     # from the other basins and a ring of starts about it too. Each distinct end is kept.
-    fits = np.empty((_MAX_FITS, 6))
+    fits = np.empty((_MAX_FITS, FIT_WIDTH))
     normals = np.empty((_MAX_FITS, 3, 4))
     tally = np.zeros(2, dtype=np.int64)  # [fits kept, iterations]
     weights = np.empty(max(count, 1))
@@ -1172,7 +1230,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         det3 = (covariance3[0, 0] * (covariance3[1, 1] * covariance3[2, 2] - covariance3[1, 2] ** 2)
                 - covariance3[0, 1] * (covariance3[0, 1] * covariance3[2, 2] - covariance3[1, 2] * covariance3[0, 2])
                 + covariance3[0, 2] * (covariance3[0, 1] * covariance3[1, 2] - covariance3[1, 1] * covariance3[0, 2]))
-        log_laplace = -0.5 * fits[f, 3] + 3.0 * _LOG_SQRT_2PI + 0.5 * math.log(max(det3, 1e-300)) - peak
+        log_laplace = -0.5 * _fit_score(fits, f) + 3.0 * _LOG_SQRT_2PI + 0.5 * math.log(max(det3, 1e-300)) - peak
         # (a mode of no weight beside the best cell, e^-30 of it, neither counts nor holds cells)
         if half_trace - root > 0.0 and det3 > 0.0 and math.sqrt(half_trace + root) < 0.5 * min(hx, hy) \
                 and log_laplace > log_area - 30.0:
@@ -1345,13 +1403,13 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
 
 @njit(cache=True)
 def _keep_modes(fits, n_fits, modes):
-    """The best ``MODES`` distinct fits ``(x, y, log k)`` into ``modes``, by chi-square (NaN rows for none)."""
+    """The best ``MODES`` distinct fits ``(x, y, log k)`` into ``modes``, by ``chi2 + D`` (NaN rows for none)."""
     modes[:, :] = np.nan
     taken = np.zeros(max(n_fits, 1), dtype=np.bool_)
     for m in range(min(modes.shape[0], n_fits)):
         best = -1
         for f in range(n_fits):
-            if not taken[f] and (best < 0 or fits[f, 3] < fits[best, 3]):
+            if not taken[f] and (best < 0 or _fit_score(fits, f) < _fit_score(fits, best)):
                 best = f
         taken[best] = True
         modes[m, 0], modes[m, 1], modes[m, 2] = fits[best, 0], fits[best, 1], fits[best, 2]
@@ -1401,7 +1459,7 @@ def _estimate_batch(positions, readings, paths, counts, params, obstacles, previ
     """Every problem's posterior from all its readings, independently (compiled serial and parallel below)."""
     n = positions.shape[0]
     for e in prange(n):
-        cells = np.empty((3, grid_y, grid_x))
+        cells = np.empty((CELL_SUMS, grid_y, grid_x))
         prior = np.empty((grid_y, grid_x), dtype=np.bool_)
         attenuating = False
         for j in range(obstacles.shape[1]):

@@ -1,4 +1,4 @@
-"""``DroneRad-v2``: the scalar environment and its natively batched vector environment."""
+"""``DroneRad-v3``: the scalar environment and its natively batched vector environment."""
 
 from __future__ import annotations
 
@@ -269,7 +269,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ```python
     >>> import gymnasium as gym
     >>> import drone_rad_env
-    >>> env = gym.make("DroneRad-v2", scenario="paper_obstacle", noise="none")
+    >>> env = gym.make("DroneRad-v3", scenario="paper_obstacle", noise="none")
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape, info["cause"]
     ((49,), '')
@@ -298,9 +298,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ## Vectorized environment
 
     ```python
-    >>> envs = gym.make_vec("DroneRad-v2", num_envs=3)
+    >>> envs = gym.make_vec("DroneRad-v3", num_envs=3)
     >>> envs
-    DroneRadVectorEnv(DroneRad-v2, num_envs=3)
+    DroneRadVectorEnv(DroneRad-v3, num_envs=3)
 
     ```
 
@@ -309,6 +309,12 @@ class DroneRadEnv(_SearchEnv, gym.Env):
 
     ## Version History
 
+    * v3: The belief's likelihood keeps its normalisation where a reading's variance depends on
+      the source's position (the model error of a path-averaged reading, a shadow's edge
+      crossed on the way): ``-(chi2 + D) / 2`` with ``D = sum_i log(sigma_i^2 / v_i)``, so a
+      position the model cannot predict no longer explains every reading for free; in flight
+      the reliable estimates more than 3 m off fall from 0.53 % / 0.91 % to 0.41 % / 0.40 %
+      (default / attenuating), 1.30 % to 0.70 % on the shielded tier.
     * v2: ``estimate_reliable`` (and the observation's reliable feature) means a 90 % credible
       radius within 2 m instead of 1 m: in flight a third of the readings are flagged instead
       of a fifth, at most 1 % of them more than 3 m off the source.
@@ -387,7 +393,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
         if self.render_mode is None:
             gym.logger.warn(
                 "You are calling render method without specifying any render mode. "
-                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v2", render_mode="rgb_array")'
+                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v3", render_mode="rgb_array")'
             )
             return None
         if not self._started:

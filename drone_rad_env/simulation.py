@@ -253,7 +253,7 @@ class BatchSimulation:
         self.paths = np.zeros((n, c, _belief.PATH_WIDTH))
         self.counts = np.zeros(n, dtype=np.int64)
         self.last_reading = np.zeros(n)
-        self.cells = np.zeros((n, 3, ny, nx))
+        self.cells = np.zeros((n, _belief.CELL_SUMS, ny, nx))
         self.prior = np.zeros((n, ny, nx), dtype=np.bool_)
         self.belief_params = np.zeros((n, _belief.N_PARAMS))
         self.log_mass = np.full((n, ny, nx), -np.inf)

@@ -37,7 +37,7 @@ def cells_posterior(positions, readings, *, background, obstacles=np.zeros((0, 4
     obstacles = np.ascontiguousarray(obstacles, dtype=np.float64).reshape(-1, 4)
     params = belief.params_rows(ARENA_ROW, strength_range, background, 1.0, noise == "poisson", settings)[0]
     nx, ny = settings.grid
-    cells, prior = np.zeros((3, ny, nx)), np.zeros((ny, nx), dtype=np.bool_)
+    cells, prior = np.zeros((belief.CELL_SUMS, ny, nx)), np.zeros((ny, nx), dtype=np.bool_)
     attenuating = bool(np.any((obstacles[:, 2] > 0) & (obstacles[:, 3] > 0)))
     belief.clear_cells(cells, prior, params, obstacles)
     for i in range(n):
@@ -109,9 +109,9 @@ def synthetic_calibration():
 
 
 def test_calibration_on_synthetic_flights(synthetic_calibration):
-    # Measured (seed 0): coverage 0.908; per band < 1 m 0.911 (n = 7214), 1-3 m 0.906 (1951),
-    # > 3 m 0.900 (2835); among the reliable (90 % radius within 2 m) 0.912; far-off reliable 0.32 %;
-    # reliable share 0.71.
+    # Measured (seed 0): coverage 0.896; per band < 1 m 0.888 (n = 7439), 1-3 m 0.922 (1891),
+    # > 3 m 0.902 (2670); among the reliable (90 % radius within 2 m) 0.893; far-off reliable 0.15 %;
+    # reliable share 0.72.
     # Seeds 0-5 of 200 flights each ranged 0.88-0.94 per band: the bounds lie 2.5 standard errors or
     # more beyond the measured figures.
     assert_calibrated(synthetic_calibration)
@@ -128,10 +128,10 @@ def env_calibration(request):
 @pytest.mark.slow
 def test_calibration_on_flights_in_the_env(env_calibration):
     # The iLQR expert flying 64 envs for 300 steps, 13 seeds (about 5300 episodes, 27000 readings).
-    # Measured, default / attenuation=True: coverage 0.944 / 0.942; < 1 m 0.919 (n = 5694) / 0.881
-    # (4286); 1-3 m 0.917 (5614) / 0.909 (6109); > 3 m 0.963 (15614) / 0.970 (16671); among the
-    # reliable (90 % radius within 2 m) 0.919 / 0.890; far-off reliable 0.53 % (48 of 9002) / 0.91 %
-    # (68 of 7450). (With a 1 m flag: 0.53 % / 0.72 %, but only a fifth of the readings flagged.)
+    # Measured, default / attenuation=True: coverage 0.944 / 0.942; < 1 m 0.911 (n = 6366) / 0.890
+    # (5087); 1-3 m 0.930 (4816) / 0.947 (5890); > 3 m 0.961 (15867) / 0.957 (16133); among the
+    # reliable (90 % radius within 2 m) 0.914 / 0.910; far-off reliable 0.41 % (38 of 9179) / 0.40 %
+    # (33 of 8284). (DroneRad-v2, without the likelihood's normalisation D: 0.53 % / 0.91 %.)
     # Broad posteriors cover more than 95 % in the env by design: the prior is uniform over the arena
     # (issue 7), the generator keeps the source 1 m from the walls and 4 m from the start; on the
     # synthetic flights, whose sources follow the prior, the same band is 0.896.
@@ -141,14 +141,49 @@ def test_calibration_on_flights_in_the_env(env_calibration):
 
 @pytest.mark.slow
 def test_a_quarter_of_the_readings_in_the_env_are_reliable(env_calibration):
-    # Measured: 0.334 (default), 0.275 (attenuation). The experts capture about one reading after
-    # the belief turns tight, so the flag's 2 m (not 1 m: 0.212 / 0.158) is what lets a quarter
-    # of a flight's readings be flagged.
+    # Measured: 0.339 (default), 0.306 (attenuation). The experts capture about one reading after
+    # the belief turns tight, so the flag's 2 m (not 1 m: 0.212 / 0.158 in v2) is what lets a
+    # quarter of a flight's readings be flagged.
     _, figures = env_calibration
     assert figures["reliable share"] >= 0.25
 
 
 # -- ambiguity, shields, the credible radius ---------------------------------------------------------------
+
+
+# Five readings of the iLQR expert behind three strong shields (DroneRad-v2, tier "shielded", seed
+# 7,777,069, step 40): path rows as the sensor recorded them (each half's weight, mean and covariance,
+# then the interval's ends), the obstacles (x, y, radius, mu) and the background.
+SHADOWED_PATHS = np.array([
+    [0.5, 6.172434602, 1.249655757, 0, 1.776356839e-15, 0, 0.5, 6.172434602, 1.249655757, 0, 1.776356839e-15, 0,
+     6.172434602, 1.249655757, 6.172434602, 1.249655757],
+    [0.5, 5.962985001, 1.735432562, 0.05029186838, -0.078440569, 0.1284060335, 0.5, 4.409992778, 3.161526644,
+     0.3306510514, -0.2032169386, 0.1274840869, 6.172434602, 1.249655757, 3.592898675, 3.597944378],
+    [0.5, 2.644925734, 4.077312477, 0.131691991, -0.09355461784, 0.06766952571, 0.5, 1.827625693, 4.81364552,
+     0.01666105132, -0.01723692272, 0.01783300736, 3.592898675, 3.597944378, 1.667779306, 4.978402079],
+    [0.5, 1.514873054, 4.63538968, 0.004977838527, 0.02068049079, 0.08946074391, 0.5, 1.290654316, 3.563347897,
+     0.003117384821, 0.01258603539, 0.05117815474, 1.667779306, 4.978402079, 1.214494279, 3.277989619],
+    [0.5, 0.9175446358, 3.467129357, 0.07140640949, -0.05799975394, 0.04769740885, 0.5, -0.8853946301, 4.416922465,
+     0.4319722084, -0.1628763129, 0.06173814676, 1.214494279, 3.277989619, -1.810422478, 4.747787535],
+])
+SHADOWED_READINGS = np.array([61.0, 395.0, 1055.0, 1269.0, 3177.0])
+SHADOWED_OBSTACLES = np.array([[2.397538462, 2.184061476, 0.8136676108, 9.553272243],
+                               [3.459659274, 4.795345755, 0.4861142427, 3.126418777],
+                               [6.543412245, 4.070848192, 0.8321415672, 6.667898938]])
+
+
+def test_a_position_the_model_cannot_predict_does_not_explain_the_readings_for_free():
+    # Seen from (7.1, 5.5), behind the shields, the second reading's path crosses a shadow's edge:
+    # its model error is 258 times its signal, so its weight is nil there and the chi-square small.
+    # Without the likelihood's normalisation (D, module docstring) that position won: estimate
+    # (7.09, 5.45), 10.7 m off, flagged reliable with a 1.41 m credible radius. With it the
+    # posterior holds the source: 0.48 m off.
+    source = np.array([-3.654, 5.313])
+    positions = 0.5 * (SHADOWED_PATHS[:, [1, 2]] + SHADOWED_PATHS[:, [7, 8]])  # the halves' mean
+    est = estimate_source(positions, SHADOWED_READINGS, path_rows=SHADOWED_PATHS,
+                          obstacles=SHADOWED_OBSTACLES, background=65.22, strength_range=(5000.0, 50000.0))
+    assert np.linalg.norm(est.position - source) < 1.0
+    assert np.linalg.norm(est.position - source) <= est.credible_radius
 
 
 @pytest.mark.parametrize("noise", ["none", "poisson"])
@@ -400,6 +435,16 @@ def test_an_infinite_reading_or_position_is_refused_not_dropped(where):
         positions[4, 0] = -np.inf
     with pytest.raises(ValueError, match="infinity"):
         estimate_source(positions, readings, background=30.0)
+
+
+def test_the_kernels_refuse_cells_of_another_shape():
+    # (numba does not check bounds: a grid of three sums, as before D, would be written past its end)
+    params = belief.params_rows(ARENA_ROW, (5e3, 5e4), 30.0, 1.0, True, BeliefSettings())[0]
+    cells, prior = np.zeros((3, 20, 30)), np.zeros((20, 30), dtype=np.bool_)
+    with pytest.raises(ValueError, match="cells must have shape"):
+        belief.clear_cells(cells, prior, params, np.zeros((0, 4)))
+    with pytest.raises(ValueError, match="cells must have shape"):
+        belief.add_reading(cells, params, np.zeros((0, 4)), False, 100.0, path_row(np.array([[1.0, 1.0]] * 2), np.array([1.0, 1.0])))
 
 
 def test_huge_readings_give_finite_results():

@@ -13,7 +13,7 @@ from helpers import causes_of_flight
 
 def frame_at(state, obstacles=()):
     """A one-row Frame (world coordinates, every obstacle) for a drone in the given state."""
-    env = gym.make("DroneRad-v2", noise="none")
+    env = gym.make("DroneRad-v3", noise="none")
     scenario = Scenario(source=(8.0, 8.0), start=tuple(state), obstacles=tuple(obstacles))
     obs, _ = env.reset(options={"scenario": scenario})
     return EnvView(env).frame(obs[None]), env
@@ -82,7 +82,7 @@ def test_the_action_layer_keeps_the_drone_clear_whatever_it_is_commanded(tier, s
     defaults and with the shipped agent's settings (the command a correction of the chase)."""
     n = 128
     layer_settings = GuidanceSettings() if settings == "defaults" else _shipped_settings()
-    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v2", num_envs=n, tier=tier, vectorization_mode="vector_entry_point"),
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v3", num_envs=n, tier=tier, vectorization_mode="vector_entry_point"),
                                 layer_settings)
     env.reset(seed=5)
     rng = np.random.default_rng(5)
@@ -116,7 +116,7 @@ def test_the_shield_leaves_a_safe_command_alone_and_brakes_before_a_wall():
 def test_the_action_layer_keeps_a_greedy_pilot_out_of_obstacles_it_does_not_observe():
     """Commands aimed straight at the true source through whatever is in the way, in cluttered
     scenes with a single observation slot: the filter sees every obstacle, no collision."""
-    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v2", num_envs=16, tier="cluttered", observed_obstacles=1,
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v3", num_envs=16, tier="cluttered", observed_obstacles=1,
                                              noise="none", vectorization_mode="vector_entry_point"))
     env.reset(seed=11)
     source = env.unwrapped.true_source()
@@ -133,7 +133,7 @@ def test_the_action_layer_keeps_a_greedy_pilot_out_of_obstacles_it_does_not_obse
 def test_a_residual_layer_with_no_correction_chases_the_belief_to_the_source():
     """The chase alone (a zero command) flies the paper's scenes, noiseless, to a capture; the
     chase accelerates toward the estimate and brakes on it."""
-    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v2", num_envs=2, scenario="paper_obstacle", noise="none",
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v3", num_envs=2, scenario="paper_obstacle", noise="none",
                                              vectorization_mode="vector_entry_point"), GuidanceSettings(residual=True))
     causes = causes_of_flight(env, lambda obs: np.zeros((2, 2)), seed=0)
     assert causes.tolist() == ["capture", "capture"]
@@ -143,6 +143,33 @@ def test_a_residual_layer_with_no_correction_chases_the_belief_to_the_source():
     assert ahead[0, 0] == GuidanceSettings().max_accel and ahead[0, 1] == 0.0  # far, at rest: full push toward it
     frame.state[:, 0], frame.state[:, 3] = 3.9, 3.0
     assert chase_acceleration(frame)[0, 0] < 0.0  # 0.1 m short at 3 m/s: brake
+
+
+def test_the_chase_brakes_earlier_by_its_lag_and_settles_by_its_stiffness():
+    frame, _ = frame_at((0.0, 5.0, 0, 3.0, 0, 0))  # 3 m/s toward an estimate 2 m ahead
+    frame.estimate[:] = [[2.0, 5.0]]
+    plain = GuidanceSettings(chase_gain=1.0, max_accel=100.0)  # the command is then the desired velocity's change
+    lagged = GuidanceSettings(chase_gain=1.0, max_accel=100.0, chase_lag=0.2)
+    desired = lambda settings: chase_acceleration(frame, settings)[0, 0] + 3.0
+    assert desired(plain) == pytest.approx(np.sqrt(2.0 * 2.5 * (2.0 - 0.2)))
+    assert desired(lagged) == pytest.approx(np.sqrt(2.0 * 2.5 * (2.0 - 0.2 - 0.2 * 3.0)))  # 0.6 m sooner
+    frame.state[:, 3] = -3.0  # flying away: no earlier braking
+    assert chase_acceleration(frame, lagged)[0, 0] == chase_acceleration(frame, plain)[0, 0]
+    frame.state[:, 3], frame.estimate[:] = 0.0, [[0.25, 5.0]]  # 0.25 m away, at rest
+    stiff = GuidanceSettings(chase_gain=1.0, max_accel=100.0, chase_stiffness=2.0)
+    assert chase_acceleration(frame, stiff)[0, 0] == pytest.approx(2.0 * 0.25)
+    assert chase_acceleration(frame, plain)[0, 0] == pytest.approx(np.sqrt(2.0 * 2.5 * 0.05))  # the steep end
+
+
+def test_the_shipped_chase_told_the_source_captures_every_tier_without_a_collision():
+    from agents.evaluation.told import TellTheSource
+    from agents.train import load_hyperparams
+
+    settings = GuidanceSettings.from_mapping(load_hyperparams()["guidance"])
+    for tier in ("default", "cluttered"):
+        base = gym.make_vec("DroneRad-v3", num_envs=32, tier=tier, vectorization_mode="vector_entry_point")
+        causes = causes_of_flight(GuidanceVectorWrapper(TellTheSource(base), settings), lambda obs: np.zeros((32, 2)), seed=123)
+        assert (causes == "capture").all(), (tier, causes)
 
 
 def test_the_chase_heads_for_a_tangent_of_the_first_obstacle_in_its_way():
@@ -177,7 +204,7 @@ def test_the_chase_told_the_source_captures_it_beside_an_obstacle(source):
     from agents.evaluation.told import TellTheSource
 
     scene = Scenario(source=source, start=(5.0, 1.0, 0.0, 0.0, 0.0, 0.0), obstacles=((5.0, 5.0, 0.5),))
-    base = gym.make_vec("DroneRad-v2", num_envs=1, scenario=scene, noise="none", vectorization_mode="vector_entry_point")
+    base = gym.make_vec("DroneRad-v3", num_envs=1, scenario=scene, noise="none", vectorization_mode="vector_entry_point")
     envs = GuidanceVectorWrapper(TellTheSource(base), GuidanceSettings(residual=True))
     envs.reset(seed=0)
     for _ in range(300):
@@ -189,7 +216,7 @@ def test_the_chase_told_the_source_captures_it_beside_an_obstacle(source):
 
 
 def test_the_layers_attitude_law_takes_the_settings_tilt_bound_and_gains():
-    env = gym.make("DroneRad-v2")
+    env = gym.make("DroneRad-v3")
     layer = GuidanceLayer(env, GuidanceSettings(max_tilt=0.9, attitude_kp=100.0, attitude_kv=20.0))
     assert (layer.gains.max_tilt, layer.gains.kp_theta, layer.gains.kv_theta) == (0.9, 100.0, 20.0)
     assert GuidanceLayer(env).gains == PDGains()  # by default the PD expert's own

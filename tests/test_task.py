@@ -111,7 +111,7 @@ def check_terms(info, reward):
 
 def test_reward_terms_sum_to_the_reward_in_the_env():
     weights = {"progress": 1.5, "time": 0.02, "control": 0.2, "capture": 5.0, "crash": 8.0}
-    env = gym.make("DroneRad-v2", reward_weights=weights)
+    env = gym.make("DroneRad-v3", reward_weights=weights)
     rng = np.random.default_rng(0)
     _, info = env.reset(seed=1)
     np.testing.assert_array_equal(info["reward_terms"], np.zeros(6))  # nothing earned at reset
@@ -140,7 +140,7 @@ def test_the_information_term_pays_for_the_entropy_a_reading_removes():
     to ``w (H_0 - H_end)``."""
     from baselines import ILQRExpert
 
-    env = gym.make("DroneRad-v2", reward_weights={"information": 0.7})
+    env = gym.make("DroneRad-v3", reward_weights={"information": 0.7})
     expert = ILQRExpert(env)
     obs, info = env.reset(seed=3)
     entropy = max(float(env.unwrapped.posterior().estimate.entropy[0]), ENTROPY_FLOOR)
@@ -161,7 +161,7 @@ def test_the_information_term_pays_for_the_entropy_a_reading_removes():
 
 
 def test_capture_earns_the_bonus_in_the_env():
-    env = gym.make("DroneRad-v2", scenario=Scenario(source=(5.0, 5.0), start=(5.0, 5.3)), noise="none")
+    env = gym.make("DroneRad-v3", scenario=Scenario(source=(5.0, 5.0), start=(5.0, 5.3)), noise="none")
     env.reset(seed=0)
     _, reward, terminated, _, info = env.step(np.zeros(2, dtype=np.float32))
     assert terminated and info["cause"] == "capture"
@@ -169,7 +169,7 @@ def test_capture_earns_the_bonus_in_the_env():
 
 
 def test_vector_env_rewards_are_the_sums_of_their_terms():
-    envs = gym.make_vec("DroneRad-v2", num_envs=4, scenario=Scenario(source=(8.0, 8.0), start=(1.0, 6.2), obstacles=(Obstacle((1.0, 5.0), 0.5),)))
+    envs = gym.make_vec("DroneRad-v3", num_envs=4, scenario=Scenario(source=(8.0, 8.0), start=(1.0, 6.2), obstacles=(Obstacle((1.0, 5.0), 0.5),)))
     envs.reset(seed=0)
     for _ in range(30):
         _, reward, terminated, truncated, info = envs.step(np.tile([[-1.0, 0.0]], (4, 1)))

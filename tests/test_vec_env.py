@@ -13,7 +13,7 @@ def test_adapter_agrees_with_dummy_vec_env_over_scalar_envs():
     groups, seed = [(2, {}), (3, {"tier": "weak"})], 21
     ours = make_vec_env(groups, seed=seed)
     keywords = [{}] * 2 + [{"tier": "weak"}] * 3
-    reference = DummyVecEnv([lambda kw=kw: gym.make("DroneRad-v2", **kw) for kw in keywords])
+    reference = DummyVecEnv([lambda kw=kw: gym.make("DroneRad-v3", **kw) for kw in keywords])
     reference.seed(seed)
     np.testing.assert_array_equal(ours.reset(), reference.reset())
     rng = np.random.default_rng(0)

@@ -1,14 +1,14 @@
 # Agent hyperparameters, keyed by environment id (the layout of rl-baselines3-zoo's ppo.yml).
-# `drone-rad train` reads the entry of its --env (default DroneRad-v2); every run copies the
+# `drone-rad train` reads the entry of its --env (default DroneRad-v3); every run copies the
 # entry it used, with what ran, into its run folder's config.yml.
-DroneRad-v2:
+DroneRad-v3:
   algorithm: PPO
   observation: all         # every feature, the belief's among them
   n_timesteps: 4000000
   n_envs: 256              # sub-environments, stepped as compiled batches (one per mixture group)
-  env_kwargs:              # DroneRad-v2 keywords of every group: paid per nat of posterior entropy a reading removes
+  env_kwargs:              # DroneRad-v3 keywords of every group: paid per nat of posterior entropy a reading removes
     reward_weights: {information: 0.5}
-  mixture:                 # the training scenes: shares of the sub-environments, DroneRad-v2 keywords
+  mixture:                 # the training scenes: shares of the sub-environments, DroneRad-v3 keywords
     - {share: 0.35, keywords: {}}                        # default: 0-4 obstacles, 5e3-5e4 cps m^2
     - {share: 0.15, keywords: {attenuation: [0.0, 2.0]}} # obstacles of mu 0-2 /m
     - {share: 0.2, keywords: {tier: weak}}

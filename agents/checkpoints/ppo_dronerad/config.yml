@@ -53,12 +53,12 @@ guidance:
 eval:
   every_timesteps: 499968
   episodes: 64
-env_id: DroneRad-v2
+env_id: DroneRad-v3
 seed: 0
 observed_obstacles: 4
 trained_timesteps: 4005888
-wall_time_s: 552.0
-steps_per_s: 7256.7
+wall_time_s: 202.0
+steps_per_s: 19833.1
 versions:
   drone-rad: 0.2.0
   gymnasium: 1.4.0
@@ -70,7 +70,7 @@ eval_success_rate:
 - 1.0
 - 1.0
 - 1.0
-- 1.0
+- 0.984
 - 1.0
 - 1.0
 - 1.0
