@@ -392,41 +392,6 @@ def _chord_along(ox, oy, r, ux, uy, length):
 
 
 @njit(cache=True)
-def _transmission_along(px, py, cx, cy, obstacles):
-    """``exp(-sum_j mu_j d_j)`` of the segment ``p -> c``, the segment's geometry shared by every obstacle."""
-    dx, dy = cx - px, cy - py
-    length = math.sqrt(dx * dx + dy * dy)
-    if length <= 0.0:
-        return 1.0
-    ux, uy = dx / length, dy / length
-    optical = 0.0
-    for j in range(obstacles.shape[0]):
-        if obstacles[j, 3] > 0.0 and obstacles[j, 2] > 0.0:
-            optical += obstacles[j, 3] * _chord_along(obstacles[j, 0] - px, obstacles[j, 1] - py, obstacles[j, 2], ux, uy,
-                                                      length)
-    return math.exp(-optical)
-
-
-@njit(cache=True)
-def path_transmission(path, cx, cy, obstacles):
-    """The transmission to ``(cx, cy)`` averaged along a reading's path, and its uncertainty.
-
-    The reading integrates the dose along its interval's path: the transmission is averaged
-    over the means of the path's two halves (weighted by their steps), and a line of sight that
-    crosses a shadow's edge somewhere along the way leaves the true average anywhere between the
-    values at the path's ends and halves: their spread, ``(max - min) / sqrt(12)``, is the
-    model's error. Returns ``(mean, error)``.
-    """
-    t_a = _transmission_along(path[PATH_A + PATH_X], path[PATH_A + PATH_Y], cx, cy, obstacles)
-    t_b = _transmission_along(path[PATH_B + PATH_X], path[PATH_B + PATH_Y], cx, cy, obstacles)
-    t_start = _transmission_along(path[PATH_START_X], path[PATH_START_Y], cx, cy, obstacles)
-    t_end = _transmission_along(path[PATH_END_X], path[PATH_END_Y], cx, cy, obstacles)
-    mean = path[PATH_A + PATH_WEIGHT] * t_a + path[PATH_B + PATH_WEIGHT] * t_b
-    spread = max(t_a, t_b, t_start, t_end) - min(t_a, t_b, t_start, t_end)
-    return mean, spread * _INV_SQRT12
-
-
-@njit(cache=True)
 def path_average(xx, xy, yy, dx, dy, floor):
     """The inverse-square law averaged over a half of a reading's path, relative to its value at the half's mean.
 
@@ -491,8 +456,67 @@ def _log_excess(x):
     relatively), libm's ``log1p`` above. Most cells' model variance is a small fraction of the
     counting variance, and ``log1p`` costs some 30 ns, the rest of a cell's update a few."""
     if x < 1e-4:
+        x = max(x, 0.0)  # (never negative: a ratio of a square to a variance)
         return x * (1.0 - x * (0.5 - x * (1.0 / 3.0)))
     return math.log1p(min(x, MAX_EXCESS))
+
+
+@njit(cache=True, inline="always")
+def reading_model(path, cx, cy, obstacles, attenuating, floor, signal, k_high):
+    """A reading's expectation per unit strength ``g`` for a source at ``(cx, cy)`` and its model
+    variance there ``(error * scale)^2``: the one rule of the grid's cells and of the fits.
+
+    ``g`` is the inverse-square law averaged over each half of the path (:func:`path_average`)
+    times the transmission from the half's mean; the relative error is the expansion's left-out
+    term and, where a line of sight from the path's ends and halves crosses a shadow's edge, the
+    spread of their transmissions (``(max - min) / sqrt(12)``); it is a fraction of the signal the
+    reading shows, but never more than the strongest source of the prior could give there, or a
+    position could hide a reading far beyond its reach behind a large error.
+    """
+    wa, ax, ay = path[PATH_A + PATH_WEIGHT], path[PATH_A + PATH_X], path[PATH_A + PATH_Y]
+    wb, bx, by = path[PATH_B + PATH_WEIGHT], path[PATH_B + PATH_X], path[PATH_B + PATH_Y]
+    a_factor, a_model = path_average(path[PATH_A + PATH_XX], path[PATH_A + PATH_XY], path[PATH_A + PATH_YY],
+                                     ax - cx, ay - cy, floor)
+    b_factor, b_model = path_average(path[PATH_B + PATH_XX], path[PATH_B + PATH_XY], path[PATH_B + PATH_YY],
+                                     bx - cx, by - cy, floor)
+    a_law = a_factor / max((ax - cx) ** 2 + (ay - cy) ** 2, floor)
+    b_law = b_factor / max((bx - cx) ** 2 + (by - cy) ** 2, floor)
+    t_low, t_high = 1.0, 1.0
+    t_a = t_b = 1.0
+    if attenuating:
+        t_low, t_high = 1.0, 0.0
+        for point in range(4):
+            if point == 0:
+                qx, qy = ax, ay
+            elif point == 1:
+                qx, qy = bx, by
+            elif point == 2:
+                qx, qy = path[PATH_START_X], path[PATH_START_Y]
+            else:
+                qx, qy = path[PATH_END_X], path[PATH_END_Y]
+            sx, sy = cx - qx, cy - qy
+            length = math.sqrt(sx * sx + sy * sy)
+            optical = 0.0
+            if length > 0.0:
+                ux, uy = sx / length, sy / length
+                for j in range(obstacles.shape[0]):
+                    if obstacles[j, 3] > 0.0 and obstacles[j, 2] > 0.0:
+                        optical += obstacles[j, 3] * _chord_along(obstacles[j, 0] - qx, obstacles[j, 1] - qy,
+                                                                  obstacles[j, 2], ux, uy, length)
+            t = math.exp(-optical) if optical > 0.0 else 1.0  # (most lines of sight cross nothing: exp(-0) = 1)
+            if point == 0:
+                t_a = t
+            elif point == 1:
+                t_b = t
+            t_low, t_high = min(t_low, t), max(t_high, t)
+    g = wa * a_law * t_a + wb * b_law * t_b
+    error_sq = 0.0
+    if g > 1e-300:
+        law_error = (wa * a_model * a_law * t_a + wb * b_model * b_law * t_b) / g
+        shadow = (t_high - t_low) * _INV_SQRT12 * (wa * a_law + wb * b_law) / g
+        error_sq = law_error * law_error + shadow * shadow
+    scale = min(signal, k_high * (wa * a_law + wb * b_law) * t_high)
+    return g, error_sq * scale * scale
 
 
 @njit(cache=True, error_model="numpy")
@@ -519,7 +543,6 @@ def add_reading(cells, params, obstacles, attenuating, reading, path):
     k_high = math.exp(params[LOG_K_HIGH])
     floor = params[R_MIN] * params[R_MIN]
     net_sq = net * net
-    n_obstacles = obstacles.shape[0]
     wa, ax, ay = path[PATH_A + PATH_WEIGHT], path[PATH_A + PATH_X], path[PATH_A + PATH_Y]
     axx, axy, ayy = path[PATH_A + PATH_XX], path[PATH_A + PATH_XY], path[PATH_A + PATH_YY]
     wb, bx, by = path[PATH_B + PATH_WEIGHT], path[PATH_B + PATH_X], path[PATH_B + PATH_Y]
@@ -529,7 +552,7 @@ def add_reading(cells, params, obstacles, attenuating, reading, path):
     for iy in range(ny):
         cy = (iy + 0.5) * hy
         ady, bdy = ay - cy, by - cy
-        if not attenuating:  # branch-free (path_average of both halves written out), so that the loop vectorises
+        if not attenuating:  # reading_model without obstacles written out, branch-free, so that the loop vectorises
             for ix in range(nx):
                 cx = x0 + ix * hx
                 adx, bdx = ax - cx, bx - cx
@@ -553,47 +576,9 @@ def add_reading(cells, params, obstacles, attenuating, reading, path):
                 excess[ix] = model / variance
             for ix in range(nx):  # (apart: the logarithm's call and branch would keep the loop above from vectorising)
                 d_cells[iy, ix] += _log_excess(excess[ix])
-        else:  # with the transmission along the path (path_transmission, written out: it runs per cell)
+        else:  # with the transmission along the path
             for ix in range(nx):
-                cx = x0 + ix * hx
-                a_factor, a_model = path_average(axx, axy, ayy, ax - cx, ady, floor)
-                b_factor, b_model = path_average(bxx, bxy, byy, bx - cx, bdy, floor)
-                a_law = a_factor / max((ax - cx) ** 2 + ady * ady, floor)
-                b_law = b_factor / max((bx - cx) ** 2 + bdy * bdy, floor)
-                t_low, t_high = 1.0, 0.0
-                t_a = t_b = 1.0
-                for point in range(4):
-                    if point == 0:
-                        qx, qy = ax, ay
-                    elif point == 1:
-                        qx, qy = bx, by
-                    elif point == 2:
-                        qx, qy = path[PATH_START_X], path[PATH_START_Y]
-                    else:
-                        qx, qy = path[PATH_END_X], path[PATH_END_Y]
-                    sx, sy = cx - qx, cy - qy
-                    length = math.sqrt(sx * sx + sy * sy)
-                    optical = 0.0
-                    if length > 0.0:
-                        ux, uy = sx / length, sy / length
-                        for j in range(n_obstacles):
-                            if obstacles[j, 3] > 0.0 and obstacles[j, 2] > 0.0:
-                                optical += obstacles[j, 3] * _chord_along(obstacles[j, 0] - qx, obstacles[j, 1] - qy,
-                                                                          obstacles[j, 2], ux, uy, length)
-                    t = math.exp(-optical) if optical > 0.0 else 1.0  # (most lines of sight cross nothing: exp(-0) = 1)
-                    if point == 0:
-                        t_a = t
-                    elif point == 1:
-                        t_b = t
-                    t_low, t_high = min(t_low, t), max(t_high, t)
-                g = wa * a_law * t_a + wb * b_law * t_b
-                error_sq = 0.0
-                if g > 1e-300:
-                    law_error = (wa * a_model * a_law * t_a + wb * b_model * b_law * t_b) / g
-                    shadow = (t_high - t_low) * _INV_SQRT12 * (wa * a_law + wb * b_law) / g
-                    error_sq = law_error * law_error + shadow * shadow
-                scale = min(signal, k_high * (wa * a_law + wb * b_law) * t_high)  # a signal the cell could give
-                model = error_sq * scale * scale
+                g, model = reading_model(path, x0 + ix * hx, cy, obstacles, True, floor, signal, k_high)
                 w = 1.0 / (variance + model)
                 a_cells[iy, ix] += w * g * g
                 b_cells[iy, ix] += w * g * net
@@ -697,23 +682,7 @@ def _fit_weights(x, y, positions, readings, paths, count, params, obstacles, att
     log_excess = 0.0
     for i in range(count):
         net, variance = reading_terms(readings[i], dwell, background, counting, relative_error)
-        g = error = 0.0
-        for half in (PATH_A, PATH_B):
-            qx, qy = paths[i, half + PATH_X], paths[i, half + PATH_Y]
-            factor, model = path_average(paths[i, half + PATH_XX], paths[i, half + PATH_XY], paths[i, half + PATH_YY],
-                                         qx - x, qy - y, floor)
-            law = paths[i, half + PATH_WEIGHT] * factor / max((qx - x) ** 2 + (qy - y) ** 2, floor)
-            g += law
-            error += model * law
-        model_sq = (error / g) ** 2 if g > 1e-300 else 0.0
-        reach = g
-        if attenuating:
-            transmission, shadow = path_transmission(paths[i], x, y, obstacles)
-            if transmission > 1e-300:
-                model_sq += (shadow / transmission) ** 2
-            reach = g * min(transmission + math.sqrt(12.0) * shadow, 1.0)  # the brightest of the path's points
-        scale = min(max(net, 0.0), k_high * reach)  # as the grid's: a signal the source could give
-        model = model_sq * scale * scale
+        _, model = reading_model(paths[i], x, y, obstacles, attenuating, floor, max(net, 0.0), k_high)  # as the cells'
         weights[i] = 1.0 / (variance + model)
         log_excess += _log_excess(model / variance)
     return log_excess
@@ -844,8 +813,10 @@ def _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, a
             weights, result):
     """Levenberg-Marquardt on ``(x, y, log k)`` from a start, within the arena and the strength prior.
 
-    ``result`` ``[FIT_WIDTH]`` receives ``(x, y, log k, chi2, iterations, converged, D)``, ``D`` that
-    of the weights (fixed at the start, as the chi-square's); returns the
+    ``result`` ``[FIT_WIDTH]`` receives ``(x, y, log k, chi2, iterations, converged, D)``: the
+    iterations hold the readings' weights of the start, the chi-square, ``D`` and the normal
+    matrix are those of the weights where the fit ended (so that fits ending in one basin score
+    alike wherever they started); returns the
     normal matrix at the result ``[3, 4]`` (its left block ``J^T W J`` gives the covariance).
     Marquardt's diagonal scaling; a parameter on its bound whose step points outward is held
     there and the step is solved for the others (projection alone would crawl along the bound).
@@ -853,7 +824,7 @@ def _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, a
     low = np.array([params[X_MIN], 0.0, params[LOG_K_LOW]])
     high = np.array([params[X_MAX], params[CEILING], params[LOG_K_HIGH]])
     p = np.array([min(max(x, low[0]), high[0]), min(max(y, low[1]), high[1]), min(max(log_k, low[2]), high[2])])
-    log_excess = _fit_weights(p[0], p[1], positions, readings, paths, count, params, obstacles, attenuating, weights)
+    _fit_weights(p[0], p[1], positions, readings, paths, count, params, obstacles, attenuating, weights)
     normal = np.empty((3, 4))
     trial_normal = np.empty((3, 4))
     system = np.empty((3, 4))
@@ -915,6 +886,9 @@ def _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, a
             break
         if lam > 1e10:
             break
+    log_excess = _fit_weights(p[0], p[1], positions, readings, paths, count, params, obstacles, attenuating, weights)
+    chi2 = _fit_terms(p[0], p[1], p[2], positions, readings, paths, count, params, obstacles, attenuating, weights,
+                      True, normal)
     result[0], result[1], result[2], result[3] = p[0], p[1], p[2], chi2
     result[4], result[5], result[6] = iterations, 1.0 if converged else 0.0, log_excess
     return normal
@@ -1027,6 +1001,7 @@ def _best_fit(fits, n_fits):
 
 @njit(cache=True)
 def _best_chi2(fits, n_fits):
+    """The chi-square of the most likely fit (:func:`_best_fit`, by ``chi2 + D``), for the goodness-of-fit tests."""
     return fits[_best_fit(fits, n_fits), 3] if n_fits > 0 else np.inf
 
 

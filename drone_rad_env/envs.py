@@ -313,8 +313,8 @@ class DroneRadEnv(_SearchEnv, gym.Env):
       the source's position (the model error of a path-averaged reading, a shadow's edge
       crossed on the way): ``-(chi2 + D) / 2`` with ``D = sum_i log(sigma_i^2 / v_i)``, so a
       position the model cannot predict no longer explains every reading for free; in flight
-      the reliable estimates more than 3 m off fall from 0.53 % / 0.91 % to 0.41 % / 0.40 %
-      (default / attenuating), 1.30 % to 0.70 % on the shielded tier.
+      the reliable estimates more than 3 m off fall from 0.53 % / 0.91 % to 0.37 % / 0.53 %
+      (default / attenuating), 1.30 % to 0.94 % on the shielded tier.
     * v2: ``estimate_reliable`` (and the observation's reliable feature) means a 90 % credible
       radius within 2 m instead of 1 m: in flight a third of the readings are flagged instead
       of a fifth, at most 1 % of them more than 3 m off the source.

@@ -109,8 +109,8 @@ def synthetic_calibration():
 
 
 def test_calibration_on_synthetic_flights(synthetic_calibration):
-    # Measured (seed 0): coverage 0.896; per band < 1 m 0.888 (n = 7439), 1-3 m 0.922 (1891),
-    # > 3 m 0.902 (2670); among the reliable (90 % radius within 2 m) 0.893; far-off reliable 0.15 %;
+    # Measured (seed 0): coverage 0.910; per band < 1 m 0.910 (n = 7436), 1-3 m 0.921 (1892),
+    # > 3 m 0.903 (2672); among the reliable (90 % radius within 2 m) 0.911; far-off reliable 0.15 %;
     # reliable share 0.72.
     # Seeds 0-5 of 200 flights each ranged 0.88-0.94 per band: the bounds lie 2.5 standard errors or
     # more beyond the measured figures.
@@ -128,10 +128,10 @@ def env_calibration(request):
 @pytest.mark.slow
 def test_calibration_on_flights_in_the_env(env_calibration):
     # The iLQR expert flying 64 envs for 300 steps, 13 seeds (about 5300 episodes, 27000 readings).
-    # Measured, default / attenuation=True: coverage 0.944 / 0.942; < 1 m 0.911 (n = 6366) / 0.890
-    # (5087); 1-3 m 0.930 (4816) / 0.947 (5890); > 3 m 0.961 (15867) / 0.957 (16133); among the
-    # reliable (90 % radius within 2 m) 0.914 / 0.910; far-off reliable 0.41 % (38 of 9179) / 0.40 %
-    # (33 of 8284). (DroneRad-v2, without the likelihood's normalisation D: 0.53 % / 0.91 %.)
+    # Measured, default / attenuation=True: coverage 0.941 / 0.940; < 1 m 0.905 (n = 6399) / 0.889
+    # (5329); 1-3 m 0.926 (4816) / 0.943 (5640); > 3 m 0.960 (15809) / 0.956 (16160); among the
+    # reliable (90 % radius within 2 m) 0.909 / 0.908; far-off reliable 0.37 % (34 of 9278) / 0.53 %
+    # (44 of 8353). (DroneRad-v2, without the likelihood's normalisation D: 0.53 % / 0.91 %.)
     # Broad posteriors cover more than 95 % in the env by design: the prior is uniform over the arena
     # (issue 7), the generator keeps the source 1 m from the walls and 4 m from the start; on the
     # synthetic flights, whose sources follow the prior, the same band is 0.896.
@@ -141,7 +141,7 @@ def test_calibration_on_flights_in_the_env(env_calibration):
 
 @pytest.mark.slow
 def test_a_quarter_of_the_readings_in_the_env_are_reliable(env_calibration):
-    # Measured: 0.339 (default), 0.306 (attenuation). The experts capture about one reading after
+    # Measured: 0.343 (default), 0.308 (attenuation). The experts capture about one reading after
     # the belief turns tight, so the flag's 2 m (not 1 m: 0.212 / 0.158 in v2) is what lets a
     # quarter of a flight's readings be flagged.
     _, figures = env_calibration
@@ -435,6 +435,30 @@ def test_an_infinite_reading_or_position_is_refused_not_dropped(where):
         positions[4, 0] = -np.inf
     with pytest.raises(ValueError, match="infinity"):
         estimate_source(positions, readings, background=30.0)
+
+
+@pytest.mark.parametrize("attenuating", [False, True])
+def test_the_cells_and_the_fits_weigh_a_reading_by_one_rule(attenuating):
+    # the grid's update (written out without obstacles, for speed) and the fits' weights at a cell's
+    # centre are reading_model's: the same weight and the same term of D
+    params = belief.params_rows(ARENA_ROW, (5e3, 5e4), 30.0, 1.0, True, BeliefSettings())[0]
+    obstacles = SHADOWED_OBSTACLES if attenuating else np.zeros((0, 4))
+    net, variance = belief.reading_terms(1269.0, 1.0, 30.0, True, 0.01)
+    floor, k_high = params[belief.R_MIN] ** 2, np.exp(params[belief.LOG_K_HIGH])
+    for path in SHADOWED_PATHS[1:]:
+        cells, prior = np.zeros((belief.CELL_SUMS, 20, 30)), np.zeros((20, 30), dtype=np.bool_)
+        belief.clear_cells(cells, prior, params, obstacles)
+        belief.add_reading(cells, params, obstacles, attenuating, 1269.0, path)
+        for iy, ix in [(0, 0), (6, 9), (10, 3), (13, 22), (19, 29)]:
+            cx, cy = -5.0 + (ix + 0.5) * 0.5, (iy + 0.5) * 0.5
+            g, model = belief.reading_model(path, cx, cy, obstacles, attenuating, floor, max(net, 0.0), k_high)
+            w = 1.0 / (variance + model)
+            np.testing.assert_allclose(cells[:, iy, ix], [w * g * g, w * g * net, w * net * net, np.log1p(model / variance)],
+                                       rtol=1e-11)
+            weights = np.empty(1)
+            d = belief._fit_weights(cx, cy, path[None, [1, 2]], np.array([1269.0]), path[None], 1, params, obstacles,
+                                    attenuating, weights)
+            np.testing.assert_allclose([weights[0], d], [w, cells[3, iy, ix]], rtol=1e-11)
 
 
 def test_the_kernels_refuse_cells_of_another_shape():

@@ -57,8 +57,8 @@ env_id: DroneRad-v3
 seed: 0
 observed_obstacles: 4
 trained_timesteps: 4005888
-wall_time_s: 202.0
-steps_per_s: 19833.1
+wall_time_s: 214.7
+steps_per_s: 18658.9
 versions:
   drone-rad: 0.2.0
   gymnasium: 1.4.0
@@ -70,7 +70,7 @@ eval_success_rate:
 - 1.0
 - 1.0
 - 1.0
-- 0.984
+- 1.0
 - 1.0
 - 1.0
 - 1.0
