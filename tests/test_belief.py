@@ -120,14 +120,14 @@ def test_calibration_on_synthetic_flights(synthetic_calibration):
 
 @pytest.fixture(scope="module", params=[False, True], ids=["default", "attenuation"])
 def env_calibration(request):
-    seeds = (100, 200, 300, *range(1000, 11000, 1000))  # ~5300 episodes: enough reliable estimates to bound a 1 % rate
+    seeds = (100, 200, 300, *range(1000, 11000, 1000))  # ~5700 episodes: enough reliable estimates to bound a 1 % rate
     judged = Judged.concatenate([judge_in_env(64, seed, attenuation=request.param) for seed in seeds])
     return request.param, calibration(judged)
 
 
 @pytest.mark.slow
 def test_calibration_on_flights_in_the_env(env_calibration):
-    # The iLQR expert flying 64 envs for 300 steps, 13 seeds (about 5300 episodes, 27000 readings).
+    # The iLQR expert flying 64 envs for 300 steps, 13 seeds (about 5700 episodes, 27000 readings).
     # Measured, default / attenuation=True: coverage 0.941 / 0.940; < 1 m 0.905 (n = 6399) / 0.889
     # (5329); 1-3 m 0.926 (4816) / 0.943 (5640); > 3 m 0.960 (15809) / 0.956 (16160); among the
     # reliable (90 % radius within 2 m) 0.909 / 0.908; far-off reliable 0.37 % (34 of 9278) / 0.53 %
