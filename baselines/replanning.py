@@ -12,8 +12,10 @@ vectorised wrappers, and refuse observations that are not the environment's own.
 The goal. The posterior's maximum is a lead from the first reading on: flying to it, and
 re-reading it every second, is the search (a reading near the maximum either confirms it or
 moves it). Where it is no lead, the estimate on top of the drone while the reading is within
-noise of the background (readings that point nowhere), the goal is the point of the arena
-farthest from every reading taken so far, a coarse sweep until the source's signal shows.
+noise of the background (readings that point nowhere), or the drone already at a goal that an
+obstacle's or a wall's margin holds off a loose estimate (readings there again add nothing), the
+goal is the point of the arena farthest from every reading taken so far, a coarse sweep until
+the source's signal shows or the posterior tightens.
 """
 
 from __future__ import annotations
@@ -150,7 +152,13 @@ class ReplanningExpert:
         interval = self.config.measurement_interval
         faint = frame.reading[slots] < frame.background[slots] + 5.0 * np.sqrt(frame.background[slots] / interval)
         on_top = np.linalg.norm(estimate - position, axis=1) < self.exploration_step / 2
-        lost = faint & on_top & ~frame.estimate_reliable[slots]
+        # stalled: at the goal it cannot leave (an estimate beside an obstacle or a wall, held
+        # outside their margins) with a posterior still loose; readings taken there again add
+        # nothing, so it sweeps on as when lost
+        goal_here = self._safe_goal(estimate, frame.bounds[slots], frame.obstacles[slots])
+        stalled = (np.linalg.norm(goal_here - position, axis=1) <= self.epsilon) \
+            & (np.linalg.norm(goal_here - estimate, axis=1) > self.epsilon)
+        lost = (faint & on_top | stalled) & ~frame.estimate_reliable[slots]
         target = estimate.copy()
         if lost.any():
             far = self._farthest_from_readings(slots[lost], frame.bounds[slots[lost]])

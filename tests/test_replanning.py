@@ -29,6 +29,22 @@ def test_experts_capture_the_source_on_paper_open_without_noise(name):
     assert steps < env.spec.max_episode_steps
 
 
+def test_an_expert_held_off_a_loose_estimate_by_an_obstacle_sweeps_on():
+    # DroneRad-v3, tier weak, seed 1,000,049 (a scene of the benchmark): from 9 s on the estimate,
+    # (2.65, 3.61), lies inside an obstacle's safety disc and its 90 % radius stays near 3 m; the
+    # iLQR expert hovered at the disc's edge, reading the same point, until the time limit. Held
+    # there with a loose posterior, it now sweeps on and captures (in 7.7 s).
+    env = gym.make("DroneRad-v3", tier="weak")
+    expert = ILQRExpert(env)
+    obs, _ = env.reset(seed=1_000_049)
+    for step in range(env.spec.max_episode_steps):
+        obs, _, terminated, truncated, info = env.step(expert.predict(obs)[0])
+        if terminated or truncated:
+            break
+    assert info["cause"] == "capture", (info["cause"], step)
+    assert step < 150
+
+
 # -- scalar and vector envs ----------------------------------------------------------------------------------
 
 
