@@ -366,6 +366,14 @@ CELL_SUMS = 4
 """The sums a cell keeps, ``A``, ``B``, ``C`` and ``D`` (module docstring): ``cells`` arrays are ``[CELL_SUMS, NY, NX]``."""
 
 
+@njit(cache=True, inline="always")
+def _check_cells(cells, ny, nx):
+    """A ``ValueError`` unless ``cells`` is ``[CELL_SUMS, ny, nx]``: numba checks no bounds, and a grid
+    of another shape would be written past its end."""
+    if cells.shape[0] != CELL_SUMS or cells.shape[1] != ny or cells.shape[2] != nx:
+        raise ValueError("cells must have shape [CELL_SUMS, NY, NX], NY x NX the problem's grid")
+
+
 PATH_WEIGHT, PATH_X, PATH_Y, PATH_XX, PATH_XY, PATH_YY = range(6)
 PATH_A, PATH_B = 0, 6
 PATH_START_X, PATH_START_Y, PATH_END_X, PATH_END_Y = 12, 13, 14, 15
@@ -419,9 +427,8 @@ def clear_cells(cells, prior, params, obstacles):
 
     A cell is allowed when its centre lies outside every obstacle (a source is never inside one).
     """
-    if cells.shape[0] != CELL_SUMS or cells.shape[1:] != prior.shape:
-        raise ValueError("cells must have shape [CELL_SUMS, NY, NX], with the prior's NY, NX")
     ny, nx = prior.shape
+    _check_cells(cells, ny, nx)
     hx = (params[X_MAX] - params[X_MIN]) / nx
     hy = params[CEILING] / ny
     for iy in range(ny):
@@ -529,9 +536,8 @@ def add_reading(cells, params, obstacles, attenuating, reading, path):
     here is positive (a distance floored at ``R_MIN``, a positive variance), so the results are
     the same to the bit.
     """
-    if cells.shape[0] != CELL_SUMS:
-        raise ValueError("cells must have shape [CELL_SUMS, NY, NX]")
     ny, nx = cells.shape[1], cells.shape[2]
+    _check_cells(cells, ny, nx)
     hx = (params[X_MAX] - params[X_MIN]) / nx
     hy = params[CEILING] / ny
     x0 = params[X_MIN] + 0.5 * hx
@@ -984,9 +990,9 @@ FIT_WIDTH = 7
 
 
 @njit(cache=True)
-def _fit_score(fits, f):
-    """``chi2 + D`` of fit ``f``: minus twice its log likelihood, up to a constant (module docstring)."""
-    return fits[f, 3] + fits[f, 6]
+def _fit_score(fit):
+    """``chi2 + D`` of a fit's row: minus twice its log likelihood, up to a constant (module docstring)."""
+    return fit[3] + fit[6]
 
 
 @njit(cache=True)
@@ -994,7 +1000,7 @@ def _best_fit(fits, n_fits):
     """The index of the fit of the smallest ``chi2 + D`` (the most likely)."""
     best = 0
     for f in range(1, n_fits):
-        if _fit_score(fits, f) < _fit_score(fits, best):
+        if _fit_score(fits[f]) < _fit_score(fits[best]):
             best = f
     return best
 
@@ -1032,13 +1038,13 @@ def _fit_start(x, y, log_k, merge_only, positions, readings, paths, count, param
         return
     for f in range(tally[0]):
         if (fits[f, 0] - fit[0]) ** 2 + (fits[f, 1] - fit[1]) ** 2 < 0.3 * 0.3:
-            if fit[3] + fit[6] < _fit_score(fits, f):
+            if _fit_score(fit) < _fit_score(fits[f]):
                 fits[f, :] = fit
                 normals[f] = normal
             return
     best = _best_fit(fits, tally[0]) if tally[0] > 0 else -1
     if merge_only and best >= 0:
-        if fit[3] + fit[6] < _fit_score(fits, best):
+        if _fit_score(fit) < _fit_score(fits[best]):
             fits[best, :] = fit
             normals[best] = normal
         return
@@ -1082,9 +1088,8 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     them, and treating every sharp basin alike keeps a wrong one from taking the mass of a right
     one whose peak fell between centres.
     """
-    if cells.shape[0] != CELL_SUMS or cells.shape[1:] != prior.shape:
-        raise ValueError("cells must have shape [CELL_SUMS, NY, NX], with the prior's NY, NX")
     ny, nx = prior.shape
+    _check_cells(cells, ny, nx)
     hx = (params[X_MAX] - params[X_MIN]) / nx
     hy = params[CEILING] / ny
     log_area = math.log(hx * hy)
@@ -1205,7 +1210,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         det3 = (covariance3[0, 0] * (covariance3[1, 1] * covariance3[2, 2] - covariance3[1, 2] ** 2)
                 - covariance3[0, 1] * (covariance3[0, 1] * covariance3[2, 2] - covariance3[1, 2] * covariance3[0, 2])
                 + covariance3[0, 2] * (covariance3[0, 1] * covariance3[1, 2] - covariance3[1, 1] * covariance3[0, 2]))
-        log_laplace = -0.5 * _fit_score(fits, f) + 3.0 * _LOG_SQRT_2PI + 0.5 * math.log(max(det3, 1e-300)) - peak
+        log_laplace = -0.5 * _fit_score(fits[f]) + 3.0 * _LOG_SQRT_2PI + 0.5 * math.log(max(det3, 1e-300)) - peak
         # (a mode of no weight beside the best cell, e^-30 of it, neither counts nor holds cells)
         if half_trace - root > 0.0 and det3 > 0.0 and math.sqrt(half_trace + root) < 0.5 * min(hx, hy) \
                 and log_laplace > log_area - 30.0:
@@ -1384,7 +1389,7 @@ def _keep_modes(fits, n_fits, modes):
     for m in range(min(modes.shape[0], n_fits)):
         best = -1
         for f in range(n_fits):
-            if not taken[f] and (best < 0 or _fit_score(fits, f) < _fit_score(fits, best)):
+            if not taken[f] and (best < 0 or _fit_score(fits[f]) < _fit_score(fits[best])):
                 best = f
         taken[best] = True
         modes[m, 0], modes[m, 1], modes[m, 2] = fits[best, 0], fits[best, 1], fits[best, 2]

@@ -443,7 +443,7 @@ def test_the_cells_and_the_fits_weigh_a_reading_by_one_rule(attenuating):
     # centre are reading_model's: the same weight and the same term of D
     params = belief.params_rows(ARENA_ROW, (5e3, 5e4), 30.0, 1.0, True, BeliefSettings())[0]
     obstacles = SHADOWED_OBSTACLES if attenuating else np.zeros((0, 4))
-    net, variance = belief.reading_terms(1269.0, 1.0, 30.0, True, 0.01)
+    net, variance = belief.reading_terms(1269.0, 1.0, 30.0, True, params[belief.REL_ERROR])
     floor, k_high = params[belief.R_MIN] ** 2, np.exp(params[belief.LOG_K_HIGH])
     for path in SHADOWED_PATHS[1:]:
         cells, prior = np.zeros((belief.CELL_SUMS, 20, 30)), np.zeros((20, 30), dtype=np.bool_)
