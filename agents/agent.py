@@ -1,8 +1,9 @@
 """The trained agent as a policy over the environment's own actions, and its checkpoint.
 
 :class:`PPOAgent` normalises the observation with the statistics saved at training, asks the
-policy for an acceleration command, and turns the command into thrust and moment with the action
-layer (:mod:`agents.guidance`). Its ``predict`` has the experts' signature, so
+policy for a command, and turns the command into thrust and moment with the action layer its
+run names (:mod:`agents.guidance`: the goal layer, whose command moves the iLQR expert's goal
+at each reading, or the acceleration layer). Its ``predict`` has the experts' signature, so
 ``evaluate_policy`` and the benchmark run all of them the same way, in the same environment.
 
 A checkpoint is a run folder of ``drone-rad train``: ``model.zip`` (the stable-baselines3 model),
@@ -24,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from agents.files import read_yaml
-from agents.guidance import GuidanceLayer, GuidanceSettings
+from drone_rad_env.observation import EPISODE_START
+from agents.guidance import GoalLayer, GuidanceLayer, GuidanceSettings, make_layer
 
 __all__ = ["SHIPPED_CHECKPOINT", "PPOAgent", "Normalizer", "read_run_config", "RUN_FILES", "policy_features"]
 
@@ -137,7 +139,7 @@ class PPOAgent:
         features: the observation columns the policy reads (:func:`policy_features`).
     """
 
-    def __init__(self, model, normalizer: Normalizer | None, layer: GuidanceLayer, features: np.ndarray):
+    def __init__(self, model, normalizer: Normalizer | None, layer: GuidanceLayer | GoalLayer, features: np.ndarray):
         self.model, self.normalizer, self.layer, self.features = model, normalizer, layer, features
         self.recurrent = hasattr(getattr(model, "policy", None), "lstm_actor")
         self._lstm_state = None
@@ -164,7 +166,7 @@ class PPOAgent:
             guidance = GuidanceSettings.from_mapping(config.get("guidance"))
         except ValueError as e:
             raise ValueError(f"{config_path}: {e}") from None
-        layer = GuidanceLayer(env, guidance)
+        layer = make_layer(env, guidance)
         slots = config.get("observed_obstacles", layer.layout.observed_obstacles)
         if isinstance(slots, bool) or not isinstance(slots, int) or slots < 0:
             raise ValueError(f"{config_path}: observed_obstacles must be the whole number of obstacle slots the policy "
@@ -213,7 +215,7 @@ class PPOAgent:
         if self.normalizer is not None:
             inputs = self.normalizer(inputs)
         if self.recurrent:
-            starts = self.layer.layout.decode(batch).time_left >= 1.0 - 1e-6
+            starts = self.layer.layout.decode(batch).time_left >= EPISODE_START
             if len(batch) != self._batch:
                 self._lstm_state, self._batch, starts = None, len(batch), np.ones(len(batch), dtype=bool)
             command, self._lstm_state = self.model.predict(inputs.astype(np.float32), state=self._lstm_state,

@@ -49,16 +49,21 @@ import gymnasium as gym
 import numba
 import numpy as np
 
+from baselines.ilqr_expert import ILQRExpert
 from baselines.pd import PDGains, attitude_control, attitude_loop
 from drone_rad_env.interface import EnvView, Frame
 from drone_rad_env.dynamics import rk4_step
 from drone_rad_env.simulation import action_to_control, control_to_action
 from drone_rad_env.validation import finite_number, number_fields
 
-__all__ = ["GuidanceSettings", "GuidanceLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "chase_acceleration",
-           "escape_deadlock", "safe_acceleration"]
+__all__ = ["GuidanceSettings", "GuidanceLayer", "GoalLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "LAYERS",
+           "chase_acceleration", "escape_deadlock", "make_layer", "safe_acceleration"]
 
 _MIN_GAP = 1e-3  # [m] the barrier's distance is floored here, where its square root would be singular
+
+
+LAYERS = ("acceleration", "goal")
+"""What a policy's command is: an acceleration (:class:`GuidanceLayer`) or a goal's offset (:class:`GoalLayer`)."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +95,11 @@ class GuidanceSettings:
         attitude_kp, attitude_kv: the attitude law's stiffness [1/s^2] and damping [1/s]
             (:class:`~baselines.pd.PDGains`' ``kp_theta``, ``kv_theta``).
         safety: False turns the filter and the shield off (the command is flown as is).
+        layer: ``"acceleration"``: the command is an acceleration (:class:`GuidanceLayer`);
+            ``"goal"``: the command moves the iLQR expert's goal (:class:`GoalLayer`).
+        goal_reach: with the goal layer, how far [m] a full command moves the goal on each axis,
+            at most: never farther than the belief's 90 % credible radius, so that a tight belief
+            is flown to as the iLQR expert flies to it.
     """
 
     max_accel: float = 5.0
@@ -110,12 +120,16 @@ class GuidanceSettings:
     attitude_kp: float = PDGains.kp_theta
     attitude_kv: float = PDGains.kv_theta
     safety: bool = True
+    layer: str = "acceleration"
+    goal_reach: float = 4.0
 
     def __post_init__(self) -> None:
         for name in ("residual", "safety"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"GuidanceSettings.{name} must be a bool, got {getattr(self, name)!r}")
-        number_fields(self, skip=("residual", "safety", "chase_stiffness"), chase_lag=0.0)
+        if self.layer not in LAYERS:
+            raise ValueError(f"GuidanceSettings.layer must be one of {list(LAYERS)}, got {self.layer!r}")
+        number_fields(self, skip=("residual", "safety", "chase_stiffness", "layer"), chase_lag=0.0)
         if self.chase_stiffness is not None:
             object.__setattr__(self, "chase_stiffness",
                                finite_number(self.chase_stiffness, "GuidanceSettings.chase_stiffness", low=0.0, strict=True))
@@ -382,6 +396,24 @@ def _clearance(state, obstacles, bounds):
     return clearance
 
 
+@numba.njit(cache=True)
+def _away(state, obstacles, bounds):
+    """The unit vector from the nearest wall or obstacle surface toward the drone (its outward normal)."""
+    x, y = state[0], state[1]
+    walls = ((x - bounds[0], 1.0, 0.0), (bounds[1] - x, -1.0, 0.0), (y - bounds[2], 0.0, 1.0), (bounds[3] - y, 0.0, -1.0))
+    nearest, nx, ny = walls[0]
+    for w in range(1, 4):
+        if walls[w][0] < nearest:
+            nearest, nx, ny = walls[w]
+    for j in range(obstacles.shape[0]):
+        if obstacles[j, 2] > 0.0:
+            ox, oy = x - obstacles[j, 0], y - obstacles[j, 1]
+            distance = max(math.hypot(ox, oy), 1e-9)
+            if distance - obstacles[j, 2] < nearest:
+                nearest, nx, ny = distance - obstacles[j, 2], ox / distance, oy / distance
+    return nx, ny
+
+
 @numba.njit(cache=True, inline="always")
 def _flown_control(state, ax, ay, p, gains, low, high):
     """Thrust and moment of the attitude law for ``(ax, ay)``, clipped to what the env flies."""
@@ -389,18 +421,42 @@ def _flown_control(state, ax, ay, p, gains, low, high):
     return min(max(thrust, low[0]), high[0]), min(max(moment, low[1]), high[1])
 
 
+@numba.njit(cache=True, inline="always")
+def _backup_clear(state, thrust, moment, obstacles, bounds, required, p, gains, low, high, dt, substeps, horizon,
+                  backup_gain, max_accel, trial):
+    """Whether flying ``(thrust, moment)`` for one step from ``state`` and then the backup (braking
+    to rest) for ``horizon - 1`` steps keeps ``required`` from every wall and obstacle surface and
+    ends at rest (the flight is left in ``trial``)."""
+    trial[:] = state
+    rk4_step(trial, thrust, moment, dt, substeps, p, trial)
+    ok = _clearance(trial, obstacles, bounds) >= required
+    k = 1
+    while ok and k < horizon:
+        cx, cy = _backup_accel(trial, backup_gain, max_accel)
+        f, m = _flown_control(trial, cx, cy, p, gains, low, high)
+        rk4_step(trial, f, m, dt, substeps, p, trial)
+        ok = _clearance(trial, obstacles, bounds) >= required
+        k += 1
+    return ok and math.hypot(trial[3], trial[4]) <= _STOPPED
+
+
 @numba.njit(cache=True)
-def _shield_batch(states, obstacles, bounds, accels, p, gains, low, high, dt, substeps, horizon, margin, backup_gain,
-                  max_accel, blends, controls):
-    """Thrust and moment ``controls`` ``[n, 2]`` for the accelerations ``accels`` ``[n, 2]``, each
-    flown only if braking from the state it leads to (the backup) stays clear and comes to rest.
-    Clear is ``margin`` from every wall and obstacle surface, or, for a drone already closer
-    (a start on the ground), no closer than it is.
+def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains, low, high, dt, substeps, horizon, margin,
+                  backup_gain, max_accel, blends, controls):
+    """Thrust and moment ``controls`` ``[n, 2]`` for the commands ``commands`` ``[n, 2]`` (accelerations,
+    or with ``given_controls`` thrust and moment themselves), each flown only if braking from the
+    state it leads to (the backup) stays clear and comes to rest. Clear is ``margin`` from every
+    wall and obstacle surface, or, for a drone already closer (a start on the ground), no closer
+    than it is.
 
     The check flies the true dynamics (RK4, the env's control period and substeps) one step
     under the candidate and ``horizon - 1`` steps under the backup. The candidates are the
-    command, then blends of it with the backup's command (``blends``), then the backup alone,
-    which is flown when nothing passes. Returns how many rows were changed.
+    command, then blends of it with the backup's (``blends``), then the backup alone,
+    which is flown when nothing passes. With ``given_controls``, a drone nearly at rest whose
+    command and blends all fail first tries to back away from the nearest surface (at half
+    ``max_accel``): a planner whose way round an obstacle grazes it would otherwise be held
+    there, braking, for ever (the acceleration layer's barrier turns such a command aside
+    before the shield, :func:`escape_deadlock`). Returns how many rows were changed.
     """
     trial = np.empty(6)
     changed = 0
@@ -409,45 +465,39 @@ def _shield_batch(states, obstacles, bounds, accels, p, gains, low, high, dt, su
         # a drone already closer than the margin (a start on the ground) must not get closer still
         required = min(margin, _clearance(state, obstacles[i], bounds[i]))
         bx, by = _backup_accel(state, backup_gain, max_accel)
+        backup_thrust, backup_moment = _flown_control(state, bx, by, p, gains, low, high)
         thrust, moment = 0.0, 0.0
         passed = False
         for b in range(len(blends)):
             w = blends[b]
-            ax, ay = w * accels[i, 0] + (1.0 - w) * bx, w * accels[i, 1] + (1.0 - w) * by
-            thrust, moment = _flown_control(state, ax, ay, p, gains, low, high)
-            trial[:] = state
-            rk4_step(trial, thrust, moment, dt, substeps, p, trial)
-            ok = _clearance(trial, obstacles[i], bounds[i]) >= required
-            k = 1
-            while ok and k < horizon:
-                cx, cy = _backup_accel(trial, backup_gain, max_accel)
-                f, m = _flown_control(trial, cx, cy, p, gains, low, high)
-                rk4_step(trial, f, m, dt, substeps, p, trial)
-                ok = _clearance(trial, obstacles[i], bounds[i]) >= required
-                k += 1
-            if ok and math.hypot(trial[3], trial[4]) <= _STOPPED:
+            if given_controls:
+                thrust = w * commands[i, 0] + (1.0 - w) * backup_thrust
+                moment = w * commands[i, 1] + (1.0 - w) * backup_moment
+            else:
+                ax, ay = w * commands[i, 0] + (1.0 - w) * bx, w * commands[i, 1] + (1.0 - w) * by
+                thrust, moment = _flown_control(state, ax, ay, p, gains, low, high)
+            if _backup_clear(state, thrust, moment, obstacles[i], bounds[i], required, p, gains, low, high, dt, substeps,
+                             horizon, backup_gain, max_accel, trial):
                 passed = True
                 break
+        if not passed and given_controls and math.hypot(state[3], state[4]) < _STOPPED:
+            nx, ny = _away(state, obstacles[i], bounds[i])
+            thrust, moment = _flown_control(state, bx + 0.5 * max_accel * nx, by + 0.5 * max_accel * ny, p, gains, low, high)
+            passed = _backup_clear(state, thrust, moment, obstacles[i], bounds[i], required, p, gains, low, high, dt,
+                                   substeps, horizon, backup_gain, max_accel, trial)
+            b = 1  # (a change of the command)
         if not passed:
-            thrust, moment = _flown_control(state, bx, by, p, gains, low, high)
+            thrust, moment = backup_thrust, backup_moment
         if not (passed and b == 0):
             changed += 1
         controls[i, 0], controls[i, 1] = thrust, moment
     return changed
 
 
-class GuidanceLayer:
-    """Commands in ``[-1, 1]^2`` to environment actions, for a batch of observations.
+class _Shielded:
+    """What both layers share: the environment's view and the shield on the true dynamics."""
 
-    Args:
-        env: the DroneRad environment (scalar, vector, wrapped, or an SB3 VecEnv over one); its
-            configuration, observation layout and known scene are read.
-        settings: the layer's settings.
-        gains: the PD inner loop's gains (default: the PD expert's, with the settings' tilt bound
-            and attitude gains).
-    """
-
-    def __init__(self, env, settings: GuidanceSettings | None = None, gains: PDGains | None = None):
+    def __init__(self, env, settings: GuidanceSettings | None, gains: PDGains | None):
         self.view = EnvView(env)
         self.config, self.layout = self.view.config, self.view.layout
         self.settings = GuidanceSettings() if settings is None else settings
@@ -463,6 +513,30 @@ class GuidanceLayer:
         self._blends = np.array(_BLENDS)
         self.shielded = 0  # how many commands the shield has changed
 
+    def _shield(self, states, obstacles, bounds, commands: np.ndarray, given_controls: bool) -> np.ndarray:
+        """Environment actions for ``commands`` (accelerations, or thrust and moment), shielded."""
+        control = np.empty_like(commands)
+        self.shielded += _shield_batch(
+            states, obstacles, bounds, np.ascontiguousarray(commands), given_controls, self._params_array, self._gains_array,
+            self._low, self._high, self.config.control_period, self.config.physics_substeps, self._horizon,
+            self.settings.shield_margin, self.settings.backup_gain, self.settings.max_accel, self._blends, control)
+        return control_to_action(control, self.config.params).astype(np.float32)
+
+
+class GuidanceLayer(_Shielded):
+    """Commands in ``[-1, 1]^2`` to environment actions, for a batch of observations.
+
+    Args:
+        env: the DroneRad environment (scalar, vector, wrapped, or an SB3 VecEnv over one); its
+            configuration, observation layout and known scene are read.
+        settings: the layer's settings.
+        gains: the PD inner loop's gains (default: the PD expert's, with the settings' tilt bound
+            and attitude gains).
+    """
+
+    def __init__(self, env, settings: GuidanceSettings | None = None, gains: PDGains | None = None):
+        super().__init__(env, settings, gains)
+
     def act(self, observation: np.ndarray, command: np.ndarray) -> np.ndarray:
         """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]``."""
         frame = self.view.frame(observation)
@@ -476,12 +550,61 @@ class GuidanceLayer:
         accel = np.ascontiguousarray(accel)
         accel = _escape_batch(states, obstacles, bounds, accel, _filter_batch(states, obstacles, bounds, accel, self._settings_array),
                               self._settings_array)
-        control = np.empty_like(accel)
-        self.shielded += _shield_batch(
-            states, obstacles, bounds, accel, self._params_array, self._gains_array, self._low, self._high,
-            self.config.control_period, self.config.physics_substeps, self._horizon, self.settings.shield_margin,
-            self.settings.backup_gain, self.settings.max_accel, self._blends, control)
-        return control_to_action(control, params).astype(np.float32)
+        return self._shield(states, obstacles, bounds, accel, False)
+
+
+class _GoalExpert(ILQRExpert):
+    """The iLQR expert whose goal, at each reading, is its own (the estimate, or the sweep's
+    waypoint) moved by ``offset`` ``[n, 2]`` [m] (set before each ``predict``)."""
+
+    offset: np.ndarray
+
+    def _target(self, slots: np.ndarray, frame: Frame) -> np.ndarray:
+        return super()._target(slots, frame) + self.offset[slots]
+
+
+class GoalLayer(_Shielded):
+    """Commands in ``[-1, 1]^2`` as goals: the iLQR expert flies them, the shield checks every control.
+
+    At each reading the iLQR expert (:class:`~baselines.ILQRExpert`, the paper's loop) sets its
+    goal where it would, the belief's estimate or the sweep's waypoint, moved by the command
+    times ``goal_reach`` or the belief's 90 % credible radius, whichever is shorter, and replans;
+    between readings it tracks the plan, and the command is not read. So the policy decides where
+    to measure while the belief is loose, and the expert flies there as fast as it flies to a
+    source it knows; a tight belief (a zero command too) is flown to as the iLQR expert flies to
+    it. Every control is then
+    checked on the true dynamics by the shield (as :class:`GuidanceLayer`'s), which keeps the
+    drone clear whatever the command.
+
+    Args:
+        env: the DroneRad environment (scalar, vector, wrapped, or an SB3 VecEnv over one).
+        settings: the layer's settings (``goal_reach``, the shield's).
+        gains: the attitude law's gains of the shield's backup (default: as :class:`GuidanceLayer`'s).
+    """
+
+    def __init__(self, env, settings: GuidanceSettings | None = None, gains: PDGains | None = None):
+        super().__init__(env, settings, gains)
+        self.expert = _GoalExpert(env)
+
+    def act(self, observation: np.ndarray, command: np.ndarray) -> np.ndarray:
+        """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]`` (read at readings)."""
+        command = np.clip(np.asarray(command, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
+        frame = self.view.frame(observation)
+        self.expert.offset = np.minimum(frame.credible_radius, self.settings.goal_reach)[:, None] * command
+        action, _ = self.expert.predict(observation)
+        action = np.asarray(action, dtype=np.float64).reshape(-1, 2)
+        if not self.settings.safety:
+            return action.astype(np.float32)
+        states, obstacles, bounds = _frame_arrays(frame)
+        return self._shield(states, obstacles, bounds, action_to_control(action, self.config.params), True)
+
+
+def make_layer(env, settings: GuidanceSettings | None = None) -> GuidanceLayer | GoalLayer:
+    """The action layer of ``settings.layer`` for ``env``."""
+    settings = GuidanceSettings() if settings is None else settings
+    if not isinstance(settings, GuidanceSettings):
+        raise ValueError(f"settings must be a GuidanceSettings, got {type(settings).__name__}")
+    return GoalLayer(env, settings) if settings.layer == "goal" else GuidanceLayer(env, settings)
 
 
 class _GuidedSteps:
@@ -490,7 +613,7 @@ class _GuidedSteps:
 
     def __init__(self, env, settings: GuidanceSettings | None = None):
         super().__init__(env)
-        self.layer = GuidanceLayer(env, settings)
+        self.layer = make_layer(env, settings)
         self._last_obs: np.ndarray | None = None
 
     def reset(self, **kwargs):

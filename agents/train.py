@@ -6,7 +6,9 @@
 The training scenes are a mixture of conditions (``mixture`` in the hyperparameters: shares of
 the sub-environments, each group a ``DroneRadVectorEnv`` of its keywords, e.g. one per tier),
 stepped side by side behind one SB3 ``VecEnv`` (:mod:`agents.vec_env`), with the action layer
-(:mod:`agents.guidance`), ``VecMonitor`` and ``VecNormalize``. Each run writes one folder:
+(:mod:`agents.guidance`), ``VecMonitor`` and ``VecNormalize``. With the goal layer a step of the
+``VecEnv`` is a measurement interval (:class:`~agents.vec_env.IntervalVecEnv`): ``n_timesteps``
+counts decisions, one per reading. Each run writes one folder:
 ``model.zip`` (the SB3 model), ``normalizer.npz`` (the observation statistics as plain arrays),
 ``config.yml`` (the hyperparameters used, the seed, what ran: timesteps, wall time, the
 evaluations), ``checkpoints/`` and ``eval/`` (the ``EvalCallback`` log, whose success rate comes
@@ -116,8 +118,11 @@ def make_training_env(config: dict[str, Any], n_envs: int, seed: int | None, *, 
     """The SB3 ``VecEnv`` the agent trains on: the mixture's vector envs with the action layer, the
     policy's observation columns, monitoring, normalisation."""
     guidance = GuidanceSettings.from_mapping(config.get("guidance"))
-    venv = make_vec_env(mixture_groups(config, n_envs), seed=seed, env_id=config["env_id"],
-                        wrap=lambda env: GuidanceVectorWrapper(env, guidance))
+    if guidance.layer == "goal":  # a decision per reading: one step of the VecEnv is an interval
+        venv = make_vec_env(mixture_groups(config, n_envs), seed=seed, env_id=config["env_id"], goals=guidance)
+    else:
+        venv = make_vec_env(mixture_groups(config, n_envs), seed=seed, env_id=config["env_id"],
+                            wrap=lambda env: GuidanceVectorWrapper(env, guidance))
     layout = venv.get_attr("layout", [0])[0]
     columns = policy_features(layout, config.get("observation", "all"))
     if len(columns) < layout.size:

@@ -17,7 +17,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-__all__ = ["VectorEnvAdapter", "make_vec_env"]
+__all__ = ["IntervalVecEnv", "VectorEnvAdapter", "make_vec_env"]
 
 _INFO_KEYS = ("is_success", "cause", "distance")
 
@@ -31,12 +31,15 @@ class VectorEnvAdapter(VecEnv):
         seed: seed of the first reset (sub-environment ``i`` of the whole gets ``seed + i``).
     """
 
+    autoreset_mode = AutoresetMode.SAME_STEP
+    """The vector envs' autoreset mode this adapter's steps rely on."""
+
     def __init__(self, envs: gym.vector.VectorEnv | list[gym.vector.VectorEnv], seed: int | None = None):
         self.envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]
         first = self.envs[0]
         for env in self.envs:
-            if env.metadata.get("autoreset_mode") != AutoresetMode.SAME_STEP:
-                raise ValueError("VectorEnvAdapter needs vector envs with autoreset_mode=AutoresetMode.SAME_STEP")
+            if env.metadata.get("autoreset_mode") != self.autoreset_mode:
+                raise ValueError(f"{type(self).__name__} needs vector envs with autoreset_mode=AutoresetMode.{self.autoreset_mode.name}")
             if env.single_observation_space != first.single_observation_space or env.single_action_space != first.single_action_space:
                 raise ValueError("the vector envs of a VectorEnvAdapter must share their observation and action spaces")
         self._offsets = np.cumsum([0] + [env.num_envs for env in self.envs])
@@ -46,11 +49,11 @@ class VectorEnvAdapter(VecEnv):
         self._actions: np.ndarray | None = None
 
     def reset(self) -> np.ndarray:
-        observations = [env.reset(seed=None if self._seed is None else self._seed + int(offset))[0]
-                        for env, offset in zip(self.envs, self._offsets)]
+        self._observations = [env.reset(seed=None if self._seed is None else self._seed + int(offset))[0]
+                              for env, offset in zip(self.envs, self._offsets)]
         self._seed = None  # like DummyVecEnv: a seed applies to the next reset only
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return np.concatenate(observations)
+        return np.concatenate(self._observations)
 
     def seed(self, seed: int | None = None):
         self._seed = seed
@@ -130,6 +133,62 @@ class VectorEnvAdapter(VecEnv):
         return [False for _ in self._indices(indices)]
 
 
+class IntervalVecEnv(VectorEnvAdapter):
+    """An SB3 ``VecEnv`` whose step is one measurement interval: a decision per reading.
+
+    For the goal layer (:class:`~agents.guidance.GoalLayer`), which reads its command only when
+    a reading arrives: each step holds every sub-environment's command for the interval's
+    control steps, flown by the layer, and returns the observation of the next reading with the
+    interval's summed reward. The vector envs run with ``AutoresetMode.DISABLED``: a
+    sub-environment that ends within the interval waits, as it ended, for the interval's end,
+    and is reset then, so that every sub-environment's readings stay in step with the others'.
+
+    Args:
+        envs: DroneRad vector envs (``autoreset_mode=AutoresetMode.DISABLED``), side by side.
+        settings: the goal layer's settings.
+        seed: as :class:`VectorEnvAdapter`'s.
+    """
+
+    autoreset_mode = AutoresetMode.DISABLED
+
+    def __init__(self, envs, settings, seed: int | None = None):
+        from agents.guidance import GoalLayer
+
+        super().__init__(envs, seed)
+        self.layers = [GoalLayer(env, settings) for env in self.envs]
+        self.steps_per_interval = int(self.envs[0].unwrapped.config.steps_per_measurement)
+
+    def step_wait(self):
+        observations, rewards, dones, infos = [], [], [], []
+        for g, (env, layer, start, stop) in enumerate(zip(self.envs, self.layers, self._offsets[:-1], self._offsets[1:])):
+            commands = self._actions[start:stop]
+            obs = self._observations[g]
+            n = env.num_envs
+            total = np.zeros(n, dtype=np.float32)
+            ended = np.zeros(n, dtype=bool)
+            batch_infos: list[dict[str, Any]] = [{} for _ in range(n)]
+            for _ in range(self.steps_per_interval):
+                obs, reward, terminated, truncated, info = env.step(layer.act(obs, commands))
+                total += reward  # (0 for the ended ones, which wait)
+                now = terminated | truncated
+                for i in np.flatnonzero(now):
+                    entry = {key: _item(info[key][i]) for key in _INFO_KEYS if key in info}
+                    entry["terminal_observation"] = obs[i].copy()
+                    entry["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                    batch_infos[i] = entry
+                ended |= now
+                if ended.all():
+                    break
+            if ended.any():
+                obs, _ = env.reset(options={"reset_mask": ended})
+            self._observations[g] = obs
+            observations.append(obs)
+            rewards.append(total)
+            dones.append(ended)
+            infos += batch_infos
+        return np.concatenate(observations), np.concatenate(rewards), np.concatenate(dones), infos
+
+
 def _item(value):
     return value.item() if hasattr(value, "item") else value
 
@@ -144,17 +203,20 @@ def _row(result, i: int):
 
 
 def make_vec_env(num_envs: int | list[tuple[int, dict]], seed: int | None = None, env_id: str = "DroneRad-v3",
-                 wrap=None, **env_kwargs) -> VectorEnvAdapter:
+                 wrap=None, goals=None, **env_kwargs) -> VectorEnvAdapter:
     """Sub-environments of ``env_id`` as one SB3 ``VecEnv``, each group stepped in one compiled call.
 
     ``num_envs`` is a count (with ``env_kwargs``), or a list of ``(count, keywords)`` groups (a
     training mixture, e.g. one group per tier). ``wrap`` (e.g. the action layer's vector
-    wrapper) is applied to each group's vector env.
+    wrapper) is applied to each group's vector env; with ``goals`` (the goal layer's
+    :class:`~agents.guidance.GuidanceSettings`) the ``VecEnv`` steps an interval at a time
+    (:class:`IntervalVecEnv`).
     """
     groups = num_envs if isinstance(num_envs, list) else [(num_envs, env_kwargs)]
+    mode = AutoresetMode.SAME_STEP if goals is None else AutoresetMode.DISABLED
     envs = []
     for count, keywords in groups:
-        env = gym.make_vec(env_id, num_envs=int(count), vectorization_mode="vector_entry_point",
-                           autoreset_mode=AutoresetMode.SAME_STEP, **keywords)
+        env = gym.make_vec(env_id, num_envs=int(count), vectorization_mode="vector_entry_point", autoreset_mode=mode,
+                           **keywords)
         envs.append(wrap(env) if wrap is not None else env)
-    return VectorEnvAdapter(envs, seed=seed)
+    return VectorEnvAdapter(envs, seed=seed) if goals is None else IntervalVecEnv(envs, goals, seed=seed)

@@ -64,6 +64,7 @@ from numba import njit, prange
 
 from drone_rad_env.parallel import PARALLEL_BATCH, parallel_is_safe, serial_and_parallel
 from drone_rad_env.radiation import MIN_DISTANCE, chord_with_gradient
+from drone_rad_env.validation import number_range
 
 __all__ = [
     "BeliefSettings",
@@ -1641,12 +1642,7 @@ def estimate_sources(
         raise ValueError("readings must be non-negative count rates")
     if np.isinf(readings).any() or np.isinf(positions).any():  # NaN marks a missing reading; infinity is no reading
         raise ValueError("readings and positions must be finite (NaN marks a missing reading), got an infinity")
-    try:
-        low, high = (float(v) for v in strength_range)
-    except (TypeError, ValueError):
-        raise ValueError(f"strength_range must be a pair (low, high), got {strength_range!r}") from None
-    if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
-        raise ValueError(f"strength_range must satisfy 0 < low <= high, finite, got {strength_range!r}")
+    low, high = number_range(strength_range, "strength_range", positive=True)
     wide_low, wide_high = settings.prior_strength_range((low, high))
     if not (wide_low >= sys.float_info.min and math.isfinite(wide_high)):  # the kernels take their logarithms
         raise ValueError(f"strength_range {strength_range!r} widened by the prior's strength_margin "

@@ -20,7 +20,7 @@ from drone_rad_env.dynamics import QuadrotorParams
 from drone_rad_env.radiation import MIN_DISTANCE, NOISE_MODELS
 from drone_rad_env.scenarios import PRESETS, Arena, Scenario, ScenarioGenerator
 from drone_rad_env.task import RewardWeights
-from drone_rad_env.validation import finite_number, integer
+from drone_rad_env.validation import finite_number, integer, number_range
 
 __all__ = ["DroneRadConfig", "TIERS", "OBSERVATIONS", "DEFAULT_ATTENUATION_RANGE"]
 
@@ -49,19 +49,6 @@ like a much weaker one. ``cluttered``: 5-8 obstacles (1.2 m apart at the least, 
 gap stays passable)."""
 
 
-def _pair(value: Any, name: str, *, positive: bool) -> tuple[float, float]:
-    try:
-        if isinstance(value, (str, bytes)):  # (a string iterates over its characters: "12" is not (1, 2))
-            raise TypeError
-        low, high = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a pair (low, high) of numbers, got {value!r}") from None
-    if not (math.isfinite(low) and math.isfinite(high) and low <= high and (low > 0 if positive else low >= 0)):
-        kind = "positive" if positive else "non-negative"
-        raise ValueError(f"{name} must be a pair low <= high of finite {kind} numbers, got {value!r}")
-    return low, high
-
-
 def attenuation_range(attenuation: Any) -> tuple[float, float]:
     """The ``mu`` range [1/m] that an ``attenuation`` keyword means (bool, one value or a pair)."""
     if attenuation is True or isinstance(attenuation, np.bool_) and bool(attenuation):
@@ -71,7 +58,13 @@ def attenuation_range(attenuation: Any) -> tuple[float, float]:
     if isinstance(attenuation, (int, float, np.integer, np.floating)):
         mu = finite_number(attenuation, "attenuation", low=0.0)
         return (mu, mu)
-    return _pair(attenuation, "attenuation", positive=False)
+    return number_range(attenuation, "attenuation", positive=False)
+
+
+MAX_EPISODE_STEPS = 1_000_000
+"""The longest time limit in steps (a day at 0.1 s a step): one step of it still changes the
+observation's ``time_left`` (float32) by more than :data:`~drone_rad_env.observation.EPISODE_START`
+leaves to rounding."""
 
 
 @dataclass(frozen=True)
@@ -138,8 +131,8 @@ class DroneRadConfig:
         if self.noise not in NOISE_MODELS:
             raise ValueError(f"noise must be one of {NOISE_MODELS}, got {self.noise!r}")
         attenuation_range(self.attenuation)  # validates
-        put("source_strength", _pair(self.source_strength, "source_strength", positive=True))
-        put("background", _pair(self.background, "background", positive=False))
+        put("source_strength", number_range(self.source_strength, "source_strength", positive=True))
+        put("background", number_range(self.background, "background", positive=False))
         put("min_obstacles", integer(self.min_obstacles, "min_obstacles", 0))
         put("max_obstacles", integer(self.max_obstacles, "max_obstacles", 0))
         if self.min_obstacles > self.max_obstacles:
@@ -152,7 +145,13 @@ class DroneRadConfig:
             put(name, finite_number(getattr(self, name), name, low=0.0, strict=True))
         put("physics_substeps", integer(self.physics_substeps, "physics_substeps", 1))
         put("max_episode_steps", integer(self.max_episode_steps, "max_episode_steps", 1))
+        if self.max_episode_steps > MAX_EPISODE_STEPS:
+            raise ValueError(f"max_episode_steps must be at most {MAX_EPISODE_STEPS} (the observation's time left "
+                             f"tells an episode's first step by it), got {self.max_episode_steps}")
         ratio = self.measurement_interval / self.control_period
+        if ratio > MAX_EPISODE_STEPS:
+            raise ValueError(f"measurement_interval ({self.measurement_interval} s) must be at most {MAX_EPISODE_STEPS} "
+                             f"control periods ({self.control_period} s)")
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(
                 f"measurement_interval ({self.measurement_interval} s) must be a whole multiple of "

@@ -21,7 +21,8 @@ from drone_rad_env.task import RUNNING
 __all__ = ["DroneRadEnv", "DroneRadVectorEnv"]
 
 _RESET_OPTIONS = ("scenario",)
-_AUTORESET_NAMES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}
+_AUTORESET_NAMES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP,
+                    "disabled": AutoresetMode.DISABLED}
 
 
 def _check_actions(action, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
@@ -427,8 +428,12 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
 
     Same keyword arguments as :class:`DroneRadEnv`, plus ``num_envs`` and ``autoreset_mode``.
     Sub-environments that end are reset on the next step (``AutoresetMode.NEXT_STEP``, the
-    default) or at once (``AutoresetMode.SAME_STEP``: the returned observation is the new
-    episode's, the last one is in ``info["final_obs"]`` and its info in ``info["final_info"]``).
+    default), at once (``AutoresetMode.SAME_STEP``: the returned observation is the new
+    episode's, the last one is in ``info["final_obs"]`` and its info in ``info["final_info"]``),
+    or when the caller says (``AutoresetMode.DISABLED``: an ended sub-environment stays as it
+    ended, not stepped, with reward 0 and ``terminated`` and ``truncated`` false after the step
+    that ended it, until ``reset(options={"reset_mask": mask})`` starts the masked ones anew;
+    what a caller does that keeps sub-environments in step, e.g. one decision per reading).
     ``reset(seed=s)`` seeds sub-environment ``i`` with ``s + i``, which makes it equal to a
     scalar env reset with that seed. ``reset(options={"scenario": s})`` takes one scenario for
     all or a list of ``num_envs``. ``info`` holds the scalar env's keys as arrays, each with its
@@ -445,8 +450,8 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         # the names "next_step" and "same_step" too (AutoresetMode's own values are "NextStep" and "SameStep")
         mode = _AUTORESET_NAMES.get(autoreset_mode, autoreset_mode) if isinstance(autoreset_mode, str) else autoreset_mode
-        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-            raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED):
+            raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP, SAME_STEP or DISABLED, got {autoreset_mode!r}")
         self.num_envs = int(num_envs)
         self._setup(self.num_envs, render_mode, keywords)
         self.metadata = {**self.metadata, "autoreset_mode": mode, "render_fps": self._config.render_fps}
@@ -455,6 +460,7 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         self.single_observation_space = self._spaces()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
+        self._ended = np.zeros(self.num_envs, dtype=np.bool_)  # DISABLED: ended, held until reset
         self._started = False
 
     @property
@@ -469,6 +475,8 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         return [self._sim.scenario(i) for i in range(self.num_envs)]
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        options = dict(options) if isinstance(options, dict) else options
+        mask = self._reset_mask(options.pop("reset_mask") if isinstance(options, dict) and "reset_mask" in options else None)
         requested = self._requested(options, self.num_envs)  # before seeding: a refused reset changes nothing
         if isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
@@ -479,11 +487,27 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
             seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
         sim = self._sim
         if seed is not None or not self._started:
-            sim.streams.seed(slice(None), [seeding.np_random(s)[0] for s in seeds])
-        sim.reset(np.ones(self.num_envs, dtype=np.bool_), requested)
-        self._autoreset[:] = False
+            rows = np.flatnonzero(mask) if self._started else np.arange(self.num_envs)
+            sim.streams.seed(rows, [seeding.np_random(seeds[i])[0] for i in rows])
+        if requested is not None:
+            requested = [requested[i] for i in np.flatnonzero(mask)]
+        sim.reset(mask, requested)
+        self._autoreset[mask] = False
+        self._ended[mask] = False
         self._started = True
-        return self._observe(), self._info(np.zeros(self.num_envs, dtype=np.bool_), np.ones(self.num_envs, dtype=np.bool_))
+        return self._observe(), self._info(np.zeros(self.num_envs, dtype=np.bool_), mask.copy())
+
+    def _reset_mask(self, mask) -> np.ndarray:
+        """The sub-environments a reset starts anew: all, or ``options["reset_mask"]`` (after the first reset)."""
+        if mask is None:
+            return np.ones(self.num_envs, dtype=np.bool_)
+        if not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (self.num_envs,)):
+            raise ValueError(f"options['reset_mask'] must be a numpy bool array of shape ({self.num_envs},), got {mask!r}")
+        if not mask.any():
+            raise ValueError("options['reset_mask'] must select at least one sub-environment")
+        if not self._started and not mask.all():
+            raise ValueError("the first reset starts every sub-environment: options['reset_mask'] must select them all")
+        return mask.copy()
 
     def step(self, actions):
         if not self._started:
@@ -491,7 +515,8 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         actions = _check_actions(actions, (self.num_envs, 2))
         sim = self._sim
         restart = self._autoreset
-        sim.step(actions, restart)
+        hold = self._ended if self._ended.any() else None
+        sim.step(actions, restart, hold)
         terminated = sim.cause != RUNNING
         truncated = ~terminated & (sim.steps >= self._config.max_episode_steps)
         terminated[restart] = False
@@ -499,12 +524,18 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         reward = sim.reward.astype(np.float32)
         reward[restart] = 0.0
         measured = sim.measured
+        if hold is not None:  # (DISABLED: ended ones were not stepped; their end was reported once)
+            terminated[hold] = truncated[hold] = measured[hold] = False
+            reward[hold] = 0.0
         ended = terminated | truncated
         final = None
         if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP and ended.any():
             final = (self._observe(), self._info(truncated, measured), ended.copy())
             sim.reset(ended)  # the ended ones start anew at once
             measured = measured | ended
+            ended = np.zeros(self.num_envs, dtype=np.bool_)
+        if self.metadata["autoreset_mode"] == AutoresetMode.DISABLED:
+            self._ended |= ended
             ended = np.zeros(self.num_envs, dtype=np.bool_)
         self._autoreset = ended
         # (with SAME_STEP the ended ones have started their next episode: their info is its first)

@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from drone_rad_env import belief as _belief
+from drone_rad_env.observation import EPISODE_START
 
 __all__ = ["KnownScene", "Posterior", "Frame", "EnvView"]
 
@@ -164,7 +165,7 @@ class Frame:
             second_mode=np.where(has_second[:, None], position + d.second_mode_offset, estimate),
             second_mode_mass=d.second_mode_mass, reading=d.reading, background=scene.background.copy(),
             obstacles=scene.obstacles.copy(), obstacle_present=scene.obstacles[..., 2] > 0,
-            new_reading=d.measurement_phase <= 1e-6, episode_start=d.time_left >= 1.0 - 1e-6,
+            new_reading=d.measurement_phase <= 1e-6, episode_start=d.time_left >= EPISODE_START,
         )
 
     def rows(self, index) -> Frame:

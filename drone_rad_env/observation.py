@@ -28,7 +28,7 @@ from numba import njit
 from drone_rad_env import belief as _b
 
 __all__ = ["ObservationLayout", "DecodedObservation", "LENGTH_SCALE", "SPEED_SCALE", "RATE_SCALE", "FINE_RANGE",
-           "READING_DECADES", "ENTROPY_SCALE", "encode"]
+           "READING_DECADES", "ENTROPY_SCALE", "EPISODE_START", "encode"]
 
 LENGTH_SCALE = 10.0
 """Metres per unit of a position feature."""
@@ -42,6 +42,9 @@ READING_DECADES = 6.0
 """Readings are observed as ``log10(1 + cps) / 6``: 1 is a million counts per second."""
 ENTROPY_SCALE = 10.0
 """Nats per unit of the entropy feature."""
+EPISODE_START = 1.0 - 5.0e-7
+"""An observation whose ``time_left`` is at least this is an episode's first (one step of the
+longest time limit, :data:`~drone_rad_env.config.MAX_EPISODE_STEPS`, takes it below)."""
 
 # name, low, high, description (the table in the env's docstring and the README)
 DRONE_FEATURES = (

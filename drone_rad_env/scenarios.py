@@ -14,20 +14,10 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from drone_rad_env.validation import finite_number
+from drone_rad_env.validation import finite_number, number_pair
 
 __all__ = ["Arena", "Obstacle", "Scenario", "ScenarioBatch", "ScenarioGenerator", "PRESETS", "make_preset", "sample_scene",
            "MAX_UNIFORMS_PER_SCENE"]
-
-
-def _finite_pair(value: Any, name: str) -> tuple[float, float]:
-    try:
-        pair = tuple(float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a pair of numbers (x, y), got {value!r}") from None
-    if len(pair) != 2 or not all(math.isfinite(v) for v in pair):
-        raise ValueError(f"{name} must be a pair of finite numbers (x, y), got {value!r}")
-    return pair
 
 
 @dataclass(frozen=True)
@@ -76,7 +66,7 @@ class Obstacle:
     mu: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "center", _finite_pair(self.center, "Obstacle.center"))
+        object.__setattr__(self, "center", number_pair(self.center, "Obstacle.center"))
         object.__setattr__(self, "radius", finite_number(self.radius, "Obstacle.radius", low=0.0, strict=True))
         object.__setattr__(self, "mu", finite_number(self.mu, "Obstacle.mu", low=0.0))
 
@@ -117,7 +107,7 @@ class Scenario:
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
-        set_("source", _finite_pair(self.source, "Scenario.source"))
+        set_("source", number_pair(self.source, "Scenario.source"))
         set_("strength", finite_number(self.strength, "Scenario.strength", low=0.0, strict=True))
         set_("background", finite_number(self.background, "Scenario.background", low=0.0))
         start = tuple(float(v) for v in np.asarray(self.start, dtype=np.float64).ravel())
@@ -392,7 +382,7 @@ class ScenarioGenerator:
         if self.min_obstacles > self.max_obstacles:
             raise ValueError(f"ScenarioGenerator.min_obstacles ({self.min_obstacles}) must not exceed max_obstacles ({self.max_obstacles})")
         for name in ("radius_range", "mu_range", "strength_range", "background_range", "start_height_range"):
-            low, high = _finite_pair(getattr(self, name), f"ScenarioGenerator.{name}")
+            low, high = number_pair(getattr(self, name), f"ScenarioGenerator.{name}")
             positive = name in ("radius_range", "strength_range")
             if low < 0 or high < low or (positive and low <= 0):
                 raise ValueError(

@@ -77,8 +77,8 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
                   pool, cursor, state, steps, scene, obstacles, arena, attenuating, interval, positions, readings,
                   paths, counts, last_reading, cells, prior, belief_params, log_mass, report, modes, image, cause,
                   distance, terms, order, observations):
-    """Start a new episode where ``reset``, and with ``advance`` step every other sub-environment by one
-    control period; returns the largest cursor of the random streams.
+    """Start a new episode where ``reset``, and step each other sub-environment where ``advance`` by
+    one control period; returns the largest cursor of the random streams.
 
     A new episode draws its scene from the sub-environment's stream (``generate``) or takes
     the given one (row ``i`` of ``given_*``), then takes its first reading while the drone rests
@@ -96,7 +96,7 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
                            state, steps, scene, obstacles, arena, attenuating, interval, positions, readings, paths,
                            counts, last_reading, cells, prior, belief_params, log_mass, report, modes, image, cause, distance,
                            terms, strength_prior, dwell, poisson, r_min, spm, relative_error, belief_settings, images)
-        elif advance:
+        elif advance[i]:
             # fly: the action clipped to [-1, 1], mapped to thrust and moment, held for dt
             a0, a1 = min(max(actions[i, 0], -1.0), 1.0), min(max(actions[i, 1], -1.0), 1.0)
             thrust = constants[_C_THRUST_OFFSET] + constants[_C_THRUST_SCALE] * a0
@@ -266,6 +266,7 @@ class BatchSimulation:
         self.order = np.zeros((n, k), dtype=np.int64)
         self.observations = np.zeros((n, self.layout.size), dtype=np.float32)
         self.names = [""] * n
+        self._starts = np.full((n, 6), np.nan)  # a given scene's start state (NaN: a drawn scene's, at rest)
         # what every step of the batch shares
         params = config.params
         constants = np.zeros(_N_CONSTANTS)
@@ -287,6 +288,7 @@ class BatchSimulation:
         self._fixed = config.fixed_scenario()
         self._no_actions = np.zeros((n, 2))
         self._no_reset = np.zeros(n, dtype=np.bool_)
+        self._every = np.ones(n, dtype=np.bool_)
         self._steps_per_measurement = config.steps_per_measurement
         # the kernel's arguments after the step's own, in its order: built once (every array is
         # allocated here and only written in place), as a step's Python overhead counts in a
@@ -309,20 +311,24 @@ class BatchSimulation:
         if scenarios is None and self._fixed is not None:
             scenarios = [self._fixed] * int(mask.sum())
         given = self._given(mask, scenarios)
-        self._run(mask, False, self._no_actions, given)
+        self._run(mask, self._no_reset, self._no_actions, given)
         for row, i in enumerate(np.flatnonzero(mask).tolist()):
             self.names[i] = "random" if scenarios is None else scenarios[row].name
+        self._starts[mask] = np.nan if given is None else given[0][mask]
 
-    def step(self, actions: np.ndarray, reset: np.ndarray | None = None) -> None:
+    def step(self, actions: np.ndarray, reset: np.ndarray | None = None, hold: np.ndarray | None = None) -> None:
         """Advance every sub-environment by one control period under normalised ``actions``
-        ``[n, 2]``, except those marked in ``reset``, which start new episodes (drawn scenes)."""
+        ``[n, 2]``, except those marked in ``reset``, which start new episodes (drawn scenes), and
+        those marked in ``hold``, which stay as they are."""
+        advance = self._every if hold is None else ~hold
         if reset is None or not reset.any():
-            self._run(self._no_reset, True, actions, None)
+            self._run(self._no_reset, advance, actions, None)
             return
         given = self._given(reset, [self._fixed] * int(reset.sum()) if self._fixed is not None else None)
-        self._run(reset, True, actions, given)
+        self._run(reset, advance, actions, given)
         for i in np.flatnonzero(reset).tolist():
             self.names[i] = "random" if self._fixed is None else self._fixed.name
+        self._starts[reset] = np.nan if given is None else given[0][reset]
 
     def _given(self, mask: np.ndarray, scenarios: list[Scenario] | None):
         """The rows of the given scenes for the selected sub-environments (None: drawn ones)."""
@@ -335,14 +341,14 @@ class BatchSimulation:
         source[rows] = np.column_stack([batch.source, batch.strength, batch.background])
         return start, source, obstacles, arena
 
-    def _run(self, reset: np.ndarray, advance: bool, actions: np.ndarray, given) -> None:
+    def _run(self, reset: np.ndarray, advance: np.ndarray, actions: np.ndarray, given) -> None:
         self.streams.ensure()
         generate = given is None
         start, source, obstacles, arena = self._empty if given is None else given
         kernel = self._kernel(reset, advance)
         self.streams.deepest = kernel(reset, advance, actions, generate, start, source, obstacles, arena, *self._arguments)
 
-    def _kernel(self, reset: np.ndarray, advance: bool):
+    def _kernel(self, reset: np.ndarray, advance: np.ndarray):
         """The parallel kernel when at least ``PARALLEL_BATCH`` sub-environments update their belief
         this step (a reading, or a reset's first one): the belief is nine tenths of the work, and
         on the other steps the threads' start-up would cost more than it saves."""
@@ -382,7 +388,10 @@ class BatchSimulation:
         return batch.scenario(0)
 
     def _start_state(self, i: int) -> np.ndarray:
-        """Where the episode began: the first interval's rest position (the start)."""
+        """The state the episode began in: a given scene's own (tilt and velocities too), or a drawn
+        one's rest at the first interval's position."""
+        if not np.isnan(self._starts[i, 0]):
+            return self._starts[i].copy()
         start = np.zeros(6)
         start[:2] = self.paths[i, 0, _belief.PATH_START_X : _belief.PATH_START_Y + 1]
         return start

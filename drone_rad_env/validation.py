@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["finite_number", "integer", "number_fields"]
+__all__ = ["finite_number", "integer", "number_fields", "number_pair", "number_range"]
 
 
 def finite_number(value: Any, name: str, *, low: float | None = None, strict: bool = False, high: float | None = None,
@@ -57,3 +57,29 @@ def number_fields(instance: Any, *, strict: bool = True, skip: tuple[str, ...] =
         else:
             value = finite_number(getattr(instance, f.name), name, low=0.0, strict=strict)
         object.__setattr__(instance, f.name, value)
+
+
+def number_pair(value: Any, name: str, kind: str = "(x, y)", *, finite: bool = True) -> tuple[float, float]:
+    """``value`` as two floats (finite ones, with ``finite``), or a ``ValueError`` naming ``name``.
+    A string is not a pair: ``"12"`` iterates over its characters, and is not ``(1, 2)``."""
+    try:
+        if isinstance(value, (str, bytes)):
+            raise TypeError
+        pair = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pair {kind} of numbers, got {value!r}") from None
+    if len(pair) != 2:
+        raise ValueError(f"{name} must be a pair {kind} of numbers, got {value!r}")
+    if finite and not all(math.isfinite(v) for v in pair):
+        raise ValueError(f"{name} must be a pair {kind} of finite numbers, got {value!r}")
+    return pair
+
+
+def number_range(value: Any, name: str, *, positive: bool) -> tuple[float, float]:
+    """``value`` as a range ``(low, high)`` of finite numbers, ``low <= high``, positive or
+    non-negative, or a ``ValueError`` naming ``name``."""
+    low, high = number_pair(value, name, "(low, high)", finite=False)
+    if not (math.isfinite(low) and math.isfinite(high) and low <= high and (low > 0 if positive else low >= 0)):
+        kind = "positive" if positive else "non-negative"
+        raise ValueError(f"{name} must be a pair low <= high of finite {kind} numbers, got {value!r}")
+    return low, high

@@ -332,6 +332,7 @@ READINGS = RNG.poisson(dose_rate(POINTS, np.array([3.0, 6.0]), 2.0e4, SHIELD, 30
     ({"strength_range": (0.0, 1.0)}, "strength_range"),
     ({"strength_range": (2.0, 1.0)}, "strength_range"),
     ({"strength_range": 5.0}, "strength_range"),
+    ({"strength_range": "12"}, "strength_range"),  # not the characters (1, 2)
     ({"noise": "gaussian"}, "noise"),
     ({"settings": {"grid": (10, 10)}}, "settings"),
     ({"min_distance": 0.0}, "min_distance"),

@@ -42,6 +42,8 @@ BAD_VALUES = [
     ("measurement_interval", 0.05, "measurement_interval .* whole multiple"),
     ("control_period", math.nan, "control_period must be a finite positive"),
     ("control_period", -0.1, "control_period"),
+    ("control_period", 1e-300, r"measurement_interval \(1.0 s\) must be at most 1000000 control periods"),
+    ("max_episode_steps", 10**7, "max_episode_steps must be at most 1000000"),
     ("physics_substeps", 0, "physics_substeps must be an integer >= 1"),
     ("physics_substeps", 1.5, "physics_substeps"),
     ("params", None, "params must be a QuadrotorParams"),

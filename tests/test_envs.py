@@ -380,6 +380,22 @@ def test_a_scenario_given_at_reset_runs_once():
     assert env.unwrapped.scenario.name == "random"
 
 
+def test_a_scenario_read_back_replays_its_episode_from_a_moving_start():
+    """``scenario`` keeps a given start's tilt and velocities: flying it again is the same episode."""
+    given = Scenario(source=(5.0, 5.0), start=(0.0, 2.0, 0.3, 1.0, 0.5, 0.2), obstacles=(Obstacle((3.0, 4.0), 0.6),))
+    env = DroneRadEnv()
+    env.reset(seed=0, options={"scenario": given})
+    read_back = env.unwrapped.scenario
+    assert read_back.start == pytest.approx(given.start)
+    flights = []
+    for scenario in (given, read_back):
+        obs, _ = env.reset(seed=1, options={"scenario": scenario})
+        flights.append([obs] + [env.step(np.array([0.1, -0.2]))[0] for _ in range(15)])
+    np.testing.assert_array_equal(flights[0], flights[1])
+    env.reset(seed=2)
+    assert env.unwrapped.scenario.start[2:] == (0.0, 0.0, 0.0, 0.0)  # a drawn scene starts at rest
+
+
 @pytest.mark.parametrize("strength", [1.0e15, 1.0e300])
 def test_a_very_strong_source_runs(strength):
     env = gym.make("DroneRad-v3", scenario=Scenario(source=(1.0, 4.0), strength=strength, start=(0.0, 3.0), background=30.0))
@@ -439,3 +455,44 @@ def test_a_refused_constructor_is_closed_cleanly(monkeypatch):
         gym.make_vec("DroneRad-v3", num_envs=2, vectorization_mode="vector_entry_point", noise="bogus")
     gc.collect()
     assert not unraisable, [(u.exc_type, u.exc_value) for u in unraisable]
+
+
+def test_with_autoreset_disabled_an_ended_env_waits_until_the_mask_resets_it():
+    """DISABLED: a sub-environment that ends is not stepped again (its observation stays, reward 0,
+    no second end) until ``reset(options={"reset_mask": ...})``, which starts only the masked ones;
+    before the end, every sub-environment steps as with NEXT_STEP."""
+    n = 6
+    ours = gym.make_vec("DroneRad-v3", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
+    theirs = gym.make_vec("DroneRad-v3", num_envs=n, vectorization_mode="vector_entry_point")
+    obs, _ = ours.reset(seed=3)
+    reference, _ = theirs.reset(seed=3)
+    rng = np.random.default_rng(0)
+    ended = np.zeros(n, dtype=bool)
+    for _ in range(120):
+        actions = random_actions(rng, n)
+        new, reward, terminated, truncated, info = ours.step(actions)
+        reference, ref_reward, ref_terminated, ref_truncated, _ = theirs.step(actions)
+        live = ~ended
+        np.testing.assert_array_equal(new[live], reference[live])
+        np.testing.assert_array_equal(reward[live], ref_reward[live])
+        np.testing.assert_array_equal(terminated[live], ref_terminated[live])
+        np.testing.assert_array_equal(new[ended], obs[ended])
+        assert (reward[ended] == 0).all() and not (terminated | truncated | info["new_reading"])[ended].any()
+        ended |= terminated | truncated
+        obs = new
+        if ended.sum() >= 3:
+            break
+    assert 3 <= ended.sum() < n
+    state = ours.unwrapped.state
+    fresh, info = ours.reset(options={"reset_mask": ended})
+    np.testing.assert_array_equal(fresh[~ended], obs[~ended])
+    np.testing.assert_array_equal(ours.unwrapped.state[~ended], state[~ended])
+    np.testing.assert_array_equal(info["new_reading"], ended)
+    assert (ours.unwrapped.state[ended, 3:] == 0).all()  # at rest at a new start
+    for mask, match in ((np.zeros(n, dtype=bool), "at least one"), (np.ones(n + 1, dtype=bool), "shape"),
+                        (np.ones(n, dtype=int), "bool")):
+        with pytest.raises(ValueError, match=match):
+            ours.reset(options={"reset_mask": mask})
+    first = gym.make_vec("DroneRad-v3", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
+    with pytest.raises(ValueError, match="first reset"):
+        first.reset(options={"reset_mask": np.array([True, False])})

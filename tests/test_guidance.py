@@ -4,8 +4,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from agents.guidance import (GuidanceLayer, GuidanceSettings, GuidanceVectorWrapper, chase_acceleration, escape_deadlock,
-                             safe_acceleration)
+from agents.guidance import (GoalLayer, GuidanceLayer, GuidanceSettings, GuidanceVectorWrapper, chase_acceleration,
+                             escape_deadlock, make_layer, safe_acceleration)
 from baselines.pd import PDGains
 from drone_rad_env import EnvView, Scenario
 from helpers import causes_of_flight
@@ -161,7 +161,7 @@ def test_the_chase_brakes_earlier_by_its_lag_and_settles_by_its_stiffness():
     assert chase_acceleration(frame, plain)[0, 0] == pytest.approx(np.sqrt(2.0 * 2.5 * 0.05))  # the steep end
 
 
-def test_the_shipped_chase_told_the_source_captures_every_tier_without_a_collision():
+def test_the_shipped_layer_told_the_source_captures_every_tier_without_a_collision():
     from agents.evaluation.told import TellTheSource
     from agents.train import load_hyperparams
 
@@ -220,6 +220,73 @@ def test_the_layers_attitude_law_takes_the_settings_tilt_bound_and_gains():
     layer = GuidanceLayer(env, GuidanceSettings(max_tilt=0.9, attitude_kp=100.0, attitude_kv=20.0))
     assert (layer.gains.max_tilt, layer.gains.kp_theta, layer.gains.kv_theta) == (0.9, 100.0, 20.0)
     assert GuidanceLayer(env).gains == PDGains()  # by default the PD expert's own
+
+
+def test_the_goal_layer_with_no_command_is_the_ilqr_expert():
+    """A zero command leaves the iLQR expert's goal where the expert puts it: without the shield
+    the layer's actions are the expert's, step for step through whole episodes."""
+    from baselines import ILQRExpert
+
+    n = 16
+    ours = gym.make_vec("DroneRad-v3", num_envs=n, tier="cluttered", vectorization_mode="vector_entry_point")
+    theirs = gym.make_vec("DroneRad-v3", num_envs=n, tier="cluttered", vectorization_mode="vector_entry_point")
+    layer, expert = GoalLayer(ours, GuidanceSettings(layer="goal", safety=False)), ILQRExpert(theirs)
+    obs, _ = ours.reset(seed=31)
+    reference, _ = theirs.reset(seed=31)
+    ended = 0
+    for _ in range(120):
+        action = layer.act(obs, np.zeros((n, 2)))
+        np.testing.assert_array_equal(action, expert.predict(reference)[0])
+        obs, _, terminated, truncated, _ = ours.step(action)
+        reference, *_ = theirs.step(action)
+        ended += int((terminated | truncated).sum())
+    assert ended >= n
+
+
+def test_the_goal_layer_moves_the_goal_by_its_reach_at_readings_only():
+    env = gym.make_vec("DroneRad-v3", num_envs=2, vectorization_mode="vector_entry_point")
+    layer = GoalLayer(env, GuidanceSettings(layer="goal", goal_reach=2.0))
+    obs, _ = env.reset(seed=4)
+    from baselines import ILQRExpert
+
+    action = layer.act(obs, np.array([[0.0, 0.0], [0.5, -0.25]]))
+    own = layer.expert.goal[0].copy()
+    frame = EnvView(env).frame(obs)
+    expert_target = ILQRExpert._target(layer.expert, np.arange(2), frame)  # where the expert itself would go
+    np.testing.assert_allclose(own, layer.expert._safe_goal(expert_target[:1], frame.bounds[:1], frame.obstacles[:1])[0])
+    reach = min(frame.credible_radius[1], 2.0)  # the reach, or the credible radius if it is shorter
+    wanted = layer.expert._safe_goal(expert_target[1:] + reach * np.array([0.5, -0.25]), frame.bounds[1:], frame.obstacles[1:])
+    np.testing.assert_allclose(layer.expert.goal[1], wanted[0])
+    obs, *_ = env.step(action)
+    layer.act(obs, np.ones((2, 2)))  # between readings the command is not read
+    assert layer.expert.goal[0] == pytest.approx(own) and layer.expert.goal[1] == pytest.approx(wanted[0])
+
+
+@pytest.mark.parametrize("scene", [
+    Scenario(source=(-2.5, 3.6), start=(1.01, 6.16), obstacles=((-0.05, 6.15, 0.8, 9.0),), strength=2.0e4),
+    Scenario(source=(0.28, 1.95), start=(-0.3, 6.02), obstacles=((0.65, 5.93, 0.86),), strength=2.0e4),
+], ids=["shielded-1000016", "cluttered-1000199"])
+def test_the_shipped_goal_layer_backs_away_from_an_obstacle_it_starts_beside(scene):
+    """A drone at rest a few centimetres outside the shield's clearance of an obstacle, the source
+    behind it (where two trained agents stopped, replayed): the iLQR's way round grazes the
+    obstacle, the shield refuses it, and the drone first backs away; without that, in the first
+    scene, it braked there at every step until the time limit."""
+    from agents.evaluation.told import TellTheSource
+
+    env = TellTheSource(gym.make_vec("DroneRad-v3", num_envs=1, scenario=scene, vectorization_mode="vector_entry_point"))
+    wrapped = GuidanceVectorWrapper(env, _shipped_settings())
+    assert causes_of_flight(wrapped, lambda obs: np.zeros((1, 2)), seed=0)[0] == "capture"
+    assert wrapped.layer.shielded >= 1
+
+
+def test_layers_are_made_by_the_settings():
+    env = gym.make("DroneRad-v3")
+    assert type(make_layer(env, GuidanceSettings())) is GuidanceLayer
+    assert type(make_layer(env, GuidanceSettings(layer="goal"))) is GoalLayer
+    with pytest.raises(ValueError, match="layer"):
+        GuidanceSettings(layer="waypoint")
+    with pytest.raises(ValueError, match="goal_reach"):
+        GuidanceSettings(layer="goal", goal_reach=-1.0)
 
 
 def test_guidance_layer_validation():

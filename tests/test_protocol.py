@@ -56,5 +56,8 @@ def test_a_protocol_that_cannot_be_read_or_parsed_is_an_error_naming_the_file(tm
         load_protocol(tmp_path / "missing.yml")
     with pytest.raises(ValueError, match=r"broken\.yml is not valid YAML"):
         load_protocol(_write(tmp_path / "broken.yml", "conditions: [unclosed\n"))
+    (tmp_path / "binary.yml").write_bytes(b"\xff\xfe\x00model")
+    with pytest.raises(ValueError, match=r"binary\.yml is not a text file"):
+        load_protocol(tmp_path / "binary.yml")
     with pytest.raises(ValueError, match=r"list\.yml: a protocol is a mapping"):
         load_protocol(_write(tmp_path / "list.yml", "- 1\n- 2\n"))

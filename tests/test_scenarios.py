@@ -230,6 +230,7 @@ def test_generated_scenes_validate_as_scenarios(attenuating_batch):
         (lambda: Obstacle((math.nan, 2.0), 0.5), "Obstacle.center"),
         (lambda: Obstacle((1.0, 2.0, 3.0), 0.5), "Obstacle.center"),
         (lambda: Obstacle("ab", 0.5), "Obstacle.center"),
+        (lambda: Obstacle("12", 0.5), "Obstacle.center"),  # not the characters (1, 2)
         (lambda: Obstacle((1.0, 2.0), "big"), "Obstacle.radius"),
         (lambda: Scenario(source=(1.0, 5.0), obstacles=(Obstacle((1.0, 5.0), 0.5),)), "source .* inside obstacle 0"),
         (lambda: Scenario(source=(5.0, 5.0), start=(1.0, 5.2), obstacles=((1.0, 5.0, 0.5),)), "start .* inside obstacle 0"),

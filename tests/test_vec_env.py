@@ -2,9 +2,11 @@
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from agents.vec_env import make_vec_env
+from agents.guidance import GuidanceSettings
+from agents.vec_env import IntervalVecEnv, make_vec_env
 from drone_rad_env import EnvView
 
 
@@ -44,3 +46,50 @@ def test_adapter_answers_the_environment_interface_row_by_row():
     true = view.true_source()
     assert true.shape == (4, 2)
     np.testing.assert_array_equal(true[2:], venv.envs[1].unwrapped.true_source())
+
+
+def test_an_interval_step_is_a_measurement_interval_flown_by_the_goal_layer():
+    """Each step flies the layer's control steps up to the next reading: every returned
+    observation is a reading's (also after an episode ended inside the interval and was reset
+    at its end), the reward is the interval's sum, and an ended episode reports its last
+    observation; a second env stepped by hand with the same layer agrees."""
+    from agents.guidance import GoalLayer
+
+    settings = GuidanceSettings(layer="goal")
+    venv = make_vec_env([(3, {}), (2, {"tier": "weak"})], seed=8, goals=settings)
+    assert isinstance(venv, IntervalVecEnv) and venv.steps_per_interval == 10
+    hand = gym.make_vec("DroneRad-v3", num_envs=3, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
+    layer = GoalLayer(hand, settings)
+    obs = venv.reset()
+    hand_obs, _ = hand.reset(seed=8)
+    np.testing.assert_array_equal(obs[:3], hand_obs)
+    phase = venv.get_attr("layout", [0])[0].index("measurement_phase")
+    rng = np.random.default_rng(2)
+    ended = 0
+    for _ in range(30):
+        commands = rng.uniform(-1, 1, (5, 2)).astype(np.float32)
+        venv.step_async(commands)
+        obs, reward, done, infos = venv.step_wait()
+        assert (obs[:, phase] == 0).all()
+        total, finished = np.zeros(3, dtype=np.float32), np.zeros(3, dtype=bool)
+        for _ in range(10):
+            hand_obs, r, terminated, truncated, _ = hand.step(layer.act(hand_obs, commands[:3]))
+            total += r
+            for i in np.flatnonzero(terminated | truncated):
+                np.testing.assert_array_equal(infos[i]["terminal_observation"], hand_obs[i])
+            finished |= terminated | truncated
+            if finished.all():
+                break
+        if finished.any():
+            hand_obs, _ = hand.reset(options={"reset_mask": finished})
+        np.testing.assert_array_equal(obs[:3], hand_obs)
+        np.testing.assert_array_equal(reward[:3], total)
+        np.testing.assert_array_equal(done[:3], finished)
+        ended += int(done.sum())
+    assert ended >= 5
+
+
+def test_the_interval_vec_env_needs_envs_that_do_not_reset_themselves():
+    env = gym.make_vec("DroneRad-v3", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="same_step")
+    with pytest.raises(ValueError, match="DISABLED"):
+        IntervalVecEnv([env], GuidanceSettings(layer="goal"))

@@ -25,6 +25,7 @@ the env; the row is named by the spec string.
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
 import sys
 from collections.abc import Callable
@@ -84,10 +85,26 @@ def resolve_policy(spec: str, checkpoint: str | Path | None = None) -> PolicyFac
 
 def build_policy(factory: PolicyFactory, env, spec: str):
     """``factory(env)``, checked to be a policy (an object with a callable ``predict``)."""
-    policy = factory(env)
+    try:
+        policy = factory(env)
+    except TypeError as e:
+        if not _takes_one_argument(factory):
+            raise ValueError(f"policy {spec!r}: its factory cannot be called as factory(env): {e}") from None
+        raise
     if not callable(getattr(policy, "predict", None)):
         raise ValueError(f"policy {spec!r}: its factory returned {type(policy).__name__}, which has no predict()")
     return policy
+
+
+def _takes_one_argument(factory) -> bool:
+    """Whether ``factory`` can be called with one positional argument (the env)."""
+    try:
+        inspect.signature(factory).bind(None)
+    except TypeError:
+        return False
+    except ValueError:  # no signature to read (a builtin): take the call's own error as it is
+        return True
+    return True
 
 
 def _import(module: str, attribute: str, spec: str):
@@ -102,6 +119,8 @@ def _import(module: str, attribute: str, spec: str):
         target = importlib.import_module(module)
     except ImportError as e:
         raise ValueError(f"policy {spec!r} needs the module {module}, which cannot be imported: {e}") from None
+    except Exception as e:  # the user's module fails as it is imported: its own error, named
+        raise ValueError(f"policy {spec!r}: importing the module {module} failed: {type(e).__name__}: {e}") from e
     for name in attribute.split("."):
         try:
             target = getattr(target, name)

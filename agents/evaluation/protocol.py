@@ -151,6 +151,8 @@ def load_protocol(path: str | Path | None = None) -> Protocol:
         text = path.read_text()
     except OSError as e:
         raise ValueError(f"cannot read the protocol {path}: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"the protocol {path} is not a text file, as a YAML file is: {e}") from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:

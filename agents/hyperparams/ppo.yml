@@ -4,10 +4,8 @@
 DroneRad-v3:
   algorithm: PPO
   observation: all         # every feature, the belief's among them
-  n_timesteps: 4000000
-  n_envs: 256              # sub-environments, stepped as compiled batches (one per mixture group)
-  env_kwargs:              # DroneRad-v3 keywords of every group: paid per nat of posterior entropy a reading removes
-    reward_weights: {information: 0.5}
+  n_timesteps: 600000      # decisions: one per measurement interval (10 control steps), 6M control steps
+  n_envs: 128              # sub-environments, stepped as compiled batches (one per mixture group)
   mixture:                 # the training scenes: shares of the sub-environments, DroneRad-v3 keywords
     - {share: 0.35, keywords: {}}                        # default: 0-4 obstacles, 5e3-5e4 cps m^2
     - {share: 0.15, keywords: {attenuation: [0.0, 2.0]}} # obstacles of mu 0-2 /m
@@ -19,12 +17,12 @@ DroneRad-v3:
   policy: MlpPolicy
   policy_kwargs:
     net_arch: [128, 128]
-    log_std_init: -0.5
-  n_steps: 32              # 256 x 32 = 8192 transitions per update
-  batch_size: 2048
-  n_epochs: 5
+    log_std_init: -1.0     # a goal moved by about 1.5 m at first
+  n_steps: 16              # 128 x 16 = 2048 decisions per update
+  batch_size: 512
+  n_epochs: 10
   learning_rate: 3.0e-4
-  gamma: 0.99
+  gamma: 0.97              # per decision, a second
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
@@ -35,12 +33,8 @@ DroneRad-v3:
     norm_reward: true
     clip_obs: 10.0
   guidance:                # the action layer (agents/guidance.py)
-    residual: true         # the policy corrects a chase of the belief's estimate
-    max_accel: 5.0
-    obstacle_margin: 0.5
-    wall_margin: 0.5
-    rate: 2.0
-    braking: 3.0
+    layer: goal            # the policy moves the iLQR expert's goal at each reading; the iLQR flies it
+    goal_reach: 4.0        # a full command moves the goal 4 m on each axis, never more than the credible radius
   eval:
-    every_timesteps: 500000
+    every_timesteps: 100000
     episodes: 64

@@ -21,7 +21,7 @@ DroneRad-v3:
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  guidance:                # the shipped agent's action layer
+  guidance:                # the acceleration layer (a command every control step, as RLlib's env runners step)
     residual: true
     max_accel: 5.0
     obstacle_margin: 0.5
