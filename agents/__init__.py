@@ -13,12 +13,15 @@ The names below are imported on first use (PEP 562), so that ``import agents.eva
 
 import importlib
 
-__all__ = ["SHIPPED_CHECKPOINT", "GuidanceLayer", "GuidanceSettings", "GuidanceVectorWrapper", "GuidanceWrapper", "PPOAgent"]
+__all__ = ["SHIPPED_CHECKPOINT", "GoalLayer", "GuidanceLayer", "GuidanceSettings", "GuidanceVectorWrapper", "GuidanceWrapper",
+           "PPOAgent", "make_layer"]
 
 _HOMES = {
     "SHIPPED_CHECKPOINT": "agents.agent",
     "PPOAgent": "agents.agent",
+    "GoalLayer": "agents.guidance",
     "GuidanceLayer": "agents.guidance",
+    "make_layer": "agents.guidance",
     "GuidanceSettings": "agents.guidance",
     "GuidanceVectorWrapper": "agents.guidance",
     "GuidanceWrapper": "agents.guidance",

@@ -166,6 +166,9 @@ class PPOAgent:
             guidance = GuidanceSettings.from_mapping(config.get("guidance"))
         except ValueError as e:
             raise ValueError(f"{config_path}: {e}") from None
+        if guidance.layer == "goal" and config.get("algorithm", "PPO") != "PPO":
+            raise ValueError(f"{config_path}: the goal layer is trained a decision per reading, which only a PPO run does "
+                             f"(algorithm: PPO), got {config.get('algorithm')!r}")
         layer = make_layer(env, guidance)
         slots = config.get("observed_obstacles", layer.layout.observed_obstacles)
         if isinstance(slots, bool) or not isinstance(slots, int) or slots < 0:

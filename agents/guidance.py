@@ -98,8 +98,8 @@ class GuidanceSettings:
         layer: ``"acceleration"``: the command is an acceleration (:class:`GuidanceLayer`);
             ``"goal"``: the command moves the iLQR expert's goal (:class:`GoalLayer`).
         goal_reach: with the goal layer, how far [m] a full command moves the goal on each axis,
-            at most: never farther than the belief's 90 % credible radius, so that a tight belief
-            is flown to as the iLQR expert flies to it.
+            at most: on each axis never farther than the belief's 90 % credible radius, so that a
+            tight belief is flown to as the iLQR expert flies to it.
     """
 
     max_accel: float = 5.0
@@ -567,8 +567,8 @@ class GoalLayer(_Shielded):
     """Commands in ``[-1, 1]^2`` as goals: the iLQR expert flies them, the shield checks every control.
 
     At each reading the iLQR expert (:class:`~baselines.ILQRExpert`, the paper's loop) sets its
-    goal where it would, the belief's estimate or the sweep's waypoint, moved by the command
-    times ``goal_reach`` or the belief's 90 % credible radius, whichever is shorter, and replans;
+    goal where it would, the belief's estimate or the sweep's waypoint, moved on each axis by the
+    command times ``goal_reach`` or the belief's 90 % credible radius, whichever is shorter, and replans;
     between readings it tracks the plan, and the command is not read. So the policy decides where
     to measure while the belief is loose, and the expert flies there as fast as it flies to a
     source it knows; a tight belief (a zero command too) is flown to as the iLQR expert flies to
@@ -590,6 +590,8 @@ class GoalLayer(_Shielded):
         """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]`` (read at readings)."""
         command = np.clip(np.asarray(command, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
         frame = self.view.frame(observation)
+        if len(command) != len(frame.state):
+            raise ValueError(f"the goal layer got {len(command)} commands for {len(frame.state)} observations")
         self.expert.offset = np.minimum(frame.credible_radius, self.settings.goal_reach)[:, None] * command
         action, _ = self.expert.predict(observation)
         action = np.asarray(action, dtype=np.float64).reshape(-1, 2)
@@ -631,7 +633,8 @@ class _GuidedSteps:
 
 
 class GuidanceWrapper(_GuidedSteps, gym.Wrapper):
-    """A scalar DroneRad env whose actions are the :class:`GuidanceLayer`'s commands (``settings``)."""
+    """A scalar DroneRad env whose actions are the commands of the action layer of ``settings``
+    (:func:`make_layer`: a :class:`GuidanceLayer`, or a :class:`GoalLayer`, which reads them at readings only)."""
 
 
 class GuidanceVectorWrapper(_GuidedSteps, gym.vector.VectorWrapper):

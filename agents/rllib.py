@@ -72,7 +72,9 @@ def load_rllib_hyperparams(env_id: str = "DroneRad-v3", path: str | Path | None 
     from agents.guidance import GuidanceSettings
 
     drone_rad_env.DroneRadConfig.from_keywords(**(config.get("env_kwargs") or {}))  # a bad keyword is named here
-    GuidanceSettings.from_mapping(config.get("guidance"))
+    if GuidanceSettings.from_mapping(config.get("guidance")).layer != "acceleration":
+        raise ValueError("an RLlib run takes the acceleration layer (guidance.layer: acceleration): its env runners step "
+                         "a command every control step, which the goal layer reads only at readings")
     return config
 
 

@@ -156,7 +156,11 @@ class IntervalVecEnv(VectorEnvAdapter):
 
         super().__init__(envs, seed)
         self.layers = [GoalLayer(env, settings) for env in self.envs]
-        self.steps_per_interval = int(self.envs[0].unwrapped.config.steps_per_measurement)
+        intervals = {int(env.unwrapped.config.steps_per_measurement) for env in self.envs}
+        if len(intervals) != 1:
+            raise ValueError(f"the vector envs of an IntervalVecEnv must read at the same control steps, got intervals of "
+                             f"{sorted(intervals)} steps")
+        self.steps_per_interval = intervals.pop()
 
     def step_wait(self):
         observations, rewards, dones, infos = [], [], [], []
@@ -212,6 +216,8 @@ def make_vec_env(num_envs: int | list[tuple[int, dict]], seed: int | None = None
     :class:`~agents.guidance.GuidanceSettings`) the ``VecEnv`` steps an interval at a time
     (:class:`IntervalVecEnv`).
     """
+    if wrap is not None and goals is not None:
+        raise ValueError("make_vec_env takes an action layer's wrapper or the goal layer's settings, not both")
     groups = num_envs if isinstance(num_envs, list) else [(num_envs, env_kwargs)]
     mode = AutoresetMode.SAME_STEP if goals is None else AutoresetMode.DISABLED
     envs = []

@@ -431,8 +431,9 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
     default), at once (``AutoresetMode.SAME_STEP``: the returned observation is the new
     episode's, the last one is in ``info["final_obs"]`` and its info in ``info["final_info"]``),
     or when the caller says (``AutoresetMode.DISABLED``: an ended sub-environment stays as it
-    ended, not stepped, with reward 0 and ``terminated`` and ``truncated`` false after the step
-    that ended it, until ``reset(options={"reset_mask": mask})`` starts the masked ones anew;
+    ended, not stepped, with reward 0 (and its ``reward_terms``) and ``terminated`` and
+    ``truncated`` false after the step that ended it (its ``cause`` still that of its end, or
+    empty after a time limit), until ``reset(options={"reset_mask": mask})`` starts the masked ones anew;
     what a caller does that keeps sub-environments in step, e.g. one decision per reading).
     ``reset(seed=s)`` seeds sub-environment ``i`` with ``s + i``, which makes it equal to a
     scalar env reset with that seed. ``reset(options={"scenario": s})`` takes one scenario for
@@ -527,6 +528,7 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         if hold is not None:  # (DISABLED: ended ones were not stepped; their end was reported once)
             terminated[hold] = truncated[hold] = measured[hold] = False
             reward[hold] = 0.0
+            sim.terms[hold] = 0.0
         ended = terminated | truncated
         final = None
         if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP and ended.any():

@@ -478,6 +478,7 @@ def test_with_autoreset_disabled_an_ended_env_waits_until_the_mask_resets_it():
         np.testing.assert_array_equal(terminated[live], ref_terminated[live])
         np.testing.assert_array_equal(new[ended], obs[ended])
         assert (reward[ended] == 0).all() and not (terminated | truncated | info["new_reading"])[ended].any()
+        assert (info["reward_terms"][ended] == 0).all()
         ended |= terminated | truncated
         obs = new
         if ended.sum() >= 3:

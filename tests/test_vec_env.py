@@ -93,3 +93,13 @@ def test_the_interval_vec_env_needs_envs_that_do_not_reset_themselves():
     env = gym.make_vec("DroneRad-v3", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="same_step")
     with pytest.raises(ValueError, match="DISABLED"):
         IntervalVecEnv([env], GuidanceSettings(layer="goal"))
+
+
+def test_the_interval_vec_env_refuses_groups_that_read_at_other_steps_or_two_layers():
+    from agents.guidance import GuidanceVectorWrapper
+
+    goals = GuidanceSettings(layer="goal")
+    with pytest.raises(ValueError, match="same control steps"):
+        make_vec_env([(2, {}), (2, {"measurement_interval": 2.0})], seed=1, goals=goals)
+    with pytest.raises(ValueError, match="not both"):
+        make_vec_env(2, goals=goals, wrap=lambda env: GuidanceVectorWrapper(env, goals))
