@@ -1,10 +1,7 @@
 algorithm: PPO
 observation: all
-n_timesteps: 4000000
-n_envs: 256
-env_kwargs:
-  reward_weights:
-    information: 0.5
+n_timesteps: 600000
+n_envs: 128
 mixture:
 - share: 0.35
   keywords: {}
@@ -28,12 +25,12 @@ policy_kwargs:
   net_arch:
   - 128
   - 128
-  log_std_init: -0.5
-n_steps: 32
-batch_size: 2048
-n_epochs: 5
+  log_std_init: -1.0
+n_steps: 16
+batch_size: 512
+n_epochs: 10
 learning_rate: 0.0003
-gamma: 0.99
+gamma: 0.97
 gae_lambda: 0.95
 clip_range: 0.2
 ent_coef: 0.0
@@ -44,21 +41,17 @@ normalize:
   norm_reward: true
   clip_obs: 10.0
 guidance:
-  residual: true
-  max_accel: 5.0
-  obstacle_margin: 0.5
-  wall_margin: 0.5
-  rate: 2.0
-  braking: 3.0
+  layer: goal
+  goal_reach: 4.0
 eval:
-  every_timesteps: 499968
+  every_timesteps: 99968
   episodes: 64
 env_id: DroneRad-v3
 seed: 0
 observed_obstacles: 4
-trained_timesteps: 4005888
-wall_time_s: 214.7
-steps_per_s: 18658.9
+trained_timesteps: 600064
+wall_time_s: 847.1
+steps_per_s: 708.4
 versions:
   drone-rad: 0.2.0
   gymnasium: 1.4.0
@@ -71,16 +64,12 @@ eval_success_rate:
 - 1.0
 - 1.0
 - 1.0
-- 1.0
-- 1.0
-- 1.0
+- 0.984
 - 1.0
 eval_timesteps:
-- 499968
-- 999936
-- 1499904
-- 1999872
-- 2499840
-- 2999808
-- 3499776
-- 3999744
+- 99968
+- 199936
+- 299904
+- 399872
+- 499840
+- 599808
