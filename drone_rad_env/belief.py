@@ -1550,7 +1550,11 @@ information either way, and their squares stay finite."""
 
 
 def _finite_array(value, name: str, shape=None) -> np.ndarray:
-    if np.asarray(value).dtype.kind not in "biuf":  # complex numbers, strings and objects are not
+    try:
+        kind = np.asarray(value).dtype.kind
+    except ValueError:  # rows of different lengths
+        raise ValueError(f"{name} must be an array of numbers (rows of one length), got {value!r}") from None
+    if kind not in "biuf":  # complex numbers, strings and objects are not
         raise ValueError(f"{name} must be real numbers, got {value!r}")
     try:
         array = np.asarray(value, dtype=np.float64)
@@ -1653,11 +1657,13 @@ def estimate_sources(
     if (min_distance > diagonal).any():
         raise ValueError(f"min_distance {min_distance!r} is larger than the arena (its diagonal is "
                          f"{float(diagonal.min())!r} m): every reading would be within the stand-off of every cell")
-    if obstacles is None:
+    obstacles = np.zeros((n_problems, 0, 4)) if obstacles is None else _finite_array(obstacles, "obstacles")
+    if obstacles.size == 0:  # (an empty list: none)
         obstacles = np.zeros((n_problems, 0, 4))
-    obstacles = _finite_array(obstacles, "obstacles")
     if obstacles.ndim not in (2, 3) or obstacles.shape[-1] != 4:
         raise ValueError(f"obstacles must have shape [K, 4] or [B, K, 4] as rows (x, y, radius, mu), got {obstacles.shape}")
+    if obstacles.ndim == 3 and obstacles.shape[0] not in (1, n_problems):
+        raise ValueError(f"obstacles must hold one [K, 4] table per problem ({n_problems}), got {obstacles.shape[0]}")
     obstacles = np.ascontiguousarray(np.broadcast_to(obstacles, (n_problems,) + obstacles.shape[-2:]))
     if not np.isfinite(obstacles).all():
         raise ValueError("obstacles (centres, radii and mu) must be finite")
@@ -1769,7 +1775,8 @@ def estimate_source(positions, readings, **kwargs) -> SourceEstimate:
     batched = {}
     for name, value in kwargs.items():
         if name in ("background", "valid", "path_variance", "path_ends", "path_rows", "initial", "obstacles") and value is not None:
-            batched[name] = np.asarray(value)[None]
+            batched[name] = _finite_array(value, name)[None] if name != "valid" else np.asarray(value)[None]
         else:
             batched[name] = value
-    return estimate_sources(np.asarray(positions)[None], np.asarray(readings)[None], **batched)[0]
+    return estimate_sources(_finite_array(positions, "positions")[None], _finite_array(readings, "readings")[None],
+                            **batched)[0]

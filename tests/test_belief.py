@@ -333,6 +333,8 @@ READINGS = RNG.poisson(dose_rate(POINTS, np.array([3.0, 6.0]), 2.0e4, SHIELD, 30
     ({"strength_range": (2.0, 1.0)}, "strength_range"),
     ({"strength_range": 5.0}, "strength_range"),
     ({"strength_range": "12"}, "strength_range"),  # not the characters (1, 2)
+    ({"positions": [[0.0, 1.0], [2.0, 3.0, 4.0]] * 5}, "positions must be an array of numbers"),  # rows of two lengths
+    ({"obstacles": [[1.0, 2.0, 0.5, 0.0], [1.0, 2.0, 0.5]]}, "obstacles must be an array of numbers"),
     ({"noise": "gaussian"}, "noise"),
     ({"settings": {"grid": (10, 10)}}, "settings"),
     ({"min_distance": 0.0}, "min_distance"),
@@ -605,3 +607,11 @@ def test_a_forked_child_estimates_after_its_parent_ran_the_parallel_build():
 
 def _estimate_into(queue, fl, kwargs):
     queue.put(estimate_sources(fl.positions, fl.readings, **kwargs).position)
+
+
+def test_an_empty_obstacle_list_means_no_obstacles_and_a_batch_of_tables_must_match_the_problems():
+    plain = estimate_source(POINTS, READINGS, background=30.0)
+    np.testing.assert_array_equal(estimate_source(POINTS, READINGS, background=30.0, obstacles=[]).position, plain.position)
+    with pytest.raises(ValueError, match=r"one \[K, 4\] table per problem \(2\), got 3"):
+        estimate_sources(np.stack([POINTS, POINTS]), np.stack([READINGS, READINGS]), background=30.0,
+                         obstacles=np.zeros((3, 1, 4)))
