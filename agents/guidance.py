@@ -593,10 +593,9 @@ class GoalLayer(_Shielded):
         if len(command) != len(frame.state):
             raise ValueError(f"the goal layer got {len(command)} commands for {len(frame.state)} observations")
         self.expert.offset = np.minimum(frame.credible_radius, self.settings.goal_reach)[:, None] * command
-        action, _ = self.expert.predict(observation)
-        action = np.asarray(action, dtype=np.float64).reshape(-1, 2)
+        action = self.expert.act(frame)
         if not self.settings.safety:
-            return action.astype(np.float32)
+            return action
         states, obstacles, bounds = _frame_arrays(frame)
         return self._shield(states, obstacles, bounds, action_to_control(action, self.config.params), True)
 

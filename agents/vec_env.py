@@ -69,12 +69,8 @@ class VectorEnvAdapter(VecEnv):
             done = terminated | truncated
             batch_infos: list[dict[str, Any]] = [{} for _ in range(env.num_envs)]
             if done.any():
-                final_obs, final = info["final_obs"], info["final_info"]
                 for i in np.flatnonzero(done):
-                    entry = {key: _item(final[key][i]) for key in _INFO_KEYS if key in final}
-                    entry["terminal_observation"] = final_obs[i]
-                    entry["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-                    batch_infos[i] = entry
+                    batch_infos[i] = _episode_end(info["final_info"], info["final_obs"], terminated, truncated, i)
             observations.append(obs)
             rewards.append(reward)
             dones.append(done)
@@ -176,10 +172,7 @@ class IntervalVecEnv(VectorEnvAdapter):
                 total += reward  # (0 for the ended ones, which wait)
                 now = terminated | truncated
                 for i in np.flatnonzero(now):
-                    entry = {key: _item(info[key][i]) for key in _INFO_KEYS if key in info}
-                    entry["terminal_observation"] = obs[i].copy()
-                    entry["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-                    batch_infos[i] = entry
+                    batch_infos[i] = _episode_end(info, obs, terminated, truncated, i)
                 ended |= now
                 if ended.all():
                     break
@@ -191,6 +184,15 @@ class IntervalVecEnv(VectorEnvAdapter):
             dones.append(ended)
             infos += batch_infos
         return np.concatenate(observations), np.concatenate(rewards), np.concatenate(dones), infos
+
+
+def _episode_end(info: dict, last_obs: np.ndarray, terminated: np.ndarray, truncated: np.ndarray, i: int) -> dict[str, Any]:
+    """SB3's info of sub-environment ``i``'s episode end: its diagnostics, its last observation,
+    and whether the time limit ended it (SB3 bootstraps the value there)."""
+    entry = {key: _item(info[key][i]) for key in _INFO_KEYS if key in info}
+    entry["terminal_observation"] = last_obs[i].copy()
+    entry["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+    return entry
 
 
 def _item(value):

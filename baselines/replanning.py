@@ -94,7 +94,12 @@ class ReplanningExpert:
                 value, or an observation wrapper's output).
         """
         single = np.ndim(observation) == 1
-        frame = self.view.frame(observation)
+        action = self.act(self.view.frame(observation))
+        return (action[0] if single else action), state
+
+    def act(self, frame: Frame) -> np.ndarray:
+        """Actions ``[n, 2]`` (float32) for a batch's decoded observations: :meth:`predict` after
+        the decoding, for a caller that has decoded them already (the agent's goal layer)."""
         n = len(frame.state)
         restart = frame.episode_start.copy()
         if n != self._slots:  # a new batch: every slot starts afresh
@@ -108,8 +113,7 @@ class ReplanningExpert:
             self._replan(due, frame)
         control = self._control(frame)
         self._steps += 1
-        action = control_to_action(control, self.params).astype(np.float32)
-        return (action[0] if single else action), state
+        return control_to_action(control, self.params).astype(np.float32)
 
     def reset(self) -> None:
         """Forget every episode in progress."""

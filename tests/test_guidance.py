@@ -269,8 +269,8 @@ def test_the_goal_layer_moves_the_goal_by_its_reach_at_readings_only():
 def test_the_shipped_goal_layer_backs_away_from_an_obstacle_it_starts_beside(scene):
     """A drone at rest a few centimetres outside the shield's clearance of an obstacle, the source
     behind it (where two trained agents stopped, replayed): the iLQR's way round grazes the
-    obstacle, the shield refuses it, and the drone first backs away; without that, in the first
-    scene, it braked there at every step until the time limit."""
+    obstacle, the shield refuses it, and the drone first backs away; without that, in both
+    scenes, it braked there at every step until the time limit."""
     from agents.evaluation.told import TellTheSource
 
     env = TellTheSource(gym.make_vec("DroneRad-v3", num_envs=1, scenario=scene, vectorization_mode="vector_entry_point"))
