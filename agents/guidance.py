@@ -50,6 +50,7 @@ import numba
 import numpy as np
 
 from baselines.ilqr_expert import ILQRExpert
+from baselines.info_expert import InfoExpert
 from baselines.pd import PDGains, attitude_control, attitude_loop
 from drone_rad_env.interface import EnvView, Frame
 from drone_rad_env.dynamics import rk4_step
@@ -64,6 +65,9 @@ _MIN_GAP = 1e-3  # [m] the barrier's distance is floored here, where its square 
 
 LAYERS = ("acceleration", "goal")
 """What a policy's command is: an acceleration (:class:`GuidanceLayer`) or a goal's offset (:class:`GoalLayer`)."""
+
+GOAL_EXPERTS = ("ilqr", "info")
+"""Whose goal the goal layer's command moves: the iLQR expert's (the paper's loop) or the InfoExpert's."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +104,10 @@ class GuidanceSettings:
         goal_reach: with the goal layer, how far [m] a full command moves the goal on each axis,
             at most: on each axis never farther than the belief's 90 % credible radius, so that a
             tight belief is flown to as the iLQR expert flies to it.
+        goal_expert: with the goal layer, the expert whose goal the command moves and who flies
+            it (:data:`GOAL_EXPERTS`): ``"ilqr"`` (its estimate, or the sweep's waypoint) or
+            ``"info"`` (the point where a reading tells the most, then the estimate); a zero
+            command flies as that expert does.
     """
 
     max_accel: float = 5.0
@@ -122,6 +130,7 @@ class GuidanceSettings:
     safety: bool = True
     layer: str = "acceleration"
     goal_reach: float = 4.0
+    goal_expert: str = "ilqr"
 
     def __post_init__(self) -> None:
         for name in ("residual", "safety"):
@@ -129,7 +138,9 @@ class GuidanceSettings:
                 raise ValueError(f"GuidanceSettings.{name} must be a bool, got {getattr(self, name)!r}")
         if self.layer not in LAYERS:
             raise ValueError(f"GuidanceSettings.layer must be one of {list(LAYERS)}, got {self.layer!r}")
-        number_fields(self, skip=("residual", "safety", "chase_stiffness", "layer"), chase_lag=0.0)
+        if self.goal_expert not in GOAL_EXPERTS:
+            raise ValueError(f"GuidanceSettings.goal_expert must be one of {list(GOAL_EXPERTS)}, got {self.goal_expert!r}")
+        number_fields(self, skip=("residual", "safety", "chase_stiffness", "layer", "goal_expert"), chase_lag=0.0)
         if self.chase_stiffness is not None:
             object.__setattr__(self, "chase_stiffness",
                                finite_number(self.chase_stiffness, "GuidanceSettings.chase_stiffness", low=0.0, strict=True))
@@ -553,14 +564,25 @@ class GuidanceLayer(_Shielded):
         return self._shield(states, obstacles, bounds, accel, False)
 
 
-class _GoalExpert(ILQRExpert):
-    """The iLQR expert whose goal, at each reading, is its own (the estimate, or the sweep's
-    waypoint) moved by ``offset`` ``[n, 2]`` [m] (set before each ``predict``)."""
+class _Offset:
+    """An expert whose goal, at each reading, is its own moved by ``offset`` ``[n, 2]`` [m]
+    (set before each ``act``); mixed into the expert it moves."""
 
     offset: np.ndarray
 
     def _target(self, slots: np.ndarray, frame: Frame) -> np.ndarray:
         return super()._target(slots, frame) + self.offset[slots]
+
+
+class _GoalILQR(_Offset, ILQRExpert):
+    """The iLQR expert, its goal (the estimate, or the sweep's waypoint) moved."""
+
+
+class _GoalInfo(_Offset, InfoExpert):
+    """The InfoExpert, its goal (the most informative point, or the estimate) moved."""
+
+
+_GOAL_EXPERTS = {"ilqr": _GoalILQR, "info": _GoalInfo}
 
 
 class GoalLayer(_Shielded):
@@ -584,7 +606,7 @@ class GoalLayer(_Shielded):
 
     def __init__(self, env, settings: GuidanceSettings | None = None, gains: PDGains | None = None):
         super().__init__(env, settings, gains)
-        self.expert = _GoalExpert(env)
+        self.expert = _GOAL_EXPERTS[self.settings.goal_expert](env)
 
     def act(self, observation: np.ndarray, command: np.ndarray) -> np.ndarray:
         """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]`` (read at readings)."""

@@ -24,6 +24,7 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from baselines.ilqr import ILQRSettings
 from baselines.ilqr_expert import ILQRExpert
@@ -44,13 +45,39 @@ def information_gain(log_mass: np.ndarray, expected_counts: np.ndarray) -> np.nd
     Bhattacharyya form ``-sum_m p_m log sum_l p_l exp(-(u_m - u_l)^2 / 8)`` (Kolchinsky and
     Tracey 2017): zero when every cell predicts the same reading, ``H(p)`` when all differ.
     """
+    log_mass = np.asarray(log_mass, dtype=np.float64)
+    expected_counts = np.asarray(expected_counts, dtype=np.float64)
+    if expected_counts.ndim != 2 or expected_counts.shape[1] != log_mass.shape[0]:
+        raise ValueError(f"expected_counts must be [candidates, {log_mass.shape[0]}] (one column per cell), "
+                         f"got shape {expected_counts.shape}")
     p = np.exp(log_mass - log_mass.max())
     p /= p.sum()
-    u = 2.0 * np.sqrt(np.asarray(expected_counts, dtype=np.float64) + 0.375)  # [C, M]
-    gap = u[:, :, None] - u[:, None, :]
-    overlap = np.exp(-0.125 * gap * gap) @ p  # [C, M]: sum_l p_l exp(-(u_m - u_l)^2 / 8)
-    return -(np.log(overlap) * p).sum(axis=1)
+    return _pairwise_gain(p, 2.0 * np.sqrt(expected_counts + 0.375))
 
+
+@njit(cache=True)
+def _pairwise_gain(p, u):
+    """:func:`information_gain` from the cells' masses ``p`` ``[M]`` and stabilised readings ``u``
+    ``[C, M]``; compiled, since numpy's ``[C, M, M]`` temporaries cost twice the arithmetic at
+    the sizes the expert asks for (34 candidates, 48 cells), and each pair's overlap, being
+    symmetric, is computed once."""
+    candidates, cells = u.shape
+    gain = np.empty(candidates)
+    overlap = np.empty(cells)
+    for c in range(candidates):
+        for m in range(cells):
+            overlap[m] = p[m]  # the pair (m, m): exp(0)
+        for m in range(cells):
+            for k in range(m + 1, cells):
+                d = u[c, m] - u[c, k]
+                w = math.exp(-0.125 * d * d)
+                overlap[m] += p[k] * w
+                overlap[k] += p[m] * w
+        total = 0.0
+        for m in range(cells):
+            total -= p[m] * math.log(overlap[m])
+        gain[c] = total
+    return gain
 
 class InfoExpert(ILQRExpert):
     """Measures where a reading tells the most, then goes for the source once the posterior is tight.

@@ -222,15 +222,18 @@ def test_the_layers_attitude_law_takes_the_settings_tilt_bound_and_gains():
     assert GuidanceLayer(env).gains == PDGains()  # by default the PD expert's own
 
 
-def test_the_goal_layer_with_no_command_is_the_ilqr_expert():
-    """A zero command leaves the iLQR expert's goal where the expert puts it: without the shield
-    the layer's actions are the expert's, step for step through whole episodes."""
-    from baselines import ILQRExpert
+@pytest.mark.parametrize("goal_expert", ["ilqr", "info"])
+def test_the_goal_layer_with_no_command_is_its_expert(goal_expert):
+    """A zero command leaves the expert's goal where the expert puts it: without the shield
+    the layer's actions are the expert's (the iLQR expert's or the InfoExpert's), step for step
+    through whole episodes."""
+    from baselines import ILQRExpert, InfoExpert
 
     n = 16
     ours = gym.make_vec("DroneRad-v3", num_envs=n, tier="cluttered", vectorization_mode="vector_entry_point")
     theirs = gym.make_vec("DroneRad-v3", num_envs=n, tier="cluttered", vectorization_mode="vector_entry_point")
-    layer, expert = GoalLayer(ours, GuidanceSettings(layer="goal", safety=False)), ILQRExpert(theirs)
+    layer = GoalLayer(ours, GuidanceSettings(layer="goal", goal_expert=goal_expert, safety=False))
+    expert = {"ilqr": ILQRExpert, "info": InfoExpert}[goal_expert](theirs)
     obs, _ = ours.reset(seed=31)
     reference, _ = theirs.reset(seed=31)
     ended = 0
@@ -287,6 +290,8 @@ def test_layers_are_made_by_the_settings():
         GuidanceSettings(layer="waypoint")
     with pytest.raises(ValueError, match="goal_reach"):
         GuidanceSettings(layer="goal", goal_reach=-1.0)
+    with pytest.raises(ValueError, match="goal_expert must be one of"):
+        GuidanceSettings(layer="goal", goal_expert="pd")
 
 
 def test_guidance_layer_validation():
