@@ -135,17 +135,12 @@ class InfoExpert(ILQRExpert):
         candidates = self._safe_goal(options, np.repeat(frame.bounds[slot : slot + 1], len(options), 0),
                                      np.repeat(frame.obstacles[slot : slot + 1], len(options), 0))
         log_mass = posterior.log_mass[0].ravel()
-        held = 1.0 - np.exp(log_mass).sum()  # the mass a sharp mode holds about the estimate, off the cells
         top = np.argsort(log_mass)[::-1][: self.cells]
         top = top[np.isfinite(log_mass[top])]
         nx = posterior.cell_x.shape[1]
         points = np.stack([posterior.cell_x[0, top % nx], posterior.cell_y[0, top // nx]], axis=1)
         strengths = posterior.strength[0].ravel()[top]
-        masses = log_mass[top]
-        if held > 1e-3:
-            points = np.concatenate([points, frame.estimate[slot : slot + 1]])
-            strengths = np.concatenate([strengths, [posterior.estimate.strength[0]]])
-            masses = np.concatenate([masses, [math.log(held)]])
+        masses = log_mass[top]  # (a sharp mode's mass is its cell's)
         dwell = self.config.measurement_interval
         rates = dose_rate(candidates[:, None, :], points[None, :, :], strengths[None, :], frame.obstacles[slot][None, None],
                           frame.background[slot], min_distance=self.config.min_distance)

@@ -18,9 +18,9 @@ from collections.abc import Callable
 import gymnasium as gym
 import numpy as np
 
-import drone_rad_env  # noqa: F401  (registers DroneRad-v3)
+import drone_rad_env  # noqa: F401  (registers DroneRad-v4)
 
-ENV_ID = "DroneRad-v3"
+ENV_ID = "DroneRad-v4"
 REPEATS = 5
 
 
@@ -244,7 +244,7 @@ def section_experts() -> None:
               ("paper_obstacle", {"scenario": "paper_obstacle", "noise": "none"}, [0] * REPEATS),
               ("random, median of 10", {}, list(range(10)))]
     for label, kwargs, seeds in setups:
-        env = gym.make("DroneRad-v3", **kwargs)
+        env = gym.make("DroneRad-v4", **kwargs)
         for name, make in experts.items():
             runs = [run_chunk(Chunk(label, kwargs, name, seed, 1), make)[0] for seed in seeds]
             simulated = statistics.median(r.time_s for r in runs)

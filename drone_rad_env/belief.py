@@ -63,7 +63,7 @@ import numpy as np
 from numba import njit, prange
 
 from drone_rad_env.parallel import PARALLEL_BATCH, parallel_is_safe, serial_and_parallel
-from drone_rad_env.radiation import MIN_DISTANCE, chord_with_gradient
+from drone_rad_env.radiation import MIN_DISTANCE, chord_with_gradient, inside_obstacle
 from drone_rad_env.validation import number_range
 
 __all__ = [
@@ -435,15 +435,7 @@ def clear_cells(cells, prior, params, obstacles):
     for iy in range(ny):
         cy = (iy + 0.5) * hy
         for ix in range(nx):
-            cx = params[X_MIN] + (ix + 0.5) * hx
-            allowed = True
-            for j in range(obstacles.shape[0]):
-                r = obstacles[j, 2]
-                if r > 0.0:
-                    dx, dy = cx - obstacles[j, 0], cy - obstacles[j, 1]
-                    if dx * dx + dy * dy < r * r:
-                        allowed = False
-            prior[iy, ix] = allowed
+            prior[iy, ix] = not inside_obstacle(params[X_MIN] + (ix + 0.5) * hx, cy, obstacles)
             cells[0, iy, ix] = 0.0
             cells[1, iy, ix] = 0.0
             cells[2, iy, ix] = 0.0
@@ -1028,14 +1020,16 @@ def _is_sharp(normal, width):
 def _fit_start(x, y, log_k, merge_only, positions, readings, paths, count, params, obstacles, attenuating,
                max_iterations, weights, fits, normals, tally):
     """Refine from one start; keep the fit as a new one, or in place of a kept fit that ended
-    within 0.3 m of it (one basin) when it is more likely (a smaller ``chi2 + D``). ``tally`` counts ``[fits, iterations]``;
+    within 0.3 m of it (one basin) when it is more likely (a smaller ``chi2 + D``). A fit that
+    ends inside an obstacle is dropped: the prior puts no source there, though the readings'
+    likelihood may peak there (a source hidden by the obstacle). ``tally`` counts ``[fits, iterations]``;
     with ``merge_only`` a fit that would be new is dropped (the ring of starts about the best
     fit only polishes)."""
     fit = np.empty(FIT_WIDTH)
     normal = _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, attenuating, max_iterations,
                      weights, fit)
     tally[1] += int(fit[4])
-    if not math.isfinite(fit[3]):
+    if not math.isfinite(fit[3]) or inside_obstacle(fit[0], fit[1], obstacles):
         return
     for f in range(tally[0]):
         if (fits[f, 0] - fit[0]) ** 2 + (fits[f, 1] - fit[1]) ** 2 < 0.3 * 0.3:
@@ -1080,8 +1074,8 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     first (NaN rows for none): the warm starts of the refinement, and on return this summary's
     fits; ``settings`` is ``[credible_mass, reliable_radius, mode_separation,
     max_iterations]``; ``log_mass`` ``[NY, NX]`` receives the normalised log posterior mass of
-    each cell (``-inf`` where there is none, or where a sharp mode's Laplace approximation holds
-    it), for policies that read the whole posterior.
+    each cell (``-inf`` where there is none), for policies that read the whole posterior: a sharp
+    mode's mass in the cell that holds its centre, ``-inf`` in the other cells it holds.
 
     The posterior is the cells' masses, except about every refined fit sharper than a cell,
     where the fit's Laplace approximation (its Gauss-Newton covariance and the integral under
@@ -1299,6 +1293,12 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     l1 = l2 = 0.0
     for m in range(n_components):
         m_k = components[m, 0]
+        # the mode's mass goes to the cell that holds its centre, so that log_mass sums to 1 (an
+        # image of the posterior shows a sharp mode)
+        ix = min(max(int((components[m, 1] - params[X_MIN]) / hx), 0), nx - 1)
+        iy = min(max(int(components[m, 2] / hy), 0), ny - 1)
+        if m_k > 0.0:
+            log_mass[iy, ix] = _logaddexp(log_mass[iy, ix], math.log(m_k))
         dx, dy = components[m, 1] - ex, components[m, 2] - ey
         sxx, sxy, syy = components[m, 3], components[m, 4], components[m, 5]
         cxx += m_k * (sxx + dx * dx)

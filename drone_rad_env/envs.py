@@ -1,4 +1,4 @@
-"""``DroneRad-v3``: the scalar environment and its natively batched vector environment."""
+"""``DroneRad-v4``: the scalar environment and its natively batched vector environment."""
 
 from __future__ import annotations
 
@@ -270,7 +270,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ```python
     >>> import gymnasium as gym
     >>> import drone_rad_env
-    >>> env = gym.make("DroneRad-v3", scenario="paper_obstacle", noise="none")
+    >>> env = gym.make("DroneRad-v4", scenario="paper_obstacle", noise="none")
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape, info["cause"]
     ((49,), '')
@@ -299,9 +299,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ## Vectorized environment
 
     ```python
-    >>> envs = gym.make_vec("DroneRad-v3", num_envs=3)
+    >>> envs = gym.make_vec("DroneRad-v4", num_envs=3)
     >>> envs
-    DroneRadVectorEnv(DroneRad-v3, num_envs=3)
+    DroneRadVectorEnv(DroneRad-v4, num_envs=3)
 
     ```
 
@@ -310,6 +310,13 @@ class DroneRadEnv(_SearchEnv, gym.Env):
 
     ## Version History
 
+    * v4: A step collides when its path, the segment between the step's ends, passes through an
+      obstacle, not only when it ends inside one (at 8 m/s a drone crossed a 0.4 m obstacle
+      between two steps unharmed). The belief drops a refined fit that ends inside an obstacle,
+      where its prior puts no source (the estimate of a source hidden under an obstacle lay
+      inside it, flagged reliable), and a mode sharper than a cell keeps its mass in the cell
+      that holds its centre: ``log_mass`` sums to 1 and the ``belief_map`` image shows the
+      mode (it was all zero once the posterior was sharp).
     * v3: The belief's likelihood keeps its normalisation where a reading's variance depends on
       the source's position (the model error of a path-averaged reading, a shadow's edge
       crossed on the way): ``-(chi2 + D) / 2`` with ``D = sum_i log(sigma_i^2 / v_i)``, so a
@@ -394,7 +401,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
         if self.render_mode is None:
             gym.logger.warn(
                 "You are calling render method without specifying any render mode. "
-                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v3", render_mode="rgb_array")'
+                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v4", render_mode="rgb_array")'
             )
             return None
         if not self._started:

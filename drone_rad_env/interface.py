@@ -75,7 +75,8 @@ class Posterior:
     """The belief's posterior, one row per sub-environment.
 
     Attributes:
-        log_mass: ``[n, NY, NX]`` normalised log posterior mass of each cell (``-inf`` for none).
+        log_mass: ``[n, NY, NX]`` normalised log posterior mass of each cell (``-inf`` for none); a
+            mode sharper than a cell has its whole mass in the cell that holds its centre.
         cell_x: ``[n, NX]`` the cells' centres across [m].
         cell_y: ``[n, NY]`` the cells' centres up [m].
         strength: ``[n, NY, NX]`` each cell's best strength given the readings [cps m^2], within
@@ -192,7 +193,7 @@ class EnvView:
         except AttributeError:
             hint = ""
             if isinstance(getattr(env, "unwrapped", env), gym.vector.VectorEnv):  # sync/async: each copy apart, no batch scene
-                hint = ('; for a batch, gym.make_vec("DroneRad-v3", n, vectorization_mode="vector_entry_point") (the '
+                hint = ('; for a batch, gym.make_vec("DroneRad-v4", n, vectorization_mode="vector_entry_point") (the '
                         "DroneRad vector env) or an SB3 VecEnv of DroneRad envs, not gymnasium's sync or async vector env")
             raise ValueError(f"a DroneRad environment is needed, got {env!r}{hint}") from None
 

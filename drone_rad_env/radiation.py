@@ -30,6 +30,7 @@ __all__ = [
     "MIN_DISTANCE",
     "NOISE_MODELS",
     "chord",
+    "inside_obstacle",
     "chord_with_gradient",
     "transmission_at",
     "expected_rate",
@@ -75,6 +76,20 @@ def chord(px, py, sx, sy, cx, cy, r):
     half = math.sqrt(half_sq)
     d = min(along + half, length) - max(along - half, 0.0)
     return d if d > 0.0 else 0.0
+
+
+@njit(cache=True)
+def inside_obstacle(x, y, obstacles):
+    """Whether the point ``(x, y)`` lies inside one of ``obstacles`` ``[K, 4]`` (strictly: a surface
+    point is outside; a zero-radius row is no obstacle). The one test of collision and of the
+    belief's prior, which puts no source inside an obstacle."""
+    for j in range(obstacles.shape[0]):
+        r = obstacles[j, 2]
+        if r > 0.0:
+            dx, dy = x - obstacles[j, 0], y - obstacles[j, 1]
+            if dx * dx + dy * dy < r * r:
+                return True
+    return False
 
 
 @njit(cache=True)

@@ -101,10 +101,11 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
             a0, a1 = min(max(actions[i, 0], -1.0), 1.0), min(max(actions[i, 1], -1.0), 1.0)
             thrust = constants[_C_THRUST_OFFSET] + constants[_C_THRUST_SCALE] * a0
             moment = constants[_C_MOMENT_SCALE] * a1
+            x0, y0 = state[i, 0], state[i, 1]
             rk4_step(state[i], thrust, moment, dt, substeps, params, state[i])
             steps[i] += 1
             previous = distance[i]
-            code, d = outcome(state[i], scene[i], obstacles[i], arena[i], constants[_C_CAPTURE_RADIUS],
+            code, d = outcome(x0, y0, state[i], scene[i], obstacles[i], arena[i], constants[_C_CAPTURE_RADIUS],
                               constants[_C_CAPTURE_SPEED])
             cause[i], distance[i] = code, d
             clipped = np.empty(2)

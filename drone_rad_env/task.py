@@ -1,7 +1,10 @@
 """The task: when a search ends and what it earns.
 
 An episode terminates on *capture* (the drone within ``capture_radius`` of the true source,
-slower than ``capture_speed``), on *collision* (the drone's centre inside an obstacle) or on
+slower than ``capture_speed``), on *collision* (the drone's centre inside an obstacle at any
+moment of the step, its path over the control period taken as the straight segment between the
+step's ends: a drone at 8 m/s covers 0.8 m a step, more than a small obstacle's width, and a
+step's path strays from that segment by at most ``a dt^2 / 8``, under 2 cm here) or on
 leaving the arena (past a wall, through the ceiling or below the ground). Each step earns::
 
     progress * (d_prev - d) - time - control * |a|^2 / 2  (+ capture on a capture, - crash on a crash)
@@ -23,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from drone_rad_env.radiation import chord, inside_obstacle
 from drone_rad_env.validation import number_fields
 
 __all__ = ["RewardWeights", "CAUSES", "ENTROPY_FLOOR", "REWARD_TERMS", "information_term", "outcome", "reward_terms"]
@@ -61,14 +65,18 @@ class RewardWeights:
 
 
 @njit(cache=True)
-def outcome(state, source, obstacles, arena, capture_radius, capture_speed):
-    """``(cause, distance)`` of a drone ``state`` ``[6]``: the termination code (:data:`CAUSES`) and
-    its distance to the source. A collision counts before leaving the arena, both before a capture."""
+def outcome(x0, y0, state, source, obstacles, arena, capture_radius, capture_speed):
+    """``(cause, distance)`` of a step from ``(x0, y0)`` to the drone ``state`` ``[6]``: the
+    termination code (:data:`CAUSES`) and the distance to the source at the step's end. The step
+    collides if its segment passes through an obstacle (:func:`~drone_rad_env.radiation.chord`,
+    the sensor's geometry) or ends inside one; a collision counts before leaving the arena (the
+    arena is convex: its end decides), both before a capture."""
     x, y = state[0], state[1]
     distance = math.hypot(x - source[0], y - source[1])
+    if inside_obstacle(x, y, obstacles):
+        return COLLISION, distance
     for j in range(obstacles.shape[0]):
-        r = obstacles[j, 2]
-        if r > 0.0 and math.hypot(x - obstacles[j, 0], y - obstacles[j, 1]) < r:
+        if chord(x0, y0, x, y, obstacles[j, 0], obstacles[j, 1], obstacles[j, 2]) > 0.0:
             return COLLISION, distance
     if x < arena[0] or x > arena[1] or y < 0.0 or y > arena[2]:
         return OUT_OF_ARENA, distance

@@ -13,7 +13,7 @@ from helpers import causes_of_flight
 
 
 def test_policy_features_without_the_belief():
-    layout = gym.make("DroneRad-v3").unwrapped.layout
+    layout = gym.make("DroneRad-v4").unwrapped.layout
     names = [layout.features[i][0] for i in policy_features(layout, "belief_free")]
     assert "reading" in names and "obstacle0_dx" in names and "time_left" in names
     assert not any(name.startswith(("estimate", "credible", "mode_mass", "second_mode", "entropy")) for name in names)
@@ -24,22 +24,22 @@ def test_policy_features_without_the_belief():
 
 def test_an_agent_runs_in_every_tier_and_refuses_another_slot_count(short_run):
     for keywords in ({"tier": "cluttered"}, {"max_obstacles": 0}):
-        env = gym.make("DroneRad-v3", **keywords)
+        env = gym.make("DroneRad-v4", **keywords)
         obs, _ = env.reset(seed=1)
         assert PPOAgent.load(env, short_run).predict(obs)[0].shape == (2,)
     with pytest.raises(ValueError, match="observed_obstacles"):
-        PPOAgent.load(gym.make("DroneRad-v3", observed_obstacles=6), short_run)
+        PPOAgent.load(gym.make("DroneRad-v4", observed_obstacles=6), short_run)
 
 
 def test_the_agent_refuses_observations_that_are_not_the_environments_own(short_run):
-    env = gym.make("DroneRad-v3")
+    env = gym.make("DroneRad-v4")
     agent = PPOAgent.load(env, short_run)
     obs, _ = env.reset(seed=0)
     with pytest.raises(ValueError, match="finite"):
         agent.predict(np.full_like(obs, np.nan))
     with pytest.raises(ValueError, match="shape"):
         agent.predict(obs[:-1])
-    wrapped = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v3"))
+    wrapped = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v4"))
     normalized, _ = wrapped.reset(seed=0)
     normalized, *_ = wrapped.step(np.zeros(2, dtype=np.float32))
     with pytest.raises(ValueError, match="NormalizeObservation"):
@@ -48,7 +48,7 @@ def test_the_agent_refuses_observations_that_are_not_the_environments_own(short_
         agent.predict(obs + 0j)
     with pytest.raises(ValueError, match="real numbers"):
         agent.predict(obs.astype(str))
-    belief_map = gym.make("DroneRad-v3", observation="belief_map")
+    belief_map = gym.make("DroneRad-v4", observation="belief_map")
     observation, _ = belief_map.reset(seed=0)
     with pytest.raises(ValueError, match="flat observation"):
         PPOAgent.load(belief_map, short_run).predict(observation)
@@ -86,7 +86,7 @@ def test_a_damaged_checkpoint_is_refused_naming_the_file(short_run, tmp_path, da
     shutil.copytree(short_run, run)
     damage(run)
     with pytest.raises(ValueError, match=match):
-        PPOAgent.load(gym.make("DroneRad-v3"), run)
+        PPOAgent.load(gym.make("DroneRad-v4"), run)
 
 
 def _garble_zip(path):
@@ -126,7 +126,7 @@ def test_the_normalizer_saves_plain_arrays(tmp_path):
 @pytest.mark.parametrize("tier", ["default", "weak", "shielded", "cluttered"])
 def test_shipped_checkpoint_reaches_its_success_rate_in_every_tier(tier):
     """Sixteen fixed held-out scenes per tier: at least 90 % captured, no collision."""
-    env = gym.make_vec("DroneRad-v3", num_envs=16, tier=tier, vectorization_mode="vector_entry_point")
+    env = gym.make_vec("DroneRad-v4", num_envs=16, tier=tier, vectorization_mode="vector_entry_point")
     agent = PPOAgent.load(env)
     causes = causes_of_flight(env, lambda obs: agent.predict(obs)[0], seed=4_300_000)
     assert (causes == "capture").mean() >= 0.9, causes

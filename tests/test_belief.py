@@ -218,6 +218,21 @@ def test_a_strongly_shielded_source_is_found_behind_its_shield():
     assert np.linalg.norm(blind.position - source) > 2.0
 
 
+def test_an_estimate_never_lies_inside_an_obstacle():
+    """The prior puts no source inside an obstacle, so neither may the refinement: readings of a
+    source under an obstacle (a user's problem; the generator never draws one) peak in its
+    likelihood there, and the fit that ends there is dropped. The estimate is then an allowed
+    point beside it, and the readings it cannot explain are not called reliable."""
+    rng = np.random.default_rng(3)
+    points = np.column_stack([rng.uniform(-4.0, 9.0, 12), rng.uniform(0.5, 9.5, 12)])
+    cover = np.array([[3.2, 4.1, 1.0, 0.0]])
+    readings = dose_rate(points, np.array([3.0, 4.0]), 2.0e4, cover, 30.0)
+    est = estimate_source(points, readings, background=30.0, obstacles=cover, noise="none")
+    assert_finite(est)
+    assert np.hypot(*(est.position - cover[0, :2])) >= cover[0, 2]
+    assert not est.reliable
+
+
 def subsampled_radius(log_mass, centre, mass=0.9, n=24, settings=BeliefSettings()):
     """The radius about ``centre`` of the disc holding ``mass`` of the cells' masses, each cell's mass spread
     over ``n x n`` points of its square."""
@@ -236,16 +251,15 @@ def subsampled_radius(log_mass, centre, mass=0.9, n=24, settings=BeliefSettings(
 
 
 def test_the_credible_radius_agrees_with_a_dense_subsampling_of_the_cells():
-    # few readings: posteriors carried by the cells alone (no sharp mode holds any of their mass)
+    # one or two readings: too few to fit three parameters, so no sharp mode; the cells carry the posterior
     x, y = cell_centres()
     broad = 0
     for seed in range(10):
-        fl = flights(1, seed + 10, n_readings=1 + seed % 4)
+        fl = flights(1, seed + 10, n_readings=1 + seed % 2)
         est, log_mass = cells_posterior(fl.positions[0], fl.readings[0], background=fl.background[0], obstacles=fl.obstacles[0],
                                         paths=fl.paths[0], strength_range=(300.0, 5.0e4))
         mass = np.exp(log_mass)
-        if abs(mass.sum() - 1.0) > 1e-9:
-            continue  # a sharp mode holds some of it
+        np.testing.assert_allclose(mass.sum(), 1.0, atol=1e-9)
         radius = subsampled_radius(log_mass, est.position)
         broad += radius > 2.0
         assert est.credible_radius == pytest.approx(radius, rel=0.02, abs=0.05), seed  # measured within 0.02 m
@@ -278,6 +292,23 @@ def test_a_sharp_high_count_posterior_stays_finite_and_tight(strength, spread, n
     assert est.reliable and 0.0 < est.position_std < 0.05 and 0.0 < est.credible_radius < 0.05
     assert est.mode_mass == pytest.approx(1.0) and est.entropy < -5.0
     assert np.linalg.norm(est.position - source) < 0.05
+
+
+@pytest.mark.parametrize("strength, spread, n", [(5e4, 2.0, 12), (5e3, 3.0, 12), (2e4, 4.0, 8)])
+def test_a_sharp_posterior_keeps_its_mass_in_the_cells(strength, spread, n):
+    """A mode narrower than a cell replaces the cells about it; its mass is then its centre's
+    cell's, so the cells' masses still sum to 1 and their image shows where the source is (an
+    all-zero image and a mass summing to nothing, before)."""
+    rng = np.random.default_rng(1)
+    source = np.array([3.0, 6.0])
+    points = source + rng.uniform(-spread, spread, (n, 2))
+    readings = rng.poisson(dose_rate(points, source, strength, None, 30.0)).astype(float)
+    est, log_mass = cells_posterior(points, readings, background=30.0)
+    assert est.credible_radius < 0.25  # sharper than a cell (0.5 m)
+    np.testing.assert_allclose(np.exp(log_mass).sum(), 1.0, atol=1e-9)
+    x, y = cell_centres()
+    peak = np.unravel_index(np.argmax(log_mass), log_mass.shape)
+    assert abs(x[peak] - est.position[0]) <= 0.25 and abs(y[peak] - est.position[1]) <= 0.25
 
 
 def test_a_sharp_posterior_has_a_gaussian_credible_disc():

@@ -23,7 +23,7 @@ def test_information_gain_is_zero_when_every_cell_predicts_alike_and_the_entropy
 
 
 def test_information_seeking_expert_measures_where_the_posterior_is_uncertain_then_chases():
-    env = gym.make("DroneRad-v3")
+    env = gym.make("DroneRad-v4")
     expert = InfoExpert(env)
     obs, info = env.reset(seed=5)
     gains, chased = [], []
@@ -51,7 +51,7 @@ def test_information_seeking_expert_and_oracle_capture_in_every_tier(tier):
 
 
 def test_oracle_reads_the_truth_with_frozen_settings_and_is_the_fastest():
-    env = gym.make_vec("DroneRad-v3", num_envs=2)
+    env = gym.make_vec("DroneRad-v4", num_envs=2)
     oracle = OracleExpert(env)
     frozen = ILQRSettings.preset("oracle")
     for f in dataclasses.fields(frozen):
@@ -71,7 +71,7 @@ def test_the_oracles_loop_settings_do_not_follow_the_loops_defaults(monkeypatch)
     from baselines.info_expert import ORACLE_LOOP
     from baselines.replanning import ReplanningExpert
 
-    env = gym.make("DroneRad-v3")
+    env = gym.make("DroneRad-v4")
     before = OracleExpert(env)
     assert {name: getattr(before, name) for name in ORACLE_LOOP} == dict(ORACLE_LOOP)
     changed = {name: value * 2 for name, value in ReplanningExpert.__init__.__kwdefaults__.items()}

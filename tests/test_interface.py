@@ -13,7 +13,7 @@ KEYWORDS = {"tier": "cluttered", "min_obstacles": 7, "observed_obstacles": 4}  #
 
 
 def scalar():
-    return gym.make("DroneRad-v3", **KEYWORDS)
+    return gym.make("DroneRad-v4", **KEYWORDS)
 
 
 def vector():
@@ -135,7 +135,7 @@ def test_env_view_refuses_other_envs():
         EnvView(gym.make("CartPole-v1"))
     with pytest.raises(ValueError, match="a DroneRad environment is needed"):
         EnvView(DummyVecEnv([lambda: gym.make("CartPole-v1")]))
-    sync = gym.make_vec("DroneRad-v3", num_envs=2, vectorization_mode="sync")  # each copy apart: no batch scene
+    sync = gym.make_vec("DroneRad-v4", num_envs=2, vectorization_mode="sync")  # each copy apart: no batch scene
     with pytest.raises(ValueError, match="vector_entry_point"):
         EnvView(sync)
     sync.close()

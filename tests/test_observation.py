@@ -33,7 +33,7 @@ def test_the_layout_names_bounds_and_sizes_every_feature(slots):
 
 def flown_env(**keywords):
     """An env flown a few seconds with random actions (a reading and a posterior to decode)."""
-    env = gym.make("DroneRad-v3", **keywords)
+    env = gym.make("DroneRad-v4", **keywords)
     obs, info = env.reset(seed=3)
     rng = np.random.default_rng(0)
     frames = [(obs, info, env.unwrapped.state)]
@@ -103,7 +103,7 @@ def test_decode_keeps_batch_axes():
 
 def test_slots_hold_the_nearest_obstacles_whatever_max_obstacles():
     # 8 obstacles in the scene, 4 slots: 49 features, holding the 4 nearest
-    env = gym.make("DroneRad-v3", tier="cluttered", min_obstacles=8, observed_obstacles=4)
+    env = gym.make("DroneRad-v4", tier="cluttered", min_obstacles=8, observed_obstacles=4)
     assert env.observation_space.shape == (49,)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (49,)
@@ -119,18 +119,18 @@ def test_slots_hold_the_nearest_obstacles_whatever_max_obstacles():
 
 
 def test_empty_slots_are_zero_and_no_slots_at_all():
-    env = gym.make("DroneRad-v3", max_obstacles=0, observed_obstacles=6)
+    env = gym.make("DroneRad-v4", max_obstacles=0, observed_obstacles=6)
     obs, _ = env.reset(seed=0)
     layout = env.unwrapped.layout
     assert obs.shape == (23 + 36 + 2,)
     np.testing.assert_array_equal(obs[OBSTACLES_START : layout.time_start], 0.0)
-    env = gym.make("DroneRad-v3", observed_obstacles=0)
+    env = gym.make("DroneRad-v4", observed_obstacles=0)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (25,) and env.unwrapped.layout.decode(obs).obstacles.shape == (0, 4)
 
 
 def test_features_are_clipped_to_their_bounds():
-    env = gym.make("DroneRad-v3", scenario="paper_obstacle", noise="none")
+    env = gym.make("DroneRad-v4", scenario="paper_obstacle", noise="none")
     env.reset(seed=0)
     layout = env.unwrapped.layout
     for _ in range(300):  # full thrust sideways: it flies far out, fast
@@ -151,7 +151,7 @@ def test_check_passes_the_envs_own_observations_as_a_batch():
 
 
 def test_check_refuses_a_normalized_observation_and_says_why():
-    env = NormalizeObservation(gym.make("DroneRad-v3"))
+    env = NormalizeObservation(gym.make("DroneRad-v4"))
     layout = env.unwrapped.layout
     obs, _ = env.reset(seed=0)
     for _ in range(5):
@@ -171,7 +171,7 @@ def test_check_refuses_a_normalized_observation_and_says_why():
     (lambda o: np.where(np.arange(49) == 9, 3.0, o), "outside their bounds"),
 ])
 def test_check_refuses_short_nan_and_foreign_observations(change, match):
-    env = gym.make("DroneRad-v3")
+    env = gym.make("DroneRad-v4")
     obs, _ = env.reset(seed=0)
     layout = env.unwrapped.layout
     with pytest.raises(ValueError, match=match):

@@ -21,7 +21,7 @@ EXPERTS = {
 
 @pytest.mark.parametrize("name", list(EXPERTS))
 def test_experts_capture_the_source_on_paper_open_without_noise(name):
-    env = gym.make("DroneRad-v3", scenario="paper_open", noise="none")
+    env = gym.make("DroneRad-v4", scenario="paper_open", noise="none")
     info, steps = fly(env, EXPERTS[name](env))
     assert info["is_success"], f"{name}: {info['cause']} after {steps} steps"
     assert info["cause"] == "capture"
@@ -30,11 +30,11 @@ def test_experts_capture_the_source_on_paper_open_without_noise(name):
 
 
 def test_an_expert_held_off_a_loose_estimate_by_an_obstacle_sweeps_on():
-    # DroneRad-v3, tier weak, seed 1,000,049 (a scene of the benchmark): from 9 s on the estimate,
+    # DroneRad-v4, tier weak, seed 1,000,049 (a scene of the benchmark): from 9 s on the estimate,
     # (2.65, 3.61), lies inside an obstacle's safety disc and its 90 % radius stays near 3 m; the
     # iLQR expert hovered at the disc's edge, reading the same point, until the time limit. Held
     # there with a loose posterior, it now sweeps on and captures (in 7.7 s).
-    env = gym.make("DroneRad-v3", tier="weak")
+    env = gym.make("DroneRad-v4", tier="weak")
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=1_000_049)
     for step in range(env.spec.max_episode_steps):
@@ -52,8 +52,8 @@ def test_an_expert_held_off_a_loose_estimate_by_an_obstacle_sweeps_on():
 def test_experts_act_the_same_in_the_scalar_and_the_vector_env(name):
     seed, n, steps = 7, 3, 40
     make = EXPERTS[name]
-    vec_env = gym.make_vec("DroneRad-v3", num_envs=n)
-    scalar_envs = [gym.make("DroneRad-v3") for _ in range(n)]
+    vec_env = gym.make_vec("DroneRad-v4", num_envs=n)
+    scalar_envs = [gym.make("DroneRad-v4") for _ in range(n)]
     vec_expert, scalar_experts = make(vec_env), [make(env) for env in scalar_envs]
     vec_obs, _ = vec_env.reset(seed=seed)
     scalar_obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(scalar_envs)]
@@ -82,7 +82,7 @@ def test_stop_criterion_is_reported_during_the_approach_on_paper_open():
     With the default 0.5 m capture radius the episode ends by capture before this stricter test
     holds, so the approach is continued with a 0.1 m capture radius.
     """
-    env = gym.make("DroneRad-v3", scenario="paper_open", noise="none", capture_radius=0.1)
+    env = gym.make("DroneRad-v4", scenario="paper_open", noise="none", capture_radius=0.1)
     expert = PDExpert(env)
     obs, info = env.reset(seed=0)
     met = []
@@ -106,7 +106,7 @@ def test_stop_criterion_is_reported_during_the_approach_on_paper_open():
 
 
 def test_experts_refuse_observations_that_are_not_the_environments_own():
-    env = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v3"))
+    env = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v4"))
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=0)
     for _ in range(3):
@@ -116,9 +116,9 @@ def test_experts_refuse_observations_that_are_not_the_environments_own():
 
 
 def test_experts_refuse_observations_that_are_not_real_numbers_or_not_flat():
-    env = gym.make("DroneRad-v3")
+    env = gym.make("DroneRad-v4")
     obs, _ = env.reset(seed=0)
-    belief_map = gym.make("DroneRad-v3", observation="belief_map")
+    belief_map = gym.make("DroneRad-v4", observation="belief_map")
     observation, _ = belief_map.reset(seed=0)
     for make in (PDExpert, ILQRExpert, InfoExpert):
         expert = make(env)
@@ -131,7 +131,7 @@ def test_experts_refuse_observations_that_are_not_real_numbers_or_not_flat():
 
 
 def test_bad_arguments_raise_value_errors_that_name_them():
-    env = gym.make("DroneRad-v3")
+    env = gym.make("DroneRad-v4")
     for name in ("epsilon", "delta", "exploration_step", "wall_margin", "obstacle_margin"):
         with pytest.raises(ValueError, match=name):
             PDExpert(env, **{name: -1.0})

@@ -18,8 +18,10 @@ def state(x, y, vx=0.0, vy=0.0):
     return np.array([x, y, 0.1, vx, vy, 0.2])
 
 
-def judge(s, obstacles=NO_OBSTACLES, source=SOURCE, radius=0.5, speed=1.0):
-    return outcome(s, source, obstacles, ARENA, radius, speed)
+def judge(s, obstacles=NO_OBSTACLES, source=SOURCE, radius=0.5, speed=1.0, start=None):
+    """The outcome of a step that ends at ``s``, from ``start`` (default: a step of no length)."""
+    x0, y0 = (s[0], s[1]) if start is None else start
+    return outcome(x0, y0, s, source, obstacles, ARENA, radius, speed)
 
 
 def test_causes_are_named():
@@ -47,6 +49,39 @@ def test_collision_inside_any_obstacle():
     assert judge(state(3.0, 2.1), obstacles)[0] == COLLISION  # the attenuating one too
     assert judge(state(1.0, 5.6), obstacles)[0] == RUNNING  # outside its surface
     assert judge(state(0.0, 0.1), obstacles)[0] == RUNNING  # an empty slot is no obstacle
+
+
+def test_a_step_that_passes_through_an_obstacle_collides():
+    """Both ends outside a small obstacle, the segment between them through it: a collision. A step
+    beside it, or ending where it starts, is not one; the segment is tested against every obstacle."""
+    obstacles = np.array([[0.0, 0.0, 0.0, 0.0], [2.0, 5.0, 0.2, 0.0]])
+    fast = state(2.45, 5.05, 8.0, 0.0)  # 0.8 m a step at 8 m/s: from (1.65, 5.05), across the disc's middle
+    assert judge(fast, obstacles)[0] == RUNNING  # (its ends alone would not tell)
+    assert judge(fast, obstacles, start=(1.65, 5.05))[0] == COLLISION
+    assert judge(state(2.45, 5.25, 8.0, 0.0), obstacles, start=(1.65, 5.25))[0] == RUNNING  # 0.25 m off the centre
+    assert judge(state(2.45, 5.05), obstacles, start=(2.45, 5.05))[0] == RUNNING
+    assert judge(state(1.0, 5.0), obstacles, start=(3.0, 5.0))[0] == COLLISION  # either direction
+
+
+def test_the_env_counts_a_collision_between_two_steps():
+    """A drone flung across a thin obstacle in one control step collides, in the scalar env and
+    the vector env alike; a step ending past it does not carry the drone through."""
+    from drone_rad_env import Arena
+
+    scene = Scenario(name="thin", arena=Arena(), source=(8.0, 8.0), strength=1.0e4, background=30.0,
+                     obstacles=(Obstacle((2.0, 5.0), 0.2),), start=(0.8, 5.0, 0.0, 9.0, 0.0, 0.0))
+    env = gym.make("DroneRad-v4")
+    env.reset(seed=0, options={"scenario": scene})
+    hover = np.zeros(2, dtype=np.float32)
+    _, _, terminated, _, info = env.step(hover)  # 0.9 m in 0.1 s: from x = 0.8 to 1.7, short of the disc (1.8-2.2)
+    assert not terminated
+    _, _, terminated, _, info = env.step(hover)  # to about 2.6: past it, the step's path through it
+    assert terminated and info["cause"] == "collision"
+    vector = gym.make_vec("DroneRad-v4", num_envs=2, vectorization_mode="vector_entry_point")
+    vector.reset(seed=0, options={"scenario": scene})
+    for _ in range(2):
+        _, _, terminated, _, info = vector.step(np.zeros((2, 2), dtype=np.float32))
+    assert terminated.all() and list(info["cause"]) == ["collision", "collision"]
 
 
 @pytest.mark.parametrize("x, y", [(-5.01, 5.0), (10.01, 5.0), (2.0, -0.01), (2.0, 10.01)])
@@ -111,7 +146,7 @@ def check_terms(info, reward):
 
 def test_reward_terms_sum_to_the_reward_in_the_env():
     weights = {"progress": 1.5, "time": 0.02, "control": 0.2, "capture": 5.0, "crash": 8.0}
-    env = gym.make("DroneRad-v3", reward_weights=weights)
+    env = gym.make("DroneRad-v4", reward_weights=weights)
     rng = np.random.default_rng(0)
     _, info = env.reset(seed=1)
     np.testing.assert_array_equal(info["reward_terms"], np.zeros(6))  # nothing earned at reset
@@ -140,7 +175,7 @@ def test_the_information_term_pays_for_the_entropy_a_reading_removes():
     to ``w (H_0 - H_end)``."""
     from baselines import ILQRExpert
 
-    env = gym.make("DroneRad-v3", reward_weights={"information": 0.7})
+    env = gym.make("DroneRad-v4", reward_weights={"information": 0.7})
     expert = ILQRExpert(env)
     obs, info = env.reset(seed=3)
     entropy = max(float(env.unwrapped.posterior().estimate.entropy[0]), ENTROPY_FLOOR)
@@ -161,7 +196,7 @@ def test_the_information_term_pays_for_the_entropy_a_reading_removes():
 
 
 def test_capture_earns_the_bonus_in_the_env():
-    env = gym.make("DroneRad-v3", scenario=Scenario(source=(5.0, 5.0), start=(5.0, 5.3)), noise="none")
+    env = gym.make("DroneRad-v4", scenario=Scenario(source=(5.0, 5.0), start=(5.0, 5.3)), noise="none")
     env.reset(seed=0)
     _, reward, terminated, _, info = env.step(np.zeros(2, dtype=np.float32))
     assert terminated and info["cause"] == "capture"
@@ -169,7 +204,7 @@ def test_capture_earns_the_bonus_in_the_env():
 
 
 def test_vector_env_rewards_are_the_sums_of_their_terms():
-    envs = gym.make_vec("DroneRad-v3", num_envs=4, scenario=Scenario(source=(8.0, 8.0), start=(1.0, 6.2), obstacles=(Obstacle((1.0, 5.0), 0.5),)))
+    envs = gym.make_vec("DroneRad-v4", num_envs=4, scenario=Scenario(source=(8.0, 8.0), start=(1.0, 6.2), obstacles=(Obstacle((1.0, 5.0), 0.5),)))
     envs.reset(seed=0)
     for _ in range(30):
         _, reward, terminated, truncated, info = envs.step(np.tile([[-1.0, 0.0]], (4, 1)))

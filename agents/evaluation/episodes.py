@@ -34,7 +34,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-import drone_rad_env  # noqa: F401  (registers DroneRad-v3)
+import drone_rad_env  # noqa: F401  (registers DroneRad-v4)
 from agents.evaluation.policies import PolicyFactory, build_policy, resolve_policy
 from agents.evaluation.protocol import Condition, Protocol, load_protocol
 from agents.evaluation.told import TellTheSource
@@ -66,7 +66,7 @@ class Chunk:
     policy: str
     first_seed: int
     count: int
-    env_id: str = "DroneRad-v3"
+    env_id: str = "DroneRad-v4"
     told: bool = False
     checkpoint: str | None = None
 
@@ -292,7 +292,7 @@ def run_episodes(
     episodes: int | None = None,
     first_seed: int = 1_000_000,
     factory: PolicyFactory | None = None,
-    env_id: str = "DroneRad-v3",
+    env_id: str = "DroneRad-v4",
     chunk_size: int = 64,
     told: bool = False,
     checkpoint: str | None = None,

@@ -1,12 +1,12 @@
 # Agent hyperparameters, keyed by environment id (the layout of rl-baselines3-zoo's ppo.yml).
-# `drone-rad train` reads the entry of its --env (default DroneRad-v3); every run copies the
+# `drone-rad train` reads the entry of its --env (default DroneRad-v4); every run copies the
 # entry it used, with what ran, into its run folder's config.yml.
-DroneRad-v3:
+DroneRad-v4:
   algorithm: PPO
   observation: all         # every feature, the belief's among them
   n_timesteps: 600000      # decisions: one per measurement interval (10 control steps), 6M control steps
   n_envs: 128              # sub-environments, stepped as compiled batches (one per mixture group)
-  mixture:                 # the training scenes: shares of the sub-environments, DroneRad-v3 keywords
+  mixture:                 # the training scenes: shares of the sub-environments, DroneRad-v4 keywords
     - {share: 0.35, keywords: {}}                        # default: 0-4 obstacles, 5e3-5e4 cps m^2
     - {share: 0.15, keywords: {attenuation: [0.0, 2.0]}} # obstacles of mu 0-2 /m
     - {share: 0.2, keywords: {tier: weak}}
