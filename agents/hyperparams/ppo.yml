@@ -4,8 +4,10 @@
 DroneRad-v4:
   algorithm: PPO
   observation: all         # every feature, the belief's among them
-  n_timesteps: 600000      # decisions: one per measurement interval (10 control steps), 6M control steps
+  n_timesteps: 400000      # decisions: one per measurement interval (10 control steps), 4M control steps
   n_envs: 128              # sub-environments, stepped as compiled batches (one per mixture group)
+  env_kwargs:              # every group's keywords: the reward is the time to capture alone (no progress term)
+    reward_weights: {progress: 0.0}
   mixture:                 # the training scenes: shares of the sub-environments, DroneRad-v4 keywords
     - {share: 0.35, keywords: {}}                        # default: 0-4 obstacles, 5e3-5e4 cps m^2
     - {share: 0.15, keywords: {attenuation: [0.0, 2.0]}} # obstacles of mu 0-2 /m
@@ -33,7 +35,8 @@ DroneRad-v4:
     norm_reward: true
     clip_obs: 10.0
   guidance:                # the action layer (agents/guidance.py)
-    layer: goal            # the policy moves the iLQR expert's goal at each reading; the iLQR flies it
+    layer: goal            # the policy moves an expert's goal at each reading; the expert flies it
+    goal_expert: info      # the InfoExpert's: a zero command is Info itself
     goal_reach: 4.0        # a full command moves the goal 4 m on each axis, never more than the credible radius
   eval:
     every_timesteps: 100000
