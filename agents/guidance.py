@@ -397,13 +397,19 @@ def _backup_accel(state, gain, limit):
 
 
 @numba.njit(cache=True, inline="always")
-def _clearance(state, obstacles, bounds):
-    """How far [m] the drone's centre is from the nearest wall or obstacle surface (negative inside)."""
+def _clearance(x0, y0, state, obstacles, bounds):
+    """How far [m] a step from ``(x0, y0)`` to ``state`` passes from the nearest obstacle surface
+    (the nearest point of its straight segment, as the environment judges a collision) or ends
+    from the nearest wall (negative inside)."""
     x, y = state[0], state[1]
     clearance = min(x - bounds[0], bounds[1] - x, y - bounds[2], bounds[3] - y)
+    dx, dy = x - x0, y - y0
+    length_sq = dx * dx + dy * dy
     for j in range(obstacles.shape[0]):
         if obstacles[j, 2] > 0.0:
-            clearance = min(clearance, math.hypot(x - obstacles[j, 0], y - obstacles[j, 1]) - obstacles[j, 2])
+            ox, oy = obstacles[j, 0] - x0, obstacles[j, 1] - y0
+            t = min(max((ox * dx + oy * dy) / length_sq, 0.0), 1.0) if length_sq > 0.0 else 1.0
+            clearance = min(clearance, math.hypot(ox - t * dx, oy - t * dy) - obstacles[j, 2])
     return clearance
 
 
@@ -440,13 +446,14 @@ def _backup_clear(state, thrust, moment, obstacles, bounds, required, p, gains, 
     ends at rest (the flight is left in ``trial``)."""
     trial[:] = state
     rk4_step(trial, thrust, moment, dt, substeps, p, trial)
-    ok = _clearance(trial, obstacles, bounds) >= required
+    ok = _clearance(state[0], state[1], trial, obstacles, bounds) >= required
     k = 1
     while ok and k < horizon:
         cx, cy = _backup_accel(trial, backup_gain, max_accel)
         f, m = _flown_control(trial, cx, cy, p, gains, low, high)
+        x0, y0 = trial[0], trial[1]
         rk4_step(trial, f, m, dt, substeps, p, trial)
-        ok = _clearance(trial, obstacles, bounds) >= required
+        ok = _clearance(x0, y0, trial, obstacles, bounds) >= required
         k += 1
     return ok and math.hypot(trial[3], trial[4]) <= _STOPPED
 
@@ -474,7 +481,7 @@ def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains,
     for i in range(states.shape[0]):
         state = states[i]
         # a drone already closer than the margin (a start on the ground) must not get closer still
-        required = min(margin, _clearance(state, obstacles[i], bounds[i]))
+        required = min(margin, _clearance(state[0], state[1], state, obstacles[i], bounds[i]))
         bx, by = _backup_accel(state, backup_gain, max_accel)
         backup_thrust, backup_moment = _flown_control(state, bx, by, p, gains, low, high)
         thrust, moment = 0.0, 0.0

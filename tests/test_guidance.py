@@ -301,3 +301,17 @@ def test_guidance_layer_validation():
         GuidanceSettings(braking=float("nan"))
     with pytest.raises(ValueError, match="DroneRad"):
         GuidanceLayer(gym.make("CartPole-v1"))
+
+
+def test_the_shield_judges_a_step_by_its_segment_as_the_env_does():
+    """A step whose ends are clear of a small obstacle but whose path crosses it is no clearance
+    at all (the env counts it a collision); beside it, the segment's nearest point counts."""
+    from agents.guidance import _clearance
+
+    obstacles = np.array([[1.4, 5.0, 0.05, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    bounds = np.array([-5.0, 10.0, 0.0, 10.0])
+    end = np.array([1.8, 5.0, 0.0, 8.0, 0.0, 0.0])
+    assert _clearance(1.8, 5.0, end, obstacles, bounds) == pytest.approx(0.35)  # the end alone: clear
+    assert _clearance(1.0, 5.0, end, obstacles, bounds) == pytest.approx(-0.05)  # through its centre
+    beside = np.array([1.8, 5.3, 0.0, 8.0, 0.0, 0.0])
+    assert _clearance(1.0, 5.3, beside, obstacles, bounds) == pytest.approx(0.25)  # 0.3 m off its centre
