@@ -2,7 +2,7 @@
 
 :class:`PPOAgent` normalises the observation with the statistics saved at training, asks the
 policy for a command, and turns the command into thrust and moment with the action layer its
-run names (:mod:`agents.guidance`: the goal layer, whose command moves the iLQR expert's goal
+run names (:mod:`agents.guidance`: the goal layer, whose command moves an expert's goal
 at each reading, or the acceleration layer). Its ``predict`` has the experts' signature, so
 ``evaluate_policy`` and the benchmark run all of them the same way, in the same environment.
 

@@ -57,7 +57,7 @@ from drone_rad_env.dynamics import rk4_step
 from drone_rad_env.simulation import action_to_control, control_to_action
 from drone_rad_env.validation import finite_number, number_fields
 
-__all__ = ["GuidanceSettings", "GuidanceLayer", "GoalLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "LAYERS",
+__all__ = ["GuidanceSettings", "GuidanceLayer", "GoalLayer", "GuidanceWrapper", "GuidanceVectorWrapper", "GOAL_EXPERTS", "LAYERS",
            "chase_acceleration", "escape_deadlock", "make_layer", "safe_acceleration"]
 
 _MIN_GAP = 1e-3  # [m] the barrier's distance is floored here, where its square root would be singular
@@ -100,7 +100,7 @@ class GuidanceSettings:
             (:class:`~baselines.pd.PDGains`' ``kp_theta``, ``kv_theta``).
         safety: False turns the filter and the shield off (the command is flown as is).
         layer: ``"acceleration"``: the command is an acceleration (:class:`GuidanceLayer`);
-            ``"goal"``: the command moves the iLQR expert's goal (:class:`GoalLayer`).
+            ``"goal"``: the command moves an expert's goal (:class:`GoalLayer`, ``goal_expert``).
         goal_reach: with the goal layer, how far [m] a full command moves the goal on each axis,
             at most: on each axis never farther than the belief's 90 % credible radius, so that a
             tight belief is flown to as the iLQR expert flies to it.
@@ -593,15 +593,17 @@ _GOAL_EXPERTS = {"ilqr": _GoalILQR, "info": _GoalInfo}
 
 
 class GoalLayer(_Shielded):
-    """Commands in ``[-1, 1]^2`` as goals: the iLQR expert flies them, the shield checks every control.
+    """Commands in ``[-1, 1]^2`` as goals: an expert flies them, the shield checks every control.
 
-    At each reading the iLQR expert (:class:`~baselines.ILQRExpert`, the paper's loop) sets its
-    goal where it would, the belief's estimate or the sweep's waypoint, moved on each axis by the
-    command times ``goal_reach`` or the belief's 90 % credible radius, whichever is shorter, and replans;
+    At each reading the expert of ``settings.goal_expert`` sets its goal where it would (the
+    iLQR expert, :class:`~baselines.ILQRExpert`, the paper's loop: the belief's estimate or the
+    sweep's waypoint; the InfoExpert, :class:`~baselines.InfoExpert`: the point where a reading
+    tells the most, or the estimate once the belief is tight), moved on each axis by the command
+    times ``goal_reach`` or the belief's 90 % credible radius, whichever is shorter, and replans;
     between readings it tracks the plan, and the command is not read. So the policy decides where
     to measure while the belief is loose, and the expert flies there as fast as it flies to a
-    source it knows; a tight belief (a zero command too) is flown to as the iLQR expert flies to
-    it. Every control is then
+    source it knows; a tight belief is flown to as the expert flies to it, and a zero command is
+    the expert itself. Every control is then
     checked on the true dynamics by the shield (as :class:`GuidanceLayer`'s), which keeps the
     drone clear whatever the command.
 

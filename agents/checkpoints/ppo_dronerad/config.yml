@@ -1,7 +1,10 @@
 algorithm: PPO
 observation: all
-n_timesteps: 600000
+n_timesteps: 400000
 n_envs: 128
+env_kwargs:
+  reward_weights:
+    progress: 0.0
 mixture:
 - share: 0.35
   keywords: {}
@@ -42,16 +45,17 @@ normalize:
   clip_obs: 10.0
 guidance:
   layer: goal
+  goal_expert: info
   goal_reach: 4.0
 eval:
   every_timesteps: 99968
   episodes: 64
-env_id: DroneRad-v3
+env_id: DroneRad-v4
 seed: 0
 observed_obstacles: 4
-trained_timesteps: 600064
-wall_time_s: 847.1
-steps_per_s: 708.4
+trained_timesteps: 401408
+wall_time_s: 853.9
+steps_per_s: 470.1
 versions:
   drone-rad: 0.2.0
   gymnasium: 1.4.0
@@ -64,12 +68,8 @@ eval_success_rate:
 - 1.0
 - 1.0
 - 1.0
-- 0.984
-- 1.0
 eval_timesteps:
 - 99968
 - 199936
 - 299904
 - 399872
-- 499840
-- 599808
