@@ -79,6 +79,7 @@ def _pairwise_gain(p, u):
         gain[c] = total
     return gain
 
+
 class InfoExpert(ILQRExpert):
     """Measures where a reading tells the most, then goes for the source once the posterior is tight.
 
@@ -137,6 +138,8 @@ class InfoExpert(ILQRExpert):
         log_mass = posterior.log_mass[0].ravel()
         top = np.argsort(log_mass)[::-1][: self.cells]
         top = top[np.isfinite(log_mass[top])]
+        if not len(top):  # no cell the prior allows (an arena full of obstacles): nothing to weigh
+            return frame.estimate[slot]
         nx = posterior.cell_x.shape[1]
         points = np.stack([posterior.cell_x[0, top % nx], posterior.cell_y[0, top // nx]], axis=1)
         strengths = posterior.strength[0].ravel()[top]

@@ -44,8 +44,8 @@ What it reports (:class:`SourceEstimate`): the estimate, the strength, the posit
 disc about the estimate that holds 90 % of the posterior mass), the position entropy, the mass
 of the dominant mode (the posterior within ``mode_separation`` of the estimate), the best
 cell of the rest (the second mode) and its mass, and ``reliable``: the credible radius is at
-most ``reliable_radius`` (2 m), the point estimate is a fit (three readings or more) and the fit
-explains the readings (its chi-square within what counting noise leaves: readings that no source
+most ``reliable_radius`` (2 m), the point estimate is a fit (three readings or more, ending
+outside every obstacle) and the fit explains the readings (its chi-square within what counting noise leaves: readings that no source
 of the prior explains, such as no signal above the background anywhere, are never reliable). A
 mirror ambiguity shows as two modes and a wide radius.
 
@@ -1075,7 +1075,8 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     fits; ``settings`` is ``[credible_mass, reliable_radius, mode_separation,
     max_iterations]``; ``log_mass`` ``[NY, NX]`` receives the normalised log posterior mass of
     each cell (``-inf`` where there is none), for policies that read the whole posterior: a sharp
-    mode's mass in the cell that holds its centre, ``-inf`` in the other cells it holds.
+    mode's mass in the cell that holds its centre (which may straddle an obstacle's surface, its
+    own centre inside), ``-inf`` in the other cells it holds.
 
     The posterior is the cells' masses, except about every refined fit sharper than a cell,
     where the fit's Laplace approximation (its Gauss-Newton covariance and the integral under
@@ -1254,8 +1255,17 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         components[m, 0] = math.exp(components[m, 0] - log_total)  # now the mode's posterior mass
     if fitted:
         ex, ey, log_k, chi2, converged = fits[best, 0], fits[best, 1], fits[best, 2], fits[best, 3], fits[best, 5]
-    else:  # too few readings to fit three parameters: the posterior mean stands for the estimate
+    else:  # too few readings to fit three parameters, or every fit ended inside an obstacle: the
+        # posterior mean stands for the estimate, or where that lies inside an obstacle (mass on an
+        # arc about one) the most probable cell's centre that lies outside
         ex, ey = mean_x * inverse_total, mean_y * inverse_total
+        if inside_obstacle(ex, ey, obstacles):
+            top_mass = -1.0
+            for c in range(n_active):
+                iy, ix = active[c] // nx, active[c] % nx
+                cx, cy = params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy
+                if mass[c] > top_mass and prior[iy, ix]:
+                    top_mass, ex, ey = mass[c], cx, cy
         log_k, chi2, converged = 0.5 * (params[LOG_K_LOW] + params[LOG_K_HIGH]), 0.0, 0.0
     # 6. moments, entropy, the modes and the radial distribution of the mass about the estimate
     separation = settings[2]
@@ -1473,7 +1483,7 @@ class SourceEstimate:
             repeated when there is no mass elsewhere).
         second_mode_mass: posterior mass within ``mode_separation`` of the second mode, outside
             the first.
-        reliable: ``credible_radius <= reliable_radius`` (2 m), from a fit (three readings or more)
+        reliable: ``credible_radius <= reliable_radius`` (2 m), from a fit (three readings or more, outside every obstacle)
             that explains the readings.
         chi_square: the weighted sum of squared residuals at the estimate.
         converged: the refinement met its tolerance.

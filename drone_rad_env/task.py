@@ -4,7 +4,8 @@ An episode terminates on *capture* (the drone within ``capture_radius`` of the t
 slower than ``capture_speed``), on *collision* (the drone's centre inside an obstacle at any
 moment of the step, its path over the control period taken as the straight segment between the
 step's ends: a drone at 8 m/s covers 0.8 m a step, more than a small obstacle's width, and a
-step's path strays from that segment by at most ``a dt^2 / 8``, under 2 cm here) or on
+step's path strays from that segment by at most ``a dt^2 / 8``: 1.25 cm at 10 m/s^2, 3.7 cm at
+the 3 g of full thrust inverted) or on
 leaving the arena (past a wall, through the ceiling or below the ground). Each step earns::
 
     progress * (d_prev - d) - time - control * |a|^2 / 2  (+ capture on a capture, - crash on a crash)

@@ -218,18 +218,21 @@ def test_a_strongly_shielded_source_is_found_behind_its_shield():
     assert np.linalg.norm(blind.position - source) > 2.0
 
 
-def test_an_estimate_never_lies_inside_an_obstacle():
-    """The prior puts no source inside an obstacle, so neither may the refinement: readings of a
-    source under an obstacle (a user's problem; the generator never draws one) peak in its
-    likelihood there, and the fit that ends there is dropped. The estimate is then an allowed
-    point beside it, and the readings it cannot explain are not called reliable."""
-    rng = np.random.default_rng(3)
+@pytest.mark.parametrize("radius, seed", [(1.0, 3), (0.6, 5)])
+def test_an_estimate_never_lies_inside_an_obstacle(radius, seed):
+    """The prior puts no source inside an obstacle, so neither may the estimate: readings of a
+    source under an obstacle (a user's problem; the generator never draws one) peak in their
+    likelihood there, and a fit that ends there is dropped. With every fit dropped, the
+    posterior's mean stands in, and where that too lies inside (its mass on an arc about a small
+    obstacle: the second case) the most probable cell outside. Readings the estimate cannot
+    explain are not called reliable."""
+    rng = np.random.default_rng(seed)
     points = np.column_stack([rng.uniform(-4.0, 9.0, 12), rng.uniform(0.5, 9.5, 12)])
-    cover = np.array([[3.2, 4.1, 1.0, 0.0]])
+    cover = np.array([[3.0 + 0.2 * (radius == 1.0), 4.0 + 0.1 * (radius == 1.0), radius, 0.0]])
     readings = dose_rate(points, np.array([3.0, 4.0]), 2.0e4, cover, 30.0)
     est = estimate_source(points, readings, background=30.0, obstacles=cover, noise="none")
     assert_finite(est)
-    assert np.hypot(*(est.position - cover[0, :2])) >= cover[0, 2]
+    assert np.hypot(*(est.position - cover[0, :2])) >= radius
     assert not est.reliable
 
 

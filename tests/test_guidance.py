@@ -246,16 +246,18 @@ def test_the_goal_layer_with_no_command_is_its_expert(goal_expert):
     assert ended >= n
 
 
-def test_the_goal_layer_moves_the_goal_by_its_reach_at_readings_only():
-    env = gym.make_vec("DroneRad-v4", num_envs=2, vectorization_mode="vector_entry_point")
-    layer = GoalLayer(env, GuidanceSettings(layer="goal", goal_reach=2.0))
-    obs, _ = env.reset(seed=4)
-    from baselines import ILQRExpert
+@pytest.mark.parametrize("goal_expert", ["ilqr", "info"])
+def test_the_goal_layer_moves_the_goal_by_its_reach_at_readings_only(goal_expert):
+    from baselines import ILQRExpert, InfoExpert
 
+    env = gym.make_vec("DroneRad-v4", num_envs=2, vectorization_mode="vector_entry_point")
+    layer = GoalLayer(env, GuidanceSettings(layer="goal", goal_reach=2.0, goal_expert=goal_expert))
+    obs, _ = env.reset(seed=4)
     action = layer.act(obs, np.array([[0.0, 0.0], [0.5, -0.25]]))
     own = layer.expert.goal[0].copy()
     frame = EnvView(env).frame(obs)
-    expert_target = ILQRExpert._target(layer.expert, np.arange(2), frame)  # where the expert itself would go
+    expert = {"ilqr": ILQRExpert, "info": InfoExpert}[goal_expert]
+    expert_target = expert._target(layer.expert, np.arange(2), frame)  # where the expert itself would go
     np.testing.assert_allclose(own, layer.expert._safe_goal(expert_target[:1], frame.bounds[:1], frame.obstacles[:1])[0])
     reach = min(frame.credible_radius[1], 2.0)  # the reach, or the credible radius if it is shorter
     wanted = layer.expert._safe_goal(expert_target[1:] + reach * np.array([0.5, -0.25]), frame.bounds[1:], frame.obstacles[1:])
