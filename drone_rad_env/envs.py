@@ -314,9 +314,10 @@ class DroneRadEnv(_SearchEnv, gym.Env):
       obstacle, not only when it ends inside one (at 8 m/s a drone crossed a 0.4 m obstacle
       between two steps unharmed). The belief drops a refined fit that ends inside an obstacle,
       where its prior puts no source (the estimate of a source hidden under an obstacle lay
-      inside it, flagged reliable), and a mode sharper than a cell keeps its mass in the cell
-      that holds its centre: ``log_mass`` sums to 1 and the ``belief_map`` image shows the
-      mode (it was all zero once the posterior was sharp).
+      inside it, flagged reliable), and an estimate without a fit (the posterior's mean) that
+      lies inside one is the most probable allowed cell; a mode sharper than a cell keeps its
+      mass in the cell that holds its centre: ``log_mass`` sums to 1 and the ``belief_map``
+      image shows the mode (it was all zero once the posterior was sharp).
     * v3: The belief's likelihood keeps its normalisation where a reading's variance depends on
       the source's position (the model error of a path-averaged reading, a shadow's edge
       crossed on the way): ``-(chi2 + D) / 2`` with ``D = sum_i log(sigma_i^2 / v_i)``, so a

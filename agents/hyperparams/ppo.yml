@@ -4,8 +4,9 @@
 DroneRad-v4:
   algorithm: PPO
   observation: all         # every feature, the belief's among them
-  n_timesteps: 400000      # decisions: one per measurement interval (10 control steps), 4M control steps; Info's
-                           # choice at every decision makes one cost 2.1 ms (the iLQR's goal 1.4 ms): 600k would take 21 min
+  n_timesteps: 360000      # decisions: one per measurement interval (10 control steps), 3.6M control steps; Info's
+                           # choice at every decision makes one cost 2.1-2.4 ms (the iLQR's goal 1.4 ms): 400k took
+                           # 848-944 s alone, 600k would take 21 min
   n_envs: 128              # sub-environments, stepped as compiled batches (one per mixture group)
   env_kwargs:              # every group's keywords: the reward is the time to capture alone (held-out default
                            # scenes: 2.09x the oracle; with the progress term 2.12x)
