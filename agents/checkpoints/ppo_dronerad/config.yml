@@ -1,6 +1,6 @@
 algorithm: PPO
 observation: all
-n_timesteps: 400000
+n_timesteps: 360000
 n_envs: 128
 env_kwargs:
   reward_weights:
@@ -48,14 +48,14 @@ guidance:
   goal_expert: info
   goal_reach: 4.0
 eval:
-  every_timesteps: 99968
+  every_timesteps: 90112
   episodes: 64
 env_id: DroneRad-v4
 seed: 0
 observed_obstacles: 4
-trained_timesteps: 401408
-wall_time_s: 853.9
-steps_per_s: 470.1
+trained_timesteps: 360448
+wall_time_s: 814.4
+steps_per_s: 442.6
 versions:
   drone-rad: 0.2.0
   gymnasium: 1.4.0
@@ -69,7 +69,7 @@ eval_success_rate:
 - 1.0
 - 1.0
 eval_timesteps:
-- 99968
-- 199936
-- 299904
-- 399872
+- 90112
+- 180224
+- 270336
+- 360448
