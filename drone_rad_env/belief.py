@@ -45,9 +45,10 @@ disc about the estimate that holds 90 % of the posterior mass), the position ent
 of the dominant mode (the posterior within ``mode_separation`` of the estimate), the best
 cell of the rest (the second mode) and its mass, and ``reliable``: the credible radius is at
 most ``reliable_radius`` (2 m), the point estimate is a fit (three readings or more, ending
-outside every obstacle) and the fit explains the readings (its chi-square within what counting noise leaves: readings that no source
-of the prior explains, such as no signal above the background anywhere, are never reliable). A
-mirror ambiguity shows as two modes and a wide radius.
+outside every obstacle) and the fit explains the readings (its chi-square within what counting
+noise leaves: readings that no source of the prior explains, such as no signal above the
+background anywhere, are never reliable). A mirror ambiguity shows as two modes and a wide
+radius.
 
 Every problem of a batch is computed independently and identically, which is what lets the
 scalar and the vector environment agree bit for bit.
