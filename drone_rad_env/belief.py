@@ -1066,7 +1066,7 @@ def _fit_cell(cell, nx, hx, hy, k_low, k_high, a_cells, b_cells, positions, read
                max_iterations, weights, fits, normals, tally)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def summarize(cells, prior, params, obstacles, attenuating, positions, readings, paths, count, modes,
               settings, log_mass, report):
     """The posterior's report of one problem (the columns of ``report``) from its cells and readings.
@@ -1099,7 +1099,8 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     best_q = _profile_chi_square(cells, prior, k_low, k_high, q_cells)
     # 2. the log posterior of the cells in the running, up to a constant, and the lowest local
     # minima of the chi-square among them: the starts of the refinement
-    active = np.empty(ny * nx, dtype=np.int64)
+    active_y = np.empty(ny * nx, dtype=np.int64)  # the cells in the running, by row and column
+    active_x = np.empty(ny * nx, dtype=np.int64)
     n_active = 0
     n_top = 6
     top = np.full(n_top, np.inf)
@@ -1116,14 +1117,17 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
                                                                                         k_low, k_high)
             log_mass[iy, ix] = value
             peak = max(peak, value)
-            active[n_active] = iy * nx + ix
+            active_y[n_active], active_x[n_active] = iy, ix
             n_active += 1
             if q < top[n_top - 1]:  # a local minimum that ranks (written out: a helper call costs more here)
                 lowest = True
-                for oy in range(max(iy - 1, 0), min(iy + 2, ny)):
+                oy = max(iy - 1, 0)
+                while lowest and oy < min(iy + 2, ny):  # (most cells lie on a slope: stop at the first lower neighbour)
                     for ox in range(max(ix - 1, 0), min(ix + 2, nx)):
                         if q_cells[oy, ox] < q:
                             lowest = False
+                            break
+                    oy += 1
                 if lowest:
                     slot = n_top - 1
                     while slot > 0 and q < top[slot - 1]:
@@ -1232,7 +1236,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     mean_x = mean_y = 0.0
     kept = 0
     for c in range(n_active):
-        iy, ix = active[c] // nx, active[c] % nx
+        iy, ix = active_y[c], active_x[c]
         cx, cy = params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy
         held = False
         for m in range(n_components):
@@ -1247,7 +1251,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         mean_x += m_c * cx
         mean_y += m_c * cy
         mass[kept] = m_c
-        active[kept] = active[c]
+        active_y[kept], active_x[kept] = active_y[c], active_x[c]
         kept += 1
     n_active = kept
     log_total = math.log(total) + shift
@@ -1263,7 +1267,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         if inside_obstacle(ex, ey, obstacles):
             top_mass = -1.0
             for c in range(n_active):
-                iy, ix = active[c] // nx, active[c] % nx
+                iy, ix = active_y[c], active_x[c]
                 cx, cy = params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy
                 if mass[c] > top_mass and prior[iy, ix]:
                     top_mass, ex, ey = mass[c], cx, cy
@@ -1282,7 +1286,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     density = np.zeros(n_bins + 2)  # changes of the radial density, per bin
     offset = np.zeros(n_bins + 1)  # corrections of a bin's mass where a density starts or stops inside it
     for c in range(n_active):
-        iy, ix = active[c] // nx, active[c] % nx
+        iy, ix = active_y[c], active_x[c]
         log_mass[iy, ix] -= log_total
         m_c = mass[c] * inverse_total
         dx, dy = params[X_MIN] + (ix + 0.5) * hx - ex, (iy + 0.5) * hy - ey
@@ -1368,7 +1372,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     second_mass = 0.0
     if second_best >= 0.0:
         for c in range(n_active):
-            iy, ix = active[c] // nx, active[c] % nx
+            iy, ix = active_y[c], active_x[c]
             cx, cy = params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy
             if (cx - ex) ** 2 + (cy - ey) ** 2 > sep_sq and (cx - second_x) ** 2 + (cy - second_y) ** 2 <= sep_sq:
                 second_mass += mass[c] * inverse_total
