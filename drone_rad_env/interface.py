@@ -23,9 +23,12 @@ from dataclasses import dataclass, fields
 
 import gymnasium as gym
 import numpy as np
+from numba import njit
 
 from drone_rad_env import belief as _belief
-from drone_rad_env.observation import EPISODE_START
+from drone_rad_env.observation import (D_ANGULAR_RATE, D_ESTIMATE, D_MODE_MASS, D_PHASE, D_RADIUS, D_READING, D_RELIABLE,
+                                       D_SECOND, D_SECOND_MASS, D_STD, D_THETA, D_TIME_LEFT, D_VELOCITY, D_WALLS,
+                                       EPISODE_START)
 
 __all__ = ["KnownScene", "Posterior", "Frame", "EnvView"]
 
@@ -151,26 +154,42 @@ class Frame:
     def decode(cls, layout, observation: np.ndarray, scene: KnownScene) -> Frame:
         """``observation`` ``[n, D]`` (checked to be the layout's own) with its rows' ``scene``."""
         obs = layout.check(observation)
-        if len(scene) != len(obs):
-            raise ValueError(f"{len(obs)} observations for an environment of {len(scene)} sub-environments")
-        d = layout.decode(obs)
-        x_min = scene.arena[:, 0]
-        position = np.stack([x_min + d.walls[:, 0], d.walls[:, 2]], axis=1)
-        state = np.concatenate([position, d.theta[:, None], d.velocity, d.angular_rate[:, None]], axis=1)
-        bounds = np.stack([x_min, scene.arena[:, 1], np.zeros(len(obs)), scene.arena[:, 2]], axis=1)
-        has_second = d.second_mode_mass > 0.0
-        estimate = position + d.estimate_offset
+        n = len(obs)
+        if len(scene) != n:
+            raise ValueError(f"{n} observations for an environment of {len(scene)} sub-environments")
+        d = layout.decode_packed(obs)
+        state, bounds, estimate, second_mode = np.empty((n, 6)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2))
+        _place(d, scene.arena, state, bounds, estimate, second_mode)
         return cls(
-            state=state, bounds=bounds, estimate=estimate, estimate_reliable=d.estimate_reliable,
-            estimate_std=d.estimate_std, credible_radius=d.credible_radius, mode_mass=d.mode_mass,
-            second_mode=np.where(has_second[:, None], position + d.second_mode_offset, estimate),
-            second_mode_mass=d.second_mode_mass, reading=d.reading, background=scene.background.copy(),
-            obstacles=scene.obstacles.copy(), obstacle_present=scene.obstacles[..., 2] > 0,
-            new_reading=d.measurement_phase <= 1e-6, episode_start=d.time_left >= EPISODE_START,
+            state=state, bounds=bounds, estimate=estimate, estimate_reliable=d[:, D_RELIABLE] > 0.5,
+            estimate_std=d[:, D_STD], credible_radius=d[:, D_RADIUS], mode_mass=d[:, D_MODE_MASS],
+            second_mode=second_mode, second_mode_mass=d[:, D_SECOND_MASS], reading=d[:, D_READING],
+            background=scene.background.copy(), obstacles=scene.obstacles.copy(),
+            obstacle_present=scene.obstacles[..., 2] > 0, new_reading=d[:, D_PHASE] <= 1e-6,
+            episode_start=d[:, D_TIME_LEFT] >= EPISODE_START,
         )
 
     def rows(self, index) -> Frame:
         return Frame(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+
+@njit(cache=True)
+def _place(decoded, arena, state, bounds, estimate, second_mode):
+    """The frame's world-coordinate arrays from decoded rows (:meth:`ObservationLayout.decode_packed`)
+    and each row's arena ``(x_min, x_max, ceiling)``: the drone's state, the arena's bounds, the
+    estimate and the second mode (the estimate where there is none). Compiled: a handful of
+    array operations on a row or two cost an expert's step more than its own arithmetic."""
+    for i in range(decoded.shape[0]):
+        x, y = arena[i, 0] + decoded[i, D_WALLS], decoded[i, D_WALLS + 2]
+        state[i, 0], state[i, 1] = x, y
+        state[i, 2], state[i, 3], state[i, 4] = decoded[i, D_THETA], decoded[i, D_VELOCITY], decoded[i, D_VELOCITY + 1]
+        state[i, 5] = decoded[i, D_ANGULAR_RATE]
+        bounds[i, 0], bounds[i, 1], bounds[i, 2], bounds[i, 3] = arena[i, 0], arena[i, 1], 0.0, arena[i, 2]
+        estimate[i, 0], estimate[i, 1] = x + decoded[i, D_ESTIMATE], y + decoded[i, D_ESTIMATE + 1]
+        if decoded[i, D_SECOND_MASS] > 0.0:
+            second_mode[i, 0], second_mode[i, 1] = x + decoded[i, D_SECOND], y + decoded[i, D_SECOND + 1]
+        else:
+            second_mode[i, 0], second_mode[i, 1] = estimate[i, 0], estimate[i, 1]
 
 
 class EnvView:

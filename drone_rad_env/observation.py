@@ -218,28 +218,80 @@ class ObservationLayout:
         if obs.shape[-1] != self.size:
             raise ValueError(f"observations must have {self.size} features, got shape {obs.shape}")
         k = self.observed_obstacles
-        block = obs[..., OBSTACLES_START : OBSTACLES_START + SLOT_WIDTH * k].reshape(obs.shape[:-1] + (k, SLOT_WIDTH))
-        t = self.time_start
+        lead = obs.shape[:-1]
+        packed = self.decode_packed(obs.reshape(-1, self.size)).reshape(lead + (-1,))
         return DecodedObservation(
-            walls=obs[..., WALL_LEFT : CEILING + 1] * LENGTH_SCALE,
-            theta=np.arctan2(obs[..., SIN_THETA], obs[..., COS_THETA]),
-            velocity=obs[..., X_VELOCITY : Y_VELOCITY + 1] * SPEED_SCALE,
-            angular_rate=obs[..., ANGULAR_RATE] * RATE_SCALE,
-            reading=10.0 ** (obs[..., READING] * READING_DECADES) - 1.0,
-            background=10.0 ** (obs[..., BACKGROUND] * READING_DECADES) - 1.0,
-            estimate_offset=obs[..., ESTIMATE_DX : ESTIMATE_DY + 1] * LENGTH_SCALE,
-            estimate_reliable=obs[..., ESTIMATE_RELIABLE] > 0.5,
-            estimate_std=obs[..., ESTIMATE_STD] * LENGTH_SCALE,
-            credible_radius=obs[..., CREDIBLE_RADIUS] * LENGTH_SCALE,
-            mode_mass=obs[..., MODE_MASS],
-            second_mode_offset=obs[..., SECOND_MODE_DX : SECOND_MODE_DY + 1] * LENGTH_SCALE,
-            second_mode_mass=obs[..., SECOND_MODE_MASS],
-            entropy=obs[..., ENTROPY] * ENTROPY_SCALE,
-            obstacles=np.concatenate([block[..., SLOT_DX : SLOT_RADIUS + 1] * LENGTH_SCALE, block[..., SLOT_MU : SLOT_MU + 1]], axis=-1),
-            obstacle_present=block[..., SLOT_PRESENT] > 0.5,
-            time_left=obs[..., t],
-            measurement_phase=obs[..., t + 1],
+            walls=packed[..., D_WALLS : D_WALLS + 4],
+            theta=packed[..., D_THETA],
+            velocity=packed[..., D_VELOCITY : D_VELOCITY + 2],
+            angular_rate=packed[..., D_ANGULAR_RATE],
+            reading=packed[..., D_READING],
+            background=packed[..., D_BACKGROUND],
+            estimate_offset=packed[..., D_ESTIMATE : D_ESTIMATE + 2],
+            estimate_reliable=packed[..., D_RELIABLE] > 0.5,
+            estimate_std=packed[..., D_STD],
+            credible_radius=packed[..., D_RADIUS],
+            mode_mass=packed[..., D_MODE_MASS],
+            second_mode_offset=packed[..., D_SECOND : D_SECOND + 2],
+            second_mode_mass=packed[..., D_SECOND_MASS],
+            entropy=packed[..., D_ENTROPY],
+            obstacles=packed[..., D_OBSTACLES : D_OBSTACLES + 4 * k].reshape(lead + (k, 4)),
+            obstacle_present=packed[..., D_OBSTACLES + 4 * k :] > 0.5,
+            time_left=packed[..., D_TIME_LEFT],
+            measurement_phase=packed[..., D_PHASE],
         )
+
+
+    def decode_packed(self, rows: np.ndarray) -> np.ndarray:
+        """The decoded quantities of rows ``[n, D]`` (float64) as one array ``[n, 22 + 5 K]``, by
+        the columns ``D_*`` below: what :meth:`decode` and the experts' frame are read from."""
+        rows = np.ascontiguousarray(rows)
+        packed = np.empty((rows.shape[0], D_OBSTACLES + 5 * self.observed_obstacles))
+        _decode_rows(rows, self.observed_obstacles, self.time_start, packed)
+        # (numpy's own arctan2 and power: numba's libm calls differ from them in the last bit)
+        packed[:, D_THETA] = np.arctan2(rows[:, SIN_THETA], rows[:, COS_THETA])
+        packed[:, D_READING : D_BACKGROUND + 1] = 10.0 ** (rows[:, READING : BACKGROUND + 1] * READING_DECADES) - 1.0
+        return packed
+
+
+# The decoder's packed row: the columns of each decoded quantity, then every slot's (dx, dy,
+# radius, mu), then every slot's presence.
+(D_WALLS, D_THETA, D_VELOCITY, D_ANGULAR_RATE, D_READING, D_BACKGROUND, D_ESTIMATE, D_RELIABLE, D_STD,
+ D_RADIUS, D_MODE_MASS, D_SECOND, D_SECOND_MASS, D_ENTROPY, D_TIME_LEFT, D_PHASE, D_OBSTACLES) = (
+    0, 4, 5, 7, 8, 9, 10, 12, 13, 14, 15, 16, 18, 19, 20, 21, 22)
+
+
+@njit(cache=True)
+def _decode_rows(obs, slots, time_start, out):
+    """The decoder's scalings for rows ``obs`` ``[n, D]`` into ``out`` ``[n, 22 + 5 slots]``, but
+    the roll angle and the readings (compiled: the experts decode every step's observation, and as some forty array operations
+    on a row or two the decoding cost more than an expert's own step)."""
+    for i in range(obs.shape[0]):
+        row, o = obs[i], out[i]
+        for j in range(4):
+            o[D_WALLS + j] = row[WALL_LEFT + j] * LENGTH_SCALE
+        o[D_VELOCITY] = row[X_VELOCITY] * SPEED_SCALE
+        o[D_VELOCITY + 1] = row[Y_VELOCITY] * SPEED_SCALE
+        o[D_ANGULAR_RATE] = row[ANGULAR_RATE] * RATE_SCALE
+        o[D_ESTIMATE] = row[ESTIMATE_DX] * LENGTH_SCALE
+        o[D_ESTIMATE + 1] = row[ESTIMATE_DY] * LENGTH_SCALE
+        o[D_RELIABLE] = row[ESTIMATE_RELIABLE]
+        o[D_STD] = row[ESTIMATE_STD] * LENGTH_SCALE
+        o[D_RADIUS] = row[CREDIBLE_RADIUS] * LENGTH_SCALE
+        o[D_MODE_MASS] = row[MODE_MASS]
+        o[D_SECOND] = row[SECOND_MODE_DX] * LENGTH_SCALE
+        o[D_SECOND + 1] = row[SECOND_MODE_DY] * LENGTH_SCALE
+        o[D_SECOND_MASS] = row[SECOND_MODE_MASS]
+        o[D_ENTROPY] = row[ENTROPY] * ENTROPY_SCALE
+        o[D_TIME_LEFT] = row[time_start]
+        o[D_PHASE] = row[time_start + 1]
+        for s in range(slots):
+            first = OBSTACLES_START + SLOT_WIDTH * s
+            o[D_OBSTACLES + 4 * s] = row[first + SLOT_DX] * LENGTH_SCALE
+            o[D_OBSTACLES + 4 * s + 1] = row[first + SLOT_DY] * LENGTH_SCALE
+            o[D_OBSTACLES + 4 * s + 2] = row[first + SLOT_RADIUS] * LENGTH_SCALE
+            o[D_OBSTACLES + 4 * s + 3] = row[first + SLOT_MU]
+            o[D_OBSTACLES + 4 * slots + s] = row[first + SLOT_PRESENT]
 
 
 _CHECK_TOLERANCE = 1e-3
