@@ -112,22 +112,25 @@ def hover_lqr_gain(dynamics: QuadrotorDynamics, settings: ILQRSettings) -> np.nd
 def _track(x0, ref_states, ref_controls, gains, max_position_error, low, high, dt, substeps, p, controls, final):
     """Fly ``u_k = clip(ref_u_k + K_k (s_k - ref_s_k))`` from ``x0`` for ``len(controls)`` steps.
 
-    The position part of ``s_k - ref_s_k`` is shortened to at most ``max_position_error``. Writes
-    the controls ``[n, 2]`` and the state reached ``[6]``; returns whether both are finite.
+    The position part of ``s_k - ref_s_k`` is shortened to at most ``max_position_error``. A
+    reference shorter than the flight holds its last row (one row: a fixed goal). Writes the
+    controls ``[n, 2]`` and the state reached ``[6]``; returns whether both are finite.
     """
     state = x0.copy()
     error = np.empty(6)
+    last = ref_states.shape[0] - 1
     for k in range(controls.shape[0]):
+        r = min(k, last)
         for i in range(6):
-            error[i] = state[i] - ref_states[k, i]
+            error[i] = state[i] - ref_states[r, i]
         distance = math.hypot(error[0], error[1])
         if distance > max_position_error:
             error[0] *= max_position_error / distance
             error[1] *= max_position_error / distance
         for i in range(2):
-            u = ref_controls[k, i]
+            u = ref_controls[r, i]
             for j in range(6):
-                u += gains[k, i, j] * error[j]
+                u += gains[r, i, j] * error[j]
             controls[k, i] = low[i] if u < low[i] else (high[i] if u > high[i] else u)
         rk4_step(state, controls[k, 0], controls[k, 1], dt, substeps, p, state)
     final[:] = state
@@ -141,9 +144,9 @@ def _track(x0, ref_states, ref_controls, gains, max_position_error, low, high, d
 
 
 def _closed_loop(dynamics: QuadrotorDynamics, x0: np.ndarray, ref_states: np.ndarray, ref_controls: np.ndarray,
-                 gains: np.ndarray, max_position_error: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """Controls ``[n, 2]`` and final state ``[6]`` of :func:`_track` along ``n`` references, None if not finite."""
-    n = ref_states.shape[0]
+                 gains: np.ndarray, max_position_error: float, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Controls ``[n, 2]`` and final state ``[6]`` of :func:`_track` along the references (the last
+    row held past their end), None if not finite."""
     controls, final = np.empty((n, _NU)), np.empty(_NX)
     ok = _track(np.array(x0, dtype=np.float64), np.ascontiguousarray(ref_states, dtype=np.float64),
                 np.ascontiguousarray(ref_controls, dtype=np.float64), np.ascontiguousarray(gains, dtype=np.float64),
@@ -156,8 +159,7 @@ def _goal_tracking(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.n
                    max_position_error: float) -> tuple[np.ndarray, np.ndarray] | None:
     """:func:`_closed_loop` of the hover LQR about ``goal`` for ``steps`` steps."""
     gain = hover_lqr_gain(dynamics, settings)
-    return _closed_loop(dynamics, x0, np.tile(goal, (steps, 1)), np.tile(dynamics.hover_control, (steps, 1)),
-                        np.tile(gain, (steps, 1, 1)), max_position_error)
+    return _closed_loop(dynamics, x0, goal[None], dynamics.hover_control[None], gain[None], max_position_error, steps)
 
 
 def tracking_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, goal: np.ndarray,
@@ -212,7 +214,7 @@ def warm_start(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarr
     ref_states[keep:] = final
     ref_controls[keep:] = dynamics.hover_control
     gains[keep:] = hover_lqr_gain(dynamics, settings)
-    flown = _closed_loop(dynamics, x0, ref_states, ref_controls, gains, max_position_error)
+    flown = _closed_loop(dynamics, x0, ref_states, ref_controls, gains, max_position_error, horizon)
     return hover_guess(dynamics, settings) if flown is None else flown[0]
 
 
@@ -238,22 +240,41 @@ def detour_waypoints(position: np.ndarray, goal: np.ndarray, obstacles: np.ndarr
     obstacles = np.asarray(obstacles, dtype=np.float64)
     if obstacles.ndim != 2 or obstacles.shape[1] < 3:
         raise ValueError(f"obstacles must have shape [K, 3] as rows (cx, cy, r), got {obstacles.shape}")
-    way = goal - position
-    length = float(np.linalg.norm(way))
-    if not (math.isfinite(length) and length >= 1e-6 and np.all(np.isfinite(obstacles[:, :3]))):
-        return none
-    direction = way / length
-    normal = np.array([-direction[1], direction[0]])
-    offset = obstacles[:, :2] - position
-    along = offset @ direction
-    across = np.abs(offset @ normal)
-    safe = obstacles[:, 2] + obstacle_margin
-    blocking = np.flatnonzero((along > 0) & (along < length) & (across < safe))
-    if blocking.size == 0:
-        return none
-    first = blocking[np.argmin(along[blocking])]
-    clearance = safe[first] + _DETOUR_CLEARANCE
-    return np.stack([obstacles[first, :2] + side * clearance * normal for side in (1.0, -1.0)])
+    points = np.empty((2, 2))
+    found = _beside_first_blocking(position, goal, np.ascontiguousarray(obstacles[:, :3]), float(obstacle_margin),
+                                   _DETOUR_CLEARANCE, points)
+    return points if found else none
+
+
+@njit(cache=True)
+def _beside_first_blocking(position, goal, obstacles, obstacle_margin, clearance, points):
+    """:func:`detour_waypoints`' arithmetic (compiled: as array operations it cost a replan more
+    than the roll-outs of its guesses): writes the two points beside the nearest obstacle along
+    the way whose safety disc crosses it, and returns whether there is one."""
+    wx, wy = goal[0] - position[0], goal[1] - position[1]
+    length = math.sqrt(wx * wx + wy * wy)
+    if not (math.isfinite(length) and length >= 1e-6):
+        return False
+    for k in range(obstacles.shape[0]):
+        for j in range(3):
+            if not math.isfinite(obstacles[k, j]):
+                return False
+    dx, dy = wx / length, wy / length
+    nx, ny = -dy, dx
+    first, nearest = -1, math.inf
+    for k in range(obstacles.shape[0]):
+        ox, oy = obstacles[k, 0] - position[0], obstacles[k, 1] - position[1]
+        along = ox * dx + oy * dy
+        across = abs(ox * nx + oy * ny)
+        if along > 0 and along < length and across < obstacles[k, 2] + obstacle_margin and along < nearest:
+            first, nearest = k, along
+    if first < 0:
+        return False
+    reach = obstacles[first, 2] + obstacle_margin + clearance
+    for row, side in enumerate((1.0, -1.0)):
+        points[row, 0] = obstacles[first, 0] + side * reach * nx
+        points[row, 1] = obstacles[first, 1] + side * reach * ny
+    return True
 
 
 def detour_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, waypoint: np.ndarray,
@@ -264,7 +285,9 @@ def detour_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.nda
     """
     _check(dynamics, settings)
     x0, goal = _as_vector(x0, "x0"), _as_vector(goal, "goal")
-    waypoint = np.r_[_as_vector(waypoint, "waypoint", 2), 0.0, 0.0, 0.0, 0.0]
+    at = _as_vector(waypoint, "waypoint", 2)
+    waypoint = np.zeros(_NX)  # at rest there
+    waypoint[:2] = at
     if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal)) and np.all(np.isfinite(waypoint))):
         return hover_guess(dynamics, settings)
     half = settings.horizon // 2

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from drone_rad_env.dynamics import PlanarQuadrotor
 from drone_rad_env.interface import EnvView, Frame
@@ -185,17 +186,11 @@ class ReplanningExpert:
 
     def _safe_goal(self, goal: np.ndarray, bounds: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
         """The goal moved inside the arena's margins and out of every obstacle's safety disc."""
-        margin = self.wall_margin
-        goal = np.clip(goal, bounds[:, 0::2] + margin, bounds[:, 1::2] - margin)
-        for k in range(obstacles.shape[1]):
-            center, radius = obstacles[:, k, 0:2], obstacles[:, k, 2]
-            offset = goal - center
-            distance = np.linalg.norm(offset, axis=1)
-            safe = radius + self.obstacle_margin
-            inside = (radius > 0) & (distance < safe)
-            direction = np.where(distance[:, None] > 1e-9, offset / np.maximum(distance, 1e-9)[:, None], [0.0, 1.0])
-            goal = np.where(inside[:, None], center + safe[:, None] * direction, goal)
-        return goal
+        safe = np.empty((len(goal), 2))
+        _safe_goals(np.ascontiguousarray(goal, dtype=np.float64), np.ascontiguousarray(bounds, dtype=np.float64),
+                    np.ascontiguousarray(obstacles, dtype=np.float64), float(self.wall_margin),
+                    float(self.obstacle_margin), safe)
+        return safe
 
     # -- what a concrete expert provides -------------------------------------------------------
 
@@ -206,3 +201,29 @@ class ReplanningExpert:
     def _control(self, frame: Frame) -> np.ndarray:
         """Thrust and moment ``[n, 2]`` for the current observations."""
         raise NotImplementedError
+
+
+@njit(cache=True)
+def _safe_goals(goal, bounds, obstacles, wall_margin, obstacle_margin, out):
+    """:meth:`ReplanningExpert._safe_goal` of goals ``[m, 2]`` with bounds ``[m, 4]`` and obstacles
+    ``[m, K, 4]`` into ``out`` (compiled: its array operations per obstacle slot cost a replan as
+    much as the iLQR's guesses). Each obstacle in turn pushes the goal radially out of its
+    safety disc (straight up from its centre); a NaN goal stays NaN."""
+    for i in range(goal.shape[0]):
+        for axis in range(2):  # clipped to [low, high], high winning where the margins cross
+            value, low, high = goal[i, axis], bounds[i, 2 * axis] + wall_margin, bounds[i, 2 * axis + 1] - wall_margin
+            if value < low:
+                value = low
+            if value > high:
+                value = high
+            out[i, axis] = value
+        for k in range(obstacles.shape[1]):
+            cx, cy, radius = obstacles[i, k, 0], obstacles[i, k, 1], obstacles[i, k, 2]
+            dx, dy = out[i, 0] - cx, out[i, 1] - cy
+            distance = math.sqrt(dx * dx + dy * dy)
+            safe = radius + obstacle_margin
+            if radius > 0 and distance < safe:
+                if distance > 1e-9:
+                    out[i, 0], out[i, 1] = cx + safe * (dx / distance), cy + safe * (dy / distance)
+                else:
+                    out[i, 0], out[i, 1] = cx + safe * 0.0, cy + safe * 1.0

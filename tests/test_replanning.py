@@ -159,3 +159,36 @@ def test_bad_arguments_raise_value_errors_that_name_them():
             expert.predict(np.full(size, np.nan))
         action, _ = expert.predict(obs)  # still usable after the errors
         assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
+
+
+def test_safe_goal_keeps_goals_inside_the_margins_and_outside_every_safety_disc():
+    """Random goals, many inside an obstacle's safety disc or past the walls (an empty slot
+    beside it): a goal clear of the disc is the goal clipped to the wall margins; one inside it
+    lands on the disc's edge, on the ray from the centre through the clipped goal."""
+    env = gym.make("DroneRad-v4")
+    env.reset(seed=0)
+    expert = PDExpert(env)
+    rng = np.random.default_rng(7)
+    m = 400
+    bounds = np.tile([-5.0, 10.0, 0.0, 10.0], (m, 1))
+    obstacles = np.zeros((m, 2, 4))
+    obstacles[:, 0, :3] = np.column_stack([rng.uniform(-3, 8, m), rng.uniform(2, 8, m), rng.uniform(0.3, 1.5, m)])
+    goal = obstacles[:, 0, :2] + rng.normal(0.0, 1.2, (m, 2))
+    goal[:40] = rng.uniform(-8, 13, (40, 2))  # some past the walls
+    safe = expert._safe_goal(goal, bounds, obstacles)
+    margin, clear = expert.wall_margin, expert.obstacle_margin
+    clipped = np.clip(goal, bounds[:, 0::2] + margin, bounds[:, 1::2] - margin)
+    reach = np.linalg.norm(clipped - obstacles[:, 0, :2], axis=1)
+    pushed = reach < obstacles[:, 0, 2] + clear
+    assert pushed.sum() > 100 and (~pushed).sum() > 100
+    np.testing.assert_array_equal(safe[~pushed], clipped[~pushed])
+    out = safe[pushed] - obstacles[pushed, 0, :2]
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), obstacles[pushed, 0, 2] + clear, rtol=1e-12)
+    ray = clipped[pushed] - obstacles[pushed, 0, :2]
+    cross = out[:, 0] * ray[:, 1] - out[:, 1] * ray[:, 0]
+    np.testing.assert_allclose(cross, 0.0, atol=1e-9)
+    assert np.all(np.einsum("ij,ij->i", out, ray) >= 0.0)
+    # a goal on an obstacle's centre goes straight up; a NaN goal stays NaN
+    centre = expert._safe_goal(obstacles[:1, 0, :2], bounds[:1], obstacles[:1])
+    np.testing.assert_allclose(centre[0], obstacles[0, 0, :2] + [0.0, obstacles[0, 0, 2] + clear])
+    assert np.isnan(expert._safe_goal(np.array([[np.nan, 3.0]]), bounds[:1], obstacles[:1])[0, 0])
