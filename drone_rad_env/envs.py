@@ -524,14 +524,16 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         actions = _check_actions(actions, (self.num_envs, 2))
         sim = self._sim
         restart = self._autoreset
+        restarted = restart.any()
         hold = self._ended if self._ended.any() else None
-        sim.step(actions, restart, hold)
+        sim.step(actions, restart if restarted else None, hold)
         terminated = sim.cause != RUNNING
         truncated = ~terminated & (sim.steps >= self._config.max_episode_steps)
-        terminated[restart] = False
-        truncated[restart] = False
         reward = sim.reward.astype(np.float32)
-        reward[restart] = 0.0
+        if restarted:
+            terminated[restart] = False
+            truncated[restart] = False
+            reward[restart] = 0.0
         measured = sim.measured
         if hold is not None:  # (DISABLED: ended ones were not stepped; their end was reported once)
             terminated[hold] = truncated[hold] = measured[hold] = False
@@ -565,9 +567,9 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
             cause = info["cause"]  # a fresh object array
             cause[truncated & (cause == "")] = "time_limit"
         info["new_reading"] = measured.copy()
-        every = np.ones(self.num_envs, dtype=np.bool_)
-        for key in list(info):
-            info[f"_{key}"] = every.copy()
+        every = np.ones((len(info), self.num_envs), dtype=np.bool_)  # each key's mask, a row apiece
+        for key, mask in zip(list(info), every):
+            info[f"_{key}"] = mask
         return info
 
     def render(self):
