@@ -219,7 +219,8 @@ class ObservationLayout:
             raise ValueError(f"observations must have {self.size} features, got shape {obs.shape}")
         k = self.observed_obstacles
         lead = obs.shape[:-1]
-        packed = self.decode_packed(obs.reshape(-1, self.size)).reshape(lead + (-1,))
+        packed = self.decode_packed(obs.reshape(-1, self.size))
+        packed = packed.reshape(lead + packed.shape[1:])
         return DecodedObservation(
             walls=packed[..., D_WALLS : D_WALLS + 4],
             theta=packed[..., D_THETA],
