@@ -33,6 +33,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from numba import njit
 
 import drone_rad_env  # noqa: F401  (registers DroneRad-v4)
 from agents.evaluation.policies import PolicyFactory, build_policy, resolve_policy
@@ -358,9 +359,7 @@ def _fly(chunk: Chunk, factory: PolicyFactory, *, told: bool, keep: set[int], fr
             obs, _, terminated, truncated, info = env.step(action)
             previous, position = position, base.state[:, :2]
             ended = terminated | truncated
-            steps[active] += 1
-            length[active] += np.linalg.norm(position[active] - previous[active], axis=1)
-            effort[active] += np.sum(action[active] ** 2, axis=1) * dt
+            _tally(active, position, previous, action, dt, steps, length, effort)
             done = active & ended
             cause[done] = info["cause"][done]
             estimate[done] = info["estimate"][done]
@@ -377,6 +376,19 @@ def _fly(chunk: Chunk, factory: PolicyFactory, *, told: bool, keep: set[int], fr
     traces = {} if recorder is None else recorder.traces(scenarios, steps, dt)
     return {"scenarios": scenarios, "cause": [str(c) for c in cause], "time": [round(float(s) * dt, 6) for s in steps],
             "length": length, "effort": effort, "error": error, "wall": wall, "traces": traces}
+
+
+@njit(cache=True)
+def _tally(active, position, previous, action, dt, steps, length, effort):
+    """Add one step to the episodes still running: its count, its path ``|p - p_prev|`` and its
+    effort ``|a|^2 dt`` (compiled: as masked array operations the bookkeeping cost a one-episode
+    batch as much as the environment's step)."""
+    for i in range(active.shape[0]):
+        if active[i]:
+            steps[i] += 1
+            dx, dy = position[i, 0] - previous[i, 0], position[i, 1] - previous[i, 1]
+            length[i] += math.sqrt(dx * dx + dy * dy)
+            effort[i] += (action[i, 0] * action[i, 0] + action[i, 1] * action[i, 1]) * dt
 
 
 def _actions(action, n: int, spec: str) -> np.ndarray:
