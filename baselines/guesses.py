@@ -240,6 +240,8 @@ def detour_waypoints(position: np.ndarray, goal: np.ndarray, obstacles: np.ndarr
     obstacles = np.asarray(obstacles, dtype=np.float64)
     if obstacles.ndim != 2 or obstacles.shape[1] < 3:
         raise ValueError(f"obstacles must have shape [K, 3] as rows (cx, cy, r), got {obstacles.shape}")
+    if isinstance(obstacle_margin, (bool, np.bool_)) or not isinstance(obstacle_margin, (int, float, np.integer, np.floating)):
+        raise ValueError(f"obstacle_margin must be a number [m], got {obstacle_margin!r}")
     points = np.empty((2, 2))
     found = _beside_first_blocking(position, goal, np.ascontiguousarray(obstacles[:, :3]), float(obstacle_margin),
                                    _DETOUR_CLEARANCE, points)

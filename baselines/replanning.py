@@ -185,11 +185,25 @@ class ReplanningExpert:
         return points[np.arange(len(slots)), np.argmax(nearest, axis=1)]
 
     def _safe_goal(self, goal: np.ndarray, bounds: np.ndarray, obstacles: np.ndarray) -> np.ndarray:
-        """The goal moved inside the arena's margins and out of every obstacle's safety disc."""
-        safe = np.empty((len(goal), 2))
-        _safe_goals(np.ascontiguousarray(goal, dtype=np.float64), np.ascontiguousarray(bounds, dtype=np.float64),
-                    np.ascontiguousarray(obstacles, dtype=np.float64), float(self.wall_margin),
-                    float(self.obstacle_margin), safe)
+        """The goals ``[m, 2]`` moved inside the arena's margins and out of every obstacle's safety
+        disc, for bounds ``[m, 4]`` and obstacles ``[m, K, 4]`` (one row of bounds, or one table ``[K, 4]``
+        of obstacles, serves every goal)."""
+        goal = np.atleast_2d(np.asarray(goal, dtype=np.float64))
+        if goal.ndim != 2 or goal.shape[1] != 2:
+            raise ValueError(f"goals must have shape [m, 2], got {goal.shape}")
+        m = len(goal)
+        try:
+            bounds = np.broadcast_to(np.asarray(bounds, dtype=np.float64), (m, 4))
+            obstacles = np.asarray(obstacles, dtype=np.float64)
+            obstacles = np.broadcast_to(obstacles, (m,) + obstacles.shape[-2:]) if obstacles.ndim >= 2 else obstacles
+        except ValueError:
+            raise ValueError(f"bounds [m, 4] and obstacles [m, K, 4] must match the {m} goals, got "
+                             f"{np.shape(bounds)} and {np.shape(obstacles)}") from None
+        if obstacles.ndim != 3 or obstacles.shape[2] < 3:
+            raise ValueError(f"obstacles must have shape [m, K, 4], got {obstacles.shape}")
+        safe = np.empty((m, 2))
+        _safe_goals(np.ascontiguousarray(goal), np.ascontiguousarray(bounds), np.ascontiguousarray(obstacles),
+                    float(self.wall_margin), float(self.obstacle_margin), safe)
         return safe
 
     # -- what a concrete expert provides -------------------------------------------------------
@@ -212,9 +226,9 @@ def _safe_goals(goal, bounds, obstacles, wall_margin, obstacle_margin, out):
     for i in range(goal.shape[0]):
         for axis in range(2):  # clipped to [low, high], high winning where the margins cross
             value, low, high = goal[i, axis], bounds[i, 2 * axis] + wall_margin, bounds[i, 2 * axis + 1] - wall_margin
-            if value < low:
+            if value < low or low != low:  # (a NaN bound gives NaN, as numpy's clip)
                 value = low
-            if value > high:
+            if value > high or high != high:
                 value = high
             out[i, axis] = value
         for k in range(obstacles.shape[1]):

@@ -157,6 +157,8 @@ class Frame:
         n = len(obs)
         if len(scene) != n:
             raise ValueError(f"{n} observations for an environment of {len(scene)} sub-environments")
+        if np.shape(scene.arena) != (n, 3):
+            raise ValueError(f"the known scene's arena must be [{n}, 3] (x_min, x_max, ceiling), got {np.shape(scene.arena)}")
         d = layout.decode_packed(obs)
         state, bounds, estimate, second_mode = np.empty((n, 6)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2))
         _place(d, scene.arena, state, bounds, estimate, second_mode)

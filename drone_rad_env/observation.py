@@ -246,7 +246,9 @@ class ObservationLayout:
     def decode_packed(self, rows: np.ndarray) -> np.ndarray:
         """The decoded quantities of rows ``[n, D]`` (float64) as one array ``[n, 22 + 5 K]``, by
         the columns ``D_*`` below: what :meth:`decode` and the experts' frame are read from."""
-        rows = np.ascontiguousarray(rows)
+        rows = np.ascontiguousarray(rows, dtype=np.float64)
+        if rows.ndim != 2 or rows.shape[1] != self.size:
+            raise ValueError(f"observation rows must have shape [n, {self.size}], got {rows.shape}")
         packed = np.empty((rows.shape[0], D_OBSTACLES + 5 * self.observed_obstacles))
         _decode_rows(rows, self.observed_obstacles, self.time_start, packed)
         # (numpy's own arctan2 and power: numba's libm calls differ from them in the last bit)

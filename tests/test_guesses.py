@@ -81,6 +81,8 @@ def test_detour_waypoints_beside_the_first_blocking_obstacle():
     assert detour_waypoints(position, goal, None, margin).shape == (0, 2)
     assert detour_waypoints(position, position, obstacles, margin).shape == (0, 2)
     assert detour_waypoints(np.array([np.nan, 0.0]), goal, obstacles, margin).shape == (0, 2)
+    with pytest.raises(ValueError, match="obstacle_margin must be a number"):
+        detour_waypoints(position, goal, obstacles, np.array([margin]))
 
 
 def test_replan_guesses_in_order(settings, dynamics, paper_plan):

@@ -93,6 +93,9 @@ def test_frame_refuses_observations_that_are_not_the_envs():
         view.frame(obs[:2])
     with pytest.raises(ValueError, match="shape"):
         view.frame(obs[:, :-1])
+    scene = view.known_scene()
+    with pytest.raises(ValueError, match=r"arena must be \[3, 3\]"):
+        Frame.decode(view.layout, obs, KnownScene(obstacles=scene.obstacles, arena=scene.arena[:, :2], background=scene.background))
     wrapped = NormalizeObservation(scalar())
     obs, _ = wrapped.reset(seed=0)
     for _ in range(3):

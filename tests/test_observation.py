@@ -99,6 +99,8 @@ def test_decode_keeps_batch_axes():
     assert d.walls.shape == (2, 5, 4) and d.obstacles.shape == (2, 5, 3, 4) and d.time_left.shape == (2, 5)
     with pytest.raises(ValueError, match="features"):
         layout.decode(batch[..., :-1])
+    with pytest.raises(ValueError, match=rf"rows must have shape \[n, {layout.size}\]"):
+        layout.decode_packed(batch[0, :, :-1])
 
 
 def test_slots_hold_the_nearest_obstacles_whatever_max_obstacles():

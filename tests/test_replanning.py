@@ -192,3 +192,16 @@ def test_safe_goal_keeps_goals_inside_the_margins_and_outside_every_safety_disc(
     centre = expert._safe_goal(obstacles[:1, 0, :2], bounds[:1], obstacles[:1])
     np.testing.assert_allclose(centre[0], obstacles[0, 0, :2] + [0.0, obstacles[0, 0, 2] + clear])
     assert np.isnan(expert._safe_goal(np.array([[np.nan, 3.0]]), bounds[:1], obstacles[:1])[0, 0])
+
+
+def test_safe_goal_refuses_goals_bounds_and_obstacles_that_do_not_match():
+    env = gym.make("DroneRad-v4")
+    env.reset(seed=0)
+    expert = PDExpert(env)
+    bounds, none = np.array([[-5.0, 10.0, 0.0, 10.0]]), np.zeros((1, 0, 4))
+    # one row of bounds serves every goal, as numpy's broadcasting did
+    np.testing.assert_allclose(expert._safe_goal(np.array([[20.0, 20.0], [1.0, 1.0]]), bounds, none), [[9.2, 9.2], [1.0, 1.0]])
+    with pytest.raises(ValueError, match="must match the 3 goals"):
+        expert._safe_goal(np.zeros((3, 2)), np.zeros((2, 4)), np.zeros((3, 1, 4)))
+    with pytest.raises(ValueError, match=r"goals must have shape \[m, 2\]"):
+        expert._safe_goal(np.zeros((3, 3)), np.zeros((3, 4)), np.zeros((3, 1, 4)))
