@@ -25,6 +25,10 @@ _AUTORESET_NAMES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": Autoreset
                     "disabled": AutoresetMode.DISABLED}
 
 
+_ONE = np.ones(1, dtype=np.bool_)
+"""The scalar env's reset mask (never written: a read-only array would compile the kernel anew)."""
+
+
 def _check_actions(action, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
     """Actions (or ``name``) as float64 of ``shape``, or a ``ValueError`` naming what is wrong with them."""
     array = np.asarray(action) if not isinstance(action, np.ndarray) else action
@@ -367,7 +371,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
         sim = self._sim
         if seed is not None or sim.streams.generators[0] is not self.np_random:
             sim.streams.seed(slice(None), [self.np_random])
-        sim.reset(np.ones(1, dtype=np.bool_), requested)
+        sim.reset(_ONE, requested)
         self._started = True
         self._trajectory = [sim.state[0, :2].copy()]
         if self.render_mode == "human":

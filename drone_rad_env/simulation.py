@@ -268,6 +268,7 @@ class BatchSimulation:
         self.observations = np.zeros((n, self.layout.size), dtype=np.float32)
         self.names = [""] * n
         self._starts = np.full((n, 6), np.nan)  # a given scene's start state (NaN: a drawn scene's, at rest)
+        self._given_starts = False  # whether any row of _starts has held a given scene's
         # what every step of the batch shares
         params = config.params
         constants = np.zeros(_N_CONSTANTS)
@@ -313,9 +314,7 @@ class BatchSimulation:
             scenarios = [self._fixed] * int(mask.sum())
         given = self._given(mask, scenarios)
         self._run(mask, self._no_reset, self._no_actions, given)
-        for row, i in enumerate(np.flatnonzero(mask).tolist()):
-            self.names[i] = "random" if scenarios is None else scenarios[row].name
-        self._starts[mask] = np.nan if given is None else given[0][mask]
+        self._record_starts(mask, scenarios, given)
 
     def step(self, actions: np.ndarray, reset: np.ndarray | None = None, hold: np.ndarray | None = None) -> None:
         """Advance every sub-environment by one control period under normalised ``actions``
@@ -325,11 +324,24 @@ class BatchSimulation:
         if reset is None or not reset.any():
             self._run(self._no_reset, advance, actions, None)
             return
-        given = self._given(reset, [self._fixed] * int(reset.sum()) if self._fixed is not None else None)
+        scenarios = [self._fixed] * int(reset.sum()) if self._fixed is not None else None
+        given = self._given(reset, scenarios)
         self._run(reset, advance, actions, given)
-        for i in np.flatnonzero(reset).tolist():
-            self.names[i] = "random" if self._fixed is None else self._fixed.name
-        self._starts[reset] = np.nan if given is None else given[0][reset]
+        self._record_starts(reset, scenarios, given)
+
+    def _record_starts(self, mask: np.ndarray, scenarios: list[Scenario] | None, given) -> None:
+        """The names and start states of the episodes just started in ``mask``."""
+        rows = np.flatnonzero(mask).tolist()
+        if scenarios is None:
+            for i in rows:
+                self.names[i] = "random"
+            if self._given_starts:  # (drawn scenes start at rest: NaN, which every row holds until a scene is given)
+                self._starts[mask] = np.nan
+        else:
+            for i, scenario in zip(rows, scenarios):
+                self.names[i] = scenario.name
+            self._starts[mask] = given[0][mask]
+            self._given_starts = True
 
     def _given(self, mask: np.ndarray, scenarios: list[Scenario] | None):
         """The rows of the given scenes for the selected sub-environments (None: drawn ones)."""
