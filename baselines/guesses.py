@@ -143,23 +143,107 @@ def _track(x0, ref_states, ref_controls, gains, max_position_error, low, high, d
     return True
 
 
-def _closed_loop(dynamics: QuadrotorDynamics, x0: np.ndarray, ref_states: np.ndarray, ref_controls: np.ndarray,
-                 gains: np.ndarray, max_position_error: float, n: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """Controls ``[n, 2]`` and final state ``[6]`` of :func:`_track` along the references (the last
-    row held past their end), None if not finite."""
-    controls, final = np.empty((n, _NU)), np.empty(_NX)
-    ok = _track(np.array(x0, dtype=np.float64), np.ascontiguousarray(ref_states, dtype=np.float64),
-                np.ascontiguousarray(ref_controls, dtype=np.float64), np.ascontiguousarray(gains, dtype=np.float64),
-                float(max_position_error), dynamics.control_low, dynamics.control_high, dynamics.dt,
-                dynamics.substeps, dynamics._p, controls, final)
-    return (controls, final) if ok else None
+@njit(cache=True)
+def _finite(values):
+    for value in values:
+        if not math.isfinite(value):
+            return False
+    return True
 
 
-def _goal_tracking(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, goal: np.ndarray, steps: int,
-                   max_position_error: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """:func:`_closed_loop` of the hover LQR about ``goal`` for ``steps`` steps."""
-    gain = hover_lqr_gain(dynamics, settings)
-    return _closed_loop(dynamics, x0, goal[None], dynamics.hover_control[None], gain[None], max_position_error, steps)
+@njit(cache=True)
+def _hover_into(hover, out):
+    for k in range(out.shape[0]):
+        out[k, 0], out[k, 1] = hover[0], hover[1]
+
+
+@njit(cache=True)
+def _to_goal(x0, goal, steps_from, steps_to, hover, gain, max_position_error, low, high, dt, substeps, p, out, final):
+    """:func:`_track` of the hover LQR about ``goal [6]`` from ``x0`` into rows ``steps_from:steps_to`` of ``out``."""
+    ref_states, ref_controls, gains = np.empty((1, _NX)), np.empty((1, _NU)), np.empty((1, _NU, _NX))
+    ref_states[0] = goal
+    ref_controls[0] = hover
+    gains[0] = gain
+    return _track(x0, ref_states, ref_controls, gains, max_position_error, low, high, dt, substeps, p,
+                  out[steps_from:steps_to], final)
+
+
+@njit(cache=True)
+def _tracking_into(x0, goal, hover, gain, max_position_error, low, high, dt, substeps, p, out):
+    """:func:`tracking_guess` into ``out [T, 2]``."""
+    final = np.empty(_NX)
+    if not (_finite(x0) and _finite(goal)) or not _to_goal(x0, goal, 0, out.shape[0], hover, gain, max_position_error,
+                                                          low, high, dt, substeps, p, out, final):
+        _hover_into(hover, out)
+
+
+@njit(cache=True)
+def _warm_into(x0, states, controls, plan_gains, steps, hover, gain, max_position_error, low, high, dt, substeps, p, out):
+    """:func:`warm_start` from the previous plan's ``states [T+1, 6]``, ``controls`` and ``plan_gains`` into ``out [T, 2]``."""
+    if not _finite(x0):
+        _hover_into(hover, out)
+        return
+    horizon = out.shape[0]
+    keep = max(horizon - steps, 0)
+    ref_states, ref_controls, gains = np.empty((horizon, _NX)), np.empty((horizon, _NU)), np.empty((horizon, _NU, _NX))
+    for k in range(horizon):
+        if k < keep:
+            ref_states[k], ref_controls[k], gains[k] = states[steps + k], controls[steps + k], plan_gains[steps + k]
+        else:  # past the previous horizon: hold its final position, at rest
+            ref_states[k, :2] = states[states.shape[0] - 1, :2]
+            ref_states[k, 2:] = 0.0
+            ref_controls[k] = hover
+            gains[k] = gain
+    final = np.empty(_NX)
+    if not _track(x0, ref_states, ref_controls, gains, max_position_error, low, high, dt, substeps, p, out, final):
+        _hover_into(hover, out)
+
+
+@njit(cache=True)
+def _detour_into(x0, waypoint, goal, hover, gain, max_position_error, low, high, dt, substeps, p, out):
+    """:func:`detour_guess` via ``waypoint [2]`` into ``out [T, 2]``."""
+    at = np.zeros(_NX)  # at rest there
+    at[0], at[1] = waypoint[0], waypoint[1]
+    if not (_finite(x0) and _finite(goal) and _finite(at)):
+        _hover_into(hover, out)
+        return
+    half = out.shape[0] // 2
+    middle = x0.copy()
+    if half and not _to_goal(x0, at, 0, half, hover, gain, max_position_error, low, high, dt, substeps, p, out, middle):
+        _hover_into(hover, out)
+        return
+    final = np.empty(_NX)
+    if not _to_goal(middle, goal, half, out.shape[0], hover, gain, max_position_error, low, high, dt, substeps, p, out,
+                    final):
+        _hover_into(hover, out)
+
+
+@njit(cache=True)
+def _replan_guesses_into(x0, goal, warm, states, controls, plan_gains, steps, obstacles, obstacle_margin, detours,
+                         hover, gain, max_position_error, low, high, dt, substeps, p, out):
+    """:func:`replan_guesses` into ``out [4, T, 2]``; returns how many guesses it wrote."""
+    _tracking_into(x0, goal, hover, gain, max_position_error, low, high, dt, substeps, p, out[0])
+    n = 1
+    if warm:
+        _warm_into(x0, states, controls, plan_gains, steps, hover, gain, max_position_error, low, high, dt, substeps, p,
+                   out[1])
+        n = 2
+    if detours:
+        points = np.empty((2, 2))
+        if _beside_first_blocking(x0[:2], goal[:2], obstacles, obstacle_margin, _DETOUR_CLEARANCE, points):
+            for w in range(2):
+                _detour_into(x0, points[w], goal, hover, gain, max_position_error, low, high, dt, substeps, p, out[n])
+                n += 1
+    return n
+
+
+def _flight(dynamics: QuadrotorDynamics, settings: ILQRSettings) -> tuple:
+    """The arguments every guess's roll-out shares: the hover, its LQR gain and the dynamics'."""
+    return (dynamics.hover_control, hover_lqr_gain(dynamics, settings))
+
+
+def _model(dynamics: QuadrotorDynamics) -> tuple:
+    return (dynamics.control_low, dynamics.control_high, dynamics.dt, dynamics.substeps, dynamics._p)
 
 
 def tracking_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, goal: np.ndarray,
@@ -173,10 +257,9 @@ def tracking_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.n
     """
     _check(dynamics, settings)
     x0, goal = _as_vector(x0, "x0"), _as_vector(goal, "goal")
-    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal))):
-        return hover_guess(dynamics, settings)
-    flown = _goal_tracking(dynamics, settings, x0, goal, settings.horizon, max_position_error)
-    return hover_guess(dynamics, settings) if flown is None else flown[0]
+    out = np.empty((settings.horizon, _NU))
+    _tracking_into(x0, goal, *_flight(dynamics, settings), float(max_position_error), *_model(dynamics), out)
+    return out
 
 
 def warm_start(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, previous: ILQRSolution,
@@ -195,27 +278,26 @@ def warm_start(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarr
     """
     _check(dynamics, settings)
     x0 = _as_vector(x0, "x0")
+    _check_previous(previous, steps_flown, settings.horizon)
+    out = np.empty((settings.horizon, _NU))
+    _warm_into(x0, *_plan(previous), int(steps_flown), *_flight(dynamics, settings), float(max_position_error),
+               *_model(dynamics), out)
+    return out
+
+
+def _check_previous(previous: Any, steps_flown: Any, horizon: int) -> None:
     if not isinstance(previous, ILQRSolution):
         raise ValueError(f"previous must be an ILQRSolution, got {type(previous).__name__}")
     if isinstance(steps_flown, (bool, np.bool_)) or not isinstance(steps_flown, (int, np.integer)) or steps_flown < 0:
         raise ValueError(f"steps_flown must be an integer >= 0, got {steps_flown!r}")
-    horizon, steps = settings.horizon, int(steps_flown)
     if previous.controls.shape[0] != horizon:
         raise ValueError(f"previous plan has {previous.controls.shape[0]} steps, settings.horizon is {horizon}")
-    if not np.all(np.isfinite(x0)):
-        return hover_guess(dynamics, settings)
-    keep = max(horizon - steps, 0)
-    ref_states, ref_controls, gains = np.empty((horizon, _NX)), np.empty((horizon, _NU)), np.empty((horizon, _NU, _NX))
-    ref_states[:keep] = previous.states[steps:steps + keep]
-    ref_controls[:keep] = previous.controls[steps:steps + keep]
-    gains[:keep] = previous.gains[steps:steps + keep]
-    final = previous.states[-1].copy()
-    final[2:] = 0.0
-    ref_states[keep:] = final
-    ref_controls[keep:] = dynamics.hover_control
-    gains[keep:] = hover_lqr_gain(dynamics, settings)
-    flown = _closed_loop(dynamics, x0, ref_states, ref_controls, gains, max_position_error, horizon)
-    return hover_guess(dynamics, settings) if flown is None else flown[0]
+
+
+def _plan(previous: ILQRSolution) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The previous plan's states, controls and gains as writable arrays (the compiled guesses
+    take one signature; the solution's own arrays are read-only)."""
+    return np.array(previous.states), np.array(previous.controls), np.array(previous.gains)
 
 
 def detour_waypoints(position: np.ndarray, goal: np.ndarray, obstacles: np.ndarray | None,
@@ -234,18 +316,22 @@ def detour_waypoints(position: np.ndarray, goal: np.ndarray, obstacles: np.ndarr
         obstacle_margin: safety distance added to every radius [m].
     """
     position, goal = _as_vector(position, "position", 2), _as_vector(goal, "goal", 2)
-    none = np.zeros((0, 2))
-    if obstacles is None or np.size(obstacles) == 0:
-        return none
-    obstacles = np.asarray(obstacles, dtype=np.float64)
-    if obstacles.ndim != 2 or obstacles.shape[1] < 3:
-        raise ValueError(f"obstacles must have shape [K, 3] as rows (cx, cy, r), got {obstacles.shape}")
+    table = _obstacle_table(obstacles)
     if isinstance(obstacle_margin, (bool, np.bool_)) or not isinstance(obstacle_margin, (int, float, np.integer, np.floating)):
         raise ValueError(f"obstacle_margin must be a number [m], got {obstacle_margin!r}")
     points = np.empty((2, 2))
-    found = _beside_first_blocking(position, goal, np.ascontiguousarray(obstacles[:, :3]), float(obstacle_margin),
-                                   _DETOUR_CLEARANCE, points)
-    return points if found else none
+    found = len(table) and _beside_first_blocking(position, goal, table, float(obstacle_margin), _DETOUR_CLEARANCE, points)
+    return points if found else np.zeros((0, 2))
+
+
+def _obstacle_table(obstacles: Any) -> np.ndarray:
+    """Obstacles ``[K, 3]`` rows ``(cx, cy, r)`` as a contiguous float64 table (``[0, 3]`` for None or empty)."""
+    if obstacles is None or np.size(obstacles) == 0:
+        return np.zeros((0, 3))
+    obstacles = np.asarray(obstacles, dtype=np.float64)
+    if obstacles.ndim != 2 or obstacles.shape[1] < 3:
+        raise ValueError(f"obstacles must have shape [K, 3] as rows (cx, cy, r), got {obstacles.shape}")
+    return np.ascontiguousarray(obstacles[:, :3])
 
 
 @njit(cache=True)
@@ -287,19 +373,10 @@ def detour_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.nda
     """
     _check(dynamics, settings)
     x0, goal = _as_vector(x0, "x0"), _as_vector(goal, "goal")
-    at = _as_vector(waypoint, "waypoint", 2)
-    waypoint = np.zeros(_NX)  # at rest there
-    waypoint[:2] = at
-    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal)) and np.all(np.isfinite(waypoint))):
-        return hover_guess(dynamics, settings)
-    half = settings.horizon // 2
-    first = _goal_tracking(dynamics, settings, x0, waypoint, half, max_position_error) if half else (np.empty((0, _NU)), x0)
-    if first is None:
-        return hover_guess(dynamics, settings)
-    second = _goal_tracking(dynamics, settings, first[1], goal, settings.horizon - half, max_position_error)
-    if second is None:
-        return hover_guess(dynamics, settings)
-    return np.concatenate([first[0], second[0]])
+    out = np.empty((settings.horizon, _NU))
+    _detour_into(x0, _as_vector(waypoint, "waypoint", 2), goal, *_flight(dynamics, settings), float(max_position_error),
+                 *_model(dynamics), out)
+    return out
 
 
 def replan_guesses(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, goal: np.ndarray,
@@ -312,11 +389,17 @@ def replan_guesses(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.n
     :func:`detour_guess` at each of the :func:`detour_waypoints` beside the first obstacle of
     ``obstacles [K, 3]`` across the way to the goal.
     """
-    guesses = [tracking_guess(dynamics, settings, x0, goal)]
-    if previous is not None:
-        guesses.append(warm_start(dynamics, settings, x0, previous, steps_flown))
-    if detours:
-        x0v, goalv = _as_vector(x0, "x0"), _as_vector(goal, "goal")
-        for waypoint in detour_waypoints(x0v[:2], goalv[:2], obstacles, settings.obstacle_margin):
-            guesses.append(detour_guess(dynamics, settings, x0v, waypoint, goalv))
-    return np.stack(guesses)
+    _check(dynamics, settings)
+    x0, goal = _as_vector(x0, "x0"), _as_vector(goal, "goal")
+    horizon = settings.horizon
+    if previous is None:
+        plan = (np.zeros((1, _NX)), np.zeros((1, _NU)), np.zeros((1, _NU, _NX)))
+        steps = 0
+    else:
+        _check_previous(previous, steps_flown, horizon)
+        plan, steps = _plan(previous), int(steps_flown)
+    table = _obstacle_table(obstacles) if detours else np.zeros((0, 3))
+    out = np.empty((4, horizon, _NU))
+    n = _replan_guesses_into(x0, goal, previous is not None, *plan, steps, table, float(settings.obstacle_margin),
+                             bool(detours), *_flight(dynamics, settings), 3.0, *_model(dynamics), out)
+    return out[:n]
