@@ -133,8 +133,7 @@ class InfoExpert(ILQRExpert):
         # one interval, give or take what its acceleration adds
         ahead = position + frame.state[slot, 3:5] * self.config.measurement_interval
         options = np.concatenate([ahead + self._offsets, ahead[None], frame.estimate[slot : slot + 1]])
-        candidates = self._safe_goal(options, np.repeat(frame.bounds[slot : slot + 1], len(options), 0),
-                                     np.repeat(frame.obstacles[slot : slot + 1], len(options), 0))
+        candidates = self._safe_goal(options, frame.bounds[slot : slot + 1], frame.obstacles[slot : slot + 1])
         log_mass = posterior.log_mass[0].ravel()
         top = np.argsort(log_mass)[::-1][: self.cells]
         top = top[np.isfinite(log_mass[top])]
