@@ -223,6 +223,9 @@ class PPOAgent:
                 self._lstm_state, self._batch, starts = None, len(batch), np.ones(len(batch), dtype=bool)
             command, self._lstm_state = self.model.predict(inputs.astype(np.float32), state=self._lstm_state,
                                                            episode_start=starts, deterministic=deterministic)
+        elif isinstance(self.layer, GoalLayer):
+            def command():  # the goal layer reads commands only where a row replans: inferred then alone
+                return self.model.predict(inputs.astype(np.float32), deterministic=deterministic)[0]
         else:
             command, _ = self.model.predict(inputs.astype(np.float32), deterministic=deterministic)
         action = self.layer.act(batch, command)

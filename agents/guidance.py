@@ -617,10 +617,16 @@ class GoalLayer(_Shielded):
         super().__init__(env, settings, gains)
         self.expert = _GOAL_EXPERTS[self.settings.goal_expert](env)
 
-    def act(self, observation: np.ndarray, command: np.ndarray) -> np.ndarray:
-        """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]`` (read at readings)."""
-        command = np.clip(np.asarray(command, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
+    def act(self, observation: np.ndarray, command) -> np.ndarray:
+        """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]`` (read at readings).
+
+        ``command`` may be a function of no arguments that returns them: it is called only when a
+        row replans (a policy's inference is then skipped between readings, where no command is read).
+        """
         frame = self.view.frame(observation)
+        if callable(command):
+            command = command() if self.expert.replans(frame).any() else np.zeros((len(frame.state), 2))
+        command = np.clip(np.asarray(command, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
         if len(command) != len(frame.state):
             raise ValueError(f"the goal layer got {len(command)} commands for {len(frame.state)} observations")
         self.expert.offset = np.minimum(frame.credible_radius, self.settings.goal_reach)[:, None] * command

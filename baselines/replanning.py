@@ -108,13 +108,20 @@ class ReplanningExpert:
             restart[:] = True
         if restart.any():
             self._restart(np.flatnonzero(restart), frame)
-        due = np.flatnonzero(frame.new_reading | restart)
+        due = np.flatnonzero(frame.new_reading | restart)  # (as replans() tells)
         if due.size:
             self._update_goal(due, frame)
             self._replan(due, frame)
         control = self._control(frame)
         self._steps += 1
         return control_to_action(control, self.params).astype(np.float32)
+
+    def replans(self, frame: Frame) -> np.ndarray:
+        """Which rows ``[n]`` the next :meth:`act` on ``frame`` sets a goal for and replans: a new
+        reading, an episode's start, or every row of a batch of another size."""
+        if len(frame.state) != self._slots:
+            return np.ones(len(frame.state), dtype=bool)
+        return frame.new_reading | frame.episode_start
 
     def reset(self) -> None:
         """Forget every episode in progress."""

@@ -267,6 +267,28 @@ def test_the_goal_layer_moves_the_goal_by_its_reach_at_readings_only(goal_expert
     assert layer.expert.goal[0] == pytest.approx(own) and layer.expert.goal[1] == pytest.approx(wanted[0])
 
 
+def test_a_lazy_command_is_asked_for_only_when_a_row_replans_and_flies_the_same():
+    """A command given as a function is called only at the steps where some row replans (a
+    reading, an episode's start), and the flight is the same as with the commands given every step."""
+    n = 6
+    envs = [gym.make_vec("DroneRad-v4", num_envs=n, vectorization_mode="vector_entry_point") for _ in range(2)]
+    eager, lazy = (GoalLayer(env, GuidanceSettings(layer="goal", goal_expert="ilqr")) for env in envs)
+    rng = np.random.default_rng(3)
+    obs_eager, _ = envs[0].reset(seed=8)
+    obs_lazy, _ = envs[1].reset(seed=8)
+    asked, replanning = [], []
+    for _ in range(60):
+        command = rng.uniform(-1.0, 1.0, (n, 2))
+        replanning.append(bool(lazy.expert.replans(EnvView(envs[1]).frame(obs_lazy)).any()))
+        action = lazy.act(obs_lazy, lambda: asked.append(True) or command)
+        np.testing.assert_array_equal(action, eager.act(obs_eager, command))
+        if len(asked) < sum(replanning):
+            raise AssertionError("a replanning step did not ask for the command")
+        obs_eager, *_ = envs[0].step(action)
+        obs_lazy, *_ = envs[1].step(action)
+    assert len(asked) == sum(replanning) and 4 <= len(asked) <= 30  # one step in ten per row, rows out of step after their ends
+
+
 @pytest.mark.parametrize("scene", [
     Scenario(source=(-2.5, 3.6), start=(1.01, 6.16), obstacles=((-0.05, 6.15, 0.8, 9.0),), strength=2.0e4),
     Scenario(source=(0.28, 1.95), start=(-0.3, 6.02), obstacles=((0.65, 5.93, 0.86),), strength=2.0e4),
