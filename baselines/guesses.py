@@ -145,6 +145,7 @@ def _track(x0, ref_states, ref_controls, gains, max_position_error, low, high, d
 
 @njit(cache=True)
 def _finite(values):
+    """Whether every entry of a vector is finite."""
     for value in values:
         if not math.isfinite(value):
             return False
@@ -153,6 +154,7 @@ def _finite(values):
 
 @njit(cache=True)
 def _hover_into(hover, out):
+    """The hover guess into ``out [T, 2]``: what a guess falls back to on non-finite inputs or roll-outs."""
     for k in range(out.shape[0]):
         out[k, 0], out[k, 1] = hover[0], hover[1]
 
@@ -238,11 +240,12 @@ def _replan_guesses_into(x0, goal, warm, states, controls, plan_gains, steps, ob
 
 
 def _flight(dynamics: QuadrotorDynamics, settings: ILQRSettings) -> tuple:
-    """The arguments every guess's roll-out shares: the hover, its LQR gain and the dynamics'."""
+    """The hover control and its LQR gain, which every guess's roll-out takes."""
     return (dynamics.hover_control, hover_lqr_gain(dynamics, settings))
 
 
 def _model(dynamics: QuadrotorDynamics) -> tuple:
+    """The dynamics as the roll-outs take them: control limits, step, substeps, parameters."""
     return (dynamics.control_low, dynamics.control_high, dynamics.dt, dynamics.substeps, dynamics._p)
 
 
