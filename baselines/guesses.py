@@ -44,6 +44,7 @@ __all__ = [
 
 _NX, _NU = 6, 2
 _DETOUR_CLEARANCE = 0.5  # a detour waypoint lies this far [m] outside the obstacle's safety disc
+_MAX_POSITION_ERROR = 3.0  # [m] the roll-outs' position error is shortened to this, so that far goals ask for no flip
 
 
 def _check(dynamics: Any, settings: Any) -> None:
@@ -63,7 +64,9 @@ def _as_vector(value: Any, name: str, n: int = _NX) -> np.ndarray:
 def hover_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings) -> np.ndarray:
     """The hover control repeated over the horizon, ``[T, 2]``."""
     _check(dynamics, settings)
-    return np.tile(dynamics.hover_control, (settings.horizon, 1))
+    out = np.empty((settings.horizon, _NU))
+    _hover_into(dynamics.hover_control, out)
+    return out
 
 
 def _riccati_gain(dynamics: QuadrotorDynamics, weights: CostWeights) -> np.ndarray:
@@ -250,7 +253,7 @@ def _model(dynamics: QuadrotorDynamics) -> tuple:
 
 
 def tracking_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, goal: np.ndarray,
-                   max_position_error: float = 3.0) -> np.ndarray:
+                   max_position_error: float = _MAX_POSITION_ERROR) -> np.ndarray:
     """A cold-start guess ``[T, 2]``: the controls of the hover LQR about ``goal [6]`` flown from ``x0 [6]``.
 
     The law ``u = clip(hover + K (s - goal))`` with :func:`hover_lqr_gain`, the position error
@@ -266,7 +269,7 @@ def tracking_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.n
 
 
 def warm_start(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, previous: ILQRSolution,
-               steps_flown: int, max_position_error: float = 3.0) -> np.ndarray:
+               steps_flown: int, max_position_error: float = _MAX_POSITION_ERROR) -> np.ndarray:
     """A warm-start guess ``[T, 2]``: the previous plan, advanced by ``steps_flown``, tracked from ``x0 [6]`` by its gains.
 
     Stage ``k`` applies ``clip(controls[k+n] + gains[k+n] (s - states[k+n]))`` of ``previous``
@@ -323,7 +326,7 @@ def detour_waypoints(position: np.ndarray, goal: np.ndarray, obstacles: np.ndarr
     if isinstance(obstacle_margin, (bool, np.bool_)) or not isinstance(obstacle_margin, (int, float, np.integer, np.floating)):
         raise ValueError(f"obstacle_margin must be a number [m], got {obstacle_margin!r}")
     points = np.empty((2, 2))
-    found = len(table) and _beside_first_blocking(position, goal, table, float(obstacle_margin), _DETOUR_CLEARANCE, points)
+    found = _beside_first_blocking(position, goal, table, float(obstacle_margin), _DETOUR_CLEARANCE, points)
     return points if found else np.zeros((0, 2))
 
 
@@ -369,7 +372,7 @@ def _beside_first_blocking(position, goal, obstacles, obstacle_margin, clearance
 
 
 def detour_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, waypoint: np.ndarray,
-                 goal: np.ndarray, max_position_error: float = 3.0) -> np.ndarray:
+                 goal: np.ndarray, max_position_error: float = _MAX_POSITION_ERROR) -> np.ndarray:
     """Controls ``[T, 2]``: the hover LQR flown from ``x0 [6]`` to ``waypoint [2]`` for half the horizon, then to ``goal [6]``.
 
     Non-finite inputs or roll-outs give the hover guess.
@@ -404,5 +407,5 @@ def replan_guesses(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.n
     table = _obstacle_table(obstacles) if detours else np.zeros((0, 3))
     out = np.empty((4, horizon, _NU))
     n = _replan_guesses_into(x0, goal, previous is not None, *plan, steps, table, float(settings.obstacle_margin),
-                             bool(detours), *_flight(dynamics, settings), 3.0, *_model(dynamics), out)
+                             bool(detours), *_flight(dynamics, settings), _MAX_POSITION_ERROR, *_model(dynamics), out)
     return out[:n]

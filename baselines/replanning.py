@@ -101,14 +101,12 @@ class ReplanningExpert:
     def act(self, frame: Frame) -> np.ndarray:
         """Actions ``[n, 2]`` (float32) for a batch's decoded observations: :meth:`predict` after
         the decoding, for a caller that has decoded them already (the agent's goal layer)."""
-        n = len(frame.state)
-        restart = frame.episode_start.copy()
-        if n != self._slots:  # a new batch: every slot starts afresh
-            self._allocate(n)
-            restart[:] = True
+        restart = self._restarts(frame)
+        if len(frame.state) != self._slots:
+            self._allocate(len(frame.state))
         if restart.any():
             self._restart(np.flatnonzero(restart), frame)
-        due = np.flatnonzero(frame.new_reading | restart)  # (as replans() tells)
+        due = np.flatnonzero(frame.new_reading | restart)
         if due.size:
             self._update_goal(due, frame)
             self._replan(due, frame)
@@ -118,10 +116,15 @@ class ReplanningExpert:
 
     def replans(self, frame: Frame) -> np.ndarray:
         """Which rows ``[n]`` the next :meth:`act` on ``frame`` sets a goal for and replans: a new
-        reading, an episode's start, or every row of a batch of another size."""
+        reading or a restart."""
+        return frame.new_reading | self._restarts(frame)
+
+    def _restarts(self, frame: Frame) -> np.ndarray:
+        """Which rows ``[n]`` start afresh: an episode's first observation, or every row of a batch
+        of another size than the slots kept."""
         if len(frame.state) != self._slots:
             return np.ones(len(frame.state), dtype=bool)
-        return frame.new_reading | frame.episode_start
+        return frame.episode_start.copy()
 
     def reset(self) -> None:
         """Forget every episode in progress."""

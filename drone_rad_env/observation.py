@@ -242,7 +242,6 @@ class ObservationLayout:
             measurement_phase=packed[..., D_PHASE],
         )
 
-
     def decode_packed(self, rows: np.ndarray) -> np.ndarray:
         """The decoded quantities of rows ``[n, D]`` (float64) as one array ``[n, 22 + 5 K]``, by
         the columns ``D_*`` below: what :meth:`decode` and the experts' frame are read from."""
@@ -267,8 +266,8 @@ class ObservationLayout:
 @njit(cache=True)
 def _decode_rows(obs, slots, time_start, out):
     """The decoder's scalings for rows ``obs`` ``[n, D]`` into ``out`` ``[n, 22 + 5 slots]``, but
-    the roll angle and the readings (compiled: the experts decode every step's observation, and as some forty array operations
-    on a row or two the decoding cost more than an expert's own step)."""
+    the roll angle and the readings (compiled: the experts decode every step's observation, and
+    as some forty array operations on a row or two the decoding cost more than an expert's own step)."""
     for i in range(obs.shape[0]):
         row, o = obs[i], out[i]
         for j in range(4):
