@@ -3,8 +3,9 @@
 :class:`InfoExpert` chooses where to measure next, as infotaxis does: at every reading it scores
 candidate points that the drone can reach within one measurement interval by the expected
 information gain of a reading there (the mutual information between the reading and the
-source's position under the posterior) plus the progress it makes toward the posterior's mass,
-and flies to the best with the iLQR and its obstacle cost; once the posterior is tight (its 90 %
+source's position under the posterior) plus the progress it makes toward the posterior's mass
+(the expected distance to the source shortened, with the spread a reading there would leave
+counted as distance still to go), and flies to the best with the iLQR and its obstacle cost; once the posterior is tight (its 90 %
 credible radius within ``tight_radius``) it goes for the estimate like the iLQR expert. It reads
 the whole posterior through the environment's documented interface
 (``env.unwrapped.posterior()``, :class:`~drone_rad_env.Posterior`), as the experts read their
@@ -31,7 +32,7 @@ from baselines.ilqr_expert import ILQRExpert
 from drone_rad_env.interface import Frame, Posterior
 from drone_rad_env.radiation import dose_rate
 
-__all__ = ["ORACLE_LOOP", "InfoExpert", "OracleExpert", "information_gain"]
+__all__ = ["ORACLE_LOOP", "InfoExpert", "OracleExpert", "expected_spread", "information_gain"]
 
 
 def information_gain(log_mass: np.ndarray, expected_counts: np.ndarray) -> np.ndarray:
@@ -52,7 +53,87 @@ def information_gain(log_mass: np.ndarray, expected_counts: np.ndarray) -> np.nd
                          f"got shape {expected_counts.shape}")
     p = np.exp(log_mass - log_mass.max())
     p /= p.sum()
-    return _pairwise_gain(p, 2.0 * np.sqrt(expected_counts + 0.375))
+    return _pairwise_gain(p, _stabilised(expected_counts))
+
+
+def expected_spread(log_mass: np.ndarray, expected_counts: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The posterior's spread [m] after a Poisson reading, per candidate point: how far from the
+    source the drone still is in position uncertainty once it has measured there.
+
+    ``log_mass`` ``[M]`` and ``expected_counts`` ``[C, M]`` are as :func:`information_gain`'s, and
+    ``points`` ``[M, 2]`` the cells' centres. The spread is the root of the posterior's expected
+    squared distance from its own mean (the root of the covariance's trace), expected over the
+    readings. In the variance-stabilised counts ``u`` (unit normal noise) the readings that cell
+    ``m`` predicts weigh cell ``l`` by its likelihood averaged over them, ``p_l exp(-(u_m - u_l)^2
+    / 4)`` (the overlap of two unit normals), and the result is the mean squared spread under
+    those weights, averaged over ``m`` by ``p_m``: one pass over the pairs of cells, as
+    :func:`information_gain`'s, instead of an integral over the readings. It equals the prior's
+    spread when every cell predicts the same reading and is zero when every reading tells the
+    cells apart; in between, against the mean spread of exact Poisson posteriors of sampled
+    readings, it is within about a quarter (a reading's tails, which blur cells a few sigma
+    apart, it counts only on average).
+    """
+    log_mass = np.asarray(log_mass, dtype=np.float64)
+    expected_counts = np.asarray(expected_counts, dtype=np.float64)
+    points = np.asarray(points, dtype=np.float64)
+    if expected_counts.ndim != 2 or expected_counts.shape[1] != log_mass.shape[0]:
+        raise ValueError(f"expected_counts must be [candidates, {log_mass.shape[0]}] (one column per cell), "
+                         f"got shape {expected_counts.shape}")
+    if points.shape != (log_mass.shape[0], 2):
+        raise ValueError(f"points must be [{log_mass.shape[0]}, 2] (one centre per cell), got shape {points.shape}")
+    p = np.exp(log_mass - log_mass.max())
+    p /= p.sum()
+    return _spread_after(p, _stabilised(expected_counts), points)
+
+
+def _stabilised(expected_counts: np.ndarray) -> np.ndarray:
+    """Anscombe's variance-stabilising transform of expected Poisson counts: ``2 sqrt(n + 3/8)``
+    is about normal with unit variance."""
+    return 2.0 * np.sqrt(expected_counts + 0.375)
+
+
+@njit(cache=True)
+def _spread_after(p, u, points):
+    """:func:`expected_spread` from the cells' masses ``p`` ``[M]``, stabilised readings ``u``
+    ``[C, M]`` and centres ``[M, 2]``; compiled for :func:`_pairwise_gain`'s reason. The centres
+    are taken about the prior's mean, so that the variance's difference of moments does not
+    cancel at the arena's coordinates; each pair's weight, being symmetric, is computed once."""
+    candidates, cells = u.shape
+    mean_x, mean_y = 0.0, 0.0
+    for m in range(cells):
+        mean_x += p[m] * points[m, 0]
+        mean_y += p[m] * points[m, 1]
+    x = points[:, 0] - mean_x
+    y = points[:, 1] - mean_y
+    r2 = x * x + y * y
+    spread = np.empty(candidates)
+    # per predicting cell m: the weights' sum and first and second moments
+    weight, first_x, first_y, second = np.empty(cells), np.empty(cells), np.empty(cells), np.empty(cells)
+    for c in range(candidates):
+        for m in range(cells):  # the pair (m, m): exp(0)
+            weight[m] = p[m]
+            first_x[m] = p[m] * x[m]
+            first_y[m] = p[m] * y[m]
+            second[m] = p[m] * r2[m]
+        for m in range(cells):
+            for k in range(m + 1, cells):
+                d = u[c, m] - u[c, k]
+                w = math.exp(-0.25 * d * d)
+                wk, wm = p[k] * w, p[m] * w
+                weight[m] += wk
+                first_x[m] += wk * x[k]
+                first_y[m] += wk * y[k]
+                second[m] += wk * r2[k]
+                weight[k] += wm
+                first_x[k] += wm * x[m]
+                first_y[k] += wm * y[m]
+                second[k] += wm * r2[m]
+        total = 0.0
+        for m in range(cells):
+            mx, my = first_x[m] / weight[m], first_y[m] / weight[m]
+            total += p[m] * max(second[m] / weight[m] - mx * mx - my * my, 0.0)
+        spread[c] = math.sqrt(total)
+    return spread
 
 
 @njit(cache=True)
@@ -90,6 +171,9 @@ class InfoExpert(ILQRExpert):
             drone's momentum carries it in one interval: where the next reading can be taken.
         progress_weight: nats of information a metre of progress toward the posterior's mass is
             worth (the expected distance to the source, shortened).
+        spread_weight: metres of distance still to go that a metre of the posterior's spread
+            after the reading (:func:`expected_spread`) counts as: where the source is still
+            uncertain, the drone is farther from capture than the distance to the mass says.
         tight_radius: a posterior whose 90 % credible radius is within this [m] is chased directly.
         cells: the most probable cells that represent the posterior in the gain's computation.
         **kwargs: the iLQR expert's and the replanning loop's settings.
@@ -100,14 +184,16 @@ class InfoExpert(ILQRExpert):
     """
 
     def __init__(self, env, settings: ILQRSettings | None = None, *, reach: float = 3.0, progress_weight: float = 0.5,
-                 tight_radius: float = 2.0, cells: int = 48, **kwargs):
+                 spread_weight: float = 3.0, tight_radius: float = 2.0, cells: int = 48, **kwargs):
         super().__init__(env, settings, **kwargs)
-        for name, value in (("reach", reach), ("progress_weight", progress_weight), ("tight_radius", tight_radius)):
+        for name, value in (("reach", reach), ("progress_weight", progress_weight), ("spread_weight", spread_weight),
+                            ("tight_radius", tight_radius)):
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
         if isinstance(cells, bool) or not (isinstance(cells, (int, np.integer)) and cells >= 2):
             raise ValueError(f"cells must be an integer >= 2, got {cells!r}")
         self.reach, self.progress_weight, self.tight_radius, self.cells = float(reach), float(progress_weight), float(tight_radius), int(cells)
+        self.spread_weight = float(spread_weight)
         angles = np.arange(16) * (2.0 * np.pi / 16)
         ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
         self._offsets = np.concatenate([0.5 * self.reach * ring, self.reach * ring])  # [32, 2]
@@ -146,12 +232,14 @@ class InfoExpert(ILQRExpert):
         dwell = self.config.measurement_interval
         rates = dose_rate(candidates[:, None, :], points[None, :, :], strengths[None, :], frame.obstacles[slot][None, None],
                           frame.background[slot], min_distance=self.config.min_distance)
-        gain = information_gain(masses, rates * dwell)
         p = np.exp(masses - masses.max())
         p /= p.sum()
+        readings = _stabilised(rates * dwell)
+        gain = _pairwise_gain(p, readings)
+        spread = _spread_after(p, readings, points)
         here = (np.linalg.norm(points - position, axis=1) * p).sum()
         there = (np.linalg.norm(points[None] - candidates[:, None], axis=2) * p).sum(axis=1)
-        score = gain + self.progress_weight * (here - there)
+        score = gain + self.progress_weight * (here - there - self.spread_weight * spread)
         best = int(np.argmax(score))
         self.last_gains[slot] = gain[best]
         # The chosen point sets the direction; the goal lies as far along it as the posterior's

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from baselines import ILQRExpert, ILQRSettings, InfoExpert, OracleExpert
-from baselines.info_expert import information_gain
+from baselines.info_expert import expected_spread, information_gain
 from helpers import run_batch
 
 
@@ -20,6 +20,47 @@ def test_information_gain_is_zero_when_every_cell_predicts_alike_and_the_entropy
     np.testing.assert_allclose(apart, entropy, rtol=1e-6)
     between = information_gain(log_mass, np.array([[100.0, 110.0, 121.0]]))  # within a few sigma: partial
     assert 0.0 < between[0] < entropy
+
+
+def test_expected_spread_is_the_priors_when_every_cell_predicts_alike_and_zero_when_all_differ():
+    log_mass = np.log(np.array([0.5, 0.25, 0.25]))
+    points = np.array([[10.0, 4.0], [12.0, 4.0], [10.0, 7.0]])  # far from the origin: no cancellation
+    p = np.exp(log_mass)
+    prior = np.sqrt((p * ((points - p @ points) ** 2).sum(axis=1)).sum())
+    np.testing.assert_allclose(expected_spread(log_mass, np.full((1, 3), 100.0), points), prior, rtol=1e-12)
+    np.testing.assert_allclose(expected_spread(log_mass, np.array([[10.0, 1000.0, 100000.0]]), points), 0.0, atol=1e-9)
+    # cells 1 and 2 alike, cell 0 apart: what is left is the spread between 1 and 2, weighed by their mass
+    split = expected_spread(log_mass, np.array([[10.0, 100000.0, 100000.0]]), points)
+    pair = np.hypot(*(points[1] - points[2])) / 2  # two equal masses: each at half their distance from the mean
+    np.testing.assert_allclose(split, np.sqrt(0.5 * pair**2), rtol=1e-9)
+    between = expected_spread(log_mass, np.array([[100.0, 110.0, 121.0]]), points)
+    assert 0.0 < between[0] < prior
+
+
+def test_expected_spread_matches_the_spread_of_exact_posteriors_of_sampled_readings():
+    """From readings that leave the cells all blurred, partly told apart, or told apart, the
+    estimate is within a quarter (and 0.1 m) of the mean spread of the exact Poisson posteriors."""
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        points = rng.uniform(0, 10, size=(12, 2))
+        p = rng.dirichlet(np.ones(12))
+        for ratio in (1.1, 1.3, 1.6, 2.0):  # the counts' growth from one cell to the next
+            counts = 50.0 * ratio ** np.arange(12.0)
+            readings = rng.poisson(counts[rng.choice(12, size=20_000, p=p)])
+            loglik = readings[:, None] * np.log(counts)[None] - counts[None]
+            post = np.exp(loglik - loglik.max(axis=1, keepdims=True)) * p
+            post /= post.sum(axis=1, keepdims=True)
+            squared = ((points[None] - (post @ points)[:, None]) ** 2).sum(axis=2)
+            sampled = np.sqrt((post * squared).sum(axis=1).mean())
+            estimate = expected_spread(np.log(p), counts[None], points)[0]
+            assert abs(estimate - sampled) <= 0.25 * sampled + 0.1, (seed, ratio, estimate, sampled)
+
+
+def test_expected_spread_refuses_shapes_that_do_not_match():
+    with pytest.raises(ValueError, match="expected_counts"):
+        expected_spread(np.zeros(3), np.ones((2, 4)), np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="points"):
+        expected_spread(np.zeros(3), np.ones((2, 3)), np.zeros((4, 2)))
 
 
 def test_information_seeking_expert_measures_where_the_posterior_is_uncertain_then_chases():
