@@ -46,14 +46,8 @@ def information_gain(log_mass: np.ndarray, expected_counts: np.ndarray) -> np.nd
     Bhattacharyya form ``-sum_m p_m log sum_l p_l exp(-(u_m - u_l)^2 / 8)`` (Kolchinsky and
     Tracey 2017): zero when every cell predicts the same reading, ``H(p)`` when all differ.
     """
-    log_mass = np.asarray(log_mass, dtype=np.float64)
-    expected_counts = np.asarray(expected_counts, dtype=np.float64)
-    if expected_counts.ndim != 2 or expected_counts.shape[1] != log_mass.shape[0]:
-        raise ValueError(f"expected_counts must be [candidates, {log_mass.shape[0]}] (one column per cell), "
-                         f"got shape {expected_counts.shape}")
-    p = np.exp(log_mass - log_mass.max())
-    p /= p.sum()
-    return _pairwise_gain(p, _stabilised(expected_counts))
+    p, u = _masses_and_readings(log_mass, expected_counts)
+    return _gain_and_spread(p, u, np.zeros((len(p), 2)))[0]
 
 
 def expected_spread(log_mass: np.ndarray, expected_counts: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -66,24 +60,29 @@ def expected_spread(log_mass: np.ndarray, expected_counts: np.ndarray, points: n
     readings. In the variance-stabilised counts ``u`` (unit normal noise) the readings that cell
     ``m`` predicts weigh cell ``l`` by its likelihood averaged over them, ``p_l exp(-(u_m - u_l)^2
     / 4)`` (the overlap of two unit normals), and the result is the mean squared spread under
-    those weights, averaged over ``m`` by ``p_m``: one pass over the pairs of cells, as
-    :func:`information_gain`'s, instead of an integral over the readings. It equals the prior's
-    spread when every cell predicts the same reading and is zero when every reading tells the
-    cells apart; in between, against the mean spread of exact Poisson posteriors of sampled
-    readings, it is within about a quarter (a reading's tails, which blur cells a few sigma
-    apart, it counts only on average).
+    those weights, averaged over ``m`` by ``p_m``: one pass over the pairs of cells, the
+    information gain's, instead of an integral over the readings. It equals the prior's spread
+    when every cell predicts the same reading and is zero when every reading tells the cells
+    apart; in between, against the mean spread of exact Poisson posteriors of sampled readings,
+    it is within about a quarter (a reading's tails, which blur cells a few sigma apart, it
+    counts only on average).
     """
+    p, u = _masses_and_readings(log_mass, expected_counts)
+    points = np.asarray(points, dtype=np.float64)
+    if points.shape != (len(p), 2):
+        raise ValueError(f"points must be [{len(p)}, 2] (one centre per cell), got shape {points.shape}")
+    return _gain_and_spread(p, u, points)[1]
+
+
+def _masses_and_readings(log_mass, expected_counts) -> tuple[np.ndarray, np.ndarray]:
+    """The cells' normalised masses and the readings' variance-stabilised expectations, checked."""
     log_mass = np.asarray(log_mass, dtype=np.float64)
     expected_counts = np.asarray(expected_counts, dtype=np.float64)
-    points = np.asarray(points, dtype=np.float64)
     if expected_counts.ndim != 2 or expected_counts.shape[1] != log_mass.shape[0]:
         raise ValueError(f"expected_counts must be [candidates, {log_mass.shape[0]}] (one column per cell), "
                          f"got shape {expected_counts.shape}")
-    if points.shape != (log_mass.shape[0], 2):
-        raise ValueError(f"points must be [{log_mass.shape[0]}, 2] (one centre per cell), got shape {points.shape}")
     p = np.exp(log_mass - log_mass.max())
-    p /= p.sum()
-    return _spread_after(p, _stabilised(expected_counts), points)
+    return p / p.sum(), _stabilised(expected_counts)
 
 
 def _stabilised(expected_counts: np.ndarray) -> np.ndarray:
@@ -93,11 +92,14 @@ def _stabilised(expected_counts: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _spread_after(p, u, points):
-    """:func:`expected_spread` from the cells' masses ``p`` ``[M]``, stabilised readings ``u``
-    ``[C, M]`` and centres ``[M, 2]``; compiled for :func:`_pairwise_gain`'s reason. The centres
-    are taken about the prior's mean, so that the variance's difference of moments does not
-    cancel at the arena's coordinates; each pair's weight, being symmetric, is computed once."""
+def _gain_and_spread(p, u, points):
+    """:func:`information_gain` and :func:`expected_spread` ``[C]`` each, from the cells' masses
+    ``p`` ``[M]``, stabilised readings ``u`` ``[C, M]`` and centres ``[M, 2]``, in one pass over
+    the pairs of cells. Compiled, since numpy's ``[C, M, M]`` temporaries cost twice the
+    arithmetic at the sizes the expert asks for (34 candidates, 48 cells); each pair's weights,
+    being symmetric, are computed once, and the spread's ``exp(-d^2 / 4)`` is the square of the
+    gain's ``exp(-d^2 / 8)``. The centres are taken about the prior's mean, so that the
+    variance's difference of moments does not cancel at the arena's coordinates."""
     candidates, cells = u.shape
     mean_x, mean_y = 0.0, 0.0
     for m in range(cells):
@@ -106,11 +108,14 @@ def _spread_after(p, u, points):
     x = points[:, 0] - mean_x
     y = points[:, 1] - mean_y
     r2 = x * x + y * y
+    gain = np.empty(candidates)
     spread = np.empty(candidates)
-    # per predicting cell m: the weights' sum and first and second moments
-    weight, first_x, first_y, second = np.empty(cells), np.empty(cells), np.empty(cells), np.empty(cells)
+    # per cell m: the Bhattacharyya overlap, and the spread's weights' sum and moments
+    overlap, weight = np.empty(cells), np.empty(cells)
+    first_x, first_y, second = np.empty(cells), np.empty(cells), np.empty(cells)
     for c in range(candidates):
         for m in range(cells):  # the pair (m, m): exp(0)
+            overlap[m] = p[m]
             weight[m] = p[m]
             first_x[m] = p[m] * x[m]
             first_y[m] = p[m] * y[m]
@@ -118,7 +123,10 @@ def _spread_after(p, u, points):
         for m in range(cells):
             for k in range(m + 1, cells):
                 d = u[c, m] - u[c, k]
-                w = math.exp(-0.25 * d * d)
+                w = math.exp(-0.125 * d * d)
+                overlap[m] += p[k] * w
+                overlap[k] += p[m] * w
+                w *= w
                 wk, wm = p[k] * w, p[m] * w
                 weight[m] += wk
                 first_x[m] += wk * x[k]
@@ -128,37 +136,14 @@ def _spread_after(p, u, points):
                 first_x[k] += wm * x[m]
                 first_y[k] += wm * y[m]
                 second[k] += wm * r2[m]
-        total = 0.0
+        information, squared = 0.0, 0.0
         for m in range(cells):
+            information -= p[m] * math.log(overlap[m])
             mx, my = first_x[m] / weight[m], first_y[m] / weight[m]
-            total += p[m] * max(second[m] / weight[m] - mx * mx - my * my, 0.0)
-        spread[c] = math.sqrt(total)
-    return spread
-
-
-@njit(cache=True)
-def _pairwise_gain(p, u):
-    """:func:`information_gain` from the cells' masses ``p`` ``[M]`` and stabilised readings ``u``
-    ``[C, M]``; compiled, since numpy's ``[C, M, M]`` temporaries cost twice the arithmetic at
-    the sizes the expert asks for (34 candidates, 48 cells), and each pair's overlap, being
-    symmetric, is computed once."""
-    candidates, cells = u.shape
-    gain = np.empty(candidates)
-    overlap = np.empty(cells)
-    for c in range(candidates):
-        for m in range(cells):
-            overlap[m] = p[m]  # the pair (m, m): exp(0)
-        for m in range(cells):
-            for k in range(m + 1, cells):
-                d = u[c, m] - u[c, k]
-                w = math.exp(-0.125 * d * d)
-                overlap[m] += p[k] * w
-                overlap[k] += p[m] * w
-        total = 0.0
-        for m in range(cells):
-            total -= p[m] * math.log(overlap[m])
-        gain[c] = total
-    return gain
+            squared += p[m] * max(second[m] / weight[m] - mx * mx - my * my, 0.0)
+        gain[c] = information
+        spread[c] = math.sqrt(squared)
+    return gain, spread
 
 
 class InfoExpert(ILQRExpert):
@@ -234,9 +219,7 @@ class InfoExpert(ILQRExpert):
                           frame.background[slot], min_distance=self.config.min_distance)
         p = np.exp(masses - masses.max())
         p /= p.sum()
-        readings = _stabilised(rates * dwell)
-        gain = _pairwise_gain(p, readings)
-        spread = _spread_after(p, readings, points)
+        gain, spread = _gain_and_spread(p, _stabilised(rates * dwell), points)
         here = (np.linalg.norm(points - position, axis=1) * p).sum()
         there = (np.linalg.norm(points[None] - candidates[:, None], axis=2) * p).sum(axis=1)
         score = gain + self.progress_weight * (here - there - self.spread_weight * spread)

@@ -56,6 +56,25 @@ def test_expected_spread_matches_the_spread_of_exact_posteriors_of_sampled_readi
             assert abs(estimate - sampled) <= 0.25 * sampled + 0.1, (seed, ratio, estimate, sampled)
 
 
+def test_the_compiled_pass_over_pairs_equals_the_formulas_evaluated_directly():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        cells, candidates = rng.integers(2, 50), rng.integers(1, 35)
+        log_mass = np.log(rng.dirichlet(np.ones(cells)))
+        counts = rng.uniform(1, 500, size=(candidates, cells))
+        points = rng.uniform(0, 20, size=(cells, 2))
+        p = np.exp(log_mass)
+        u = 2 * np.sqrt(counts + 0.375)
+        gap = u[:, :, None] - u[:, None, :]  # [C, M, M]
+        gain = -(p * np.log((p * np.exp(-gap**2 / 8)).sum(axis=2))).sum(axis=1)
+        weights = p * np.exp(-gap**2 / 4)
+        weights /= weights.sum(axis=2, keepdims=True)
+        squared = ((points[None, None] - (weights @ points)[:, :, None]) ** 2).sum(axis=3)
+        spread = np.sqrt(((weights * squared).sum(axis=2) * p).sum(axis=1))
+        np.testing.assert_allclose(information_gain(log_mass, counts), gain, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(expected_spread(log_mass, counts, points), spread, rtol=1e-8, atol=1e-7)
+
+
 def test_expected_spread_refuses_shapes_that_do_not_match():
     with pytest.raises(ValueError, match="expected_counts"):
         expected_spread(np.zeros(3), np.ones((2, 4)), np.zeros((3, 2)))
