@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -32,7 +32,7 @@ from baselines.ilqr_expert import ILQRExpert
 from drone_rad_env.interface import Frame, Posterior
 from drone_rad_env.radiation import dose_rate
 
-__all__ = ["ORACLE_LOOP", "InfoExpert", "OracleExpert", "expected_spread", "information_gain"]
+__all__ = ["ORACLE_LOOP", "CandidateScores", "InfoExpert", "OracleExpert", "expected_spread", "information_gain"]
 
 
 def information_gain(log_mass: np.ndarray, expected_counts: np.ndarray) -> np.ndarray:
@@ -47,7 +47,7 @@ def information_gain(log_mass: np.ndarray, expected_counts: np.ndarray) -> np.nd
     Tracey 2017): zero when every cell predicts the same reading, ``H(p)`` when all differ.
     """
     p, u = _masses_and_readings(log_mass, expected_counts)
-    return _gain_and_spread(p, u, np.zeros((len(p), 2)))[0]
+    return _gain_and_spread(p, u, np.zeros((len(p), 2)), False)[0]
 
 
 def expected_spread(log_mass: np.ndarray, expected_counts: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -63,24 +63,33 @@ def expected_spread(log_mass: np.ndarray, expected_counts: np.ndarray, points: n
     those weights, averaged over ``m`` by ``p_m``: one pass over the pairs of cells, the
     information gain's, instead of an integral over the readings. It equals the prior's spread
     when every cell predicts the same reading and is zero when every reading tells the cells
-    apart; in between, against the mean spread of exact Poisson posteriors of sampled readings,
-    it is within about a quarter (a reading's tails, which blur cells a few sigma apart, it
-    counts only on average).
+    apart; in between, against the root mean square spread of exact Poisson posteriors of
+    sampled readings, it is within a quarter and 0.1 m (a reading's tails, which blur cells a few
+    sigma apart, it counts only on average: where the cells lie a few sigma apart it reads low,
+    a few centimetres against a decimetre).
     """
     p, u = _masses_and_readings(log_mass, expected_counts)
     points = np.asarray(points, dtype=np.float64)
     if points.shape != (len(p), 2):
         raise ValueError(f"points must be [{len(p)}, 2] (one centre per cell), got shape {points.shape}")
-    return _gain_and_spread(p, u, points)[1]
+    if not np.isfinite(points).all():
+        raise ValueError("points must be finite")
+    return _gain_and_spread(p, u, points, True)[1]
 
 
 def _masses_and_readings(log_mass, expected_counts) -> tuple[np.ndarray, np.ndarray]:
     """The cells' normalised masses and the readings' variance-stabilised expectations, checked."""
     log_mass = np.asarray(log_mass, dtype=np.float64)
     expected_counts = np.asarray(expected_counts, dtype=np.float64)
+    if log_mass.ndim != 1 or not len(log_mass):
+        raise ValueError(f"log_mass must be [cells] with at least one cell, got shape {log_mass.shape}")
+    if np.isnan(log_mass).any() or np.isposinf(log_mass).any() or not np.isfinite(log_mass).any():
+        raise ValueError("log_mass must be finite or -inf (a cell without mass), with at least one finite cell")
     if expected_counts.ndim != 2 or expected_counts.shape[1] != log_mass.shape[0]:
         raise ValueError(f"expected_counts must be [candidates, {log_mass.shape[0]}] (one column per cell), "
                          f"got shape {expected_counts.shape}")
+    if not (np.isfinite(expected_counts).all() and (expected_counts >= 0).all()):
+        raise ValueError("expected_counts must be finite and non-negative")
     p = np.exp(log_mass - log_mass.max())
     return p / p.sum(), _stabilised(expected_counts)
 
@@ -92,14 +101,16 @@ def _stabilised(expected_counts: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _gain_and_spread(p, u, points):
-    """:func:`information_gain` and :func:`expected_spread` ``[C]`` each, from the cells' masses
-    ``p`` ``[M]``, stabilised readings ``u`` ``[C, M]`` and centres ``[M, 2]``, in one pass over
-    the pairs of cells. Compiled, since numpy's ``[C, M, M]`` temporaries cost twice the
-    arithmetic at the sizes the expert asks for (34 candidates, 48 cells); each pair's weights,
-    being symmetric, are computed once, and the spread's ``exp(-d^2 / 4)`` is the square of the
-    gain's ``exp(-d^2 / 8)``. The centres are taken about the prior's mean, so that the
-    variance's difference of moments does not cancel at the arena's coordinates."""
+def _gain_and_spread(p, u, points, with_spread):
+    """:func:`information_gain` and :func:`expected_spread` ``[C]`` each (the spread only
+    ``with_spread``, else zeros), from the cells' masses ``p`` ``[M]``, stabilised readings ``u``
+    ``[C, M]`` and centres ``[M, 2]``, in one pass over the pairs of cells. Compiled, since numpy's
+    ``[C, M, M]`` temporaries cost twice the arithmetic at the sizes the expert asks for (34
+    candidates, 48 cells); each pair's weights, being symmetric, are computed once, and the
+    spread's ``exp(-d^2 / 4)`` is the square of the gain's ``exp(-d^2 / 8)``. A cell without mass
+    adds nothing to either sum, so it is skipped where its own weights, which may underflow to
+    zero, would divide. The centres are taken about the prior's mean, so that the difference of
+    moments loses no precision wherever the arena lies."""
     candidates, cells = u.shape
     mean_x, mean_y = 0.0, 0.0
     for m in range(cells):
@@ -109,7 +120,7 @@ def _gain_and_spread(p, u, points):
     y = points[:, 1] - mean_y
     r2 = x * x + y * y
     gain = np.empty(candidates)
-    spread = np.empty(candidates)
+    spread = np.zeros(candidates)
     # per cell m: the Bhattacharyya overlap, and the spread's weights' sum and moments
     overlap, weight = np.empty(cells), np.empty(cells)
     first_x, first_y, second = np.empty(cells), np.empty(cells), np.empty(cells)
@@ -126,6 +137,8 @@ def _gain_and_spread(p, u, points):
                 w = math.exp(-0.125 * d * d)
                 overlap[m] += p[k] * w
                 overlap[k] += p[m] * w
+                if not with_spread:
+                    continue
                 w *= w
                 wk, wm = p[k] * w, p[m] * w
                 weight[m] += wk
@@ -138,12 +151,33 @@ def _gain_and_spread(p, u, points):
                 second[k] += wm * r2[m]
         information, squared = 0.0, 0.0
         for m in range(cells):
+            if p[m] == 0.0:
+                continue
             information -= p[m] * math.log(overlap[m])
-            mx, my = first_x[m] / weight[m], first_y[m] / weight[m]
-            squared += p[m] * max(second[m] / weight[m] - mx * mx - my * my, 0.0)
+            if with_spread:
+                mx, my = first_x[m] / weight[m], first_y[m] / weight[m]
+                squared += p[m] * max(second[m] / weight[m] - mx * mx - my * my, 0.0)
         gain[c] = information
         spread[c] = math.sqrt(squared)
     return gain, spread
+
+
+class CandidateScores(NamedTuple):
+    """What :meth:`InfoExpert.candidate_scores` weighs, per candidate point ``[C]`` (``here`` a number)."""
+
+    candidates: np.ndarray
+    """``[C, 2]`` the points [m] where the next reading can be taken (inside the arena's margins,
+    outside every obstacle's safety disc)."""
+    gain: np.ndarray
+    """the information gain [nats] of a reading there (:func:`information_gain`)."""
+    spread: np.ndarray
+    """the posterior's spread [m] a reading there would leave (:func:`expected_spread`)."""
+    here: float
+    """the posterior's expected distance [m] from the drone."""
+    there: np.ndarray
+    """the posterior's expected distance [m] from each point."""
+    score: np.ndarray
+    """``gain + progress_weight * (here - there - spread_weight * spread)``: the best is flown to."""
 
 
 class InfoExpert(ILQRExpert):
@@ -197,8 +231,9 @@ class InfoExpert(ILQRExpert):
                 target[loose[row]] = self._most_informative(slot, frame, posterior.row(row))
         return target
 
-    def _most_informative(self, slot: int, frame: Frame, posterior: Posterior) -> np.ndarray:
-        """The candidate point of the best score for one slot."""
+    def candidate_scores(self, slot: int, frame: Frame, posterior: Posterior) -> CandidateScores | None:
+        """Where the next reading of one slot can be taken, and what each point is worth (None
+        when the posterior has no cell with mass to weigh)."""
         position = frame.state[slot, :2]
         # where the next reading can be taken: about where the drone's momentum carries it in
         # one interval, give or take what its acceleration adds
@@ -209,7 +244,7 @@ class InfoExpert(ILQRExpert):
         top = np.argsort(log_mass)[::-1][: self.cells]
         top = top[np.isfinite(log_mass[top])]
         if not len(top):  # no cell the prior allows (an arena full of obstacles): nothing to weigh
-            return frame.estimate[slot]
+            return None
         nx = posterior.cell_x.shape[1]
         points = np.stack([posterior.cell_x[0, top % nx], posterior.cell_y[0, top // nx]], axis=1)
         strengths = posterior.strength[0].ravel()[top]
@@ -219,16 +254,24 @@ class InfoExpert(ILQRExpert):
                           frame.background[slot], min_distance=self.config.min_distance)
         p = np.exp(masses - masses.max())
         p /= p.sum()
-        gain, spread = _gain_and_spread(p, _stabilised(rates * dwell), points)
+        gain, spread = _gain_and_spread(p, _stabilised(rates * dwell), points, True)
         here = (np.linalg.norm(points - position, axis=1) * p).sum()
         there = (np.linalg.norm(points[None] - candidates[:, None], axis=2) * p).sum(axis=1)
         score = gain + self.progress_weight * (here - there - self.spread_weight * spread)
-        best = int(np.argmax(score))
-        self.last_gains[slot] = gain[best]
+        return CandidateScores(candidates, gain, spread, float(here), there, score)
+
+    def _most_informative(self, slot: int, frame: Frame, posterior: Posterior) -> np.ndarray:
+        """The goal toward the candidate point of the best score, for one slot."""
+        scores = self.candidate_scores(slot, frame, posterior)
+        if scores is None:
+            return frame.estimate[slot]
+        best = int(np.argmax(scores.score))
+        self.last_gains[slot] = scores.gain[best]
+        position, here = frame.state[slot, :2], scores.here
         # The chosen point sets the direction; the goal lies as far along it as the posterior's
         # mass (its expected distance), so that the drone flies as fast toward it as it would to
         # the source itself, and the next reading (a second on) lands on the way.
-        offset = candidates[best] - position
+        offset = scores.candidates[best] - position
         length = max(float(np.hypot(*offset)), 1e-9)
         goal = position + offset / length * max(length, here)
         return self._safe_goal(goal[None], frame.bounds[slot : slot + 1], frame.obstacles[slot : slot + 1])[0]

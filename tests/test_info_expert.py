@@ -75,11 +75,53 @@ def test_the_compiled_pass_over_pairs_equals_the_formulas_evaluated_directly():
         np.testing.assert_allclose(expected_spread(log_mass, counts, points), spread, rtol=1e-8, atol=1e-7)
 
 
-def test_expected_spread_refuses_shapes_that_do_not_match():
+def test_expected_spread_and_gain_refuse_what_they_cannot_weigh():
     with pytest.raises(ValueError, match="expected_counts"):
         expected_spread(np.zeros(3), np.ones((2, 4)), np.zeros((3, 2)))
     with pytest.raises(ValueError, match="points"):
         expected_spread(np.zeros(3), np.ones((2, 3)), np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="points"):
+        expected_spread(np.zeros(2), np.ones((1, 2)), np.array([[0.0, 1.0], [np.nan, 2.0]]))
+    for log_mass in (np.zeros(0), np.zeros((2, 2)), np.array([0.0, np.nan]), np.array([np.inf, 0.0]), np.full(2, -np.inf)):
+        with pytest.raises(ValueError, match="log_mass"):
+            information_gain(log_mass, np.ones((1, log_mass.shape[-1] if log_mass.ndim else 1)))
+    for counts in (np.array([[1.0, -1.0]]), np.array([[1.0, np.nan]]), np.array([[np.inf, 1.0]])):
+        with pytest.raises(ValueError, match="expected_counts"):
+            information_gain(np.zeros(2), counts)
+
+
+def test_cells_without_mass_change_nothing_even_where_their_weights_underflow():
+    counts = np.array([[10.0, 1000.0, 5000.0]])  # readings hundreds of sigma apart: every weight underflows
+    points = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 4.0]])
+    for log_mass in (np.array([0.0, -np.inf, -np.inf]), np.array([0.0, -800.0, -900.0])):
+        assert information_gain(log_mass, counts)[0] == 0.0  # one cell holds it all: nothing to learn
+        assert expected_spread(log_mass, counts, points)[0] == 0.0
+    two = np.array([np.log(0.5), np.log(0.5), -np.inf])
+    np.testing.assert_allclose(information_gain(two, counts), np.log(2.0), rtol=1e-12)
+    np.testing.assert_allclose(expected_spread(two, counts, points), 0.0, atol=1e-12)
+
+
+def test_the_expert_scores_each_candidate_by_gain_progress_and_the_spread_left():
+    env = gym.make("DroneRad-v4")
+    shipped = InfoExpert(env)
+    spread_only, gain_only = InfoExpert(env, spread_weight=1e6), InfoExpert(env, progress_weight=0.0)
+    obs, info = env.reset(seed=3)
+    torn = 0  # readings where the most informative point is not the one that leaves the least spread
+    while True:
+        action, _ = shipped.predict(obs)
+        if info["new_reading"] and info["estimate_radius"] > shipped.tight_radius:
+            frame = shipped.view.frame(obs)
+            posterior = shipped.view.posterior().row(np.array([0])).row(0)
+            ref = shipped.candidate_scores(0, frame, posterior)
+            assert np.isfinite(ref.score).all() and len(ref.candidates) == 34
+            np.testing.assert_allclose(ref.score, ref.gain + 0.5 * (ref.here - ref.there - 3.0 * ref.spread), rtol=1e-12)
+            assert np.argmax(spread_only.candidate_scores(0, frame, posterior).score) == np.argmin(ref.spread)
+            assert np.argmax(gain_only.candidate_scores(0, frame, posterior).score) == np.argmax(ref.gain)
+            torn += np.argmax(ref.gain) != np.argmin(ref.spread)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert torn >= 1  # so the weights decide something
 
 
 def test_information_seeking_expert_measures_where_the_posterior_is_uncertain_then_chases():
