@@ -84,6 +84,8 @@ class GuidanceSettings:
             obstacle and inside the walls, at every step of the backup flight.
         shield_horizon: how long [s] the backup flight is checked; the drone must be at rest by then.
         backup_gain: the backup's braking law ``a = -k v`` [1/s] (saturated at ``max_accel``).
+        shield_follow: with the goal layer, how long [s] the shield may follow the expert's plan
+            before its backup brakes, where braking at once fails (0: braking alone).
         residual: the command is a correction added to a chase of the belief's estimate
             (:func:`chase_acceleration`) instead of the whole acceleration.
         chase_braking: the deceleration [m/s^2] the chase plans its approach speed with.
@@ -118,6 +120,7 @@ class GuidanceSettings:
     shield_margin: float = 0.25
     shield_horizon: float = 2.5
     backup_gain: float = 3.0
+    shield_follow: float = 2.0
     residual: bool = False
     chase_braking: float = 2.5
     chase_speed: float = 6.0
@@ -140,7 +143,7 @@ class GuidanceSettings:
             raise ValueError(f"GuidanceSettings.layer must be one of {list(LAYERS)}, got {self.layer!r}")
         if self.goal_expert not in GOAL_EXPERTS:
             raise ValueError(f"GuidanceSettings.goal_expert must be one of {list(GOAL_EXPERTS)}, got {self.goal_expert!r}")
-        number_fields(self, skip=("residual", "safety", "chase_stiffness", "layer", "goal_expert"), chase_lag=0.0)
+        number_fields(self, skip=("residual", "safety", "chase_stiffness", "layer", "goal_expert"), chase_lag=0.0, shield_follow=0.0)
         if self.chase_stiffness is not None:
             object.__setattr__(self, "chase_stiffness",
                                finite_number(self.chase_stiffness, "GuidanceSettings.chase_stiffness", low=0.0, strict=True))
@@ -458,9 +461,58 @@ def _backup_clear(state, thrust, moment, obstacles, bounds, required, p, gains, 
     return ok and math.hypot(trial[3], trial[4]) <= _STOPPED
 
 
+@numba.njit(cache=True, inline="always")
+def _track(state, step, plan_states, plan_controls, plan_gains, hold, hover_thrust, held, low, high):
+    """The control the iLQR expert flies at control step ``step`` of its plan (its tracking law,
+    :meth:`~baselines.ILQRExpert._control`): at each plan step the feedforward plus the gain times
+    the state's error, ``held`` for the plan step; past the plan's end, its end held at hover."""
+    if step % hold == 0:
+        k = step // hold
+        last = plan_controls.shape[0] - 1
+        reference = plan_states[min(k, last + 1)]
+        for r in range(2):
+            if k > last:
+                value = hover_thrust if r == 0 else 0.0
+                row = plan_gains[last, r]
+            else:
+                value = plan_controls[k, r]
+                row = plan_gains[k, r]
+            for j in range(6):
+                value += row[j] * (state[j] - reference[j])
+            held[r] = value
+    return min(max(held[0], low[0]), high[0]), min(max(held[1], low[1]), high[1])
+
+
+@numba.njit(cache=True, inline="always")
+def _plan_clear(state, thrust, moment, step, follow, plan_states, plan_controls, plan_gains, hold, hover_thrust, held,
+                obstacles, bounds, required, p, gains, low, high, dt, substeps, horizon, backup_gain, max_accel, trial,
+                trial_held):
+    """Whether flying ``(thrust, moment)`` for one step from ``state``, then the expert's plan from
+    control step ``step`` for ``follow`` steps (its held control ``held`` carried on), then the
+    backup for ``horizon - 1`` steps keeps ``required`` from every surface and ends at rest."""
+    trial[:] = state
+    trial_held[:] = held
+    rk4_step(trial, thrust, moment, dt, substeps, p, trial)
+    ok = _clearance(state[0], state[1], trial, obstacles, bounds) >= required
+    k = 0
+    while ok and k < follow + horizon - 1:
+        if k < follow:
+            f, m = _track(trial, step + k, plan_states, plan_controls, plan_gains, hold, hover_thrust, trial_held, low, high)
+        else:
+            cx, cy = _backup_accel(trial, backup_gain, max_accel)
+            f, m = _flown_control(trial, cx, cy, p, gains, low, high)
+        x0, y0 = trial[0], trial[1]
+        rk4_step(trial, f, m, dt, substeps, p, trial)
+        ok = _clearance(x0, y0, trial, obstacles, bounds) >= required
+        k += 1
+    return ok and math.hypot(trial[3], trial[4]) <= _STOPPED
+
+
 @numba.njit(cache=True)
 def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains, low, high, dt, substeps, horizon, margin,
-                  backup_gain, max_accel, blends, controls):
+                  backup_gain, max_accel, blends, controls, plans, plan_states, plan_controls, plan_gains, plan_steps,
+                  plan_held, hold, hover_thrust, follow, committed, commit_states, commit_controls, commit_gains,
+                  commit_steps, commit_held):
     """Thrust and moment ``controls`` ``[n, 2]`` for the commands ``commands`` ``[n, 2]`` (accelerations,
     or with ``given_controls`` thrust and moment themselves), each flown only if braking from the
     state it leads to (the backup) stays clear and comes to rest. Clear is ``margin`` from every
@@ -475,8 +527,18 @@ def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains,
     ``max_accel``): a planner whose way round an obstacle grazes it would otherwise be held
     there, braking, for ever (the acceleration layer's barrier turns such a command aside
     before the shield, :func:`escape_deadlock`). Returns how many rows were changed.
+
+    With ``plans`` (the goal layer: the command is the iLQR expert's control), a command whose
+    braking fails is also flown if the expert's plan, followed for ``follow`` steps from there
+    (``plan_steps`` the plan's next control step, ``plan_held`` the held control), then the
+    backup, stays clear and comes to rest: braking straight on fails where a plan turns round
+    an obstacle. That flight, once checked, is the row's committed backup (``committed`` its
+    steps of plan left, the plan copied into ``commit_*``): when nothing passes at a later step,
+    the drone flies the committed plan on, then brakes, which was checked safe from the state it
+    is now in. A command passed by braking commits braking (``committed`` 0).
     """
     trial = np.empty(6)
+    trial_held = np.empty(2)
     changed = 0
     for i in range(states.shape[0]):
         state = states[i]
@@ -498,14 +560,34 @@ def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains,
                              horizon, backup_gain, max_accel, trial):
                 passed = True
                 break
+        planned = False
+        if plans and not (passed and b == 0):  # the command itself, followed by its plan
+            if _plan_clear(state, commands[i, 0], commands[i, 1], plan_steps[i], follow, plan_states[i], plan_controls[i],
+                           plan_gains[i], hold, hover_thrust, plan_held[i], obstacles[i], bounds[i], required, p, gains,
+                           low, high, dt, substeps, horizon, backup_gain, max_accel, trial, trial_held):
+                thrust, moment = commands[i, 0], commands[i, 1]
+                passed, planned, b = True, True, 0
+                committed[i] = follow
+                commit_states[i], commit_controls[i], commit_gains[i] = plan_states[i], plan_controls[i], plan_gains[i]
+                commit_steps[i] = plan_steps[i]
+                commit_held[i] = plan_held[i]
         if not passed and given_controls and math.hypot(state[3], state[4]) < _STOPPED:
             nx, ny = _away(state, obstacles[i], bounds[i])
             thrust, moment = _flown_control(state, bx + 0.5 * max_accel * nx, by + 0.5 * max_accel * ny, p, gains, low, high)
             passed = _backup_clear(state, thrust, moment, obstacles[i], bounds[i], required, p, gains, low, high, dt,
                                    substeps, horizon, backup_gain, max_accel, trial)
             b = 1  # (a change of the command)
-        if not passed:
+        if not passed and plans and committed[i] > 0:  # the committed plan, checked at an earlier step
+            thrust, moment = _track(state, commit_steps[i], commit_states[i], commit_controls[i], commit_gains[i], hold,
+                                    hover_thrust, commit_held[i], low, high)
+            commit_steps[i] += 1
+            committed[i] -= 1
+        elif not passed:
             thrust, moment = backup_thrust, backup_moment
+            if plans:
+                committed[i] = 0
+        elif plans and not planned:
+            committed[i] = 0  # braking from here was checked
         if not (passed and b == 0):
             changed += 1
         controls[i, 0], controls[i, 1] = thrust, moment
@@ -531,14 +613,34 @@ class _Shielded:
         self._blends = np.array(_BLENDS)
         self.shielded = 0  # how many commands the shield has changed
 
-    def _shield(self, states, obstacles, bounds, commands: np.ndarray, given_controls: bool) -> np.ndarray:
-        """Environment actions for ``commands`` (accelerations, or thrust and moment), shielded."""
+    def _shield(self, states, obstacles, bounds, commands: np.ndarray, given_controls: bool, plans=None) -> np.ndarray:
+        """Environment actions for ``commands`` (accelerations, or thrust and moment), shielded;
+        ``plans``: the goal layer's :class:`_Plans`, whose plans a command may follow."""
         control = np.empty_like(commands)
+        p = _NO_PLANS if plans is None else plans
         self.shielded += _shield_batch(
             states, obstacles, bounds, np.ascontiguousarray(commands), given_controls, self._params_array, self._gains_array,
             self._low, self._high, self.config.control_period, self.config.physics_substeps, self._horizon,
-            self.settings.shield_margin, self.settings.backup_gain, self.settings.max_accel, self._blends, control)
+            self.settings.shield_margin, self.settings.backup_gain, self.settings.max_accel, self._blends, control,
+            plans is not None, p.states, p.controls, p.gains, p.steps, p.held, p.hold, p.hover_thrust, p.follow,
+            p.committed, p.commit_states, p.commit_controls, p.commit_gains, p.commit_steps, p.commit_held)
         return control_to_action(control, self.config.params).astype(np.float32)
+
+
+class _Plans:
+    """The iLQR expert's plans as the shield reads them, one row per slot, and each row's
+    committed backup (:func:`_shield_batch`): the plan a checked flight follows, and its steps left."""
+
+    def __init__(self, n: int, horizon: int, hold: int, hover_thrust: float, follow: int):
+        self.hold, self.hover_thrust, self.follow = hold, hover_thrust, follow
+        self.states, self.controls, self.gains = np.zeros((n, horizon + 1, 6)), np.zeros((n, horizon, 2)), np.zeros((n, horizon, 2, 6))
+        self.steps, self.held = np.zeros(n, dtype=np.int64), np.zeros((n, 2))
+        self.committed = np.zeros(n, dtype=np.int64)
+        self.commit_states, self.commit_controls, self.commit_gains = np.zeros_like(self.states), np.zeros_like(self.controls), np.zeros_like(self.gains)
+        self.commit_steps, self.commit_held = np.zeros(n, dtype=np.int64), np.zeros((n, 2))
+
+
+_NO_PLANS = _Plans(0, 1, 1, 0.0, 0)
 
 
 class GuidanceLayer(_Shielded):
@@ -616,6 +718,7 @@ class GoalLayer(_Shielded):
     def __init__(self, env, settings: GuidanceSettings | None = None, gains: PDGains | None = None):
         super().__init__(env, settings, gains)
         self.expert = _GOAL_EXPERTS[self.settings.goal_expert](env)
+        self._plans: _Plans | None = None
 
     def act(self, observation: np.ndarray, command) -> np.ndarray:
         """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]`` (read at readings).
@@ -630,11 +733,28 @@ class GoalLayer(_Shielded):
         if len(command) != len(frame.state):
             raise ValueError(f"the goal layer got {len(command)} commands for {len(frame.state)} observations")
         self.expert.offset = np.minimum(frame.credible_radius, self.settings.goal_reach)[:, None] * command
+        restart, replanned = self.expert._restarts(frame), self.expert.replans(frame)
         action = self.expert.act(frame)
         if not self.settings.safety:
             return action
+        self._read_plans(frame, restart, replanned)
         states, obstacles, bounds = _frame_arrays(frame)
-        return self._shield(states, obstacles, bounds, action_to_control(action, self.config.params), True)
+        return self._shield(states, obstacles, bounds, action_to_control(action, self.config.params), True, self._plans)
+
+    def _read_plans(self, frame: Frame, restart: np.ndarray, replanned: np.ndarray) -> None:
+        """The expert's new plans, where it replanned, and where its next control step and held
+        control stand; a restarted row's committed backup is braking."""
+        n, expert = len(frame.state), self.expert
+        if self._plans is None or len(self._plans.steps) != n:
+            follow = int(round(self.settings.shield_follow / self.config.control_period))
+            self._plans = _Plans(n, expert.settings.horizon, expert._hold, float(expert.model.hover_control[0]), follow)
+        plans = self._plans
+        plans.committed[restart] = 0
+        for i in np.flatnonzero(replanned):
+            plan = expert.last_results[i]
+            plans.states[i], plans.controls[i], plans.gains[i] = plan.states, plan.controls, plan.gains
+        plans.steps[:] = expert._steps  # the next control step of each plan
+        plans.held[:] = expert._held[:n]
 
 
 def make_layer(env, settings: GuidanceSettings | None = None) -> GuidanceLayer | GoalLayer:

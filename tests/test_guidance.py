@@ -1,5 +1,7 @@
 """agents.guidance: the action layer, its safety filter, deadlock escape, shield and residual chase."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -295,15 +297,35 @@ def test_a_lazy_command_is_asked_for_only_when_a_row_replans_and_flies_the_same(
 ], ids=["shielded-1000016", "cluttered-1000199"])
 def test_the_shipped_goal_layer_backs_away_from_an_obstacle_it_starts_beside(scene):
     """A drone at rest a few centimetres outside the shield's clearance of an obstacle, the source
-    behind it (where two trained agents stopped, replayed): the iLQR's way round grazes the
-    obstacle, the shield refuses it, and the drone first backs away; without that, in both
-    scenes, it braked there at every step until the time limit."""
+    behind it (where two trained agents stopped, replayed). With the shield braking alone, the
+    iLQR's way round grazes the obstacle, the shield refuses it, and the drone first backs away;
+    without that, in both scenes, it braked there at every step until the time limit. With the
+    shipped shield, which follows the plan, the way round is checked clear and flown."""
     from agents.evaluation.told import TellTheSource
 
-    env = TellTheSource(gym.make_vec("DroneRad-v4", num_envs=1, scenario=scene, vectorization_mode="vector_entry_point"))
-    wrapped = GuidanceVectorWrapper(env, _shipped_settings())
-    assert causes_of_flight(wrapped, lambda obs: np.zeros((1, 2)), seed=0)[0] == "capture"
-    assert wrapped.layer.shielded >= 1
+    for follow in (0.0, None):
+        env = TellTheSource(gym.make_vec("DroneRad-v4", num_envs=1, scenario=scene, vectorization_mode="vector_entry_point"))
+        settings = _shipped_settings()
+        settings = settings if follow is None else dataclasses.replace(settings, shield_follow=follow)
+        wrapped = GuidanceVectorWrapper(env, settings)
+        assert causes_of_flight(wrapped, lambda obs: np.zeros((1, 2)), seed=0)[0] == "capture"
+        if follow == 0.0:
+            assert wrapped.layer.shielded >= 1
+
+
+def test_the_goal_layers_shield_follows_the_plan_where_braking_straight_on_would_refuse_it():
+    """In cluttered scenes the shield braking alone changes the InfoExpert's controls hundreds of
+    times (its way round an obstacle, braked straight on, would hit it); following the plan
+    before braking it changes next to none, and no drone collides either way."""
+    changed = {}
+    for follow in (0.0, 2.0):
+        settings = dataclasses.replace(_shipped_settings(), shield_follow=follow)
+        env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v4", num_envs=32, tier="cluttered",
+                                                 vectorization_mode="vector_entry_point"), settings)
+        causes = causes_of_flight(env, lambda obs: np.zeros((32, 2)), seed=9_000_000)
+        assert "collision" not in causes.tolist() and "out_of_arena" not in causes.tolist()
+        changed[follow] = env.layer.shielded
+    assert changed[0.0] >= 50 and changed[2.0] <= changed[0.0] / 10, changed
 
 
 def test_layers_are_made_by_the_settings():
