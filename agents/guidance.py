@@ -37,6 +37,14 @@ wall and comes to rest within ``shield_horizon``; otherwise a blend of the comma
 backup's, or the backup itself. Since the backup was checked safe from the state the previous
 step led to, one always exists: the drone is kept clear whatever the policy commands, which
 the tests check with random full-scale commands.
+
+Braking straight on fails where a planner's way turns round an obstacle at speed. The goal
+layer's shield therefore also flies its expert's control if following the expert's plan for
+``shield_follow`` seconds, then braking, stays clear and comes to rest. That flight, once
+checked, is the drone's committed backup: when nothing passes at a later step, the drone flies
+the committed plan on (the plan the check followed, kept when the expert replans), then
+brakes. Both continue a flight checked from the state they start in, so one backup still
+always exists.
 """
 
 from __future__ import annotations
@@ -442,26 +450,6 @@ def _flown_control(state, ax, ay, p, gains, low, high):
 
 
 @numba.njit(cache=True, inline="always")
-def _backup_clear(state, thrust, moment, obstacles, bounds, required, p, gains, low, high, dt, substeps, horizon,
-                  backup_gain, max_accel, trial):
-    """Whether flying ``(thrust, moment)`` for one step from ``state`` and then the backup (braking
-    to rest) for ``horizon - 1`` steps keeps ``required`` from every wall and obstacle surface and
-    ends at rest (the flight is left in ``trial``)."""
-    trial[:] = state
-    rk4_step(trial, thrust, moment, dt, substeps, p, trial)
-    ok = _clearance(state[0], state[1], trial, obstacles, bounds) >= required
-    k = 1
-    while ok and k < horizon:
-        cx, cy = _backup_accel(trial, backup_gain, max_accel)
-        f, m = _flown_control(trial, cx, cy, p, gains, low, high)
-        x0, y0 = trial[0], trial[1]
-        rk4_step(trial, f, m, dt, substeps, p, trial)
-        ok = _clearance(x0, y0, trial, obstacles, bounds) >= required
-        k += 1
-    return ok and math.hypot(trial[3], trial[4]) <= _STOPPED
-
-
-@numba.njit(cache=True, inline="always")
 def _track(state, step, plan_states, plan_controls, plan_gains, hold, hover_thrust, held, low, high):
     """The control the iLQR expert flies at control step ``step`` of its plan (its tracking law,
     :meth:`~baselines.ILQRExpert._control`): at each plan step the feedforward plus the gain times
@@ -484,12 +472,14 @@ def _track(state, step, plan_states, plan_controls, plan_gains, hold, hover_thru
 
 
 @numba.njit(cache=True, inline="always")
-def _plan_clear(state, thrust, moment, step, follow, plan_states, plan_controls, plan_gains, hold, hover_thrust, held,
-                obstacles, bounds, required, p, gains, low, high, dt, substeps, horizon, backup_gain, max_accel, trial,
-                trial_held):
+def _flight_clear(state, thrust, moment, step, follow, plan_states, plan_controls, plan_gains, hold, hover_thrust, held,
+                  obstacles, bounds, required, p, gains, low, high, dt, substeps, horizon, backup_gain, max_accel, trial,
+                  trial_held):
     """Whether flying ``(thrust, moment)`` for one step from ``state``, then the expert's plan from
-    control step ``step`` for ``follow`` steps (its held control ``held`` carried on), then the
-    backup for ``horizon - 1`` steps keeps ``required`` from every surface and ends at rest."""
+    control step ``step`` for ``follow`` steps (its held control ``held`` carried on; none when
+    ``follow`` is 0), then the backup (braking to rest) for ``horizon - 1`` steps keeps
+    ``required`` from every wall and obstacle surface and ends at rest (the flight is left in
+    ``trial``)."""
     trial[:] = state
     trial_held[:] = held
     rk4_step(trial, thrust, moment, dt, substeps, p, trial)
@@ -539,6 +529,8 @@ def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains,
     """
     trial = np.empty(6)
     trial_held = np.empty(2)
+    # the plan that a check of braking alone does not read
+    no_states, no_controls, no_gains, no_held = np.zeros((2, 6)), np.zeros((1, 2)), np.zeros((1, 2, 6)), np.zeros(2)
     changed = 0
     for i in range(states.shape[0]):
         state = states[i]
@@ -556,15 +548,17 @@ def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains,
             else:
                 ax, ay = w * commands[i, 0] + (1.0 - w) * bx, w * commands[i, 1] + (1.0 - w) * by
                 thrust, moment = _flown_control(state, ax, ay, p, gains, low, high)
-            if _backup_clear(state, thrust, moment, obstacles[i], bounds[i], required, p, gains, low, high, dt, substeps,
-                             horizon, backup_gain, max_accel, trial):
+            if _flight_clear(state, thrust, moment, 0, 0, no_states, no_controls, no_gains, 1, 0.0, no_held, obstacles[i],
+                             bounds[i], required, p, gains, low, high, dt, substeps, horizon, backup_gain, max_accel,
+                             trial, trial_held):
                 passed = True
                 break
         planned = False
         if plans and not (passed and b == 0):  # the command itself, followed by its plan
-            if _plan_clear(state, commands[i, 0], commands[i, 1], plan_steps[i], follow, plan_states[i], plan_controls[i],
-                           plan_gains[i], hold, hover_thrust, plan_held[i], obstacles[i], bounds[i], required, p, gains,
-                           low, high, dt, substeps, horizon, backup_gain, max_accel, trial, trial_held):
+            if _flight_clear(state, commands[i, 0], commands[i, 1], plan_steps[i], follow, plan_states[i],
+                             plan_controls[i], plan_gains[i], hold, hover_thrust, plan_held[i], obstacles[i], bounds[i],
+                             required, p, gains, low, high, dt, substeps, horizon, backup_gain, max_accel, trial,
+                             trial_held):
                 thrust, moment = commands[i, 0], commands[i, 1]
                 passed, planned, b = True, True, 0
                 committed[i] = follow
@@ -574,8 +568,9 @@ def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains,
         if not passed and given_controls and math.hypot(state[3], state[4]) < _STOPPED:
             nx, ny = _away(state, obstacles[i], bounds[i])
             thrust, moment = _flown_control(state, bx + 0.5 * max_accel * nx, by + 0.5 * max_accel * ny, p, gains, low, high)
-            passed = _backup_clear(state, thrust, moment, obstacles[i], bounds[i], required, p, gains, low, high, dt,
-                                   substeps, horizon, backup_gain, max_accel, trial)
+            passed = _flight_clear(state, thrust, moment, 0, 0, no_states, no_controls, no_gains, 1, 0.0, no_held,
+                                   obstacles[i], bounds[i], required, p, gains, low, high, dt, substeps, horizon,
+                                   backup_gain, max_accel, trial, trial_held)
             b = 1  # (a change of the command)
         if not passed and plans and committed[i] > 0:  # the committed plan, checked at an earlier step
             thrust, moment = _track(state, commit_steps[i], commit_states[i], commit_controls[i], commit_gains[i], hold,
