@@ -69,6 +69,7 @@ __all__ = ["GuidanceSettings", "GuidanceLayer", "GoalLayer", "GuidanceWrapper", 
            "chase_acceleration", "escape_deadlock", "make_layer", "safe_acceleration"]
 
 _MIN_GAP = 1e-3  # [m] the barrier's distance is floored here, where its square root would be singular
+_MAX_FOLLOW = 10.0  # [s] the longest plan-following a shield's check flies (twice the paper's 5 s plan)
 
 
 LAYERS = ("acceleration", "goal")
@@ -93,7 +94,8 @@ class GuidanceSettings:
         shield_horizon: how long [s] the backup flight is checked; the drone must be at rest by then.
         backup_gain: the backup's braking law ``a = -k v`` [1/s] (saturated at ``max_accel``).
         shield_follow: with the goal layer, how long [s] the shield may follow the expert's plan
-            before its backup brakes, where braking at once fails (0: braking alone).
+            before its backup brakes, where braking at once fails (0: braking alone; at most
+            10 s; rounded to whole control periods).
         residual: the command is a correction added to a chase of the belief's estimate
             (:func:`chase_acceleration`) instead of the whole acceleration.
         chase_braking: the deceleration [m/s^2] the chase plans its approach speed with.
@@ -152,6 +154,9 @@ class GuidanceSettings:
         if self.goal_expert not in GOAL_EXPERTS:
             raise ValueError(f"GuidanceSettings.goal_expert must be one of {list(GOAL_EXPERTS)}, got {self.goal_expert!r}")
         number_fields(self, skip=("residual", "safety", "chase_stiffness", "layer", "goal_expert"), chase_lag=0.0, shield_follow=0.0)
+        if self.shield_follow > _MAX_FOLLOW:
+            raise ValueError(f"GuidanceSettings.shield_follow must be at most {_MAX_FOLLOW} s (past a plan's end the "
+                             f"expert holds it: following longer checks nothing more), got {self.shield_follow}")
         if self.chase_stiffness is not None:
             object.__setattr__(self, "chase_stiffness",
                                finite_number(self.chase_stiffness, "GuidanceSettings.chase_stiffness", low=0.0, strict=True))
@@ -498,6 +503,16 @@ def _flight_clear(state, thrust, moment, step, follow, plan_states, plan_control
     return ok and math.hypot(trial[3], trial[4]) <= _STOPPED
 
 
+@numba.njit(cache=True, inline="always")
+def _braking_clear(state, thrust, moment, obstacles, bounds, required, p, gains, low, high, dt, substeps, horizon,
+                   backup_gain, max_accel, trial, no_plan):
+    """:func:`_flight_clear` with braking alone after the first step (``no_plan``: the unread
+    plan's placeholders ``(states, controls, gains, held)``)."""
+    return _flight_clear(state, thrust, moment, 0, 0, no_plan[0], no_plan[1], no_plan[2], 1, 0.0, no_plan[3], obstacles,
+                         bounds, required, p, gains, low, high, dt, substeps, horizon, backup_gain, max_accel, trial,
+                         no_plan[3])
+
+
 @numba.njit(cache=True)
 def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains, low, high, dt, substeps, horizon, margin,
                   backup_gain, max_accel, blends, controls, plans, plan_states, plan_controls, plan_gains, plan_steps,
@@ -529,8 +544,7 @@ def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains,
     """
     trial = np.empty(6)
     trial_held = np.empty(2)
-    # the plan that a check of braking alone does not read
-    no_states, no_controls, no_gains, no_held = np.zeros((2, 6)), np.zeros((1, 2)), np.zeros((1, 2, 6)), np.zeros(2)
+    no_plan = (np.zeros((2, 6)), np.zeros((1, 2)), np.zeros((1, 2, 6)), np.zeros(2))  # what braking alone does not read
     changed = 0
     for i in range(states.shape[0]):
         state = states[i]
@@ -548,13 +562,12 @@ def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains,
             else:
                 ax, ay = w * commands[i, 0] + (1.0 - w) * bx, w * commands[i, 1] + (1.0 - w) * by
                 thrust, moment = _flown_control(state, ax, ay, p, gains, low, high)
-            if _flight_clear(state, thrust, moment, 0, 0, no_states, no_controls, no_gains, 1, 0.0, no_held, obstacles[i],
-                             bounds[i], required, p, gains, low, high, dt, substeps, horizon, backup_gain, max_accel,
-                             trial, trial_held):
+            if _braking_clear(state, thrust, moment, obstacles[i], bounds[i], required, p, gains, low, high, dt, substeps,
+                              horizon, backup_gain, max_accel, trial, no_plan):
                 passed = True
                 break
         planned = False
-        if plans and not (passed and b == 0):  # the command itself, followed by its plan
+        if plans and follow > 0 and not (passed and b == 0):  # the command itself, followed by its plan
             if _flight_clear(state, commands[i, 0], commands[i, 1], plan_steps[i], follow, plan_states[i],
                              plan_controls[i], plan_gains[i], hold, hover_thrust, plan_held[i], obstacles[i], bounds[i],
                              required, p, gains, low, high, dt, substeps, horizon, backup_gain, max_accel, trial,
@@ -568,9 +581,8 @@ def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains,
         if not passed and given_controls and math.hypot(state[3], state[4]) < _STOPPED:
             nx, ny = _away(state, obstacles[i], bounds[i])
             thrust, moment = _flown_control(state, bx + 0.5 * max_accel * nx, by + 0.5 * max_accel * ny, p, gains, low, high)
-            passed = _flight_clear(state, thrust, moment, 0, 0, no_states, no_controls, no_gains, 1, 0.0, no_held,
-                                   obstacles[i], bounds[i], required, p, gains, low, high, dt, substeps, horizon,
-                                   backup_gain, max_accel, trial, trial_held)
+            passed = _braking_clear(state, thrust, moment, obstacles[i], bounds[i], required, p, gains, low, high, dt,
+                                    substeps, horizon, backup_gain, max_accel, trial, no_plan)
             b = 1  # (a change of the command)
         if not passed and plans and committed[i] > 0:  # the committed plan, checked at an earlier step
             thrust, moment = _track(state, commit_steps[i], commit_states[i], commit_controls[i], commit_gains[i], hold,

@@ -295,7 +295,7 @@ def test_a_lazy_command_is_asked_for_only_when_a_row_replans_and_flies_the_same(
     Scenario(source=(-2.5, 3.6), start=(1.01, 6.16), obstacles=((-0.05, 6.15, 0.8, 9.0),), strength=2.0e4),
     Scenario(source=(0.28, 1.95), start=(-0.3, 6.02), obstacles=((0.65, 5.93, 0.86),), strength=2.0e4),
 ], ids=["shielded-1000016", "cluttered-1000199"])
-def test_the_shipped_goal_layer_backs_away_from_an_obstacle_it_starts_beside(scene):
+def test_the_goal_layer_leaves_an_obstacle_it_starts_beside(scene):
     """A drone at rest a few centimetres outside the shield's clearance of an obstacle, the source
     behind it (where two trained agents stopped, replayed). With the shield braking alone, the
     iLQR's way round grazes the obstacle, the shield refuses it, and the drone first backs away;
@@ -328,6 +328,49 @@ def test_the_goal_layers_shield_follows_the_plan_where_braking_straight_on_would
     assert changed[0.0] >= 50 and changed[2.0] <= changed[0.0] / 10, changed
 
 
+def test_the_shields_tracking_law_is_the_experts():
+    """The shield follows a plan with the iLQR expert's own tracking law: at every control step of
+    a flight, and past the plan's end, it gives the expert's held control, and a plan copied at
+    a replan gives the expert's next controls while the expert keeps it."""
+    from agents.guidance import _track
+    from baselines import ILQRExpert
+    from drone_rad_env.simulation import action_to_control
+
+    env = gym.make_vec("DroneRad-v4", num_envs=1, tier="cluttered", vectorization_mode="vector_entry_point")
+    expert = ILQRExpert(env)
+    view = EnvView(env)
+    params = expert.params
+    low, high = action_to_control(-np.ones(2), params), action_to_control(np.ones(2), params)
+    hover = float(expert.model.hover_control[0])
+    obs, _ = env.reset(seed=3)
+    copy, compared = None, 0
+    for _ in range(300):
+        frame = view.frame(obs)
+        replanned = expert.replans(frame)[0]
+        action = expert.act(frame)
+        step, plan = int(expert._steps[0]) - 1, expert.last_results[0]
+        held = expert._held[0].copy() if step % expert._hold else np.zeros(2)  # (recomputed at a plan step)
+        _track(frame.state[0], step, plan.states, plan.controls, plan.gains, expert._hold, hover, held, low, high)
+        np.testing.assert_allclose(held, expert._held[0], rtol=1e-12, atol=1e-12)
+        late = np.zeros(2)  # past the plan's end: its end held at hover, as the expert holds it
+        _track(frame.state[0], expert._hold * (len(plan.controls) + 3), plan.states, plan.controls, plan.gains,
+               expert._hold, hover, late, low, high)
+        np.testing.assert_allclose(late, expert.model.hover_control + plan.gains[-1] @ (frame.state[0] - plan.states[-1]),
+                                   rtol=1e-12, atol=1e-12)
+        control = action_to_control(action[0], params)  # what the env flies (float32 actions)
+        if copy is not None and not replanned:
+            flown = _track(frame.state[0], copy[3], *copy[:3], expert._hold, hover, copy[4], low, high)
+            np.testing.assert_allclose(flown, control, rtol=1e-5, atol=1e-5)
+            copy[3] += 1
+            compared += 1
+        else:
+            copy = [plan.states.copy(), plan.controls.copy(), plan.gains.copy(), int(expert._steps[0]), expert._held[0].copy()]
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated[0] or truncated[0]:
+            break
+    assert compared >= 20
+
+
 def test_layers_are_made_by_the_settings():
     env = gym.make("DroneRad-v4")
     assert type(make_layer(env, GuidanceSettings())) is GuidanceLayer
@@ -345,6 +388,9 @@ def test_guidance_layer_validation():
         GuidanceSettings(max_accel=-1.0)
     with pytest.raises(ValueError, match="braking"):
         GuidanceSettings(braking=float("nan"))
+    for follow in (-0.5, 10.5, float("inf")):
+        with pytest.raises(ValueError, match="shield_follow"):
+            GuidanceSettings(shield_follow=follow)
     with pytest.raises(ValueError, match="DroneRad"):
         GuidanceLayer(gym.make("CartPole-v1"))
 
