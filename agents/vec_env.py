@@ -138,6 +138,7 @@ class IntervalVecEnv(VectorEnvAdapter):
     interval's summed reward. The vector envs run with ``AutoresetMode.DISABLED``: a
     sub-environment that ends within the interval waits, as it ended, for the interval's end,
     and is reset then, so that every sub-environment's readings stay in step with the others'.
+    The time limit must fall on a reading: ``max_episode_steps`` a multiple of the interval.
 
     Args:
         envs: DroneRad vector envs (``autoreset_mode=AutoresetMode.DISABLED``), side by side.
@@ -157,6 +158,12 @@ class IntervalVecEnv(VectorEnvAdapter):
             raise ValueError(f"the vector envs of an IntervalVecEnv must read at the same control steps, got intervals of "
                              f"{sorted(intervals)} steps")
         self.steps_per_interval = intervals.pop()
+        for env in self.envs:
+            limit = int(env.unwrapped.config.max_episode_steps)
+            if limit % self.steps_per_interval:
+                raise ValueError(f"an IntervalVecEnv needs max_episode_steps a multiple of the measurement interval's "
+                                 f"{self.steps_per_interval} steps (a time limit inside an interval would end episodes "
+                                 f"on an observation between readings, which the policy never decides on), got {limit}")
 
     def step_wait(self):
         observations, rewards, dones, infos = [], [], [], []

@@ -95,11 +95,13 @@ def test_the_interval_vec_env_needs_envs_that_do_not_reset_themselves():
         IntervalVecEnv([env], GuidanceSettings(layer="goal"))
 
 
-def test_the_interval_vec_env_refuses_groups_that_read_at_other_steps_or_two_layers():
+def test_the_interval_vec_env_refuses_groups_that_read_at_other_steps_a_limit_between_readings_or_two_layers():
     from agents.guidance import GuidanceVectorWrapper
 
     goals = GuidanceSettings(layer="goal")
     with pytest.raises(ValueError, match="same control steps"):
         make_vec_env([(2, {}), (2, {"measurement_interval": 2.0})], seed=1, goals=goals)
+    with pytest.raises(ValueError, match="max_episode_steps a multiple of the measurement interval's 10 steps.*got 295"):
+        make_vec_env([(2, {}), (2, {"max_episode_steps": 295})], seed=1, goals=goals)
     with pytest.raises(ValueError, match="not both"):
         make_vec_env(2, goals=goals, wrap=lambda env: GuidanceVectorWrapper(env, goals))
