@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--output", default="runs/ppo", help="run folder (default: runs/ppo)")
     train.add_argument("--tensorboard", action="store_true", help="log to OUTPUT/tb")
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
-    train.add_argument("--verbose", type=int, default=1,
+    train.add_argument("--verbose", type=int, default=1, choices=(0, 1),
                        help="1 prints the held-out success rate and mean reward at each evaluation (sb3) or each "
                             "iteration's mean return (rllib), 0 nothing but the final line (default: 1)")
     train.set_defaults(run=_train)

@@ -154,6 +154,9 @@ class GuidanceSettings:
         if self.goal_expert not in GOAL_EXPERTS:
             raise ValueError(f"GuidanceSettings.goal_expert must be one of {list(GOAL_EXPERTS)}, got {self.goal_expert!r}")
         number_fields(self, skip=("residual", "safety", "chase_stiffness", "layer", "goal_expert"), chase_lag=0.0, shield_follow=0.0)
+        if self.max_tilt >= 0.5 * math.pi:
+            raise ValueError(f"GuidanceSettings.max_tilt must be below pi/2 rad (a roll of pi/2 holds no weight up), "
+                             f"got {self.max_tilt}")
         if self.shield_follow > _MAX_FOLLOW:
             raise ValueError(f"GuidanceSettings.shield_follow must be at most {_MAX_FOLLOW} s (past a plan's end the "
                              f"expert holds it: following longer checks nothing more), got {self.shield_follow}")
@@ -611,6 +614,8 @@ class _Shielded:
         if not isinstance(self.settings, GuidanceSettings):
             raise ValueError(f"settings must be a GuidanceSettings, got {type(self.settings).__name__}")
         s = self.settings
+        if gains is not None and not isinstance(gains, PDGains):
+            raise ValueError(f"gains must be a PDGains, got {type(gains).__name__}")
         self.gains = PDGains(max_tilt=s.max_tilt, kp_theta=s.attitude_kp, kv_theta=s.attitude_kv) if gains is None else gains
         self._horizon = max(int(math.ceil(self.settings.shield_horizon / self.config.control_period - 1e-9)), 1)
         params = self.config.params
@@ -667,7 +672,7 @@ class GuidanceLayer(_Shielded):
     def act(self, observation: np.ndarray, command: np.ndarray) -> np.ndarray:
         """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]``."""
         frame = self.view.frame(observation)
-        accel = self.settings.max_accel * np.clip(np.asarray(command, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
+        accel = self.settings.max_accel * _commands(command, len(frame.state))
         if self.settings.residual:
             accel = np.clip(accel + chase_acceleration(frame, self.settings), -self.settings.max_accel, self.settings.max_accel)
         params = self.config.params
@@ -678,6 +683,20 @@ class GuidanceLayer(_Shielded):
         accel = _escape_batch(states, obstacles, bounds, accel, _filter_batch(states, obstacles, bounds, accel, self._settings_array),
                               self._settings_array)
         return self._shield(states, obstacles, bounds, accel, False)
+
+
+def _commands(command, n: int) -> np.ndarray:
+    """A layer's commands ``[n, 2]`` as floats clipped to [-1, 1], or a ``ValueError`` naming what is
+    wrong with them (as the env refuses a non-finite action, a layer refuses a non-finite command)."""
+    try:
+        values = np.asarray(command, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"a layer's command must be numbers [n, 2], got {command!r}") from None
+    if values.size != 2 * n or values.shape[-1:] != (2,):
+        raise ValueError(f"a layer's command must be [{n}, 2] for {n} observations, got shape {values.shape}")
+    if not np.isfinite(values).all():
+        raise ValueError(f"a layer's command must be finite, got {command!r}")
+    return np.clip(values.reshape(n, 2), -1.0, 1.0)
 
 
 class _Offset:
@@ -736,9 +755,7 @@ class GoalLayer(_Shielded):
         frame = self.view.frame(observation)
         if callable(command):
             command = command() if self.expert.replans(frame).any() else np.zeros((len(frame.state), 2))
-        command = np.clip(np.asarray(command, dtype=np.float64).reshape(-1, 2), -1.0, 1.0)
-        if len(command) != len(frame.state):
-            raise ValueError(f"the goal layer got {len(command)} commands for {len(frame.state)} observations")
+        command = _commands(command, len(frame.state))
         self.expert.offset = np.minimum(frame.credible_radius, self.settings.goal_reach)[:, None] * command
         restart, replanned = self.expert._restarts(frame), self.expert.replans(frame)
         action = self.expert.act(frame)

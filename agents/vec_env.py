@@ -176,7 +176,7 @@ class IntervalVecEnv(VectorEnvAdapter):
             batch_infos: list[dict[str, Any]] = [{} for _ in range(n)]
             for _ in range(self.steps_per_interval):
                 obs, reward, terminated, truncated, info = env.step(layer.act(obs, commands))
-                total += reward  # (0 for the ended ones, which wait)
+                total += reward.astype(np.float32)  # (0 for the ended ones, which wait; SB3's float32)
                 now = terminated | truncated
                 for i in np.flatnonzero(now):
                     batch_infos[i] = _episode_end(info, obs, terminated, truncated, i)

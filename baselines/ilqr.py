@@ -153,6 +153,8 @@ def _option_values(owner: str, max_iterations: Any, tolerance: Any, line_search_
                    regularization_factor: Any, prune_guesses: Any) -> dict[str, Any]:
     """The solver parameters validated and normalised; errors name ``owner.field``."""
     try:
+        if isinstance(line_search_steps, (str, bytes)):  # ("1" would iterate over its characters)
+            raise TypeError
         steps = tuple(float(a) for a in line_search_steps)
     except (TypeError, ValueError):
         raise ValueError(f"{owner}.line_search_steps must be a sequence of numbers, got {line_search_steps!r}") from None

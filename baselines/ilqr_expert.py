@@ -47,7 +47,9 @@ class ILQRExpert(ReplanningExpert):
                 f"control_period ({self.config.control_period} s)"
             )
         self._hold = round(ratio)
-        self.detours = detours
+        if not isinstance(detours, (bool, np.bool_)):
+            raise ValueError(f"detours must be a bool, got {detours!r}")
+        self.detours = bool(detours)
         self.dynamics = self.settings.make_dynamics(self.params)
 
     def _allocate(self, n: int) -> None:

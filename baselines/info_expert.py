@@ -31,6 +31,7 @@ from baselines.ilqr import ILQRSettings
 from baselines.ilqr_expert import ILQRExpert
 from drone_rad_env.interface import Frame, Posterior
 from drone_rad_env.radiation import dose_rate
+from drone_rad_env.validation import finite_number, integer
 
 __all__ = ["ORACLE_LOOP", "CandidateScores", "InfoExpert", "OracleExpert", "expected_spread", "information_gain"]
 
@@ -205,14 +206,11 @@ class InfoExpert(ILQRExpert):
     def __init__(self, env, settings: ILQRSettings | None = None, *, reach: float = 3.0, progress_weight: float = 0.5,
                  spread_weight: float = 3.0, tight_radius: float = 2.0, cells: int = 48, **kwargs):
         super().__init__(env, settings, **kwargs)
-        for name, value in (("reach", reach), ("progress_weight", progress_weight), ("spread_weight", spread_weight),
-                            ("tight_radius", tight_radius)):
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
-        if isinstance(cells, bool) or not (isinstance(cells, (int, np.integer)) and cells >= 2):
-            raise ValueError(f"cells must be an integer >= 2, got {cells!r}")
-        self.reach, self.progress_weight, self.tight_radius, self.cells = float(reach), float(progress_weight), float(tight_radius), int(cells)
-        self.spread_weight = float(spread_weight)
+        self.reach, self.progress_weight, self.spread_weight, self.tight_radius = (
+            finite_number(value, name, low=0.0) for name, value in (
+                ("reach", reach), ("progress_weight", progress_weight), ("spread_weight", spread_weight),
+                ("tight_radius", tight_radius)))
+        self.cells = integer(cells, "cells", 2)
         angles = np.arange(16) * (2.0 * np.pi / 16)
         ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
         self._offsets = np.concatenate([0.5 * self.reach * ring, self.reach * ring])  # [32, 2]

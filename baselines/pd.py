@@ -61,6 +61,8 @@ class PDGains:
 
     def __post_init__(self) -> None:
         number_fields(self)
+        if self.max_tilt >= 0.5 * math.pi:
+            raise ValueError(f"PDGains.max_tilt must be below pi/2 rad (a roll of pi/2 holds no weight up), got {self.max_tilt}")
 
     def attitude_array(self) -> np.ndarray:
         """``[kp_theta, kv_theta, max_tilt, max_climb_accel, max_sink_accel]``, the form :func:`attitude_control` takes."""

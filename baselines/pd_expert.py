@@ -35,6 +35,8 @@ class PDExpert(ReplanningExpert):
     """
 
     def __init__(self, env, gains: PDGains | None = None, **kwargs):
+        if gains is not None and not isinstance(gains, PDGains):
+            raise ValueError(f"gains must be a PDGains, got {type(gains).__name__}")
         super().__init__(env, **kwargs)
         self.gains = PDGains() if gains is None else gains
 

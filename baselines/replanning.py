@@ -28,6 +28,7 @@ from numba import njit
 from drone_rad_env.dynamics import PlanarQuadrotor
 from drone_rad_env.interface import EnvView, Frame
 from drone_rad_env.simulation import control_to_action
+from drone_rad_env.validation import finite_number
 
 __all__ = ["ReplanningExpert"]
 
@@ -67,14 +68,14 @@ class ReplanningExpert:
         wall_margin: float = 0.8,
         obstacle_margin: float = 0.7,
     ):
+        epsilon, delta, exploration_step, wall_margin, obstacle_margin = (
+            finite_number(value, name, low=0.0) for name, value in (
+                ("epsilon", epsilon), ("delta", delta), ("exploration_step", exploration_step),
+                ("wall_margin", wall_margin), ("obstacle_margin", obstacle_margin)))
         self.view = EnvView(env)
         self.config, self.layout = self.view.config, self.view.layout
         self.params = self.config.params
         self.model = PlanarQuadrotor(self.params)
-        for name, value in (("epsilon", epsilon), ("delta", delta), ("exploration_step", exploration_step),
-                            ("wall_margin", wall_margin), ("obstacle_margin", obstacle_margin)):
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
         self.epsilon, self.delta = epsilon, delta
         self.exploration_step = exploration_step
         self.wall_margin, self.obstacle_margin = wall_margin, obstacle_margin

@@ -65,7 +65,7 @@ from numba import njit, prange
 
 from drone_rad_env.parallel import PARALLEL_BATCH, parallel_is_safe, serial_and_parallel
 from drone_rad_env.radiation import MIN_DISTANCE, chord_with_gradient, inside_obstacle
-from drone_rad_env.validation import number_range
+from drone_rad_env.validation import number_array, number_range
 
 __all__ = [
     "BeliefSettings",
@@ -1565,22 +1565,48 @@ information either way, and their squares stay finite."""
 
 
 def _finite_array(value, name: str, shape=None) -> np.ndarray:
-    try:
-        kind = np.asarray(value).dtype.kind
-    except ValueError:  # rows of different lengths
-        raise ValueError(f"{name} must be an array of numbers (rows of one length), got {value!r}") from None
-    if kind not in "biuf":  # complex numbers, strings and objects are not
-        raise ValueError(f"{name} must be real numbers, got {value!r}")
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be numbers, got {value!r}") from None
+    """``value`` as a float64 array of real numbers (:func:`~drone_rad_env.validation.number_array`:
+    no booleans, complex numbers, strings or ragged rows; NaN and infinities are left to the
+    caller), broadcast to ``shape`` when given, or a ``ValueError`` naming ``name``."""
+    array = number_array(value, name)
     if shape is not None:
         try:
             array = np.broadcast_to(array, shape)
         except ValueError:
             raise ValueError(f"{name} must have shape {shape} (or broadcast to it), got {array.shape}") from None
     return array
+
+
+def _valid_array(value) -> np.ndarray:
+    """``valid`` as a bool array, or a ``ValueError``: numbers, strings and objects are not cast to
+    booleans (``0.2`` and ``"no"`` would both read as True)."""
+    try:
+        array = np.asarray(value)
+    except ValueError:  # rows of different lengths
+        raise ValueError(f"valid must be booleans (a bool array of the readings' shape), got {value!r}") from None
+    if array.dtype != np.bool_:
+        raise ValueError(f"valid must be booleans (a bool array of the readings' shape), got dtype {array.dtype}: {value!r}")
+    return array
+
+
+_PSD_TOLERANCE = 1.0e-9
+"""How far ``xy^2`` may exceed ``xx yy`` in a path covariance, relative to the larger variance squared (rounding)."""
+
+
+def _positive_semidefinite(spread: np.ndarray) -> np.ndarray:
+    """Whether each covariance ``(xx, xy, yy)`` of ``spread`` ``[..., 3]`` is positive semi-definite:
+    ``xx >= 0``, ``yy >= 0`` and ``xy^2 <= xx yy`` up to :data:`_PSD_TOLERANCE` of ``max(xx, yy)^2``
+    (checked scaled by the larger variance, so huge and tiny ones neither overflow nor underflow). An
+    infinite variance needs a finite ``xy``, and the other variance positive unless ``xy = 0``."""
+    xx, xy, yy = spread[..., 0], spread[..., 1], spread[..., 2]
+    big = np.maximum(xx, yy)
+    finite = np.isfinite(big)
+    with np.errstate(over="ignore", under="ignore", invalid="ignore", divide="ignore"):
+        scale = np.where(finite & (big > 0), big, 1.0)
+        a, b, c = xx / scale, yy / scale, xy / scale
+        bounded = c * c - a * b <= _PSD_TOLERANCE
+    unbounded = np.isfinite(xy) & ((xy == 0) | (np.minimum(xx, yy) > 0))
+    return (xx >= 0) & (yy >= 0) & np.where(finite, np.where(big > 0, bounded, xy == 0), unbounded)
 
 
 def estimate_sources(
@@ -1606,9 +1632,11 @@ def estimate_sources(
     Args:
         positions: measurement positions ``[B, n, 2]`` [m] (each reading's mean position); a NaN
             position is a missing reading, one farther than 1e6 m outside the arena counts as that far.
+            Every array argument holds real numbers: booleans, complex numbers and strings are refused.
         readings: readings ``[B, n]`` [cps], count rates over ``dwell``; a NaN reading is a
             missing one and is left out.
-        valid: which readings to use ``[B, n]`` (a padded history); all finite ones when None.
+        valid: which readings to use ``[B, n]`` (a padded history), a bool array: numbers and
+            strings are refused, not cast; all finite ones when None.
         background: known background ``[B]`` or scalar [cps], finite and non-negative.
         obstacles: known obstacles ``[B, K, 4]`` or ``[K, 4]``, rows ``(x, y, radius, mu)``.
         arena: ``(x_min, x_max, ceiling)`` ``[3]`` or ``[B, 3]`` (an :class:`~drone_rad_env.Arena` too).
@@ -1617,7 +1645,9 @@ def estimate_sources(
         dwell: integration time of one reading [s], positive.
         path_variance: for readings that average the dose along a path, the spread of the path's
             points about the reading's position: their covariance ``[B, n, 3]`` ``(xx, xy, yy)``
-            [m^2], or its trace ``[B, n]`` (spread evenly across the two axes).
+            [m^2], positive semi-definite (``xx, yy >= 0``, ``xy^2 <= xx yy`` to 1e-9 of the larger
+            variance squared), or its trace ``[B, n]`` (spread evenly across the two axes), non-negative.
+            Variances above 1e12 m^2 count as 1e12 (``xy`` then held within ``sqrt(xx yy)``).
         path_ends: where each reading's path began and ended ``[B, n, 4]`` ``(x0, y0, x1, y1)``
             [m]; with attenuating obstacles the transmission is averaged along the path (the
             reading's own position twice when None).
@@ -1633,8 +1663,10 @@ def estimate_sources(
         A batched :class:`SourceEstimate`.
 
     Raises:
-        ValueError: malformed shapes, numbers that are not real, a non-finite or negative
-            background, ``dwell <= 0``, an infinite reading or position, a non-finite obstacle row or attenuation, a NaN path
+        ValueError: malformed shapes, numbers that are not real (booleans included), a ``valid``
+            that is not booleans, a non-finite or negative
+            background, ``dwell <= 0``, an infinite reading or position, a non-finite obstacle row or attenuation, a NaN,
+            negative or not positive semi-definite path
             variance, path rows whose weights do not sum to 1, a negative reading, a bad strength
             range (also one the prior's margin widens beyond floats), an arena too large or too
             small to grid, or a ``min_distance`` that is not positive or larger than the arena, each named.
@@ -1696,7 +1728,18 @@ def estimate_sources(
             raise ValueError(f"path_variance must have shape [B, n] (the variance) or [B, n, 3] (xx, xy, yy), got {spread.shape}")
         if np.isnan(spread).any() or (spread[..., 0] < 0).any() or (spread[..., 2] < 0).any():
             raise ValueError("path_variance must be non-negative numbers (no NaN)")
-        paths[..., PATH_A + PATH_XX : PATH_A + PATH_YY + 1] = np.minimum(spread, 1e12)
+        semidefinite = _positive_semidefinite(spread)
+        if not semidefinite.all():
+            b, i = np.argwhere(~semidefinite)[0]
+            raise ValueError("path_variance must be positive semi-definite covariances (xx, xy, yy): xx >= 0, yy >= 0 and "
+                             f"xy^2 <= xx * yy (to {_PSD_TOLERANCE:g} of the larger variance squared), got {tuple(float(v) for v in spread[b, i])} "
+                             f"for reading {int(i)} of problem {int(b)}")
+        held = np.minimum(spread, 1e12)
+        clamped = (spread[..., 0] > 1e12) | (spread[..., 2] > 1e12) | (np.abs(spread[..., 1]) > 1e12)
+        if clamped.any():  # a clamped covariance stays semi-definite: its xy within sqrt(xx yy) of the clamped variances
+            bound = np.sqrt(held[..., 0] * held[..., 2])
+            held[..., 1] = np.where(clamped, np.clip(spread[..., 1], -bound, bound), held[..., 1])
+        paths[..., PATH_A + PATH_XX : PATH_A + PATH_YY + 1] = held
     if path_ends is None:
         paths[..., PATH_START_X:PATH_END_Y + 1] = np.concatenate([positions, positions], axis=-1)
     else:
@@ -1706,10 +1749,10 @@ def estimate_sources(
         paths[..., PATH_START_X:PATH_END_Y + 1] = ends
     use = np.isfinite(readings) & np.isfinite(positions).all(axis=-1)
     if valid is not None:
-        valid = np.asarray(valid)
+        valid = _valid_array(valid)
         if valid.shape != use.shape:
             raise ValueError(f"valid must have the shape of readings {use.shape}, got {valid.shape}")
-        use &= valid.astype(bool)
+        use &= valid
     if path_rows is not None:
         rows = _finite_array(path_rows, "path_rows", (n_problems, n_points, PATH_WIDTH))
         if not np.isfinite(rows).all():
@@ -1790,7 +1833,7 @@ def estimate_source(positions, readings, **kwargs) -> SourceEstimate:
     batched = {}
     for name, value in kwargs.items():
         if name in ("background", "valid", "path_variance", "path_ends", "path_rows", "initial", "obstacles") and value is not None:
-            batched[name] = _finite_array(value, name)[None] if name != "valid" else np.asarray(value)[None]
+            batched[name] = _finite_array(value, name)[None] if name != "valid" else _valid_array(value)[None]
         else:
             batched[name] = value
     return estimate_sources(_finite_array(positions, "positions")[None], _finite_array(readings, "readings")[None],

@@ -9,7 +9,6 @@ the weak tier with a fixed background.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
@@ -17,6 +16,7 @@ import numpy as np
 
 from drone_rad_env.belief import BeliefSettings
 from drone_rad_env.dynamics import QuadrotorParams
+from drone_rad_env.observation import check_arena
 from drone_rad_env.radiation import MIN_DISTANCE, NOISE_MODELS
 from drone_rad_env.scenarios import PRESETS, Arena, Scenario, ScenarioGenerator
 from drone_rad_env.task import RewardWeights
@@ -65,6 +65,14 @@ MAX_EPISODE_STEPS = 1_000_000
 """The longest time limit in steps (a day at 0.1 s a step): one step of it still changes the
 observation's ``time_left`` (float32) by more than :data:`~drone_rad_env.observation.EPISODE_START`
 leaves to rounding."""
+
+
+def check_scenario(scenario: Scenario, max_obstacles: int) -> None:
+    """A ``ValueError`` if a given scene does not fit the environment: more obstacles than
+    ``max_obstacles`` (the scene arrays' width), or an arena the observation cannot encode."""
+    if len(scenario.obstacles) > max_obstacles:
+        raise ValueError(f"the scenario has {len(scenario.obstacles)} obstacles, more than max_obstacles={max_obstacles}")
+    check_arena(scenario.arena, "the scenario's arena")
 
 
 @dataclass(frozen=True)
@@ -166,8 +174,10 @@ class DroneRadConfig:
                            ("belief", BeliefSettings)):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
-        if isinstance(self.scenario, Scenario) and len(self.scenario.obstacles) > self.max_obstacles:
-            raise ValueError(f"the scenario has {len(self.scenario.obstacles)} obstacles, more than max_obstacles={self.max_obstacles}")
+        check_arena(self.arena, "arena")
+        fixed = self.fixed_scenario()  # a Scenario, or a preset's, checked alike
+        if fixed is not None:
+            check_scenario(fixed, self.max_obstacles)
         self.generator  # validates the generator's own constraints (e.g. the arena's size)
 
     @classmethod

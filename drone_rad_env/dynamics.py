@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from drone_rad_env.validation import number_fields
+from drone_rad_env.validation import finite_array, number_fields
 
 __all__ = [
     "QuadrotorParams",
@@ -257,7 +257,9 @@ class PlanarQuadrotor:
     Every method is batched over leading axes: a state of shape ``[..., 6]`` with a control of
     shape ``[..., 2]`` (broadcast against each other) gives ``[..., 6]`` (derivatives, next
     states), ``[..., 6, 6]`` and ``[..., 6, 2]`` (Jacobians), by the compiled kernels of this
-    module.
+    module. States and controls must be finite real numbers: NaN, infinities, booleans and
+    strings are refused with a ``ValueError`` naming ``state`` or ``control``
+    (:meth:`clip_control` excepted: it clips what it is given).
 
     Args:
         params: physical parameters; the defaults of :class:`QuadrotorParams` when omitted.
@@ -335,15 +337,21 @@ class PlanarQuadrotor:
 
 
 def _flat_pair(state, control) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
-    """States ``[N, 6]`` and controls ``[N, 2]`` (contiguous float64), broadcast, and the batch shape."""
-    state = np.asarray(state, dtype=np.float64)
-    control = np.asarray(control, dtype=np.float64)
+    """States ``[N, 6]`` and controls ``[N, 2]`` (contiguous float64), broadcast, and the batch shape;
+    a ``ValueError`` naming ``state`` or ``control`` when either is not finite real numbers (NaN,
+    infinity, booleans, strings) or the shapes are wrong."""
+    state = finite_array(state, "state")
+    control = finite_array(control, "control")
     if state.shape[-1:] != (STATE_DIM,) or control.shape[-1:] != (CONTROL_DIM,):
         raise ValueError(
             f"state must have shape [..., {STATE_DIM}] and control [..., {CONTROL_DIM}], "
             f"got {state.shape} and {control.shape}"
         )
-    batch = np.broadcast_shapes(state.shape[:-1], control.shape[:-1])
+    try:
+        batch = np.broadcast_shapes(state.shape[:-1], control.shape[:-1])
+    except ValueError:
+        raise ValueError(f"state [..., {STATE_DIM}] and control [..., {CONTROL_DIM}] must have batch shapes that "
+                         f"broadcast together, got {state.shape} and {control.shape}") from None
     states = np.ascontiguousarray(np.broadcast_to(state, batch + (STATE_DIM,))).reshape(-1, STATE_DIM)
     controls = np.ascontiguousarray(np.broadcast_to(control, batch + (CONTROL_DIM,))).reshape(-1, CONTROL_DIM)
     return states, controls, batch

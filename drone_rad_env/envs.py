@@ -12,7 +12,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from drone_rad_env.config import DroneRadConfig
+from drone_rad_env.config import DroneRadConfig, check_scenario
 from drone_rad_env.interface import KnownScene, Posterior
 from drone_rad_env.scenarios import PRESETS, Scenario, make_preset
 from drone_rad_env.simulation import BatchSimulation, action_to_control, control_to_action
@@ -22,7 +22,8 @@ __all__ = ["DroneRadEnv", "DroneRadVectorEnv"]
 
 _RESET_OPTIONS = ("scenario",)
 _AUTORESET_NAMES = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP,
-                    "disabled": AutoresetMode.DISABLED}
+                    "disabled": AutoresetMode.DISABLED, **{mode.value: mode for mode in AutoresetMode}}
+"""``autoreset_mode`` by name: snake case, or the enum's own values (``"NextStep"`` ...)."""
 
 
 _ONE = np.ones(1, dtype=np.bool_)
@@ -135,10 +136,7 @@ class _SearchEnv:
             return self._config.replace(scenario=scenario).fixed_scenario() or make_preset(scenario)
         if not isinstance(scenario, Scenario):
             raise ValueError(f"options['scenario'] must be a preset of {sorted(PRESETS)} or a Scenario, got {scenario!r}")
-        if len(scenario.obstacles) > self._config.max_obstacles:
-            raise ValueError(
-                f"the scenario has {len(scenario.obstacles)} obstacles, more than max_obstacles={self._config.max_obstacles}"
-            )
+        check_scenario(scenario, self._config.max_obstacles)
         return scenario
 
     def _observe(self, index=slice(None)):
@@ -533,7 +531,7 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         sim.step(actions, restart if restarted else None, hold)
         terminated = sim.cause != RUNNING
         truncated = ~terminated & (sim.steps >= self._config.max_episode_steps)
-        reward = sim.reward.astype(np.float32)
+        reward = sim.reward  # float64, as the scalar env's and Gymnasium's own vector envs' (a fresh array)
         if restarted:
             terminated[restart] = False
             truncated[restart] = False

@@ -28,7 +28,7 @@ from numba import njit
 from drone_rad_env import belief as _b
 
 __all__ = ["ObservationLayout", "DecodedObservation", "LENGTH_SCALE", "SPEED_SCALE", "RATE_SCALE", "FINE_RANGE",
-           "READING_DECADES", "ENTROPY_SCALE", "EPISODE_START", "encode"]
+           "READING_DECADES", "ENTROPY_SCALE", "EPISODE_START", "MAX_ARENA_EXTENT", "check_arena", "encode"]
 
 LENGTH_SCALE = 10.0
 """Metres per unit of a position feature."""
@@ -42,6 +42,9 @@ READING_DECADES = 6.0
 """Readings are observed as ``log10(1 + cps) / 6``: 1 is a million counts per second."""
 ENTROPY_SCALE = 10.0
 """Nats per unit of the entropy feature."""
+MAX_ARENA_EXTENT = 3.0 * LENGTH_SCALE
+"""[m] The widest and highest arena the observation encodes: offsets within the arena (to the
+estimate, to an obstacle) are clipped at 3 units, so past 30 m a policy would read a wrong place."""
 EPISODE_START = 1.0 - 5.0e-7
 """An observation whose ``time_left`` is at least this is an episode's first (one step of the
 longest time limit, :data:`~drone_rad_env.config.MAX_EPISODE_STEPS`, takes it below)."""
@@ -317,6 +320,16 @@ def _check_rows(obs, low, high):
             if obs[i, j] < low[j] or obs[i, j] > high[j]:
                 return _NOT_OURS
     return 0
+
+
+def check_arena(arena, name: str) -> None:
+    """A ``ValueError`` naming ``name`` if ``arena`` (an :class:`~drone_rad_env.Arena`) is wider or
+    higher than :data:`MAX_ARENA_EXTENT`: its offsets would be clipped, and the experts, which
+    decode the observation, would fly to the wrong place."""
+    width, height = arena.x_max - arena.x_min, arena.ceiling
+    if width > MAX_ARENA_EXTENT or height > MAX_ARENA_EXTENT:
+        raise ValueError(f"{name} is {width:g} m wide and {height:g} m high; the observation encodes arenas of at most "
+                         f"{MAX_ARENA_EXTENT:g} m each way (its offsets are scaled by {LENGTH_SCALE:g} m and clipped at 3)")
 
 
 @njit(cache=True)

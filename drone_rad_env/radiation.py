@@ -26,6 +26,8 @@ import math
 import numpy as np
 from numba import njit
 
+from drone_rad_env.validation import finite_array, finite_number
+
 __all__ = [
     "MIN_DISTANCE",
     "NOISE_MODELS",
@@ -259,6 +261,14 @@ def _flat_points(detector, source):
     return detector, source
 
 
+def _batch_shape(names: str, *shapes) -> tuple[int, ...]:
+    """The broadcast batch shape of ``shapes``, or a ``ValueError`` naming the arguments."""
+    try:
+        return np.broadcast_shapes(*shapes)
+    except ValueError:
+        raise ValueError(f"{names} must have batch shapes that broadcast together, got {' and '.join(map(str, shapes))}") from None
+
+
 def _flat(array, batch, tail):
     """``array`` broadcast to ``batch + tail`` as a contiguous ``[prod(batch), *tail]`` array."""
     return np.ascontiguousarray(np.broadcast_to(array, batch + tail)).reshape((math.prod(batch),) + tail)
@@ -273,13 +283,37 @@ def _flat_obstacles(obstacles, batch):
     return obstacles
 
 
+def _checked_points(value, name: str) -> np.ndarray:
+    """Positions ``[..., 2]``: finite real numbers (no NaN, infinity or booleans), or a ``ValueError`` naming ``name``."""
+    points = finite_array(value, name)
+    if points.shape[-1:] != (2,):
+        raise ValueError(f"{name} positions must have shape [..., 2], got {points.shape}")
+    return points
+
+
+def _checked_obstacles(obstacles) -> np.ndarray | None:
+    """Obstacle rows ``[..., K, 4]`` (x, y, radius, mu) with finite entries, ``radius >= 0`` and
+    ``mu >= 0`` (a negative one would transmit more than all the radiation), or a ``ValueError``;
+    None stays None."""
+    if obstacles is None:
+        return None
+    rows = _flat_obstacles(finite_array(obstacles, "obstacles"), ())
+    if (rows[..., 2] < 0).any():
+        raise ValueError("obstacles must have non-negative radii (column 2 of the rows (x, y, radius, mu))")
+    if (rows[..., 3] < 0).any():
+        raise ValueError("obstacles must have non-negative mu (column 3 of the rows (x, y, radius, mu)): "
+                         "a negative attenuation would transmit more than all the radiation")
+    return rows
+
+
 def chord_length(detector, source, obstacles, *, return_gradient: bool = False):
     """Length of the segment ``detector -> source`` inside each circle (paper eqs. 7-9), batched.
 
     Args:
-        detector: detector positions ``[..., 2]``.
-        source: source positions ``[..., 2]``.
-        obstacles: circles ``[..., K, 4]`` (center x, center y, radius, mu); mu is ignored here.
+        detector: detector positions ``[..., 2]``, finite.
+        source: source positions ``[..., 2]``, finite.
+        obstacles: circles ``[..., K, 4]`` (center x, center y, radius, mu), finite, radius and mu
+            non-negative; mu is not used here.
         return_gradient: also return the derivative of each chord with respect to the source
             position.
 
@@ -287,14 +321,18 @@ def chord_length(detector, source, obstacles, *, return_gradient: bool = False):
         Chord lengths ``[..., K]`` in metres, and with ``return_gradient`` their gradients
         ``[..., K, 2]``.
 
+    Raises:
+        ValueError: a position or obstacle entry that is not a finite real number (NaN, infinity,
+            a boolean, a string), a negative radius or mu, or a malformed shape, each named.
+
     Example:
         >>> import numpy as np
         >>> chord_length(np.array([0.0, 0.0]), np.array([4.0, 0.0]), np.array([[2.0, 0.0, 1.0, 0.0]]))
         array([2.])
     """
-    detector, source = _flat_points(detector, source)
-    obstacles = _flat_obstacles(obstacles, ())
-    batch = np.broadcast_shapes(detector.shape[:-1], source.shape[:-1], obstacles.shape[:-2])
+    detector, source = _checked_points(detector, "detector"), _checked_points(source, "source")
+    obstacles = _flat_obstacles(_checked_obstacles(obstacles), ())
+    batch = _batch_shape("detector, source and obstacles", detector.shape[:-1], source.shape[:-1], obstacles.shape[:-2])
     k = obstacles.shape[-2]
     det, src, obs = _flat(detector, batch, (2,)), _flat(source, batch, (2,)), _flat(obstacles, batch, (k, 4))
     out = np.empty((len(det), k))
@@ -306,12 +344,16 @@ def chord_length(detector, source, obstacles, *, return_gradient: bool = False):
 
 
 def transmission(detector, source, obstacles) -> np.ndarray:
-    """Fraction ``prod_j exp(-mu_j d_j)`` of the radiation that crosses the obstacles (eqs. 6, 10), batched."""
+    """Fraction ``prod_j exp(-mu_j d_j)`` of the radiation that crosses the obstacles (eqs. 6, 10), batched.
+
+    The arguments are those of :func:`chord_length`, checked alike: finite positions and obstacle
+    rows, radius and mu non-negative (so the fraction is at most 1), or a ``ValueError`` naming them.
+    """
+    obstacles = _checked_obstacles(obstacles)
     chords = chord_length(detector, source, _flat_obstacles(obstacles, ()))
     if obstacles is None:
         return np.ones(chords.shape[:-1])
-    mu = np.asarray(obstacles, dtype=np.float64)[..., 3]
-    return np.exp(-np.sum(mu * chords, axis=-1))
+    return np.exp(-np.sum(obstacles[..., 3] * chords, axis=-1))
 
 
 def dose_rate(
@@ -332,42 +374,88 @@ def dose_rate(
         strength: source strength ``k`` ``[...]`` [cps m^2].
         obstacles: circles ``[..., K, 4]`` (center x, center y, radius, mu [1/m]), or None.
         background: background count rate ``[...]`` [cps], added to the source's contribution.
-        min_distance: the stand-off ``r_min`` [m].
+        min_distance: the stand-off ``r_min`` [m], positive: a detector on its source reads
+            ``k / r_min^2``; with ``r_min = 0`` (or one whose square underflows) that is refused.
         return_source_gradient: also return ``dD/dp_s`` ``[..., 2]``, the derivative with respect
             to the source position (the background and the strength held fixed).
 
     Returns:
         The expected reading ``[...]``, and with ``return_source_gradient`` its gradient.
+
+    Raises:
+        ValueError: an argument that is not an array of numbers, shapes that do not broadcast, or
+            a detector on its source with no stand-off (``min_distance`` 0), each named.
+
+    Unlike :func:`chord_length` and :func:`transmission`, the numbers themselves are not checked
+    (this is the information expert's call at every reading): a NaN position gives a NaN reading,
+    a negative strength or mu a reading to match, a NaN ``min_distance`` no stand-off.
     """
-    detector, source = _flat_points(detector, source)
-    obstacles = _flat_obstacles(obstacles, ())
-    strength = np.asarray(strength, dtype=np.float64)
-    background = np.asarray(background, dtype=np.float64)
-    batch = np.broadcast_shapes(detector.shape[:-1], source.shape[:-1], obstacles.shape[:-2], strength.shape, background.shape)
-    k = obstacles.shape[-2]
-    det, src, obs = _flat(detector, batch, (2,)), _flat(source, batch, (2,)), _flat(obstacles, batch, (k, 4))
+    try:  # (the errors are named on the way out: a valid call pays nothing for the names)
+        points, sources = _flat_points(detector, source)
+        rows = _flat_obstacles(obstacles, ())
+        strengths = np.asarray(strength, dtype=np.float64)
+        backgrounds = np.asarray(background, dtype=np.float64)
+        batch = np.broadcast_shapes(points.shape[:-1], sources.shape[:-1], rows.shape[:-2], strengths.shape, backgrounds.shape)
+        r_min = float(min_distance)
+    except (TypeError, ValueError) as error:
+        raise _named_dose_rate_error(error, dict(detector=detector, source=source, obstacles=obstacles, strength=strength,
+                                                 background=background, min_distance=min_distance)) from None
+    k = rows.shape[-2]
+    det, src, obs = _flat(points, batch, (2,)), _flat(sources, batch, (2,)), _flat(rows, batch, (k, 4))
     out = np.empty(len(det))
     grad = np.empty((len(det), 2))
-    _rates_batch(det, src, _flat(strength, batch, ()), obs, _flat(background, batch, ()), float(min_distance), out,
-                 return_source_gradient, grad)
+    try:
+        _rates_batch(det, src, _flat(strengths, batch, ()), obs, _flat(backgrounds, batch, ()), r_min, out,
+                     return_source_gradient, grad)
+    except ZeroDivisionError:  # (only where a detector sits on its source with r_min^2 = 0)
+        raise ValueError(f"min_distance must be a positive number of metres (whose square is a positive float), got "
+                         f"{min_distance!r}: a detector on its source reads strength / min_distance^2") from None
     if return_source_gradient:
         return out.reshape(batch), grad.reshape(batch + (2,))
     return out.reshape(batch)
+
+
+def _named_dose_rate_error(error: Exception, arguments: dict) -> ValueError:
+    """The ``ValueError`` that names the argument of :func:`dose_rate` behind ``error``: one that is
+    no array of numbers, else the shapes (which :func:`_flat_points` and :func:`_flat_obstacles`
+    name themselves, or which do not broadcast)."""
+    for name, value in arguments.items():
+        try:
+            float(value) if name == "min_distance" else np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            if name == "min_distance":
+                return ValueError(f"min_distance must be a finite positive number of metres, got {value!r}")
+            return ValueError(f"{name} must be an array of real numbers, got {value!r}")
+    if "must have shape" in str(error):
+        return ValueError(str(error))
+    shapes = [np.shape(arguments["detector"])[:-1], np.shape(arguments["source"])[:-1],
+              np.shape(arguments["obstacles"])[:-2] if arguments["obstacles"] is not None else (),
+              np.shape(arguments["strength"]), np.shape(arguments["background"])]
+    return ValueError("detector, source, obstacles, strength and background must have batch shapes that broadcast "
+                      f"together, got {' and '.join(map(str, shapes))}")
 
 
 def sample_readings(mean_rates, dwell: float, noise: str, uniforms) -> np.ndarray:
     """Readings [cps] over ``dwell`` seconds whose expected count rates are ``mean_rates`` ``[n]``.
 
     ``noise="poisson"`` turns each expected count ``mean_rate * dwell`` into a Poisson count by
-    :func:`poisson_count` of the two uniforms ``uniforms[i]`` (``[n, 2]``) and returns
-    ``count / dwell``; ``noise="none"`` returns the expected rates themselves.
+    :func:`poisson_count` of the two uniforms ``uniforms[i]`` (``[n, 2]``, in ``[0, 1)``) and returns
+    ``count / dwell``; ``noise="none"`` returns the expected rates themselves (``uniforms`` unused).
+
+    Raises:
+        ValueError: ``mean_rates`` that are not finite non-negative numbers, a ``dwell`` that is
+            not a finite positive number, an unknown ``noise``, or (with ``"poisson"``) uniforms
+            that are not one pair in ``[0, 1)`` per rate, each named.
     """
-    if noise not in NOISE_MODELS:
-        raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
-    rates = np.asarray(mean_rates, dtype=np.float64)
+    rates, dwell = _reading_arguments(mean_rates, "mean_rates", dwell, noise)
     if noise == "none":
         return rates.copy()
-    uniforms = np.asarray(uniforms, dtype=np.float64).reshape(-1, 2)
+    uniforms = finite_array(uniforms, "uniforms")
+    if uniforms.size != 2 * rates.size:
+        raise ValueError(f"uniforms must hold one pair per rate, shape [n, 2] for {rates.size} rates, got {uniforms.shape}")
+    if ((uniforms < 0) | (uniforms >= 1)).any():
+        raise ValueError("uniforms must lie in [0, 1)")
+    uniforms = uniforms.reshape(-1, 2)
     return np.array([poisson_count(r * dwell, u[0], u[1]) for r, u in zip(rates.ravel(), uniforms)]).reshape(rates.shape) / dwell
 
 
@@ -375,15 +463,38 @@ def sample_reading(mean_rate: float, dwell: float, noise: str, rng: np.random.Ge
     """One reading [cps] over ``dwell`` seconds whose expected count rate is ``mean_rate``, drawn from ``rng``.
 
     ``noise="poisson"``: ``counts ~ Poisson(mean_rate * dwell)`` (two uniforms from ``rng``), and
-    the reading is ``counts / dwell``; ``noise="none"``: ``mean_rate`` itself.
+    the reading is ``counts / dwell``; ``noise="none"``: ``mean_rate`` itself. ``mean_rate`` must
+    be a finite non-negative number, ``dwell`` a finite positive one and ``rng`` a
+    ``numpy.random.Generator`` (a ``ValueError`` naming them otherwise).
     """
-    return float(sample_readings(np.array([mean_rate]), dwell, noise, rng.random((1, 2)))[0])
+    rate, dwell = _reading_arguments(mean_rate, "mean_rate", dwell, noise)  # (all checked before rng is drawn from)
+    if rate.ndim:
+        raise ValueError(f"mean_rate must be one number, got {mean_rate!r}")
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    return float(sample_readings(rate[None], dwell, noise, rng.random((1, 2)))[0])
+
+
+def _reading_arguments(rates, name: str, dwell, noise: str) -> tuple[np.ndarray, float]:
+    """The expected rates (finite, non-negative) and the dwell (finite, positive) of a reading, the
+    noise model known, or a ``ValueError`` naming the argument at fault."""
+    if noise not in NOISE_MODELS:
+        raise ValueError(f"noise must be one of {NOISE_MODELS}, got {noise!r}")
+    array = finite_array(rates, name)
+    if (array < 0).any():
+        raise ValueError(f"{name} must be non-negative count rates, got {rates!r}")
+    return array, finite_number(dwell, "dwell", low=0.0, strict=True)
 
 
 def inside_attenuating_obstacle(points, obstacles) -> np.ndarray:
-    """Whether each point ``[..., 2]`` lies inside one of its obstacles ``[..., K, 4]`` whose ``mu > 0``."""
-    points = np.asarray(points, dtype=np.float64)
-    obstacles = np.asarray(obstacles, dtype=np.float64)
+    """Whether each point ``[..., 2]`` lies inside one of its obstacles ``[..., K, 4]`` whose ``mu > 0``.
+
+    The points and the obstacle rows must be finite, radius and mu non-negative, as for
+    :func:`chord_length` (a ``ValueError`` naming them otherwise).
+    """
+    points = _checked_points(points, "points")
+    obstacles = _flat_obstacles(_checked_obstacles(obstacles), ())
+    _batch_shape("points and obstacles", points.shape[:-1], obstacles.shape[:-2])
     gap = points[..., None, :] - obstacles[..., :2]
     inside = (gap * gap).sum(axis=-1) < obstacles[..., 2] ** 2
     return (inside & (obstacles[..., 3] > 0)).any(axis=-1)

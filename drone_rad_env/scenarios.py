@@ -87,14 +87,17 @@ class Scenario:
         strength: source strength ``k`` [cps m^2] (the count rate 1 m from the bare source).
         start: the drone's initial state ``(x, y, theta, xdot, ydot, thetadot)``, or just ``(x, y)``
             for a drone at rest.
-        obstacles: the obstacles, each an :class:`Obstacle` or a ``(x, y, radius[, mu])`` tuple.
+        obstacles: the obstacles, a sequence of :class:`Obstacle` or ``(x, y, radius[, mu])`` rows.
         background: background count rate [cps].
-        arena: the flight area.
-        name: a label for tables and plots.
+        arena: the flight area, an :class:`Arena`.
+        name: a label for tables and plots, a string.
 
     Raises:
-        ValueError: a non-finite number, a start or source outside the arena, a start or source
-            inside an obstacle, a non-positive strength or a negative background.
+        ValueError: a field of the wrong kind (a number that is not one, a start of other than 2
+            or 6 numbers, obstacles that are not a sequence of rows, an arena that is not an
+            :class:`Arena`, a name that is not a string) or a non-finite number, a start or source
+            outside the arena, a start or source inside an obstacle, a non-positive strength or a
+            negative background; each message names the field (``Scenario.start``, ...).
     """
 
     source: tuple[float, float]
@@ -110,23 +113,13 @@ class Scenario:
         set_("source", number_pair(self.source, "Scenario.source"))
         set_("strength", finite_number(self.strength, "Scenario.strength", low=0.0, strict=True))
         set_("background", finite_number(self.background, "Scenario.background", low=0.0))
-        start = tuple(float(v) for v in np.asarray(self.start, dtype=np.float64).ravel())
-        if len(start) == 2:
-            start = start + (0.0,) * 4
-        if len(start) != 6 or not all(math.isfinite(v) for v in start):
-            raise ValueError(f"Scenario.start must be 2 or 6 finite numbers, got {self.start!r}")
+        start = _start(self.start)
         set_("start", start)
         if not isinstance(self.arena, Arena):
             raise ValueError(f"Scenario.arena must be an Arena, got {type(self.arena).__name__}")
-        obstacles = []
-        for i, ob in enumerate(self.obstacles):
-            if not isinstance(ob, Obstacle):
-                try:
-                    ob = Obstacle((ob[0], ob[1]), *ob[2:])
-                except (TypeError, IndexError) as e:
-                    raise ValueError(f"Scenario.obstacles[{i}] must be an Obstacle or (x, y, radius[, mu]), got {ob!r}") from e
-            obstacles.append(ob)
-        set_("obstacles", tuple(obstacles))
+        if not isinstance(self.name, str):
+            raise ValueError(f"Scenario.name must be a string, got {self.name!r}")
+        set_("obstacles", _obstacles(self.obstacles))
         for label, point in (("source", self.source), ("start", start[:2])):
             if not self.arena.contains(point):
                 raise ValueError(f"Scenario.{label} {point} lies outside the arena {self.arena}")
@@ -155,6 +148,42 @@ class Scenario:
     def with_attenuation(self, mu: float) -> Scenario:
         """The same scenario with every obstacle's ``mu`` set to ``mu``."""
         return replace(self, obstacles=tuple(replace(ob, mu=mu) for ob in self.obstacles))
+
+
+def _start(value: Any) -> tuple[float, ...]:
+    """``Scenario.start`` as six floats (two, ``(x, y)``, for a drone at rest), or a ``ValueError`` naming it."""
+    message = f"Scenario.start must be 2 or 6 finite numbers (x, y[, theta, xdot, ydot, thetadot]), got {value!r}"
+    try:
+        array = np.asarray(value)
+    except ValueError:  # rows of different lengths
+        raise ValueError(message) from None
+    if isinstance(value, (str, bytes)) or array.dtype.kind not in "iuf":  # (no booleans, strings or objects)
+        raise ValueError(message)
+    start = tuple(float(v) for v in array.astype(np.float64).ravel())
+    if len(start) == 2:
+        start = start + (0.0,) * 4
+    if len(start) != 6 or not all(math.isfinite(v) for v in start):
+        raise ValueError(message)
+    return start
+
+
+def _obstacles(value: Any) -> tuple[Obstacle, ...]:
+    """``Scenario.obstacles`` as Obstacles, or a ``ValueError`` naming the field (and the row at fault)."""
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__iter__"):
+        raise ValueError(f"Scenario.obstacles must be a sequence of Obstacles or (x, y, radius[, mu]) rows, got {value!r}")
+    obstacles = []
+    for i, ob in enumerate(value):
+        if not isinstance(ob, Obstacle):
+            if isinstance(ob, (str, bytes)) or not 3 <= (len(ob) if hasattr(ob, "__len__") else 0) <= 4:
+                raise ValueError(f"Scenario.obstacles[{i}] must be an Obstacle or (x, y, radius[, mu]), got {ob!r}")
+            try:
+                ob = Obstacle((ob[0], ob[1]), *ob[2:])
+            except (TypeError, IndexError) as e:
+                raise ValueError(f"Scenario.obstacles[{i}] must be an Obstacle or (x, y, radius[, mu]), got {ob!r}") from e
+            except ValueError as e:  # the Obstacle's own check, named after the scenario's row
+                raise ValueError(f"Scenario.obstacles[{i}] {ob!r} is no obstacle: {e}") from None
+        obstacles.append(ob)
+    return tuple(obstacles)
 
 
 def _paper_open() -> Scenario:

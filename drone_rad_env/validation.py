@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["finite_number", "integer", "number_fields", "number_pair", "number_range"]
+__all__ = ["finite_array", "finite_number", "integer", "number_array", "number_fields", "number_pair", "number_range"]
 
 
 def finite_number(value: Any, name: str, *, low: float | None = None, strict: bool = False, high: float | None = None,
@@ -83,3 +83,26 @@ def number_range(value: Any, name: str, *, positive: bool) -> tuple[float, float
         kind = "positive" if positive else "non-negative"
         raise ValueError(f"{name} must be a pair low <= high of finite {kind} numbers, got {value!r}")
     return low, high
+
+
+def number_array(value: Any, name: str) -> np.ndarray:
+    """``value`` as a float64 array of real numbers (integers or floats), or a ``ValueError`` naming
+    ``name``: booleans, complex numbers, strings, objects and ragged rows are refused, not cast.
+    NaN and infinities pass (see :func:`finite_array`)."""
+    try:
+        kind = np.asarray(value).dtype.kind
+    except ValueError:  # rows of different lengths
+        raise ValueError(f"{name} must be an array of numbers (rows of one length), got {value!r}") from None
+    if kind == "b":
+        raise ValueError(f"{name} must be real numbers, not booleans, got {value!r}")
+    if kind not in "iuf":  # complex numbers, strings and objects are not
+        raise ValueError(f"{name} must be real numbers, got {value!r}")
+    return np.asarray(value, dtype=np.float64)
+
+
+def finite_array(value: Any, name: str) -> np.ndarray:
+    """:func:`number_array` with every entry finite (no NaN, no infinity), or a ``ValueError`` naming ``name``."""
+    array = number_array(value, name)
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} must be finite numbers (no NaN or infinity), got {value!r}")
+    return array

@@ -474,6 +474,42 @@ def test_an_infinite_reading_or_position_is_refused_not_dropped(where):
         estimate_source(positions, readings, background=30.0)
 
 
+@pytest.mark.parametrize("valid", [np.full(10, 0.2), ["no"] * 10, np.ones(10, dtype=int), [[True] * 5, [False] * 4]],
+                         ids=["floats", "strings", "integers", "ragged"])
+def test_valid_must_be_booleans_not_values_cast_to_them(valid):
+    # 0.2 and "no" both cast to True: every reading would be used, whatever was meant
+    with pytest.raises(ValueError, match="valid must be booleans"):
+        estimate_source(POINTS, READINGS, valid=valid, background=30.0)
+    with pytest.raises(ValueError, match="valid must be booleans"):
+        estimate_sources(POINTS[None], READINGS[None], valid=np.asarray(valid, dtype=object)[None], background=30.0)
+
+
+@pytest.mark.parametrize("where", ["positions", "readings"])
+def test_boolean_positions_or_readings_are_refused(where):
+    positions, readings = (POINTS > 3.0, READINGS) if where == "positions" else (POINTS, READINGS > 100.0)
+    with pytest.raises(ValueError, match=f"{where} must be real numbers, not booleans"):
+        estimate_source(positions, readings, background=30.0)
+    with pytest.raises(ValueError, match=f"{where} must be real numbers, not booleans"):
+        estimate_sources(positions[None], readings[None], background=30.0)
+
+
+@pytest.mark.parametrize("row", [(0.1, 5.0, 0.1), (0.1, -5.0, 0.1), (0.1, 1e300, 0.1), (0.0, 1e-3, 0.0), (1.0, 1.001, 1.0),
+                                 (math.inf, 5.0, 0.0), (math.inf, math.inf, math.inf)])
+def test_a_path_covariance_that_is_not_positive_semidefinite_is_refused(row):
+    # (xx, xy, yy) = (0.1, 5, 0.1) once gave a reliable estimate 1 m off: no spread of points has that covariance
+    with pytest.raises(ValueError, match="path_variance must be positive semi-definite"):
+        estimate_source(POINTS, READINGS, background=30.0, path_variance=np.tile(row, (10, 1)))
+
+
+def test_semidefinite_path_covariances_are_accepted_to_rounding_and_stay_so_when_clamped():
+    for row in [(0.1, 0.1, 0.1), (0.1, 0.1 * (1 + 1e-12), 0.1), (0.0, 0.0, 0.0), (math.inf, 5.0, 0.1), (1e-300, 1e-300, 1e-300),
+                (1e200, -1e200, 1e200)]:
+        assert_finite(estimate_source(POINTS, READINGS, background=30.0, path_variance=np.tile(row, (10, 1))))
+    # a variance above 1e12 m^2 counts as 1e12, and the covariance is held within sqrt(xx yy) of the clamped ones
+    clamped = estimate_source(POINTS, READINGS, background=30.0, path_variance=np.tile((1e13, -5e12, 1e13), (10, 1)))
+    assert_same(clamped, estimate_source(POINTS, READINGS, background=30.0, path_variance=np.tile((1e12, -1e12, 1e12), (10, 1))))
+
+
 @pytest.mark.parametrize("attenuating", [False, True])
 def test_the_cells_and_the_fits_weigh_a_reading_by_one_rule(attenuating):
     # the grid's update (written out without obstacles, for speed) and the fits' weights at a cell's

@@ -56,6 +56,8 @@ BAD_VALUES = [
     ("capture_speed", math.inf, "capture_speed"),
     ("arena", (0.0, 1.0, 2.0), "arena must be a Arena"),
     ("arena", Arena(0.0, 1.5, 10.0), "arena .* too small"),
+    ("arena", Arena(-100.0, 100.0, 10.0), "arena is 200 m wide and 10 m high; the observation encodes arenas of at most 30 m"),
+    ("arena", Arena(0.0, 10.0, 31.0), "arena is 10 m wide and 31 m high"),
     ("max_episode_steps", 0, "max_episode_steps must be an integer >= 1"),
     ("max_episode_steps", 10.0, "max_episode_steps"),
     ("belief", {}, "belief must be a BeliefSettings"),
@@ -174,3 +176,14 @@ def test_the_interval_and_the_history():
 def test_render_fps_is_at_least_one(period, fps):
     config = DroneRadConfig.from_keywords(control_period=period, measurement_interval=period * 2)
     assert config.render_fps == fps
+
+
+def test_a_preset_is_checked_against_max_obstacles_as_a_given_scenario_is():
+    """``scenario="paper_obstacle"`` holds one obstacle: with no obstacle slots in the scene
+    arrays it is refused, by name or as the Scenario object alike."""
+    from drone_rad_env import make_preset
+
+    for scenario in ("paper_obstacle", make_preset("paper_obstacle")):
+        with pytest.raises(ValueError, match="the scenario has 1 obstacles, more than max_obstacles=0"):
+            DroneRadConfig.from_keywords(scenario=scenario, max_obstacles=0)
+    assert DroneRadConfig.from_keywords(scenario="paper_open", max_obstacles=0).max_obstacles == 0

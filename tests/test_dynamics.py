@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 
@@ -106,6 +108,22 @@ def test_bad_step_arguments(quad):
         quad.step(np.zeros(6), quad.hover_control, dt=0.1, substeps=0)
     with pytest.raises(ValueError, match="shape"):
         quad.step(np.zeros(4), quad.hover_control, dt=0.1)
+
+
+@pytest.mark.parametrize("method", ["derivative", "jacobians", "step", "step_jacobians"])
+def test_non_finite_or_non_numeric_states_and_controls_are_named(quad, method):
+    call = getattr(quad, method)
+    extra = {"dt": 0.1} if method.startswith("step") else {}
+    bad_state = np.array([0.0, 1.0, math.nan, 0.0, 0.0, 0.0])
+    for state, control, match in [
+        (bad_state, quad.hover_control, "state must be finite"),
+        (np.zeros((2, 6)), np.array([[math.inf, 0.0], [1.0, 0.0]]), "control must be finite"),
+        (np.zeros(6), np.array([True, False]), "control must be real numbers, not booleans"),
+        ("abcdef", quad.hover_control, "state must be real numbers"),
+        (np.zeros((3, 6)), np.zeros((2, 2)), "state .* and control .* must have batch shapes that broadcast"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            call(state, control, **extra)
 
 
 def test_limits_and_clipping(quad):

@@ -15,7 +15,7 @@ from gymnasium.utils.env_checker import data_equivalence
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from drone_rad_env import ENV_IDS, DroneRadEnv, DroneRadVectorEnv, Obstacle, Scenario
+from drone_rad_env import ENV_IDS, Arena, DroneRadEnv, DroneRadVectorEnv, Obstacle, Scenario
 from helpers import random_actions
 
 
@@ -138,7 +138,7 @@ def compare_vector_with_scalars(mode, keywords, n=4, seed=17, steps=250, actions
                 pending[i] = False
                 continue
             s_obs, s_reward, s_term, s_trunc, s_info = env.step(actions[i])
-            assert reward[i] == np.float32(s_reward)
+            assert reward.dtype == np.float64 and reward[i] == s_reward  # bit for bit
             assert (terminated[i], truncated[i]) == (s_term, s_trunc)
             if (s_term or s_trunc) and mode == AutoresetMode.SAME_STEP:
                 ended += 1
@@ -354,11 +354,19 @@ def test_a_refused_reset_does_not_reseed():
     ({"scenario": "paper_closed"}, r"options\['scenario'\] must be a preset"),
     ({"scenario": 3}, r"options\['scenario'\] must be a preset"),
     ({"scenario": Scenario(source=(5.0, 5.0), obstacles=tuple(Obstacle((x, 8.0), 0.3) for x in range(-4, 6, 2)))}, "max_obstacles"),
+    ({"scenario": Scenario(source=(5.0, 5.0), arena=Arena(-50.0, 50.0, 10.0))},
+     "the scenario's arena is 100 m wide .* at most 30 m"),
 ])
 def test_bad_reset_options_are_named(options, match):
     env = gym.make("DroneRad-v4")
     with pytest.raises(ValueError, match=match):
         env.reset(seed=0, options=options)
+
+
+def test_autoreset_mode_is_taken_by_its_snake_case_name_or_the_enums_own_value():
+    for mode in AutoresetMode:
+        for name in (mode.value, mode.name.lower()):
+            assert DroneRadVectorEnv(2, autoreset_mode=name).metadata["autoreset_mode"] == mode
 
 
 def test_vector_reset_options():

@@ -391,8 +391,28 @@ def test_guidance_layer_validation():
     for follow in (-0.5, 10.5, float("inf")):
         with pytest.raises(ValueError, match="shield_follow"):
             GuidanceSettings(shield_follow=follow)
+    with pytest.raises(ValueError, match="max_tilt must be below pi/2"):
+        GuidanceSettings(max_tilt=1.6)
     with pytest.raises(ValueError, match="DroneRad"):
         GuidanceLayer(gym.make("CartPole-v1"))
+    with pytest.raises(ValueError, match="gains must be a PDGains, got dict"):
+        GuidanceLayer(gym.make("DroneRad-v4"), gains={"max_tilt": 0.3})
+
+
+@pytest.mark.parametrize("layer", ["acceleration", "goal"])
+def test_a_layer_refuses_a_command_that_is_not_finite_or_not_one_per_observation(layer):
+    """As the env refuses a non-finite action, a layer refuses a non-finite command: a NaN would
+    otherwise become the expert's goal, or a hover, silently. Its state is left as it was."""
+    env = gym.make_vec("DroneRad-v4", num_envs=2, vectorization_mode="vector_entry_point")
+    obs, _ = env.reset(seed=4)
+    bad, good = make_layer(env, GuidanceSettings(layer=layer)), make_layer(env, GuidanceSettings(layer=layer))
+    for command, match in (([[np.nan, 0.0], [0.0, 0.0]], "must be finite"), ([[np.inf, 0.0], [0.0, 0.0]], "must be finite"),
+                           ([0.1, 0.2, 0.3], r"must be \[2, 2\] for 2 observations"), ([[0.1, 0.2]], r"\[2, 2\]"),
+                           ("ab", "must be numbers")):
+        with pytest.raises(ValueError, match=match):
+            bad.act(obs, command)
+    command = np.array([[0.3, -0.2], [2.0, 0.5]])  # (clipped to [-1, 1])
+    np.testing.assert_array_equal(bad.act(obs, command), good.act(obs, np.clip(command, -1, 1)))
 
 
 def test_the_shield_judges_a_step_by_its_segment_as_the_env_does():

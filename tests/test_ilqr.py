@@ -96,6 +96,7 @@ def test_preset_rejects_unknown_names_and_fields():
         (dict(tolerance=0.0), "tolerance"),
         (dict(line_search_steps=()), "line_search_steps"),
         (dict(line_search_steps=(1.0, 2.0)), "line_search_steps"),
+        (dict(line_search_steps="1"), "line_search_steps must be a sequence of numbers"),
         (dict(armijo=1.0), "armijo"),
         (dict(regularization_factor=1.0), "regularization_factor"),
         (dict(prune_guesses=1), "prune_guesses"),

@@ -41,6 +41,7 @@ def _shipped_text() -> str:
     (lambda t: t.replace("policies: [PD, iLQR, Info, PPO, Oracle]", "policies: [PD, LQR]"), r"policies.*'LQR'"),
     (lambda t: t.replace("chunk_size: 64", "chunk_sise: 64"), r"chunk_sise"),
     (lambda t: t.replace("env_id: DroneRad-v4", "env_id: DroneRad-v0"), r"env_id.*DroneRad-v0"),
+    (lambda t: t.replace("env_id: DroneRad-v4", "env_id: CartPole-v1"), r"env_id: must be one of DroneRad's ids.*CartPole-v1"),
     (lambda t: t.replace("told_the_source: true", "told_the_source: yes please"), r"told_the_source"),
     (lambda t: t.replace("ranking: [default, weak, shielded, cluttered]", "ranking: [default, hard]"), r"ranking"),
 ])

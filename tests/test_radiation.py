@@ -129,6 +129,54 @@ def test_bad_shapes_are_named():
         chord_length(np.zeros(2), np.ones(2), np.zeros(3))
 
 
+def test_no_stand_off_at_the_source_is_a_named_error_not_a_division_by_zero():
+    p = np.array([1.0, 2.0])
+    for min_distance in (0.0, 1e-200, math.nan):  # (1e-200 squares to 0; NaN is no stand-off)
+        for gradient in (False, True):
+            with pytest.raises(ValueError, match="min_distance must be a positive number"):
+                dose_rate(p, p, 100.0, None, 0.0, min_distance=min_distance, return_source_gradient=gradient)
+    assert dose_rate(p, p + [2.0, 0.0], 100.0, min_distance=0.0) == 25.0  # no stand-off needed away from the source
+    with pytest.raises(ValueError, match="min_distance must be a finite positive number"):
+        dose_rate(p, p, 100.0, min_distance="far")
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda: dose_rate("ab", np.zeros(2), 1.0), "detector must be an array of real numbers"),
+    (lambda: dose_rate(np.zeros(2), np.zeros(2), "strong"), "strength must be an array of real numbers"),
+    (lambda: dose_rate(np.zeros(2), np.ones(2), 1.0, background="none"), "background must be an array of real numbers"),
+    (lambda: dose_rate(np.zeros((3, 2)), np.ones((2, 2)), 1.0), "detector, source, obstacles, strength and background must have batch shapes"),
+    (lambda: chord_length(np.array([math.nan, 0.0]), np.ones(2), circle(0.5, 0.5, 0.3)), "detector must be finite"),
+    (lambda: chord_length(np.zeros(2), np.array([1.0, math.inf]), circle(0.5, 0.5, 0.3)), "source must be finite"),
+    (lambda: chord_length(np.array([True, False]), np.ones(2), circle(0.5, 0.5, 0.3)), "detector must be real numbers, not booleans"),
+    (lambda: chord_length(np.zeros(2), np.ones(2), circle(0.5, math.nan, 0.3)), "obstacles must be finite"),
+    (lambda: chord_length(np.zeros(2), np.ones(2), circle(0.5, 0.5, -0.3)), "obstacles must have non-negative radii"),
+    (lambda: chord_length(np.zeros((3, 2)), np.ones((2, 2)), None), "detector, source and obstacles must have batch shapes"),
+    (lambda: transmission(np.zeros(2), np.ones(2), circle(0.5, 0.5, 0.3, -1.0)), "obstacles must have non-negative mu"),
+    (lambda: transmission(np.array([0.0, math.nan]), np.ones(2), circle(0.5, 0.5, 0.3, 1.0)), "detector must be finite"),
+    (lambda: inside_attenuating_obstacle(np.array([[math.nan, 0.0]]), circle(0.0, 0.0, 1.0, 1.0)), "points must be finite"),
+    (lambda: inside_attenuating_obstacle(np.zeros((1, 2)), circle(0.0, 0.0, 1.0, -1.0)), "obstacles must have non-negative mu"),
+    (lambda: sample_readings(np.array([-1.0]), 1.0, "poisson", np.full((1, 2), 0.5)), "mean_rates must be non-negative"),
+    (lambda: sample_readings(np.array([math.nan]), 1.0, "none", None), "mean_rates must be finite"),
+    (lambda: sample_readings(np.ones(2), 0.0, "poisson", np.full((2, 2), 0.5)), "dwell must be a finite positive number"),
+    (lambda: sample_readings(np.ones(2), 1.0, "poisson", np.full((1, 2), 0.5)), "uniforms must hold one pair per rate"),
+    (lambda: sample_readings(np.ones(1), 1.0, "poisson", np.array([[1.0, 0.5]])), r"uniforms must lie in \[0, 1\)"),
+    (lambda: sample_reading(-1.0, 1.0, "poisson", np.random.default_rng(0)), "mean_rate must be"),
+    (lambda: sample_reading(1.0, math.inf, "poisson", np.random.default_rng(0)), "dwell"),
+    (lambda: sample_reading(1.0, 1.0, "poisson", 0), "rng must be a numpy.random.Generator"),
+], ids=lambda v: v if isinstance(v, str) else "")
+def test_bad_physics_arguments_are_value_errors_that_name_them(call, match):
+    # a NaN position, a negative radius or attenuation (a transmission above 1) or rate no longer passes through
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+def test_the_checked_functions_still_take_valid_input_as_before():
+    assert transmission(np.zeros(2), np.array([4.0, 0.0]), circle(2.0, 0.0, 1.0, 0.5)) == pytest.approx(math.exp(-1.0))
+    assert transmission(np.zeros(2), np.ones(2), None) == 1.0
+    np.testing.assert_array_equal(inside_attenuating_obstacle(np.zeros((2, 2)), None), [False, False])
+    np.testing.assert_array_equal(chord_length(np.zeros(2), np.array([4, 0]), np.array([[2, 0, 1, 0]])), [2.0])  # integers
+
+
 # -- gradients -----------------------------------------------------------------------------------------
 
 

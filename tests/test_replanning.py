@@ -148,6 +148,16 @@ def test_bad_arguments_raise_value_errors_that_name_them():
     for name in ("reach", "progress_weight", "spread_weight", "tight_radius"):
         with pytest.raises(ValueError, match=name):
             InfoExpert(env, **{name: -1.0})
+        assert getattr(InfoExpert(env, **{name: np.float32(0.5)}), name) == 0.5  # numpy's numbers are numbers
+    assert ILQRExpert(env, epsilon=np.float32(0.25)).epsilon == 0.25
+    with pytest.raises(ValueError, match="cells must be an integer >= 2"):
+        InfoExpert(env, cells=1.5)
+    with pytest.raises(ValueError, match="gains must be a PDGains, got dict"):
+        PDExpert(env, gains={"kp_x": 1.0})
+    with pytest.raises(ValueError, match="PDGains.max_tilt must be below pi/2"):
+        PDGains(max_tilt=2.0)
+    with pytest.raises(ValueError, match="detours must be a bool, got 'no'"):
+        ILQRExpert(env, detours="no")
 
     obs, _ = env.reset(seed=0)
     for expert in (PDExpert(env), ILQRExpert(env), InfoExpert(env), OracleExpert(env)):

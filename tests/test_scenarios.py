@@ -271,3 +271,31 @@ def test_generated_scenes_validate_as_scenarios(attenuating_batch):
 def test_bad_scenarios_and_generators_are_refused_by_name(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+@pytest.mark.parametrize("fields, match", [
+    ({"start": "ab"}, "Scenario.start must be 2 or 6 finite numbers"),  # not "could not convert string to float"
+    ({"start": None}, "Scenario.start"),
+    ({"start": (True, False)}, "Scenario.start"),
+    ({"start": [[0.0], [1.0, 2.0]]}, "Scenario.start"),
+    ({"obstacles": 5}, "Scenario.obstacles must be a sequence"),  # not "'int' object is not iterable"
+    ({"obstacles": "abc"}, "Scenario.obstacles must be a sequence"),
+    ({"obstacles": ["abc"]}, r"Scenario.obstacles\[0\] must be an Obstacle"),
+    ({"obstacles": [5]}, r"Scenario.obstacles\[0\] must be an Obstacle"),
+    ({"obstacles": [(1.0, 2.0, "big")]}, r"Scenario.obstacles\[0\] .*Obstacle.radius"),
+    ({"obstacles": [(1.0, 2.0, 0.5), (3.0, math.nan, 0.5)]}, r"Scenario.obstacles\[1\] .*Obstacle.center"),
+    ({"source": "ab"}, "Scenario.source"),
+    ({"strength": "strong"}, "Scenario.strength"),
+    ({"background": [1.0]}, "Scenario.background"),
+    ({"name": 3}, "Scenario.name must be a string"),
+])
+def test_every_bad_scenario_field_is_named(fields, match):
+    with pytest.raises(ValueError, match=match):
+        Scenario(**{"source": (5.0, 5.0), **fields})
+
+
+def test_scenario_fields_of_other_valid_kinds_are_accepted():
+    sc = Scenario(source=np.array([5.0, 5.0]), start=np.array([0.0, 1.0]), obstacles=np.array([[1.0, 5.0, 0.5, 0.2]]),
+                  name=np.str_("arrays"))
+    assert sc.start == (0.0, 1.0, 0.0, 0.0, 0.0, 0.0) and sc.obstacles == (Obstacle((1.0, 5.0), 0.5, 0.2),)
+    assert Scenario(source=(5.0, 5.0), obstacles=((1.0, 5.0, 0.5) for _ in range(1))).obstacles == (Obstacle((1.0, 5.0), 0.5),)

@@ -80,6 +80,9 @@ def test_results_json_records_the_versions_the_commit_and_the_protocol(tmp_path)
     assert set(meta["libraries"]) >= {"numpy", "numba", "gymnasium", "stable-baselines3", "torch"}
     assert all(meta["libraries"][name] for name in ("numpy", "numba", "gymnasium", "stable-baselines3", "torch"))
     assert meta["protocol"] == protocol.as_dict()
+    # the machine: numpy's SIMD kernels decide Info's flights in the last bit
+    assert meta["cpu"] is None or isinstance(meta["cpu"], str)
+    assert meta["numpy_simd"] is None or all(isinstance(name, str) for name in meta["numpy_simd"])
     assert document["episodes"][1]["told_time_s"] is None  # NaN is null
     assert paths["episodes"].read_text().splitlines()[0].startswith("condition,policy,seed,scenario")
 

@@ -74,7 +74,7 @@ def test_an_interval_step_is_a_measurement_interval_flown_by_the_goal_layer():
         total, finished = np.zeros(3, dtype=np.float32), np.zeros(3, dtype=bool)
         for _ in range(10):
             hand_obs, r, terminated, truncated, _ = hand.step(layer.act(hand_obs, commands[:3]))
-            total += r
+            total += r.astype(np.float32)  # (the adapter sums as SB3 reads: float32)
             for i in np.flatnonzero(terminated | truncated):
                 np.testing.assert_array_equal(infos[i]["terminal_observation"], hand_obs[i])
             finished |= terminated | truncated

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import yaml
 
 import drone_rad_env  # registers the DroneRad ids
@@ -171,8 +170,8 @@ def protocol_from_dict(data: Any, source: str = "<dict>") -> Protocol:
         raise ValueError(f"{source}: a protocol is a mapping of {list(_TOP_KEYS)}, got {type(data).__name__}")
     _known(data, _TOP_KEYS, "", fail, optional=_OPTIONAL_TOP_KEYS)
     env_id = data["env_id"]
-    if not isinstance(env_id, str) or env_id not in gym.registry:
-        raise fail("env_id", f"must be a registered environment id such as {drone_rad_env.ENV_IDS[0]!r}, got {env_id!r}")
+    if not isinstance(env_id, str) or env_id not in drone_rad_env.ENV_IDS:
+        raise fail("env_id", f"must be one of DroneRad's ids {list(drone_rad_env.ENV_IDS)}, got {env_id!r}")
     first_seed = _field(data["first_seed"], "first_seed", 0, fail)
     chunk_size = _field(data["chunk_size"], "chunk_size", 1, fail)
     if not isinstance(data["told_the_source"], bool):

@@ -272,7 +272,9 @@ LIBRARIES = ("numpy", "numba", "gymnasium", "stable-baselines3", "torch", "scipy
 
 def run_metadata(protocol: Protocol | None = None) -> dict[str, Any]:
     """What produced a result: the package version, the git commit (None outside a git
-    checkout), the library versions, Python, the platform, the time, and the protocol."""
+    checkout), the library versions, Python, the platform, the CPU and the SIMD kernels numpy
+    dispatches to (Info's flights, and so the agent's, depend on them in the last bit), the time,
+    and the protocol."""
     import drone_rad_env
 
     versions = {}
@@ -287,10 +289,34 @@ def run_metadata(protocol: Protocol | None = None) -> dict[str, Any]:
         "libraries": versions,
         "python": platform.python_version(),
         "platform": platform.platform(),
+        "cpu": cpu_name(),
+        "numpy_simd": numpy_simd(),
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "protocol": None if protocol is None else protocol.as_dict(),
         "protocol_file": None if protocol is None else protocol.source,
     }
+
+
+def cpu_name() -> str | None:
+    """The processor's model name (Linux's ``/proc/cpuinfo``; elsewhere ``platform.processor()``), or None."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
+def numpy_simd() -> list[str] | None:
+    """The SIMD feature groups numpy dispatches its kernels to on this machine (e.g. ``X86_V3``
+    for AVX2), as ``numpy.show_runtime()`` reports them, or None where numpy does not say."""
+    try:  # (numpy exposes the table only privately; show_runtime prints it)
+        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    except ImportError:
+        return None
+    return [name for name in __cpu_dispatch__ if __cpu_features__.get(name)]
 
 
 def git_commit() -> str | None:
