@@ -239,7 +239,9 @@ class InfoExpert(ILQRExpert):
         options = np.concatenate([ahead + self._offsets, ahead[None], frame.estimate[slot : slot + 1]])
         candidates = self._safe_goal(options, frame.bounds[slot : slot + 1], frame.obstacles[slot : slot + 1])
         log_mass = posterior.log_mass[0].ravel()
-        top = np.argsort(log_mass)[::-1][: self.cells]
+        # the heaviest cells, ties in cell order: a stable sort, as numpy's default one orders
+        # equal masses (common: cells as far from every reading) by the CPU's SIMD kernels
+        top = np.argsort(-log_mass, kind="stable")[: self.cells]
         top = top[np.isfinite(log_mass[top])]
         if not len(top):  # no cell the prior allows (an arena full of obstacles): nothing to weigh
             return None

@@ -182,3 +182,35 @@ def test_the_oracles_loop_settings_do_not_follow_the_loops_defaults(monkeypatch)
     assert ILQRExpert(env).epsilon == 2 * ORACLE_LOOP["epsilon"] and not ILQRExpert(env).detours  # the defaults moved
     oracle = OracleExpert(env)
     assert {name: getattr(oracle, name) for name in ORACLE_LOOP} == dict(ORACLE_LOOP)
+
+
+_SIMD_PROBE = """
+import json
+from agents.evaluation import Chunk, run_chunk
+from baselines import InfoExpert
+runs = run_chunk(Chunk("default", {}, "Info", 1000000, 4), InfoExpert)
+print(json.dumps([[r.time_s, r.path_length_m, r.final_error_m] for r in runs]))
+"""
+
+
+def test_infos_flights_do_not_depend_on_numpys_simd_kernels():
+    """Info ranks the posterior's cells; numpy's default sort orders equal masses (common: cells
+    as far from every reading) by the CPU's SIMD kernels, which made its flights differ from
+    machine to machine. The same four episodes with numpy's dispatched kernels switched off
+    (as on a CPU without them) fly bit for bit the same."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from agents.evaluation.tables import numpy_simd
+
+    found = numpy_simd()
+    if not found:
+        pytest.skip("numpy dispatches to no SIMD kernels here: nothing to switch off")
+    flights = []
+    for disabled in (None, " ".join(found)):
+        env = {**os.environ, **({"NPY_DISABLE_CPU_FEATURES": disabled} if disabled else {})}
+        out = subprocess.run([sys.executable, "-c", _SIMD_PROBE], env=env, capture_output=True, text=True, check=True)
+        flights.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    assert flights[0] == flights[1]
