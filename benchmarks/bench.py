@@ -11,16 +11,22 @@ median of several repeats.
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from collections.abc import Callable
 
 import gymnasium as gym
+
 import numpy as np
+from numba import njit, prange
 
 import drone_rad_env  # noqa: F401  (registers DroneRad-v4)
+from drone_rad_env.belief import BeliefSettings
+from drone_rad_env.radiation import MIN_DISTANCE, expected_rate
 
 ENV_ID = "DroneRad-v4"
+GRID = BeliefSettings().grid
 REPEATS = 5
 
 
@@ -146,6 +152,56 @@ def _belief_problems(n: int, m: int, mu: tuple[float, float], seed: int = 0):
     return scenes, points, readings
 
 
+@njit(cache=True, parallel=True)
+def _grid_floor(cells, points, readings, background, dwell, obstacles, x_min, x_max, ceiling, k_low, k_high, mass):
+    """The least a grid posterior does for one reading in every env: the reading's term added to
+    each cell's sums ``A, B, C`` of the belief's grid (eq. 10 at the reading's point, exact chords
+    through every obstacle, Poisson variance), the strength profiled to the cell's best value in
+    the prior's range, and the cells' masses ``exp(-chi2 / 2)`` normalised. No path average, no
+    strength integral, no fit, no summary: a reference for the belief's in-flight update, timed
+    in the same run on the same threads."""
+    n, _, ny, nx = cells.shape
+    r_min = MIN_DISTANCE
+    for e in prange(n):
+        hx, hy = (x_max[e] - x_min[e]) / nx, ceiling[e] / ny
+        px, py, y = points[e, 0], points[e, 1], readings[e] - background[e]
+        w = dwell * dwell / (readings[e] * dwell + 1.0)  # 1 / the rate's Poisson variance, (counts + 1) / dwell^2
+        best = np.inf
+        for iy in range(ny):
+            for ix in range(nx):
+                g = expected_rate(px, py, x_min[e] + (ix + 0.5) * hx, (iy + 0.5) * hy, 1.0, obstacles[e], 0.0, r_min)
+                cells[e, 0, iy, ix] += w * g * g
+                cells[e, 1, iy, ix] += w * g * y
+                cells[e, 2, iy, ix] += w * y * y
+                a, b, c = cells[e, 0, iy, ix], cells[e, 1, iy, ix], cells[e, 2, iy, ix]
+                k = min(max(b / max(a, 1e-300), k_low), k_high)
+                mass[e, iy, ix] = a * k * k - 2.0 * b * k + c
+                best = min(best, mass[e, iy, ix])
+        total = 0.0
+        for iy in range(ny):
+            for ix in range(nx):
+                mass[e, iy, ix] = math.exp(-0.5 * (mass[e, iy, ix] - best))
+                total += mass[e, iy, ix]
+        for iy in range(ny):
+            for ix in range(nx):
+                mass[e, iy, ix] /= total
+
+
+def belief_floor_time(scenes, points, readings) -> float:
+    """Median wall time [s] of :func:`_grid_floor` for the last of each problem's readings, added
+    to sums that already hold the others'."""
+    n = len(readings)
+    cells = np.zeros((n, 3, GRID[1], GRID[0]))
+    mass = np.empty((n, GRID[1], GRID[0]))
+    x_min, x_max, ceiling = (np.ascontiguousarray(scenes.arena[:, column], dtype=np.float64) for column in range(3))
+    k_low, k_high = BeliefSettings().prior_strength_range(drone_rad_env.DroneRadConfig().source_strength)
+    args = (np.ascontiguousarray(points[:, -1]), np.ascontiguousarray(readings[:, -1]),
+            np.ascontiguousarray(scenes.background, dtype=np.float64), 1.0, np.ascontiguousarray(scenes.obstacles),
+            x_min, x_max, ceiling, k_low, k_high, mass)
+    _grid_floor(cells, *args)  # compiles or loads the cache
+    return median_time(lambda: _grid_floor(cells, *args), repeats=REPEATS)
+
+
 def section_belief() -> None:
     """The belief's refit of 1024 problems x 60 readings with obstacles, cold and warm, against one
     vectorised evaluation of the measurement model over the same arrays."""
@@ -167,7 +223,9 @@ def section_belief() -> None:
               f"reliable {np.mean(first.reliable):.0%}")
     # in flight the env refits incrementally: a reading adds its term to every cell and the
     # posterior is summarised again (warm: the refinement starts from the last summary's modes)
-    for label, keywords in (("obstacles, no attenuation", {}), ("attenuating obstacles", {"attenuation": (0.5, 2.0)})):
+    for label, keywords, mu in (("obstacles, no attenuation", {}, (0.0, 0.0)),
+                                ("attenuating obstacles", {"attenuation": (0.5, 2.0)}, (0.5, 2.0))):
+        floor = belief_floor_time(*_belief_problems(n, 30, mu))
         extra: dict[str, list[float]] = {"readings 5-10": [], "readings 25-30": []}
         for repeat in range(REPEATS):
             record = fly_circles(n, repeat, **keywords)
@@ -176,9 +234,11 @@ def section_belief() -> None:
                 band = "readings 5-10" if 5 <= count <= 10 else "readings 25-30" if 25 <= count <= 30 else None
                 if reading and band:
                     extra[band].append(seconds - quiet)
-        figures = ", ".join(f"{band} {statistics.median(times) * 1e3:.1f} ms" for band, times in extra.items())
+        figures = ", ".join(f"{band} {statistics.median(times) * 1e3:.1f} ms = {statistics.median(times) / floor:.1f}x the floor"
+                            for band, times in extra.items())
         print(f"belief       in flight, {n} envs, {label}: one reading's update of every env's belief (a reading step "
-              f"less a step without one) {figures}")
+              f"less a step without one) {figures}; the floor (one reading added to a {GRID[0]} x {GRID[1]} grid, "
+              f"strength profiled, normalised; no summary) {floor * 1e3:.1f} ms")
 
 
 def section_ilqr() -> None:
