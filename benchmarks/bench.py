@@ -23,7 +23,7 @@ from numba import njit, prange
 
 import drone_rad_env  # noqa: F401  (registers DroneRad-v4)
 from drone_rad_env.belief import BeliefSettings
-from drone_rad_env.radiation import MIN_DISTANCE, expected_rate
+from drone_rad_env.radiation import MIN_DISTANCE, transmission_at
 
 ENV_ID = "DroneRad-v4"
 GRID = BeliefSettings().grid
@@ -155,51 +155,65 @@ def _belief_problems(n: int, m: int, mu: tuple[float, float], seed: int = 0):
 @njit(cache=True, parallel=True)
 def _grid_floor(cells, points, readings, background, dwell, obstacles, x_min, x_max, ceiling, k_low, k_high, mass):
     """The least a grid posterior does for one reading in every env: the reading's term added to
-    each cell's sums ``A, B, C`` of the belief's grid (eq. 10 at the reading's point, exact chords
-    through every obstacle, Poisson variance), the strength profiled to the cell's best value in
-    the prior's range, and the cells' masses ``exp(-chi2 / 2)`` normalised. No path average, no
-    strength integral, no fit, no summary: a reference for the belief's in-flight update, timed
-    in the same run on the same threads."""
+    each cell's sums ``A, B, C`` of the belief's grid (eq. 10 at the reading's point, Poisson
+    variance), the strength profiled to the cell's best value in the prior's range, and the
+    cells' masses ``exp(-chi2 / 2)`` normalised. The transmission, through every obstacle's exact
+    chords, is computed only in the envs where an obstacle attenuates; elsewhere the loop is the
+    inverse-square law alone, branch-free so that it vectorises, as the belief's own update is.
+    No path average, no strength integral, no fit, no summary: a reference for the belief's
+    in-flight update, timed in the same run on the same threads."""
     n, _, ny, nx = cells.shape
-    r_min = MIN_DISTANCE
+    floor = MIN_DISTANCE * MIN_DISTANCE
     for e in prange(n):
         hx, hy = (x_max[e] - x_min[e]) / nx, ceiling[e] / ny
         px, py, y = points[e, 0], points[e, 1], readings[e] - background[e]
         w = dwell * dwell / (readings[e] * dwell + 1.0)  # 1 / the rate's Poisson variance, (counts + 1) / dwell^2
+        attenuating = False
+        for j in range(obstacles.shape[1]):
+            attenuating = attenuating or (obstacles[e, j, 2] > 0.0 and obstacles[e, j, 3] > 0.0)
+        a_cells, b_cells, c_cells, chi2 = cells[e, 0], cells[e, 1], cells[e, 2], mass[e]
+        for iy in range(ny):
+            cy = (iy + 0.5) * hy
+            for ix in range(nx):
+                cx = x_min[e] + (ix + 0.5) * hx
+                g = 1.0 / max((cx - px) ** 2 + (cy - py) ** 2, floor)
+                if attenuating:
+                    g *= transmission_at(px, py, cx, cy, obstacles[e])
+                a_cells[iy, ix] += w * g * g
+                b_cells[iy, ix] += w * g * y
+                c_cells[iy, ix] += w * y * y
         best = np.inf
         for iy in range(ny):
             for ix in range(nx):
-                g = expected_rate(px, py, x_min[e] + (ix + 0.5) * hx, (iy + 0.5) * hy, 1.0, obstacles[e], 0.0, r_min)
-                cells[e, 0, iy, ix] += w * g * g
-                cells[e, 1, iy, ix] += w * g * y
-                cells[e, 2, iy, ix] += w * y * y
-                a, b, c = cells[e, 0, iy, ix], cells[e, 1, iy, ix], cells[e, 2, iy, ix]
+                a, b = a_cells[iy, ix], b_cells[iy, ix]
                 k = min(max(b / max(a, 1e-300), k_low), k_high)
-                mass[e, iy, ix] = a * k * k - 2.0 * b * k + c
-                best = min(best, mass[e, iy, ix])
+                chi2[iy, ix] = a * k * k - 2.0 * b * k + c_cells[iy, ix]
+                best = min(best, chi2[iy, ix])
         total = 0.0
         for iy in range(ny):
             for ix in range(nx):
-                mass[e, iy, ix] = math.exp(-0.5 * (mass[e, iy, ix] - best))
-                total += mass[e, iy, ix]
+                chi2[iy, ix] = math.exp(-0.5 * (chi2[iy, ix] - best))
+                total += chi2[iy, ix]
         for iy in range(ny):
             for ix in range(nx):
-                mass[e, iy, ix] /= total
+                chi2[iy, ix] /= total
 
 
-def belief_floor_time(scenes, points, readings) -> float:
-    """Median wall time [s] of :func:`_grid_floor` for the last of each problem's readings, added
-    to sums that already hold the others'."""
+def belief_floor_time(scenes, points, readings, dwell: float = 1.0) -> float:
+    """Median wall time [s] of :func:`_grid_floor` adding the last of each problem's readings to
+    sums that hold the others' (each timed call adds it once more: the cost does not depend on
+    the sums)."""
     n = len(readings)
     cells = np.zeros((n, 3, GRID[1], GRID[0]))
     mass = np.empty((n, GRID[1], GRID[0]))
     x_min, x_max, ceiling = (np.ascontiguousarray(scenes.arena[:, column], dtype=np.float64) for column in range(3))
     k_low, k_high = BeliefSettings().prior_strength_range(drone_rad_env.DroneRadConfig().source_strength)
-    args = (np.ascontiguousarray(points[:, -1]), np.ascontiguousarray(readings[:, -1]),
-            np.ascontiguousarray(scenes.background, dtype=np.float64), 1.0, np.ascontiguousarray(scenes.obstacles),
-            x_min, x_max, ceiling, k_low, k_high, mass)
-    _grid_floor(cells, *args)  # compiles or loads the cache
-    return median_time(lambda: _grid_floor(cells, *args), repeats=REPEATS)
+    rest = (np.ascontiguousarray(scenes.background, dtype=np.float64), float(dwell),
+            np.ascontiguousarray(scenes.obstacles, dtype=np.float64), x_min, x_max, ceiling, k_low, k_high, mass)
+    for j in range(readings.shape[1]):  # compiles or loads the cache, and fills the sums
+        _grid_floor(cells, np.ascontiguousarray(points[:, j]), np.ascontiguousarray(readings[:, j]), *rest)
+    last = (np.ascontiguousarray(points[:, -1]), np.ascontiguousarray(readings[:, -1]))
+    return median_time(lambda: _grid_floor(cells, *last, *rest), repeats=REPEATS)
 
 
 def section_belief() -> None:

@@ -4,12 +4,16 @@
     python benchmarks/endgame.py --policy PPO --conditions default --seed 3000000
 
 A *miss* is the first control step at which the drone is within the capture radius of its own
-estimate, slower than the capture speed, and the episode goes on: the estimate is off by more
-than the capture radius. Per condition it prints how many scenes had a miss, the estimate's
-error and the posterior's 90 % credible radius at the miss (and how often that radius held the
-source), the time over the oracle's of the scenes with a miss and without, and the median
-overhead that the policy would have if every miss had been a capture (what the end-game, from
-the miss on, costs). The scenes are the suite's: the protocol's conditions, seeds from its first.
+estimate and slower than the capture speed, and is not captured, nor within the measurement
+interval that follows: the drone is then farther than the capture radius from the source (the
+env would have captured it), so its estimate is off, and the episode goes on for more than a
+reading. (A drone entering the disc about a slightly wrong estimate on its way to the source,
+captured a step later, is not a miss.) Per condition it prints how many scenes had a miss, the
+estimate's error and the posterior's 90 % credible radius at the miss (and how often that
+radius held the source), the time from the miss to the capture, the time over the oracle's of
+the scenes with a miss and without, and the median overhead that the policy would have if
+every miss had been a capture (what the end-game, from the miss on, costs). The scenes are the
+suite's: the protocol's conditions, seeds from its first, flown as the suite flies them.
 """
 
 from __future__ import annotations
@@ -26,39 +30,48 @@ from agents.evaluation.protocol import load_protocol
 
 def fly_with_misses(env_id: str, env_kwargs: dict, policy: str, seed: int, episodes: int) -> dict[str, np.ndarray]:
     """One batch of the policy's episodes: per episode its time and whether it captured, and at its
-    first miss (NaN without one) the time, the estimate's error and the credible radius."""
+    miss (NaN without one) the time, the estimate's error, the credible radius and the drone's
+    distance from the source."""
     env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point", **env_kwargs)
     try:
         base = env.unwrapped
         agent = build_policy(resolve_policy(policy), env, policy)
         observation, info = env.reset(seed=seed)
         source = base.true_source().copy()
-        radius, speed_limit, dt = base.config.capture_radius, base.config.capture_speed, base.config.control_period
+        config = base.config
         active = np.ones(episodes, dtype=bool)
         time = np.zeros(episodes)
         captured = np.zeros(episodes, dtype=bool)
-        miss, error, credible = (np.full(episodes, np.nan) for _ in range(3))
-        state, start, step = None, np.ones(episodes, dtype=bool), 0
+        miss, error, credible, distance = (np.full(episodes, np.nan) for _ in range(4))
+        state, episode_start, restarting, step = None, np.ones(episodes, dtype=bool), np.zeros(episodes, dtype=bool), 0
         while active.any():
-            action, state = agent.predict(observation, state=state, episode_start=start, deterministic=True)
-            observation, _, terminated, truncated, info = env.step(action)
+            # (as the suite flies: actions clipped to the action space, ``episode_start`` on a new episode's first observation)
+            action, state = agent.predict(observation, state=state, episode_start=episode_start, deterministic=True)
+            observation, _, terminated, truncated, info = env.step(np.clip(np.asarray(action, dtype=np.float64), -1, 1))
             step += 1
             ended = terminated | truncated
             done = active & ended
-            time[done] = step * dt
+            time[done] = step * config.control_period
             captured[done] = np.asarray(info["cause"])[done] == "capture"
             estimate = np.asarray(info["estimate"])
-            at_estimate = np.linalg.norm(base.state[:, :2] - estimate, axis=1) < radius
-            slow = np.linalg.norm(base.state[:, 3:5], axis=1) < speed_limit
+            position = base.state[:, :2]
+            at_estimate = np.linalg.norm(position - estimate, axis=1) < config.capture_radius
+            slow = np.linalg.norm(base.state[:, 3:5], axis=1) < config.capture_speed
             first = active & ~ended & at_estimate & slow & np.isnan(miss)
-            miss[first] = step * dt
+            miss[first] = step * config.control_period
             error[first] = np.linalg.norm(estimate[first] - source[first], axis=1)
             credible[first] = np.asarray(info["estimate_radius"])[first]
+            distance[first] = np.linalg.norm(position[first] - source[first], axis=1)
             active &= ~done
-            start = ended
+            episode_start, restarting = restarting, ended
     finally:
         env.close()
-    return {"time": time, "captured": captured, "miss": miss, "error": error, "radius": credible}
+    # a capture within the interval after it makes it an arrival, not a miss
+    arrival = captured & (time - miss <= config.measurement_interval + 1e-9)
+    for values in (miss, error, credible, distance):
+        values[arrival] = np.nan
+    return {"time": time, "captured": captured, "miss": miss, "error": error, "radius": credible,
+            "distance": distance, "interval": config.measurement_interval, "capture_radius": config.capture_radius}
 
 
 def main() -> None:
@@ -89,7 +102,7 @@ def main() -> None:
               f"estimate is off by {np.median(error[missed]):.2f} m (10th-90th percentile "
               f"{np.percentile(error[missed], 10):.2f}-{np.percentile(error[missed], 90):.2f}), the credible radius "
               f"{np.median(radius[missed]):.2f} m, holding the source in {np.mean(error[missed] <= radius[missed]):.0%}; "
-              f"time over the oracle's "
+              f"from the miss to the capture {np.median(time[missed] - miss[missed]):.2f} s; time over the oracle's "
               f"{np.median(over[missed]):.2f} s with a miss, {np.median(over[~missed]):.2f} s without; median overhead "
               f"{np.median(time) / np.median(oracle):.3f}x, {np.median(if_captured) / np.median(oracle):.3f}x had every "
               f"miss been a capture")

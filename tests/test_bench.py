@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from drone_rad_env.radiation import dose_rate
 from drone_rad_env.scenarios import MAX_UNIFORMS_PER_SCENE, ScenarioGenerator
@@ -15,39 +16,95 @@ sys.modules["bench"] = bench  # (numba's parallel kernels find their module by n
 _SPEC.loader.exec_module(bench)
 
 
-def test_the_belief_floor_is_a_normalised_posterior_that_finds_the_source():
+def _scenes(mu, n=8, seed=3):
+    rng = np.random.default_rng(seed)
+    scenes = ScenarioGenerator(mu_range=mu).sample_batch(rng.random((n, MAX_UNIFORMS_PER_SCENE)))
+    points = np.stack([rng.uniform(-4.5, 9.5, (n, 6)), rng.uniform(0.5, 9.5, (n, 6))], axis=-1)
+    return scenes, points, rng
+
+
+def _floor(scenes, points, rates, low=1.0e3, high=1.0e6):
+    """The floor's sums and masses after every reading of ``rates`` ``[n, readings]``, one call each."""
+    n = len(points)
+    nx, ny = bench.GRID
+    cells, mass = np.zeros((n, 3, ny, nx)), np.empty((n, ny, nx))
+    for j in range(points.shape[1]):
+        bench._grid_floor(cells, np.ascontiguousarray(points[:, j]), np.ascontiguousarray(rates[:, j]),
+                          scenes.background.astype(float), 1.0, scenes.obstacles, scenes.arena[:, 0].copy(),
+                          scenes.arena[:, 1].copy(), scenes.arena[:, 2].copy(), low, high, mass)
+    return cells, mass
+
+
+def _centres(scenes):
+    nx, ny = bench.GRID
+    hx, hy = (scenes.arena[:, 1] - scenes.arena[:, 0]) / nx, scenes.arena[:, 2] / ny
+    x = scenes.arena[:, :1] + (np.arange(nx) + 0.5) * hx[:, None]
+    y = (np.arange(ny) + 0.5) * hy[:, None]
+    return np.stack(np.broadcast_arrays(x[:, None, :], y[:, :, None]), axis=-1)  # [n, ny, nx, 2]
+
+
+@pytest.mark.parametrize("mu", [(0.0, 0.0), (0.5, 2.0)], ids=["no attenuation", "attenuating"])
+def test_the_belief_floor_is_a_normalised_posterior_that_finds_the_source(mu):
     """The floor the belief's update is timed against: noiseless readings at six spread points,
-    added one at a time through attenuating obstacles, of a source at a cell's centre (where the
-    cell's chi-square is zero), leave that cell the heaviest."""
-    rng = np.random.default_rng(3)
-    n = 8
-    scenes = ScenarioGenerator(mu_range=(0.5, 2.0)).sample_batch(rng.random((n, MAX_UNIFORMS_PER_SCENE)))
+    added one at a time, of a source at a cell's centre (where the cell's chi-square is zero),
+    leave that cell the heaviest."""
+    scenes, points, _ = _scenes(mu)
     nx, ny = bench.GRID
     hx, hy = (scenes.arena[:, 1] - scenes.arena[:, 0]) / nx, scenes.arena[:, 2] / ny
     column = np.floor((scenes.source[:, 0] - scenes.arena[:, 0]) / hx)
     row = np.floor(scenes.source[:, 1] / hy)
     source = np.stack([scenes.arena[:, 0] + (column + 0.5) * hx, (row + 0.5) * hy], axis=1)
-    points = np.stack([rng.uniform(-4.5, 9.5, (n, 6)), rng.uniform(0.5, 9.5, (n, 6))], axis=-1)
     rates = dose_rate(points, source[:, None], scenes.strength[:, None], scenes.obstacles[:, None],
                       scenes.background[:, None])
-    cells, mass = np.zeros((n, 3, ny, nx)), np.empty((n, ny, nx))
-    low, high = 1.0e3, 1.0e6
-    for j in range(points.shape[1]):
-        bench._grid_floor(cells, np.ascontiguousarray(points[:, j]), np.ascontiguousarray(rates[:, j]),
-                          scenes.background.astype(float), 1.0, scenes.obstacles, scenes.arena[:, 0].copy(),
-                          scenes.arena[:, 1].copy(), scenes.arena[:, 2].copy(), low, high, mass)
+    _, mass = _floor(scenes, points, rates)
     np.testing.assert_allclose(mass.sum(axis=(1, 2)), 1.0, rtol=1e-12)
-    np.testing.assert_array_equal(mass.reshape(n, -1).argmax(axis=1), row * nx + column)
+    np.testing.assert_array_equal(mass.reshape(len(mass), -1).argmax(axis=1), row * nx + column)
 
 
-def test_the_endgame_finds_misses_before_the_episodes_end():
+@pytest.mark.parametrize("mu", [(0.0, 0.0), (0.5, 2.0)], ids=["no attenuation", "attenuating"])
+def test_the_belief_floors_sums_and_masses_are_the_poisson_chi_square_of_eq_10(mu):
+    """Poisson readings: each cell's sums are those of the weighted least squares of eq. 10 (the
+    transmission through the obstacles' chords, weights ``1 / Var`` of a count rate), and its
+    mass ``exp(-chi2 / 2)`` at the profiled strength, normalised."""
+    scenes, points, rng = _scenes(mu)
+    rates = dose_rate(points, scenes.source[:, None], scenes.strength[:, None], scenes.obstacles[:, None],
+                      scenes.background[:, None])
+    readings = rng.poisson(rates).astype(float)  # counts over a 1 s dwell
+    low, high = 1.0e3, 1.0e6
+    cells, mass = _floor(scenes, points, readings, low, high)
+    centres = _centres(scenes)
+    g = dose_rate(points[:, :, None, None, :], centres[:, None], 1.0, scenes.obstacles[:, None, None, None], 0.0)
+    w = 1.0 / (readings + 1.0)
+    net = readings - scenes.background[:, None]
+    a = np.einsum("nj,njyx->nyx", w, g * g)
+    b = np.einsum("nj,njyx->nyx", w * net, g)
+    c = np.einsum("nj->n", w * net * net)[:, None, None]
+    np.testing.assert_allclose(cells[:, 0], a, rtol=1e-10)
+    np.testing.assert_allclose(cells[:, 1], b, rtol=1e-10, atol=1e-12 * np.abs(b).max())
+    np.testing.assert_allclose(cells[:, 2], np.broadcast_to(c, a.shape), rtol=1e-10)
+    k = np.clip(b / a, low, high)
+    chi2 = a * k * k - 2.0 * b * k + c
+    expected = np.exp(-0.5 * (chi2 - chi2.min(axis=(1, 2), keepdims=True)))
+    np.testing.assert_allclose(mass, expected / expected.sum(axis=(1, 2), keepdims=True), rtol=1e-8, atol=1e-300)
+
+
+def test_the_belief_floor_is_timed_on_its_problems():
+    scenes, points, readings = bench._belief_problems(16, 5, (0.5, 2.0))
+    seconds = bench.belief_floor_time(scenes, points, readings)
+    assert np.isfinite(seconds) and seconds > 0
+
+
+def test_the_endgames_misses_are_drones_at_a_wrong_estimate_for_more_than_a_reading():
     """benchmarks/endgame.py: Info on 20 of the suite's `default` scenes reaches a wrong estimate
-    in some of them (68 of 200 in the suite), always before the episode ends, and not in all."""
+    in some of them (a third of the suite's), and never in a way the env would have captured: at
+    every miss the drone is farther than the capture radius from the source, and the capture
+    comes more than a measurement interval later."""
     spec = importlib.util.spec_from_file_location("endgame", Path(__file__).parents[1] / "benchmarks" / "endgame.py")
     endgame = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(endgame)
     flights = endgame.fly_with_misses("DroneRad-v4", {}, "Info", 1_000_000, 20)
     missed = ~np.isnan(flights["miss"])
     assert flights["captured"].all() and 0 < missed.sum() < 20
-    assert (flights["miss"][missed] < flights["time"][missed]).all()
-    assert (flights["error"][missed] > 0).all() and np.isnan(flights["error"][~missed]).all()
+    assert (flights["distance"][missed] > flights["capture_radius"]).all()
+    assert (flights["time"][missed] - flights["miss"][missed] > flights["interval"]).all()
+    assert np.isnan(flights["error"][~missed]).all() and (flights["error"][missed] >= 0).all()
