@@ -897,25 +897,40 @@ def _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, a
 # -- the summary ------------------------------------------------------------------------------------
 
 
+_DISC_ANGLES = 16
+"""Midpoint-rule angles over a quadrant in :func:`_gaussian_disc_mass`."""
+
+
 @njit(cache=True)
-def _gaussian_disc_mass(radius, l1, l2):
-    """``P(|X| <= radius)`` for a centred 2-D normal with covariance eigenvalues ``l1``, ``l2``.
+def _disc_spreads(l1, l2, spreads):
+    """The directional variances ``s(phi)`` of a centred 2-D normal with covariance eigenvalues
+    ``l1``, ``l2`` at the angles of :func:`_gaussian_disc_mass` into ``spreads``; returns their sum."""
+    whole = 0.0
+    n = spreads.shape[0]
+    for q in range(n):
+        phi = (q + 0.5) * (0.5 * math.pi / n)
+        c, s = math.cos(phi), math.sin(phi)
+        spreads[q] = 1.0 / (c * c / l1 + s * s / l2)
+        whole += spreads[q]
+    return whole
+
+
+@njit(cache=True)
+def _gaussian_disc_mass(radius, spreads, whole):
+    """``P(|X| <= radius)`` for a centred 2-D normal of directional variances ``spreads`` (summing
+    to ``whole``, from :func:`_disc_spreads`).
 
     In polar coordinates the radial integral is closed: ``P = 1/(2 pi sqrt(l1 l2)) int
     s(phi) (1 - exp(-radius^2 / (2 s(phi)))) dphi`` with ``1 / s = cos^2/l1 + sin^2/l2`` and
     ``int s dphi = 2 pi sqrt(l1 l2)``; the angle is integrated by the midpoint rule over a
-    quadrant (the integrand's symmetry).
+    quadrant (the integrand's symmetry). The spreads depend on the normal alone, so a search over
+    the radius computes them once.
     """
     if radius <= 0.0:
         return 0.0
-    inside = whole = 0.0
-    n = 16
-    for q in range(n):
-        phi = (q + 0.5) * (0.5 * math.pi / n)
-        c, s = math.cos(phi), math.sin(phi)
-        spread = 1.0 / (c * c / l1 + s * s / l2)
-        inside += spread * (1.0 - math.exp(-0.5 * radius * radius / spread))
-        whole += spread
+    inside = 0.0
+    for q in range(spreads.shape[0]):
+        inside += spreads[q] * (1.0 - math.exp(-0.5 * radius * radius / spreads[q]))
     return inside / whole  # the same rule for the whole plane, so that the mass tends to exactly 1
 
 
@@ -1355,12 +1370,14 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         elif q < n_bins:
             high_r = (q + 1) * bin_width
     else:  # with the central mode's Gaussian: bisection
+        spreads = np.empty(_DISC_ANGLES)
+        whole = _disc_spreads(l1, l2, spreads)
         for _ in range(40):
             mid = 0.5 * (low_r + high_r)
             position = mid / bin_width
             q = min(int(position), n_bins - 1)
             inside = cumulative[q] + (position - q) * density[q] if position < n_bins else running
-            inside += central_mass * _gaussian_disc_mass(mid, l1, l2)
+            inside += central_mass * _gaussian_disc_mass(mid, spreads, whole)
             if inside >= goal:
                 high_r = mid
             else:

@@ -171,25 +171,29 @@ def rk4_step_jacobians(state, thrust, moment, dt, substeps, p, out, a_out, b_out
     ``out`` ``[6]`` receives the new state, ``a_out`` ``[6, 6]`` and ``b_out`` ``[6, 2]`` the
     derivatives of the discrete RK4 map with respect to the state and the control (the chain
     rule through every stage, not a first-order approximation), as iLQR needs them.
+
+    Written out in loops over one scratch buffer: the iLQR calls this once per stage of every
+    linearisation, and separate small arrays and ``@`` products (a BLAS call each) cost more
+    than the arithmetic.
     """
     h = dt / substeps
     inv_m = 1.0 / p[MASS]
     inv_j = 1.0 / p[INERTIA]
-    s = np.empty(6)
+    work = np.empty(6 + 24 + 144 + 48 + 6 + 36 + 12 + 36 + 12 + 36 + 12)
+    s, rest = work[:6], work[6:]
+    k, rest = rest[:24].reshape((4, 6)), rest[24:]
+    dk_ds, rest = rest[:144].reshape((4, 6, 6)), rest[144:]
+    dk_du, rest = rest[:48].reshape((4, 6, 2)), rest[48:]
+    stage, rest = rest[:6], rest[6:]
+    ds, rest = rest[:36].reshape((6, 6)), rest[36:]
+    du, rest = rest[:12].reshape((6, 2)), rest[12:]
+    sub_a, rest = rest[:36].reshape((6, 6)), rest[36:]
+    sub_b, rest = rest[:12].reshape((6, 2)), rest[12:]
+    chained_a, chained_b = rest[:36].reshape((6, 6)), rest[36:].reshape((6, 2))
     for i in range(6):
         s[i] = state[i]
-    total_a = np.eye(6)
-    total_b = np.zeros((6, 2))
-    k = np.empty((4, 6))
-    dk_ds = np.empty((4, 6, 6))
-    dk_du = np.empty((4, 6, 2))
-    stage = np.empty(6)
-    ds = np.empty((6, 6))
-    du = np.empty((6, 2))
-    sub_a = np.empty((6, 6))
-    sub_b = np.empty((6, 2))
     coeff = (0.5, 0.5, 1.0)
-    for _ in range(substeps):
+    for substep in range(substeps):
         for i in range(6):
             stage[i] = s[i]
         ds[:, :] = 0.0
@@ -222,15 +226,26 @@ def rk4_step_jacobians(state, thrust, moment, dt, substeps, p, out, a_out, b_out
             sub_a[i, i] += 1.0
             for col in range(2):
                 sub_b[i, col] = w * (dk_du[0, i, col] + 2.0 * (dk_du[1, i, col] + dk_du[2, i, col]) + dk_du[3, i, col])
+        if substep == 0:  # the first substep's map is the whole so far
+            a_out[:, :] = sub_a
+            b_out[:, :] = sub_b
+            continue
         # chain the substeps: A = A_sub A, B = A_sub B + B_sub
-        total_a = sub_a @ total_a
-        total_b = sub_a @ total_b + sub_b
+        for i in range(6):
+            for col in range(6):
+                total = 0.0
+                for m in range(6):
+                    total += sub_a[i, m] * a_out[m, col]
+                chained_a[i, col] = total
+            for col in range(2):
+                total = 0.0
+                for m in range(6):
+                    total += sub_a[i, m] * b_out[m, col]
+                chained_b[i, col] = total + sub_b[i, col]
+        a_out[:, :] = chained_a
+        b_out[:, :] = chained_b
     for i in range(6):
         out[i] = s[i]
-        for col in range(6):
-            a_out[i, col] = total_a[i, col]
-        for col in range(2):
-            b_out[i, col] = total_b[i, col]
 
 
 @njit(cache=True)

@@ -315,13 +315,18 @@ def test_a_sharp_posterior_keeps_its_mass_in_the_cells(strength, spread, n):
 
 
 def test_a_sharp_posterior_has_a_gaussian_credible_disc():
+    def disc_mass(radius, l1, l2):
+        spreads = np.empty(belief._DISC_ANGLES)
+        return belief._gaussian_disc_mass(radius, spreads, belief._disc_spreads(l1, l2, spreads))
+
     # the 90 % disc of an isotropic normal: radius sigma sqrt(2 ln 10)
     for sigma in (0.01, 0.3):
-        assert belief._gaussian_disc_mass(sigma * math.sqrt(2 * math.log(10)), sigma**2, sigma**2) == pytest.approx(0.9, abs=1e-12)
+        assert disc_mass(sigma * math.sqrt(2 * math.log(10)), sigma**2, sigma**2) == pytest.approx(0.9, abs=1e-12)
     rng = np.random.default_rng(0)  # and an elongated one, by Monte Carlo
     samples = rng.normal(size=(400000, 2)) * [0.2, 0.05]
     radius = np.quantile(np.hypot(*samples.T), 0.9)
-    assert belief._gaussian_disc_mass(radius, 0.04, 0.0025) == pytest.approx(0.9, abs=2e-3)
+    assert disc_mass(radius, 0.04, 0.0025) == pytest.approx(0.9, abs=2e-3)
+    assert disc_mass(0.0, 0.04, 0.0025) == 0.0 and disc_mass(50.0, 0.04, 0.0025) == pytest.approx(1.0, abs=1e-12)
 
 
 # -- degenerate and hostile input ------------------------------------------------------------------------------
