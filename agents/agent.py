@@ -217,19 +217,37 @@ class PPOAgent:
         inputs = batch[:, self.features]
         if self.normalizer is not None:
             inputs = self.normalizer(inputs)
+        inputs = inputs.astype(np.float32)
         if self.recurrent:
             starts = self.layer.layout.decode(batch).time_left >= EPISODE_START
             if len(batch) != self._batch:
-                self._lstm_state, self._batch, starts = None, len(batch), np.ones(len(batch), dtype=bool)
-            command, self._lstm_state = self.model.predict(inputs.astype(np.float32), state=self._lstm_state,
-                                                           episode_start=starts, deterministic=deterministic)
+                self._lstm_state, self._batch, starts = [None] * len(batch), len(batch), np.ones(len(batch), dtype=bool)
+            command = np.empty((len(batch), 2), dtype=np.float32)
+            for i in range(len(batch)):  # alone, as _infer says why, each row with its own memory
+                row, self._lstm_state[i] = self.model.predict(inputs[i : i + 1], state=self._lstm_state[i],
+                                                              episode_start=starts[i : i + 1], deterministic=deterministic)
+                command[i] = row[0]
         elif isinstance(self.layer, GoalLayer):
-            def command():  # the goal layer reads commands only where a row replans: inferred then alone
-                return self.model.predict(inputs.astype(np.float32), deterministic=deterministic)[0]
+            def command(due):  # the goal layer reads commands only where a row replans: inferred then, there alone
+                return self._infer(inputs, due, deterministic)
         else:
-            command, _ = self.model.predict(inputs.astype(np.float32), deterministic=deterministic)
+            command = self._infer(inputs, np.ones(len(batch), dtype=bool), deterministic)
         action = self.layer.act(batch, command)
         return (action[0] if single else action), state
+
+    def _infer(self, inputs: np.ndarray, rows: np.ndarray, deterministic: bool) -> np.ndarray:
+        """The model's commands ``[n, 2]`` for the ``rows`` (a boolean mask) of ``inputs``, zeros
+        elsewhere, each row inferred alone.
+
+        torch's batched products round differently with the batch's size (in the seventh digit),
+        and a flight amplifies that: inferred together, a scene's flight would depend on how many
+        others share its batch (the suite's chunk size, a Ray shard, ``--episodes``). Alone, it
+        does not.
+        """
+        commands = np.zeros((len(inputs), 2), dtype=np.float32)
+        for i in np.flatnonzero(rows):
+            commands[i] = self.model.predict(inputs[i : i + 1], deterministic=deterministic)[0][0]
+        return commands
 
 
 def sb3_algorithm(name: str):

@@ -749,12 +749,14 @@ class GoalLayer(_Shielded):
     def act(self, observation: np.ndarray, command) -> np.ndarray:
         """Environment actions ``[n, 2]`` for observations ``[n, D]`` and commands ``[n, 2]`` (read at readings).
 
-        ``command`` may be a function of no arguments that returns them: it is called only when a
-        row replans (a policy's inference is then skipped between readings, where no command is read).
+        ``command`` may be a function that returns them from the boolean mask ``[n]`` of the rows
+        that replan (only those rows' commands are read): it is called only when some row does, so a
+        policy infers only then and only there.
         """
         frame = self.view.frame(observation)
         if callable(command):
-            command = command() if self.expert.replans(frame).any() else np.zeros((len(frame.state), 2))
+            due = self.expert.replans(frame)
+            command = command(due) if due.any() else np.zeros((len(frame.state), 2))
         command = _commands(command, len(frame.state))
         self.expert.offset = np.minimum(frame.credible_radius, self.settings.goal_reach)[:, None] * command
         restart, replanned = self.expert._restarts(frame), self.expert.replans(frame)

@@ -67,12 +67,21 @@ observation's ``time_left`` (float32) by more than :data:`~drone_rad_env.observa
 leaves to rounding."""
 
 
-def check_scenario(scenario: Scenario, max_obstacles: int) -> None:
-    """A ``ValueError`` if a given scene does not fit the environment: more obstacles than
-    ``max_obstacles`` (the scene arrays' width), or an arena the observation cannot encode."""
-    if len(scenario.obstacles) > max_obstacles:
-        raise ValueError(f"the scenario has {len(scenario.obstacles)} obstacles, more than max_obstacles={max_obstacles}")
+def check_scenario(scenario: Scenario, config: DroneRadConfig) -> None:
+    """A ``ValueError`` if a given scene does not fit the environment of ``config``: more obstacles
+    than ``max_obstacles`` (the scene arrays' width), an arena the observation cannot encode, or a
+    source stronger or weaker than the belief's prior allows (``source_strength`` widened by
+    ``belief.strength_margin``): the posterior would have no mass at the truth, and converge,
+    confident, somewhere else."""
+    if len(scenario.obstacles) > config.max_obstacles:
+        raise ValueError(f"the scenario has {len(scenario.obstacles)} obstacles, more than max_obstacles={config.max_obstacles}")
     check_arena(scenario.arena, "the scenario's arena")
+    low, high = config.belief.prior_strength_range(config.source_strength)
+    if not low <= scenario.strength <= high:
+        raise ValueError(f"the scenario's strength {scenario.strength!r} cps m^2 lies outside the belief's prior "
+                         f"[{low!r}, {high!r}] (source_strength {config.source_strength!r} widened by the belief's "
+                         f"strength_margin {config.belief.strength_margin!r}): make the environment with a "
+                         "source_strength range that holds it")
 
 
 @dataclass(frozen=True)
@@ -177,7 +186,7 @@ class DroneRadConfig:
         check_arena(self.arena, "arena")
         fixed = self.fixed_scenario()  # a Scenario, or a preset's, checked alike
         if fixed is not None:
-            check_scenario(fixed, self.max_obstacles)
+            check_scenario(fixed, self)
         self.generator  # validates the generator's own constraints (e.g. the arena's size)
 
     @classmethod

@@ -136,7 +136,7 @@ class _SearchEnv:
             return self._config.replace(scenario=scenario).fixed_scenario() or make_preset(scenario)
         if not isinstance(scenario, Scenario):
             raise ValueError(f"options['scenario'] must be a preset of {sorted(PRESETS)} or a Scenario, got {scenario!r}")
-        check_scenario(scenario, self._config.max_obstacles)
+        check_scenario(scenario, self._config)
         return scenario
 
     def _observe(self, index=slice(None)):
@@ -499,14 +499,17 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         sim = self._sim
         if seed is not None or not self._started:
             rows = np.flatnonzero(mask) if self._started else np.arange(self.num_envs)
-            sim.streams.seed(rows, [seeding.np_random(seeds[i])[0] for i in rows])
+            if self._started:  # a None in a list of seeds continues that row's stream, as a scalar reset(seed=None) does
+                rows = np.array([i for i in rows if seeds[i] is not None], dtype=np.int64)
+            if len(rows):
+                sim.streams.seed(rows, [seeding.np_random(seeds[i])[0] for i in rows])
         if requested is not None:
             requested = [requested[i] for i in np.flatnonzero(mask)]
         sim.reset(mask, requested)
         self._autoreset[mask] = False
         self._ended[mask] = False
         self._started = True
-        return self._observe(), self._info(np.zeros(self.num_envs, dtype=np.bool_), mask.copy())
+        return self._observe(), self._info(np.zeros(self.num_envs, dtype=np.bool_), mask.copy(), present=mask)
 
     def _reset_mask(self, mask) -> np.ndarray:
         """The sub-environments a reset starts anew: all, or ``options["reset_mask"]`` (after the first reset)."""
@@ -563,14 +566,17 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
             info["_final_info"] = done
         return self._observe(), reward, terminated, truncated, info
 
-    def _info(self, truncated: np.ndarray, measured: np.ndarray) -> dict[str, np.ndarray]:
+    def _info(self, truncated: np.ndarray, measured: np.ndarray, present: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Every row's info, each key with its mask ``_key``: the rows ``present`` (all by default; a
+        partial reset's info is the reset rows', as Gymnasium's vector envs give it)."""
         info = self._sim.info()
         if truncated.any():
             cause = info["cause"]  # a fresh object array
             cause[truncated & (cause == "")] = "time_limit"
         info["new_reading"] = measured.copy()
-        every = np.ones((len(info), self.num_envs), dtype=np.bool_)  # each key's mask, a row apiece
-        for key, mask in zip(list(info), every):
+        masks = np.empty((len(info), self.num_envs), dtype=np.bool_)  # each key's mask, a row apiece
+        masks[:] = True if present is None else present
+        for key, mask in zip(list(info), masks):
             info[f"_{key}"] = mask
         return info
 

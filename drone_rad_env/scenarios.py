@@ -159,6 +159,8 @@ def _start(value: Any) -> tuple[float, ...]:
         raise ValueError(message) from None
     if isinstance(value, (str, bytes)) or array.dtype.kind not in "iuf":  # (no booleans, strings or objects)
         raise ValueError(message)
+    if array.ndim == 1 and any(isinstance(v, (bool, np.bool_)) for v in value):  # (a boolean among floats casts)
+        raise ValueError(message)
     start = tuple(float(v) for v in array.astype(np.float64).ravel())
     if len(start) == 2:
         start = start + (0.0,) * 4

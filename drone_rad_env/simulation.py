@@ -34,7 +34,8 @@ from drone_rad_env.parallel import PARALLEL_BATCH, parallel_is_safe, serial_and_
 from drone_rad_env.radiation import expected_rate
 from drone_rad_env.scenarios import Scenario, ScenarioBatch, sample_scene
 from drone_rad_env.streams import RandomStreams
-from drone_rad_env.task import CAPTURE, CAUSES, REWARD_TERMS, RUNNING, information_term, outcome, reward_terms
+from drone_rad_env.task import (CAPTURE, CAUSES, OUT_OF_ARENA, REWARD_TERMS, RUNNING, finite_state, information_term,
+                                outcome, reward_terms)
 
 __all__ = ["BatchSimulation", "action_to_control", "control_to_action", "PARALLEL_BATCH"]
 
@@ -102,11 +103,17 @@ def _batch_kernel(reset, advance, actions, generate, given_start, given_source, 
             thrust = constants[_C_THRUST_OFFSET] + constants[_C_THRUST_SCALE] * a0
             moment = constants[_C_MOMENT_SCALE] * a1
             x0, y0 = state[i, 0], state[i, 1]
-            rk4_step(state[i], thrust, moment, dt, substeps, params, state[i])
+            before = state[i].copy()
+            rk4_step(before, thrust, moment, dt, substeps, params, state[i])
             steps[i] += 1
             previous = distance[i]
+            diverged = not finite_state(state[i])
+            if diverged:  # (floats overflowed: extreme parameters or a start of extreme speed) lost, where it was
+                state[i, :] = before
             code, d = outcome(x0, y0, state[i], scene[i], obstacles[i], arena[i], constants[_C_CAPTURE_RADIUS],
                               constants[_C_CAPTURE_SPEED])
+            if diverged:
+                code = OUT_OF_ARENA
             cause[i], distance[i] = code, d
             clipped = np.empty(2)
             clipped[0], clipped[1] = a0, a1

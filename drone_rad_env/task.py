@@ -6,7 +6,9 @@ moment of the step, its path over the control period taken as the straight segme
 step's ends: a drone at 8 m/s covers 0.8 m a step, more than a small obstacle's width, and a
 step's path strays from that segment by at most ``a dt^2 / 8``: 1.25 cm at 10 m/s^2, 3.7 cm at
 the 3 g of full thrust inverted) or on
-leaving the arena (past a wall, through the ceiling or below the ground). Each step earns::
+leaving the arena (past a wall, through the ceiling or below the ground; a step whose state
+overflows the floats, under extreme parameters or a start of extreme speed, leaves it too, the
+drone held where the step began, so that no NaN reaches the observation or the reward). Each step earns::
 
     progress * (d_prev - d) - time - control * |a|^2 / 2  (+ capture on a capture, - crash on a crash)
       + information * (H_prev - H)
@@ -66,6 +68,15 @@ class RewardWeights:
 
 
 @njit(cache=True)
+def finite_state(state):
+    """Whether every entry of a drone ``state`` is finite (a step of extreme parameters can overflow)."""
+    for value in state:
+        if not math.isfinite(value):
+            return False
+    return True
+
+
+@njit(cache=True)
 def outcome(x0, y0, state, source, obstacles, arena, capture_radius, capture_speed):
     """``(cause, distance)`` of a step from ``(x0, y0)`` to the drone ``state`` ``[6]``: the
     termination code (:data:`CAUSES`) and the distance to the source at the step's end. The step
@@ -79,7 +90,7 @@ def outcome(x0, y0, state, source, obstacles, arena, capture_radius, capture_spe
     for j in range(obstacles.shape[0]):
         if chord(x0, y0, x, y, obstacles[j, 0], obstacles[j, 1], obstacles[j, 2]) > 0.0:
             return COLLISION, distance
-    if x < arena[0] or x > arena[1] or y < 0.0 or y > arena[2]:
+    if not (arena[0] <= x <= arena[1] and 0.0 <= y <= arena[2]):  # (written so that a NaN position is outside)
         return OUT_OF_ARENA, distance
     if distance <= capture_radius and math.hypot(state[3], state[4]) <= capture_speed:
         return CAPTURE, distance

@@ -61,11 +61,15 @@ def number_fields(instance: Any, *, strict: bool = True, skip: tuple[str, ...] =
 
 def number_pair(value: Any, name: str, kind: str = "(x, y)", *, finite: bool = True) -> tuple[float, float]:
     """``value`` as two floats (finite ones, with ``finite``), or a ``ValueError`` naming ``name``.
-    A string is not a pair: ``"12"`` iterates over its characters, and is not ``(1, 2)``."""
+    A string is not a pair: ``"12"`` iterates over its characters, and is not ``(1, 2)``; nor are
+    booleans numbers (``(True, 5)`` is not ``(1, 5)``)."""
     try:
         if isinstance(value, (str, bytes)):
             raise TypeError
-        pair = tuple(float(v) for v in value)
+        items = list(value)
+        if any(isinstance(v, (bool, np.bool_)) for v in items):
+            raise TypeError
+        pair = tuple(float(v) for v in items)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a pair {kind} of numbers, got {value!r}") from None
     if len(pair) != 2:

@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from agents.agent import Normalizer, PPOAgent, policy_features
+from agents.evaluation import Chunk, run_chunk
 from helpers import causes_of_flight
 
 
@@ -131,3 +132,13 @@ def test_shipped_checkpoint_reaches_its_success_rate_in_every_tier(tier):
     causes = causes_of_flight(env, lambda obs: agent.predict(obs)[0], seed=4_300_000)
     assert (causes == "capture").mean() >= 0.9, causes
     assert "collision" not in causes.tolist(), causes
+
+
+def test_a_scene_flies_the_same_whatever_shares_its_batch():
+    """Each row inferred alone: the shipped agent's record of a scene is the same in a batch of
+    three as flown alone (inferred together, torch's products round with the batch's size, and
+    weak seed 1,000,002 took 6.6 s in a batch of three, 6.5 s alone)."""
+    env = {"tier": "weak"}
+    together = run_chunk(Chunk("weak", env, "PPO", 1_000_000, 3))
+    alone = [run_chunk(Chunk("weak", env, "PPO", 1_000_000 + i, 1))[0] for i in range(3)]
+    assert together == alone

@@ -26,6 +26,8 @@ BAD_VALUES = [
     ("source_strength", "12", "source_strength must be a pair"),  # not the characters (1, 2)
     ("background", "05", "background must be a pair"),
     ("source_strength", (1.0, 2.0, 3.0), "source_strength must be a pair"),
+    ("source_strength", (True, 5.0), "source_strength must be a pair"),  # booleans are not numbers
+    ("background", (False, True), "background must be a pair"),
     ("background", (-1.0, 1.0), "background must be a pair low <= high of finite non-negative"),
     ("background", (math.nan, 1.0), "background"),
     ("min_obstacles", -1, "min_obstacles must be an integer >= 0"),

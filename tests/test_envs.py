@@ -497,6 +497,7 @@ def test_with_autoreset_disabled_an_ended_env_waits_until_the_mask_resets_it():
     np.testing.assert_array_equal(fresh[~ended], obs[~ended])
     np.testing.assert_array_equal(ours.unwrapped.state[~ended], state[~ended])
     np.testing.assert_array_equal(info["new_reading"], ended)
+    np.testing.assert_array_equal(info["_cause"], ended)  # the info is the reset rows', as Gymnasium's vector envs give it
     assert (ours.unwrapped.state[ended, 3:] == 0).all()  # at rest at a new start
     for mask, match in ((np.zeros(n, dtype=bool), "at least one"), (np.ones(n + 1, dtype=bool), "shape"),
                         (np.ones(n, dtype=int), "bool")):
@@ -505,3 +506,37 @@ def test_with_autoreset_disabled_an_ended_env_waits_until_the_mask_resets_it():
     first = gym.make_vec("DroneRad-v4", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
     with pytest.raises(ValueError, match="first reset"):
         first.reset(options={"reset_mask": np.array([True, False])})
+
+
+def test_a_none_among_the_seeds_continues_that_rows_stream():
+    """``reset(seed=[None, s])`` re-seeds only the rows given a seed; a None row draws its next
+    scene from its own stream, as a scalar ``reset(seed=None)`` does (never from fresh entropy)."""
+    scenes = []
+    for _ in range(2):
+        envs = gym.make_vec("DroneRad-v4", num_envs=2, vectorization_mode="vector_entry_point")
+        envs.reset(seed=0)
+        envs.reset(seed=[None, 5])
+        scenes.append(envs.unwrapped.true_source().copy())
+    np.testing.assert_array_equal(scenes[0], scenes[1])
+    scalar = gym.make("DroneRad-v4")
+    scalar.reset(seed=0)
+    scalar.reset()
+    np.testing.assert_array_equal(scenes[0][0], scalar.unwrapped.true_source()[0])
+    scalar.reset(seed=5)
+    np.testing.assert_array_equal(scenes[0][1], scalar.unwrapped.true_source()[0])
+
+
+def test_a_given_scene_outside_the_belief_s_strength_prior_is_refused():
+    """A scene the belief's prior gives no mass (its strength outside ``source_strength`` widened by
+    the margin) is refused, naming the strength and the prior; the env is left as it was."""
+    env = gym.make("DroneRad-v4")
+    obs, _ = env.reset(seed=0)
+    source = env.unwrapped.true_source().copy()
+    for strength in (1.0e6, 1.0e3):
+        with pytest.raises(ValueError, match=r"strength .* outside the belief's prior \[2500.0, 100000.0\]"):
+            env.reset(options={"scenario": Scenario(source=(5.0, 5.0), strength=strength)})
+        np.testing.assert_array_equal(env.unwrapped.true_source(), source)
+    env.reset(options={"scenario": Scenario(source=(5.0, 5.0), strength=9.0e4)})  # inside the margin: flown
+    with pytest.raises(ValueError, match="source_strength"):
+        gym.make("DroneRad-v4", tier="weak", scenario="paper_open")  # the paper's 1e4 among weak sources
+    gym.make("DroneRad-v4", tier="weak", scenario="paper_open", source_strength=(200.0, 1.0e4))

@@ -286,8 +286,15 @@ def test_a_lazy_command_is_asked_for_only_when_a_row_replans_and_flies_the_same(
     asked, replanning = [], []
     for _ in range(60):
         command = rng.uniform(-1.0, 1.0, (n, 2))
-        replanning.append(bool(lazy.expert.replans(EnvView(envs[1]).frame(obs_lazy)).any()))
-        action = lazy.act(obs_lazy, lambda: asked.append(True) or command)
+        due = lazy.expert.replans(EnvView(envs[1]).frame(obs_lazy))
+        replanning.append(bool(due.any()))
+
+        def lazy_command(rows, due=due, command=command):
+            np.testing.assert_array_equal(rows, due)  # the mask of the rows that replan
+            asked.append(True)
+            return np.where(rows[:, None], command, -command)  # the other rows' commands are not read
+
+        action = lazy.act(obs_lazy, lazy_command)
         np.testing.assert_array_equal(action, eager.act(obs_eager, command))
         if len(asked) < sum(replanning):
             raise AssertionError("a replanning step did not ask for the command")

@@ -277,6 +277,9 @@ def test_bad_scenarios_and_generators_are_refused_by_name(make, match):
     ({"start": "ab"}, "Scenario.start must be 2 or 6 finite numbers"),  # not "could not convert string to float"
     ({"start": None}, "Scenario.start"),
     ({"start": (True, False)}, "Scenario.start"),
+    ({"start": (True, 1.0)}, "Scenario.start"),  # a boolean among floats, which numpy would cast
+    ({"source": (True, True)}, "Scenario.source"),
+    ({"obstacles": [(True, 2.0, 0.5)]}, r"Scenario.obstacles\[0\] .*Obstacle.center"),
     ({"start": [[0.0], [1.0, 2.0]]}, "Scenario.start"),
     ({"obstacles": 5}, "Scenario.obstacles must be a sequence"),  # not "'int' object is not iterable"
     ({"obstacles": "abc"}, "Scenario.obstacles must be a sequence"),

@@ -89,6 +89,30 @@ def test_leaving_the_arena(x, y):
     assert judge(state(x, y))[0] == OUT_OF_ARENA
 
 
+def test_a_nan_position_is_outside_the_arena():
+    assert judge(state(np.nan, 5.0))[0] == OUT_OF_ARENA and judge(state(2.0, np.nan))[0] == OUT_OF_ARENA
+
+
+@pytest.mark.parametrize("make, start, action", [
+    (dict(), (0.0, 1.0, 0.0, 0.0, 0.0, 1.7e308), (0.0, 0.0)),  # a start spinning at the largest float
+    (dict(), (0.0, 1.0, 0.0, 1.7e308, 0.0, 0.0), (0.0, 0.0)),  # or flying at it
+    (dict(params=drone_rad_env.QuadrotorParams(inertia=1e-310)), (0.0, 1.0), (0.0, 1.0)),  # a moment on no inertia
+])
+def test_a_step_that_overflows_the_floats_leaves_the_arena_with_nothing_non_finite(make, start, action):
+    """Floats overflowing in a step (extreme parameters, a start of extreme speed) end the episode
+    as leaving the arena, the drone held where the step began: no NaN in the observation, the
+    reward or the info."""
+    env = gym.make("DroneRad-v4", **make)
+    obs, info = env.reset(seed=0, options={"scenario": Scenario(source=(5.0, 5.0), start=start)})
+    for _ in range(3):
+        obs, reward, terminated, truncated, info = env.step(np.array(action, dtype=np.float32))
+        assert np.isfinite(obs).all() and env.observation_space.contains(obs) and np.isfinite(reward)
+        assert np.isfinite(info["reward_terms"]).all() and np.isfinite(info["distance"])
+        if terminated:
+            break
+    assert terminated and info["cause"] == "out_of_arena"
+
+
 def test_the_arena_includes_its_edges():
     for x, y in ((-5.0, 5.0), (10.0, 5.0), (2.0, 0.0), (2.0, 10.0)):
         assert judge(state(x, y))[0] == RUNNING
