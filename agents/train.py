@@ -52,6 +52,8 @@ _ENV_ID = "DroneRad-v4"
 
 def load_hyperparams(env_id: str = _ENV_ID, path: str | Path | None = None) -> dict[str, Any]:
     """The hyperparameters of ``env_id`` from a YAML file keyed by env id (the shipped one by default)."""
+    if env_id not in drone_rad_env.ENV_IDS:
+        raise ValueError(f"env_id must be one of the registered DroneRad ids {list(drone_rad_env.ENV_IDS)}, got {env_id!r}")
     path = HYPERPARAMS if path is None else Path(path)
     config = hyperparameters_of(path, env_id)
     missing = [key for key in _REQUIRED if key not in config]
@@ -78,6 +80,7 @@ def mixture_groups(config: dict[str, Any], n_envs: int | None = None) -> list[tu
     mixture = config.get("mixture")
     common = dict(config.get("env_kwargs", {}) or {})
     if not mixture:
+        _trainable(common)
         return [(n_envs, common)]
     if not isinstance(mixture, list) or not all(isinstance(m, dict) and "share" in m for m in mixture):
         raise ValueError(f"mixture must be a list of {{share, keywords}}, got {mixture!r}")
@@ -89,10 +92,19 @@ def mixture_groups(config: dict[str, Any], n_envs: int | None = None) -> list[tu
     groups = []
     for count, m in zip(counts, mixture):
         keywords = {**common, **(m.get("keywords", {}) or {})}
-        drone_rad_env.DroneRadConfig.from_keywords(**keywords)  # a bad keyword is named here, not mid-training
+        _trainable(keywords)
         if count > 0:
             groups.append((int(count), keywords))
     return groups
+
+
+def _trainable(keywords: dict[str, Any]) -> None:
+    """A ``ValueError`` for environment keywords the training cannot run: a bad keyword (named here,
+    not mid-training), or an observation but the flat ``"features"`` (the policy reads its columns)."""
+    config = drone_rad_env.DroneRadConfig.from_keywords(**keywords)
+    if config.observation != "features":
+        raise ValueError(f"drone-rad train trains on the flat observation (observation: features), got "
+                         f"observation: {config.observation!r}")
 
 
 class _Features(VecEnvWrapper):
@@ -184,7 +196,6 @@ def train(
     if tensorboard and importlib.util.find_spec("tensorboard") is None:
         raise ValueError('--tensorboard needs the tensorboard package: pip install "drone-rad[tensorboard]"')
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(int(config.get("torch_threads", 1)))
     if config.get("numba_threads"):
         numba.set_num_threads(min(int(config["numba_threads"]), numba.config.NUMBA_NUM_THREADS))
@@ -195,6 +206,7 @@ def train(
     episodes = int(eval_settings.get("episodes", 64))
     eval_env = make_training_env(config, min(64, episodes), seed + 100_000, training=False)
     model = make_model(config, env, seed, verbose=0, tensorboard_log=str(run_dir / "tb") if tensorboard else None)
+    run_dir.mkdir(parents=True, exist_ok=True)  # (after the envs and the model: a refused config writes nothing)
     every_steps = min(int(eval_settings.get("every_timesteps", 500_000)), max(timesteps // 4, rollout))
     every = max(every_steps // n_envs, 1)
     evaluation = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=every, log_path=str(run_dir / "eval"),

@@ -749,6 +749,12 @@ def ilqr(cost: PaperCost, dynamics: QuadrotorDynamics, x0: np.ndarray, controls:
         run = _run_kernel(cost, dynamics, np.where(np.isfinite(x0), x0, 0.0), hover_guesses, options, optimise=False)
     finite = np.isfinite(run.costs)  # a finite cost implies finite states (the cost is quadratic in them)
     best = int(np.argmin(np.where(finite, run.costs, np.inf))) if finite.any() else 0
+    obstacles, bounds = cost._arrays[4], cost._arrays[5]
+    if finite.any() and not _plan_metrics(run.states[best], obstacles, bounds)[2]:
+        # the cheapest plan collides (its penalty traded against the goal): the cheapest that does not, if any
+        free = np.array([finite[g] and _plan_metrics(run.states[g], obstacles, bounds)[2] for g in range(len(finite))])
+        if free.any():
+            best = int(np.argmin(np.where(free, run.costs, np.inf)))
     return _solution(cost, run, best, valid_problem, bool(bad_guess.any()))
 
 

@@ -80,6 +80,10 @@ MAX_READING = 1.0e15
 """Readings above this [cps] count as this much: far beyond any detector, and it keeps the squares finite."""
 
 
+MAX_ITERATIONS = 10**6
+"""The most Levenberg-Marquardt iterations a refinement may be given (far beyond what any converges in)."""
+
+
 @dataclass(frozen=True)
 class BeliefSettings:
     """The posterior's grid, prior margin, noise model and report thresholds.
@@ -127,8 +131,13 @@ class BeliefSettings:
                 raise ValueError(f"BeliefSettings.{name} must be positive, got {getattr(self, name)!r}")
         if self.relative_error < 0:
             raise ValueError(f"BeliefSettings.relative_error must be non-negative, got {self.relative_error!r}")
-        if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
-            raise ValueError(f"BeliefSettings.max_iterations must be a positive whole number, got {self.max_iterations!r}")
+        if int(self.max_iterations) != self.max_iterations or not 1 <= self.max_iterations <= MAX_ITERATIONS:
+            raise ValueError(f"BeliefSettings.max_iterations must be a whole number from 1 to {MAX_ITERATIONS}, "
+                             f"got {self.max_iterations!r}")
+        for f in fields(self):  # one type per field, so that the compiled kernels see the same types whatever was given
+            if f.name != "grid":
+                object.__setattr__(self, f.name, int(getattr(self, f.name)) if f.name == "max_iterations"
+                                   else float(getattr(self, f.name)))
 
     def prior_strength_range(self, strength_range: tuple[float, float]) -> tuple[float, float]:
         """The strength prior's support for an environment whose sources lie in ``strength_range``."""
@@ -286,13 +295,21 @@ def _log_tail(beta, t):
 
 
 @njit(cache=True)
+def _log_ratio(high, low):
+    """``log(high / low)`` of positive numbers, also where the ratio overflows (a prior spanning
+    more than 1e308)."""
+    ratio = high / low
+    return math.log(ratio) if ratio < math.inf else math.log(high) - math.log(low)
+
+
+@njit(cache=True)
 def log_strength_integral(a, b, k_low, k_high):
     """``log int_{k_low}^{k_high} exp(-(a k^2 - 2 b k) / 2) dk / k``: the strength marginal of one cell.
 
     ``a`` and ``b`` are the cell's sums ``A`` and ``B``; ``C`` enters as ``exp(-C / 2)`` outside.
     """
     if not a > 1e-300:
-        return math.log(math.log(k_high / k_low))  # nothing learnt about the strength here: the prior's whole mass
+        return math.log(_log_ratio(k_high, k_low))  # nothing learnt about the strength here: the prior's whole mass
     root = math.sqrt(a)
     beta = b / root
     t_low, t_high = k_low * root, k_high * root
@@ -342,7 +359,7 @@ def _log_range(beta, t_low, t_high):
                 t = math.exp(s_peak - offset if side == 0 else s_peak + offset)
                 total += half * _RANGE_WEIGHTS[k] * math.exp(-0.5 * t * t + beta * t - top)
     if not total > 0.0:  # a range of no width
-        return top + math.log(max(math.log(t_high / t_low), 1e-300))
+        return top + math.log(max(_log_ratio(t_high, t_low), 1e-300))
     return top + math.log(total)
 
 
@@ -1287,6 +1304,19 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
                 if mass[c] > top_mass and prior[iy, ix]:
                     top_mass, ex, ey = mass[c], cx, cy
         log_k, chi2, converged = 0.5 * (params[LOG_K_LOW] + params[LOG_K_HIGH]), 0.0, 0.0
+    if not (math.isfinite(ex) and math.isfinite(ey) and math.isfinite(log_total)):
+        # (masses that over- or underflow every float: a prior spanning some 1e300 with readings from
+        # the ground's own surface) no estimate to report, and none reliable; the image the prior
+        _report_nothing(params, report)
+        modes[:, :] = np.nan
+        allowed = 0
+        for iy in range(ny):
+            for ix in range(nx):
+                allowed += prior[iy, ix]
+        for iy in range(ny):
+            for ix in range(nx):
+                log_mass[iy, ix] = -math.log(allowed) if prior[iy, ix] else -np.inf
+        return
     # 6. moments, entropy, the modes and the radial distribution of the mass about the estimate
     separation = settings[2]
     sep_sq = separation * separation
@@ -1754,7 +1784,8 @@ def estimate_sources(
         held = np.minimum(spread, 1e12)
         clamped = (spread[..., 0] > 1e12) | (spread[..., 2] > 1e12) | (np.abs(spread[..., 1]) > 1e12)
         if clamped.any():  # a clamped covariance stays semi-definite: its xy within sqrt(xx yy) of the clamped variances
-            bound = np.sqrt(held[..., 0] * held[..., 2])
+            with np.errstate(under="ignore"):  # (a tiny variance beside a clamped one: the bound is 0, as it should be)
+                bound = np.sqrt(held[..., 0] * held[..., 2])
             held[..., 1] = np.where(clamped, np.clip(spread[..., 1], -bound, bound), held[..., 1])
         paths[..., PATH_A + PATH_XX : PATH_A + PATH_YY + 1] = held
     if path_ends is None:

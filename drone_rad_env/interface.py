@@ -26,9 +26,9 @@ import numpy as np
 from numba import njit
 
 from drone_rad_env import belief as _belief
-from drone_rad_env.observation import (D_ANGULAR_RATE, D_ESTIMATE, D_MODE_MASS, D_PHASE, D_RADIUS, D_READING, D_RELIABLE,
-                                       D_SECOND, D_SECOND_MASS, D_STD, D_THETA, D_TIME_LEFT, D_VELOCITY, D_WALLS,
-                                       EPISODE_START)
+from drone_rad_env.observation import (D_ANGULAR_RATE, D_BACKGROUND, D_ESTIMATE, D_MODE_MASS, D_PHASE, D_RADIUS, D_READING,
+                                       D_RELIABLE, D_SECOND, D_SECOND_MASS, D_STD, D_THETA, D_TIME_LEFT, D_VELOCITY, D_WALLS,
+                                       EPISODE_START, LENGTH_SCALE)
 
 __all__ = ["KnownScene", "Posterior", "Frame", "EnvView"]
 
@@ -160,6 +160,7 @@ class Frame:
         if np.shape(scene.arena) != (n, 3):
             raise ValueError(f"the known scene's arena must be [{n}, 3] (x_min, x_max, ceiling), got {np.shape(scene.arena)}")
         d = layout.decode_packed(obs)
+        _check_scene(d, scene)
         state, bounds, estimate, second_mode = np.empty((n, 6)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2))
         _place(d, scene.arena, state, bounds, estimate, second_mode)
         return cls(
@@ -173,6 +174,23 @@ class Frame:
 
     def rows(self, index) -> Frame:
         return Frame(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+
+def _check_scene(decoded: np.ndarray, scene: KnownScene) -> None:
+    """A ``ValueError`` where an observation row does not show its row's known scene (its
+    background, or its wall distances against the arena's width): an observation of another
+    environment, which a policy built on this one would fly into that one's obstacles."""
+    background = scene.background
+    width = scene.arena[:, 1] - scene.arena[:, 0]
+    walls = decoded[:, D_WALLS : D_WALLS + 2]
+    inside = (walls > -0.99 * LENGTH_SCALE).all(axis=1) & (walls < 4.99 * LENGTH_SCALE).all(axis=1)  # (not clipped)
+    wrong = ((np.abs(decoded[:, D_BACKGROUND] - background) > 1e-4 * (1.0 + background)) & (background < 1e11)) \
+        | (inside & (np.abs(walls.sum(axis=1) - width) > 1e-3 * (1.0 + width)))
+    if wrong.any():
+        i = int(np.flatnonzero(wrong)[0])
+        raise ValueError(f"observation row {i} is not of this environment's scene: it shows a background of "
+                         f"{decoded[i, D_BACKGROUND]:.6g} cps and walls {walls[i].sum():.6g} m apart, the scene has "
+                         f"{background[i]:.6g} cps and {width[i]:.6g} m; a policy flies the environment it was built on")
 
 
 @njit(cache=True)

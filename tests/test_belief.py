@@ -396,9 +396,25 @@ def test_bad_settings_are_named():
     for keywords, name in (({"grid": (3, 10)}, "grid"), ({"grid": (10.5, 10)}, "grid"), ({"strength_margin": 0.5}, "strength_margin"),
                            ({"credible_mass": 1.0}, "credible_mass"), ({"reliable_radius": 0.0}, "reliable_radius"),
                            ({"mode_separation": -1.0}, "mode_separation"), ({"relative_error": -0.1}, "relative_error"),
-                           ({"max_iterations": 0}, "max_iterations"), ({"relative_error": math.nan}, "relative_error")):
+                           ({"max_iterations": 0}, "max_iterations"), ({"relative_error": math.nan}, "relative_error"),
+                           ({"max_iterations": 2**63}, "max_iterations"), ({"max_iterations": 1e19}, "max_iterations")):
         with pytest.raises(ValueError, match=f"BeliefSettings.{name}"):
             BeliefSettings(**keywords)
+    settings = BeliefSettings(relative_error=0, max_iterations=30.0)  # one type per field, whatever was given
+    assert type(settings.relative_error) is float and type(settings.max_iterations) is int
+
+
+def test_priors_spanning_the_floats_and_readings_on_the_ground_give_finite_reports():
+    """Extreme but valid arguments: a strength prior spanning 1e308 (its width's logarithm would
+    overflow) with no readings, a reading on the ground's surface under a prior down to 1e-300 and
+    a path variance clamped beside a tiny one (under numpy's strictest error state): finite,
+    unreliable reports, never NaN or a floating-point error."""
+    with np.errstate(all="raise"):
+        for estimate in (estimate_source(np.zeros((0, 2)), np.zeros(0), strength_range=(1e-154, 1e154)),
+                         estimate_source([[5.85, 1e-300]], [52499.0], strength_range=(1e-300, 1.0), path_variance=[1e12]),
+                         estimate_source(POINTS[:2], READINGS[:2], path_variance=[1e-200, 1e13])):
+            assert np.isfinite(estimate.position).all() and np.isfinite(estimate.covariance).all()
+            assert np.isfinite(estimate.credible_radius) and not estimate.reliable
 
 
 def one_point(n, point=(2.0, 3.0)):

@@ -406,7 +406,8 @@ def test_a_scenario_read_back_replays_its_episode_from_a_moving_start():
 
 @pytest.mark.parametrize("strength", [1.0e15, 1.0e300])
 def test_a_very_strong_source_runs(strength):
-    env = gym.make("DroneRad-v4", scenario=Scenario(source=(1.0, 4.0), strength=strength, start=(0.0, 3.0), background=30.0))
+    env = gym.make("DroneRad-v4", scenario=Scenario(source=(1.0, 4.0), strength=strength, start=(0.0, 3.0), background=30.0),
+                   source_strength=(strength, strength))  # (a prior that holds it)
     obs, info = env.reset(seed=0)
     for _ in range(40):
         obs, reward, terminated, _, info = env.step(np.array([0.15, 0.0], dtype=np.float32))

@@ -37,3 +37,22 @@ def test_nothing_in_the_environment_or_the_experts_imports_agents():
                 names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
                     [node.module or ""] if isinstance(node, ast.ImportFrom) else []
                 assert not any(name == "agents" or name.startswith("agents.") for name in names), path
+
+
+def test_a_policy_that_does_not_fit_a_later_condition_is_refused_before_any_episode_naming_it():
+    """The preflight builds every policy in every condition's environment: the shipped agent,
+    trained with four obstacle slots, is refused in a condition that observes two, by name."""
+    import dataclasses
+
+    import pytest
+
+    from agents.evaluation import load_protocol
+    from agents.evaluation.compare import _preflight
+    from agents.evaluation.policies import resolve_policy
+    from agents.evaluation.protocol import Condition
+
+    protocol = load_protocol().select(["default"])
+    slots = Condition(name="slots2", env={"observed_obstacles": 2}, episodes=1)
+    protocol = dataclasses.replace(protocol, conditions={**protocol.conditions, "slots2": slots})
+    with pytest.raises(ValueError, match="condition 'slots2': .*observed_obstacles=4"):
+        _preflight(protocol, {"PPO": resolve_policy("PPO")})

@@ -214,3 +214,20 @@ def test_infos_flights_do_not_depend_on_numpys_simd_kernels():
         out = subprocess.run([sys.executable, "-c", _SIMD_PROBE], env=env, capture_output=True, text=True, check=True)
         flights.append(json.loads(out.stdout.strip().splitlines()[-1]))
     assert flights[0] == flights[1]
+
+
+def test_the_expert_flies_a_collision_free_plan_where_a_guess_has_one():
+    """Where the cheapest plan of the guesses collides (its obstacle penalty traded against the
+    goal), the cheapest collision-free one is flown: weak seed 9,100,095 collided with the
+    cheapest plan, and is captured with every flown plan free."""
+    env = gym.make("DroneRad-v4", tier="weak")
+    expert = InfoExpert(env)
+    obs, _ = env.reset(seed=9_100_095)
+    start = True
+    while True:
+        obs, _, terminated, truncated, info = env.step(expert.predict(obs, episode_start=np.array([start]))[0])
+        start = False
+        assert expert.last_results[0].collision_free
+        if terminated or truncated:
+            break
+    assert info["cause"] == "capture"

@@ -142,3 +142,21 @@ def test_env_view_refuses_other_envs():
     with pytest.raises(ValueError, match="vector_entry_point"):
         EnvView(sync)
     sync.close()
+
+
+def test_an_expert_refuses_the_observation_of_another_environment():
+    """A policy reads the known scene of the env it was built on: another env's observation (a
+    different background, another arena) is refused, not flown into the other scene's obstacles."""
+    from baselines import ILQRExpert
+
+    built_on, other = gym.make("DroneRad-v4", tier="cluttered"), gym.make("DroneRad-v4", tier="cluttered")
+    own, _ = built_on.reset(seed=100)
+    foreign, _ = other.reset(seed=200)
+    expert = ILQRExpert(built_on)
+    with pytest.raises(ValueError, match="not of this environment's scene"):
+        expert.predict(foreign)
+    expert.predict(own, episode_start=np.array([True]))
+    wide = gym.make("DroneRad-v4", arena=drone_rad_env.Arena(-8.0, 12.0, 10.0))
+    foreign, _ = wide.reset(seed=100)
+    with pytest.raises(ValueError, match="walls 20 m apart"):
+        ILQRExpert(built_on).predict(foreign)

@@ -62,6 +62,16 @@ def test_hyperparameters_with_an_unknown_guidance_setting_are_refused_naming_it(
         training.load_hyperparams(path=path)
 
 
+def test_hyperparameters_for_an_observation_the_training_cannot_read_are_refused(tmp_path):
+    from agents import train as training
+
+    config = training.load_hyperparams()
+    path = tmp_path / "ppo.yml"
+    path.write_text(yaml.safe_dump({"DroneRad-v4": dict(config, env_kwargs={"observation": "belief_map"})}))
+    with pytest.raises(ValueError, match="observation: features"):
+        training.load_hyperparams(path=path)
+
+
 @pytest.mark.parametrize("key, value, message", [
     ("n_timesteps", ".inf", "n_timesteps must be a whole number"),  # YAML's infinity: was an OverflowError
     ("n_envs", True, "n_envs must be a whole number"),

@@ -169,16 +169,26 @@ def compare(
 
 
 def _preflight(protocol: Protocol, factories) -> None:
-    """Build every policy once in a one-env batch of the first condition, so that a checkpoint
-    that does not load or a factory that fails is an error before any episode runs."""
-    condition = next(iter(protocol.conditions.values()))
-    _, env_keywords = condition.groups()[0]
-    env = gym.make_vec(protocol.env_id, num_envs=1, vectorization_mode="vector_entry_point", **env_keywords)
-    try:
-        for spec, factory in factories.items():
-            build_policy(factory, env, spec)
-    finally:
-        env.close()
+    """Build every policy once in a one-env batch of each distinct environment of the suite (its
+    conditions' scene groups), so that a checkpoint that does not load or does not fit a
+    condition's environment, or a factory that fails, is an error naming the condition before
+    any episode runs."""
+    built = set()
+    for name, condition in protocol.conditions.items():
+        for _, env_keywords in condition.groups():
+            key = repr(sorted(env_keywords.items()))
+            if key in built:
+                continue
+            built.add(key)
+            env = gym.make_vec(protocol.env_id, num_envs=1, vectorization_mode="vector_entry_point", **env_keywords)
+            try:
+                for spec, factory in factories.items():
+                    try:
+                        build_policy(factory, env, spec)
+                    except ValueError as e:
+                        raise ValueError(f"condition {name!r}: {e}") from None
+            finally:
+                env.close()
 
 
 def _in_order(summaries: list[Summary], protocol: Protocol, rows: list[str]) -> list[Summary]:
