@@ -145,7 +145,7 @@ class DroneRadConfig:
             raise ValueError(f"scenario must be 'random', one of the presets {sorted(PRESETS)} or a Scenario, got {self.scenario!r}")
         if not isinstance(self.tier, str) or self.tier not in TIERS:
             raise ValueError(f"tier must be one of {list(TIERS)}, got {self.tier!r}")
-        if self.noise not in NOISE_MODELS:
+        if not isinstance(self.noise, str) or self.noise not in NOISE_MODELS:
             raise ValueError(f"noise must be one of {NOISE_MODELS}, got {self.noise!r}")
         attenuation_range(self.attenuation)  # validates
         put("source_strength", number_range(self.source_strength, "source_strength", positive=True))
@@ -156,7 +156,7 @@ class DroneRadConfig:
             raise ValueError(f"min_obstacles ({self.min_obstacles}) must not exceed max_obstacles ({self.max_obstacles})")
         put("obstacle_gap", finite_number(self.obstacle_gap, "obstacle_gap", low=0.0))
         put("observed_obstacles", integer(self.observed_obstacles, "observed_obstacles", 0))
-        if self.observation not in OBSERVATIONS:
+        if not isinstance(self.observation, str) or self.observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {self.observation!r}")
         for name in ("measurement_interval", "control_period", "capture_radius", "capture_speed", "min_distance"):
             put(name, finite_number(getattr(self, name), name, low=0.0, strict=True))

@@ -35,7 +35,9 @@ def _check_actions(action, shape: tuple[int, ...], name: str = "action") -> np.n
     array = np.asarray(action) if not isinstance(action, np.ndarray) else action
     if array.dtype.kind not in "fiu":  # booleans, complex numbers, strings and objects are not actions
         raise ValueError(f"{name} must be real numbers with shape {shape}, got {action!r} (dtype {array.dtype})")
-    array = np.asarray(array, dtype=np.float64)
+    array = np.ascontiguousarray(array, dtype=np.float64)  # (a strided or read-only array would compile another kernel)
+    if not array.flags.writeable:
+        array = array.copy()
     if array.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
     # (the scalar env's two numbers checked as floats: the array check costs more than its step's Python)

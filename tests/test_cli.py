@@ -12,6 +12,7 @@ from agents.cli import main
     (["--policies", "LQR"], "unknown policy 'LQR'"),
     (["--conditions", "hard"], "unknown condition"),
     (["--episodes", "0"], "episodes"),
+    (["--checkpoint", "runs/nowhere"], "PPO is not among the policies"),  # not silently unused
 ])
 def test_compare_errors_are_one_line_and_exit_code_2(tmp_path, capsys, arguments, message):
     code = main(["compare", "--policies", "PD", "--conditions", "paper", "--output", str(tmp_path), "--no-progress",

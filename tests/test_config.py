@@ -39,6 +39,8 @@ BAD_VALUES = [
     ("observed_obstacles", -1, "observed_obstacles must be an integer >= 0"),
     ("observed_obstacles", 4.0, "observed_obstacles must be an integer"),
     ("observation", "pixels", "observation must be one of"),
+    ("observation", np.array(["features"]), "observation must be one of"),  # a string, not an array of one
+    ("noise", np.array(["poisson"]), "noise must be one of"),
     ("measurement_interval", 0.0, "measurement_interval must be a finite positive"),
     ("measurement_interval", 0.25, r"measurement_interval \(0.25 s\) must be a whole multiple of control_period"),
     ("measurement_interval", 0.05, "measurement_interval .* whole multiple"),

@@ -121,6 +121,8 @@ def compare(
     if ray:
         check_ray_policies(rows)  # a module:factory is refused before anything is imported
         import_ray()
+    if checkpoint is not None and "PPO" not in rows:
+        raise ValueError(f"a checkpoint ({checkpoint}) is the PPO row's, and PPO is not among the policies {rows}")
     checkpoint = None if checkpoint is None else str(checkpoint)
     factories = {spec: resolve_policy(spec, checkpoint) for spec in rows}
     _preflight(protocol, factories)
@@ -161,7 +163,8 @@ def compare(
     if protocol.ranking:
         plot_ranking(output / "ranking.png", summaries, protocol.ranking, reference=reference or protocol.reference)
     if gif and "PPO" in rows:
-        _gif(output / "ppo_flight.gif", protocol, records, factories["PPO"])
+        if _gif(output / "ppo_flight.gif", protocol, records, factories["PPO"]) is None and echo:
+            print("\nno ppo_flight.gif: the agent captured no scene with obstacles in these conditions")
     seconds = time.perf_counter() - start
     if echo:
         print(f"\n{len(records)} episodes in {seconds:.0f} s; results in {output}/")
