@@ -54,8 +54,8 @@ env_id: DroneRad-v4
 seed: 0
 observed_obstacles: 4
 trained_timesteps: 360448
-wall_time_s: 1406.1
-steps_per_s: 256.3
+wall_time_s: 1395.5
+steps_per_s: 258.3
 versions:
   drone-rad: 0.2.0
   gymnasium: 1.4.0
