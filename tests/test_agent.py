@@ -142,3 +142,46 @@ def test_a_scene_flies_the_same_whatever_shares_its_batch():
     together = run_chunk(Chunk("weak", env, "PPO", 1_000_000, 3))
     alone = [run_chunk(Chunk("weak", env, "PPO", 1_000_000 + i, 1))[0] for i in range(3)]
     assert together == alone
+
+
+def test_a_recurrent_agent_infers_each_row_alone_with_its_own_memory():
+    """A RecurrentPPO agent (sb3-contrib) flies a batch of three as three agents fly each row
+    alone: each row's commands come from its own inference and its own LSTM state."""
+    RecurrentPPO = pytest.importorskip("sb3_contrib").RecurrentPPO
+    from agents.guidance import GuidanceSettings, make_layer
+
+    def agent_for(env):
+        layer = make_layer(env, GuidanceSettings())
+        features = policy_features(layer.layout, "all")
+        space = gym.spaces.Box(-np.inf, np.inf, (len(features),), np.float32)
+        model = RecurrentPPO("MlpLstmPolicy", _Spaces(space), n_steps=8, batch_size=8, seed=0, device="cpu")
+        return PPOAgent(model, None, layer, features)
+
+    together = gym.make_vec("DroneRad-v4", num_envs=3, vectorization_mode="vector_entry_point")
+    alone = [gym.make_vec("DroneRad-v4", num_envs=1, vectorization_mode="vector_entry_point") for _ in range(3)]
+    agent, agents = agent_for(together), [agent_for(env) for env in alone]
+    assert agent.recurrent
+    obs, _ = together.reset(seed=0)
+    rows = [env.reset(seed=i)[0] for i, env in enumerate(alone)]
+    for _ in range(12):
+        actions, _ = agent.predict(obs)
+        for i, (env, single) in enumerate(zip(alone, agents)):
+            action, _ = single.predict(rows[i])
+            np.testing.assert_array_equal(actions[i], action[0])
+            rows[i] = env.step(action)[0]
+        obs = together.step(actions)[0]
+
+
+class _Spaces(gym.Env):
+    """An env of given observation space and the layer's command space, for building a model untrained."""
+
+    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def __init__(self, observation_space):
+        self.observation_space = observation_space
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(self.observation_space.shape, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(self.observation_space.shape, np.float32), 0.0, False, False, {}
