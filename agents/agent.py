@@ -144,6 +144,7 @@ class PPOAgent:
         self.recurrent = hasattr(getattr(model, "policy", None), "lstm_actor")
         self._lstm_state = None
         self._batch = 0
+        self._last: tuple[np.ndarray, np.ndarray, bool] | None = None  # the last batch acted on, its actions
 
     @classmethod
     def load(cls, env, checkpoint: str | Path = SHIPPED_CHECKPOINT) -> PPOAgent:
@@ -208,12 +209,24 @@ class PPOAgent:
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """Environment actions ``[n, 2]`` (or ``[2]``) for observations ``[n, D]`` (or ``[D]``).
 
+        The observations it last acted on, given again (a second call on one step), get the same
+        actions again: the recurrent memory, the expert's plan and the shield do not advance.
+
         Raises:
             ValueError: the observation is not the environment's own (a wrong shape, a non-finite
                 value, or an observation wrapper's output).
         """
         single = np.ndim(observation) == 1
         batch = self.layer.layout.check(observation)
+        if self._last is not None and self._last[2] == deterministic and np.array_equal(self._last[0], batch):
+            action = self._last[1].copy()
+            return (action[0] if single else action), state
+        action = self._act(batch, deterministic)
+        self._last = (batch.copy(), action.copy(), deterministic)
+        return (action[0] if single else action), state
+
+    def _act(self, batch: np.ndarray, deterministic: bool) -> np.ndarray:
+        """:meth:`predict` of a checked batch of new observations."""
         inputs = batch[:, self.features]
         if self.normalizer is not None:
             inputs = self.normalizer(inputs)
@@ -232,8 +245,7 @@ class PPOAgent:
                 return self._infer(inputs, due, deterministic)
         else:
             command = self._infer(inputs, np.ones(len(batch), dtype=bool), deterministic)
-        action = self.layer.act(batch, command)
-        return (action[0] if single else action), state
+        return self.layer.act(batch, command)
 
     def _infer(self, inputs: np.ndarray, rows: np.ndarray, deterministic: bool) -> np.ndarray:
         """The model's commands ``[n, 2]`` for the ``rows`` (a boolean mask) of ``inputs``, zeros

@@ -779,7 +779,7 @@ class GoalLayer(_Shielded):
         for i in np.flatnonzero(replanned):
             plan = expert.last_results[i]
             plans.states[i], plans.controls[i], plans.gains[i] = plan.states, plan.controls, plan.gains
-        plans.steps[:] = expert._steps  # the next control step of each plan
+        plans.steps[:] = expert._steps + 1  # the next control step of each plan
         plans.held[:] = expert._held[:n]
 
 

@@ -101,24 +101,33 @@ class ReplanningExpert:
 
     def act(self, frame: Frame) -> np.ndarray:
         """Actions ``[n, 2]`` (float32) for a batch's decoded observations: :meth:`predict` after
-        the decoding, for a caller that has decoded them already (the agent's goal layer)."""
+        the decoding, for a caller that has decoded them already (the agent's goal layer).
+
+        A row whose observation is the one it last acted on (the same step of the same episode:
+        its ``time_left`` unchanged) gets the same action again, and its plan does not advance.
+        """
         restart = self._restarts(frame)
         if len(frame.state) != self._slots:
             self._allocate(len(frame.state))
+        fresh = restart | (frame.time_left != self._time_left)
         if restart.any():
             self._restart(np.flatnonzero(restart), frame)
-        due = np.flatnonzero(frame.new_reading | restart)
+        self._time_left[fresh] = frame.time_left[fresh]
+        self._steps[fresh] += 1
+        due = np.flatnonzero(frame.new_reading & fresh | restart)
         if due.size:
             self._update_goal(due, frame)
             self._replan(due, frame)
         control = self._control(frame)
-        self._steps += 1
         return control_to_action(control, self.params).astype(np.float32)
 
     def replans(self, frame: Frame) -> np.ndarray:
         """Which rows ``[n]`` the next :meth:`act` on ``frame`` sets a goal for and replans: a new
-        reading or a restart."""
-        return frame.new_reading | self._restarts(frame)
+        reading (not one acted on already) or a restart."""
+        restart = self._restarts(frame)
+        if len(frame.state) != self._slots:  # (every row restarts)
+            return restart
+        return frame.new_reading & (frame.time_left != self._time_left) | restart
 
     def _restarts(self, frame: Frame) -> np.ndarray:
         """Which rows ``[n]`` start afresh: an episode's first observation, or every row of a batch
@@ -140,7 +149,8 @@ class ReplanningExpert:
         self.stop_criterion_met = np.zeros(n, dtype=bool)
         self._readings = np.zeros(n, dtype=np.int64)
         self._reading_positions = np.full((n, self.config.history_capacity, 2), np.nan)  # where readings were taken
-        self._steps = np.zeros(n, dtype=np.int64)  # control steps since the last replan
+        self._steps = np.zeros(n, dtype=np.int64)  # the control step of the plan the last observation was at
+        self._time_left = np.full(n, np.nan)  # the last observation's time left: a step's stamp
 
     def _restart(self, slots: np.ndarray, frame: Frame) -> None:
         self.previous_goal[slots] = np.nan

@@ -21,11 +21,11 @@ import gymnasium as gym
 import numpy as np
 from numba import njit, prange
 
-import drone_rad_env  # noqa: F401  (registers DroneRad-v4)
+import drone_rad_env  # noqa: F401  (registers DroneRad-v5)
 from drone_rad_env.belief import BeliefSettings
 from drone_rad_env.radiation import MIN_DISTANCE, transmission_at
 
-ENV_ID = "DroneRad-v4"
+ENV_ID = "DroneRad-v5"
 GRID = BeliefSettings().grid
 REPEATS = 5
 
@@ -318,7 +318,7 @@ def section_experts() -> None:
               ("paper_obstacle", {"scenario": "paper_obstacle", "noise": "none"}, [0] * REPEATS),
               ("random, median of 10", {}, list(range(10)))]
     for label, kwargs, seeds in setups:
-        env = gym.make("DroneRad-v4", **kwargs)
+        env = gym.make("DroneRad-v5", **kwargs)
         for name, make in experts.items():
             runs = [run_chunk(Chunk(label, kwargs, name, seed, 1), make)[0] for seed in seeds]
             simulated = statistics.median(r.time_s for r in runs)

@@ -1,12 +1,12 @@
 """DroneRad: a Gymnasium benchmark for drone-based radioactive source search.
 
-Importing the package registers ``DroneRad-v4`` and one id per difficulty tier::
+Importing the package registers ``DroneRad-v5`` and one id per difficulty tier::
 
     import gymnasium as gym
     import drone_rad_env
 
-    env = gym.make("DroneRad-v4")                      # or gym.make("DroneRad-v4", tier="weak")
-    envs = gym.make_vec("DroneRad-v4", num_envs=64)    # natively batched
+    env = gym.make("DroneRad-v5")                      # or gym.make("DroneRad-v5", tier="weak")
+    envs = gym.make_vec("DroneRad-v5", num_envs=64)    # natively batched
 """
 
 from gymnasium.envs.registration import register
@@ -53,14 +53,14 @@ __all__ = [
 
 __version__ = "0.2.0"
 
-TIER_IDS = {tier: f"DroneRad-{tier.capitalize()}-v4" for tier in TIERS if tier != "default"}
-"""The registered id of each non-default tier (``DroneRad-Weak-v4`` ...)."""
-ENV_IDS = ("DroneRad-v4", *TIER_IDS.values())
+TIER_IDS = {tier: f"DroneRad-{tier.capitalize()}-v5" for tier in TIERS if tier != "default"}
+"""The registered id of each non-default tier (``DroneRad-Weak-v5`` ...)."""
+ENV_IDS = ("DroneRad-v5", *TIER_IDS.values())
 """The registered environment ids."""
 
 _MAX_STEPS = DroneRadConfig().max_episode_steps
 register(
-    id="DroneRad-v4",
+    id="DroneRad-v5",
     entry_point="drone_rad_env.envs:DroneRadEnv",
     vector_entry_point="drone_rad_env.envs:DroneRadVectorEnv",
     max_episode_steps=_MAX_STEPS,

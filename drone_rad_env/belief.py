@@ -814,9 +814,11 @@ def linearised_guess(positions, readings, count, params, out):
         used += 1
     if used < 4:
         return False
+    # a ridge of each column's own scale (the columns lie orders of magnitude apart: 1 / y_i is
+    # some 1e-4 of the positions', and one ridge of the trace would swamp the strength's column)
     scale = normal[0, 0] + normal[1, 1] + normal[2, 2] + normal[3, 3]
     for r in range(4):
-        normal[r, r] += 1e-12 * scale
+        normal[r, r] += 1e-12 * (normal[r, r] if normal[r, r] > 0.0 else scale)
     if not _solve_small(normal, rhs) or not rhs[3] > 0.0:
         return False
     out[0] = min(max(rhs[0], params[X_MIN]), params[X_MAX])
@@ -1000,6 +1002,23 @@ def _explains(chi2, count, params):
 
 
 @njit(cache=True)
+def _point_readings(paths, count):
+    """Whether every reading was taken at one point (both halves of its path there, without
+    spread): then the readings' model is exact, with no path-average error."""
+    for i in range(count):
+        path = paths[i]
+        x, y = path[PATH_A + PATH_X], path[PATH_A + PATH_Y]
+        for half in (PATH_A, PATH_B):
+            if path[half + PATH_XX] != 0.0 or path[half + PATH_XY] != 0.0 or path[half + PATH_YY] != 0.0:
+                return False
+            if path[half + PATH_WEIGHT] > 0.0 and (path[half + PATH_X] != x or path[half + PATH_Y] != y):
+                return False
+        if path[PATH_START_X] != x or path[PATH_START_Y] != y or path[PATH_END_X] != x or path[PATH_END_Y] != y:
+            return False
+    return True
+
+
+@njit(cache=True)
 def _consistent(chi2, count):
     """Whether a fit's chi-square is within what counting noise could leave (the bound of
     :func:`_explains` with counting statistics, which noiseless readings meet too)."""
@@ -1080,6 +1099,14 @@ def _fit_start(x, y, log_k, merge_only, positions, readings, paths, count, param
         fits[tally[0], :] = fit
         normals[tally[0]] = normal
         tally[0] += 1
+        return
+    worst = 0  # (full: a new fit takes the place of the least likely, when it is more likely)
+    for f in range(1, tally[0]):
+        if _fit_score(fits[f]) > _fit_score(fits[worst]):
+            worst = f
+    if _fit_score(fit) < _fit_score(fits[worst]):
+        fits[worst, :] = fit
+        normals[worst] = normal
 
 
 @njit(cache=True)
@@ -1096,6 +1123,38 @@ def _fit_cell(cell, nx, hx, hy, k_low, k_high, a_cells, b_cells, positions, read
     k = min(max(b / a, k_low), k_high) if a > 1e-300 and b > 0.0 else math.sqrt(k_low * k_high)
     _fit_start(cx, cy, math.log(k), False, positions, readings, paths, count, params, obstacles, attenuating,
                max_iterations, weights, fits, normals, tally)
+
+
+@njit(cache=True)
+def _fit_cell_finely(cell, nx, hx, hy, k_low, k_high, positions, readings, paths, count, params, obstacles, attenuating,
+                     max_iterations, weights, fits, normals, tally):
+    """Refine from the best of a ``5 x 5`` lattice of points inside a grid cell, each at its best
+    strength: a start a tenth of a cell from the truth where a basin is narrower than a cell."""
+    iy, ix = cell // nx, cell % nx
+    floor = params[R_MIN] * params[R_MIN]
+    dwell, background, counting, relative_error = params[DWELL], params[BACKGROUND], params[COUNTING] > 0.5, params[REL_ERROR]
+    best_q, best_x, best_y, best_k = np.inf, 0.0, 0.0, 0.0
+    for sy in range(5):
+        for sx in range(5):
+            x = params[X_MIN] + (ix + (sx + 0.5) / 5.0) * hx
+            y = (iy + (sy + 0.5) / 5.0) * hy
+            if inside_obstacle(x, y, obstacles):
+                continue
+            a = b = c = 0.0
+            for i in range(count):
+                net, variance = reading_terms(readings[i], dwell, background, counting, relative_error)
+                g, model = reading_model(paths[i], x, y, obstacles, attenuating, floor, max(net, 0.0), k_high)
+                w = 1.0 / (variance + model)
+                a += w * g * g
+                b += w * g * net
+                c += w * net * net
+            k = min(max(b / a, k_low), k_high) if a > 1e-300 and b > 0.0 else math.sqrt(k_low * k_high)
+            q = a * k * k - 2.0 * b * k + c
+            if q < best_q:
+                best_q, best_x, best_y, best_k = q, x, y, k
+    if best_q < np.inf:
+        _fit_start(best_x, best_y, math.log(best_k), False, positions, readings, paths, count, params, obstacles,
+                   attenuating, max_iterations, weights, fits, normals, tally)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1179,6 +1238,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     weights = np.empty(max(count, 1))
     fitted = count >= 3  # three parameters
     warm = False
+    exact = False
     if fitted:
         for m in range(modes.shape[0]):
             if math.isfinite(modes[m, 0]) and math.isfinite(modes[m, 1]) and math.isfinite(modes[m, 2]):
@@ -1226,9 +1286,26 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
                     _fit_start(centre_x + radius * math.cos(angle), centre_y + radius * math.sin(angle), centre_k, True,
                                positions, readings, paths, count, params, obstacles, attenuating, settings[3], weights,
                                fits, normals, tally)
+        exact = params[COUNTING] < 0.5 and _point_readings(paths, count)
+        if exact and tally[0] > 0 and count >= 4 and not _explains(_best_chi2(fits, tally[0]), count, params):
+            # Noiseless readings each taken at one point: the model is exact, so the right basin
+            # explains them to the last digits and a fit that does not is a wrong basin. Every cell
+            # the prior allows is a start then (a narrow basin's cell may be out of the running),
+            # the lowest chi-square first, until a fit explains them.
+            flat = q_cells.ravel()
+            for c in np.argsort(flat):
+                if flat[c] >= 1e300:
+                    break
+                _fit_cell_finely(c, nx, hx, hy, k_low, k_high, positions, readings, paths, count, params,
+                                 obstacles, attenuating, settings[3], weights, fits, normals, tally)
+                if _explains(_best_chi2(fits, tally[0]), count, params):
+                    break
     n_fits = tally[0]
     fitted = n_fits > 0
     best = _best_fit(fits, n_fits) if fitted else -1
+    # (readings the model holds exact, noiseless and at points, that the best fit does not explain
+    # hold no reliable estimate: the search missed the basin that does)
+    unexplained = fitted and exact and not _explains(fits[best, 3], count, params)
     # 4. the sharp modes: Laplace's approximation about every converged fit narrower than a cell
     components = np.zeros((n_fits, 6))  # log mass relative to the peak cell, x, y, cov xx, xy, yy
     n_components = 0
@@ -1438,7 +1515,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     # readings) the cells alone can show a ridge thinner than a cell as a few cell centres, and readings
     # that no source of the prior explains (no signal above the background anywhere) are not tight
     # about the truth either.
-    report[RELIABLE] = 1.0 if fitted and radius <= settings[1] and _consistent(chi2, count) else 0.0
+    report[RELIABLE] = 1.0 if fitted and radius <= settings[1] and _consistent(chi2, count) and not unexplained else 0.0
     report[CHI2] = chi2
     report[ITERATIONS] = tally[1]
     report[CONVERGED] = converged

@@ -1,4 +1,4 @@
-"""``DroneRad-v4``: the scalar environment and its natively batched vector environment."""
+"""``DroneRad-v5``: the scalar environment and its natively batched vector environment."""
 
 from __future__ import annotations
 
@@ -274,7 +274,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ```python
     >>> import gymnasium as gym
     >>> import drone_rad_env
-    >>> env = gym.make("DroneRad-v4", scenario="paper_obstacle", noise="none")
+    >>> env = gym.make("DroneRad-v5", scenario="paper_obstacle", noise="none")
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape, info["cause"]
     ((49,), '')
@@ -303,9 +303,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ## Vectorized environment
 
     ```python
-    >>> envs = gym.make_vec("DroneRad-v4", num_envs=3)
+    >>> envs = gym.make_vec("DroneRad-v5", num_envs=3)
     >>> envs
-    DroneRadVectorEnv(DroneRad-v4, num_envs=3)
+    DroneRadVectorEnv(DroneRad-v5, num_envs=3)
 
     ```
 
@@ -314,6 +314,14 @@ class DroneRadEnv(_SearchEnv, gym.Env):
 
     ## Version History
 
+    * v5: The observation encodes an obstacle's ``mu`` as ``log10(1 + mu)`` (it was clipped at
+      10 /m, below a lead shield's) and its radius up to 30 m (clipped at 10 m). The belief's
+      closed-form guess scales its ridge per column (one ridge of the trace swamped the
+      strength's column: a reading 0.5-1 m from the source could end a noiseless fit 1-3 m off,
+      flagged reliable), and noiseless readings taken at points, which the model holds exact, are
+      searched from every allowed cell until a fit explains them, and are not flagged reliable
+      where none does. An expert or the agent given one observation twice acts the same and
+      advances nothing (its plan advanced twice).
     * v4: A step collides when its path, the segment between the step's ends, passes through an
       obstacle, not only when it ends inside one (at 8 m/s a drone crossed a 0.4 m obstacle
       between two steps unharmed). The belief drops a refined fit that ends inside an obstacle,
@@ -406,7 +414,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
         if self.render_mode is None:
             gym.logger.warn(
                 "You are calling render method without specifying any render mode. "
-                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v4", render_mode="rgb_array")'
+                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v5", render_mode="rgb_array")'
             )
             return None
         if not self._started:

@@ -149,6 +149,7 @@ class Frame:
     obstacle_present: np.ndarray  # [n, K]
     new_reading: np.ndarray  # [n] a reading arrived with this observation
     episode_start: np.ndarray  # [n] the first observation of an episode
+    time_left: np.ndarray  # [n] the fraction of the episode's time limit left (a step's own value)
 
     @classmethod
     def decode(cls, layout, observation: np.ndarray, scene: KnownScene) -> Frame:
@@ -169,7 +170,7 @@ class Frame:
             second_mode=second_mode, second_mode_mass=d[:, D_SECOND_MASS], reading=d[:, D_READING],
             background=scene.background.copy(), obstacles=scene.obstacles.copy(),
             obstacle_present=scene.obstacles[..., 2] > 0, new_reading=d[:, D_PHASE] <= 1e-6,
-            episode_start=d[:, D_TIME_LEFT] >= EPISODE_START,
+            episode_start=d[:, D_TIME_LEFT] >= EPISODE_START, time_left=d[:, D_TIME_LEFT].copy(),
         )
 
     def rows(self, index) -> Frame:
@@ -232,7 +233,7 @@ class EnvView:
         except AttributeError:
             hint = ""
             if isinstance(getattr(env, "unwrapped", env), gym.vector.VectorEnv):  # sync/async: each copy apart, no batch scene
-                hint = ('; for a batch, gym.make_vec("DroneRad-v4", n, vectorization_mode="vector_entry_point") (the '
+                hint = ('; for a batch, gym.make_vec("DroneRad-v5", n, vectorization_mode="vector_entry_point") (the '
                         "DroneRad vector env) or an SB3 VecEnv of DroneRad envs, not gymnasium's sync or async vector env")
             raise ValueError(f"a DroneRad environment is needed, got {env!r}{hint}") from None
 

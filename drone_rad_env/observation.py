@@ -81,9 +81,9 @@ OBSTACLE_FEATURES = (
     ("present", 0.0, 1.0, "1 for an obstacle, 0 for an empty slot"),
     ("dx", -3.0, 3.0, "obstacle center x minus drone x, / 10 m"),
     ("dy", -3.0, 3.0, "obstacle center y minus drone y, / 10 m"),
-    ("radius", 0.0, 1.0, "radius, / 10 m"),
+    ("radius", 0.0, 3.0, "radius, / 10 m"),
     ("clearance", -1.0, 3.0, "distance from the drone to the surface, / 10 m"),
-    ("mu", 0.0, 10.0, "attenuation coefficient [1/m]"),
+    ("mu", 0.0, 4.0, "attenuation coefficient, log10(1 + mu [1/m]) (lead's some 120 /m at 662 keV reads 2.1)"),
 )
 TIME_FEATURES = (
     ("time_left", 0.0, 1.0, "fraction of the episode's time limit left"),
@@ -256,6 +256,8 @@ class ObservationLayout:
         # (numpy's own arctan2 and power: numba's libm calls differ from them in the last bit)
         packed[:, D_THETA] = np.arctan2(rows[:, SIN_THETA], rows[:, COS_THETA])
         packed[:, D_READING : D_BACKGROUND + 1] = 10.0 ** (rows[:, READING : BACKGROUND + 1] * READING_DECADES) - 1.0
+        k = self.observed_obstacles
+        packed[:, D_OBSTACLES + 3 : D_OBSTACLES + 4 * k : 4] = 10.0 ** rows[:, OBSTACLES_START + SLOT_MU : self.time_start : SLOT_WIDTH] - 1.0
         return packed
 
 
@@ -269,8 +271,9 @@ class ObservationLayout:
 @njit(cache=True)
 def _decode_rows(obs, slots, time_start, out):
     """The decoder's scalings for rows ``obs`` ``[n, D]`` into ``out`` ``[n, 22 + 5 slots]``, but
-    the roll angle and the readings (compiled: the experts decode every step's observation, and
-    as some forty array operations on a row or two the decoding cost more than an expert's own step)."""
+    the roll angle, the readings and the obstacles' ``mu`` (compiled: the experts decode every
+    step's observation, and as some forty array operations on a row or two the decoding cost more
+    than an expert's own step)."""
     for i in range(obs.shape[0]):
         row, o = obs[i], out[i]
         for j in range(4):
@@ -295,7 +298,6 @@ def _decode_rows(obs, slots, time_start, out):
             o[D_OBSTACLES + 4 * s] = row[first + SLOT_DX] * LENGTH_SCALE
             o[D_OBSTACLES + 4 * s + 1] = row[first + SLOT_DY] * LENGTH_SCALE
             o[D_OBSTACLES + 4 * s + 2] = row[first + SLOT_RADIUS] * LENGTH_SCALE
-            o[D_OBSTACLES + 4 * s + 3] = row[first + SLOT_MU]
             o[D_OBSTACLES + 4 * slots + s] = row[first + SLOT_PRESENT]
 
 
@@ -394,9 +396,9 @@ def encode(out, state, arena, reading, background, report, obstacles, steps, max
             out[base + SLOT_PRESENT] = 1.0
             out[base + SLOT_DX] = _clip((ob[0] - x) / LENGTH_SCALE, -3.0, 3.0)
             out[base + SLOT_DY] = _clip((ob[1] - y) / LENGTH_SCALE, -3.0, 3.0)
-            out[base + SLOT_RADIUS] = _clip(ob[2] / LENGTH_SCALE, 0.0, 1.0)
+            out[base + SLOT_RADIUS] = _clip(ob[2] / LENGTH_SCALE, 0.0, 3.0)
             out[base + SLOT_CLEARANCE] = _clip((math.hypot(x - ob[0], y - ob[1]) - ob[2]) / LENGTH_SCALE, -1.0, 3.0)
-            out[base + SLOT_MU] = _clip(ob[3], 0.0, 10.0)
+            out[base + SLOT_MU] = _clip(math.log10(1.0 + ob[3]), 0.0, 4.0)
         else:
             for c in range(SLOT_WIDTH):
                 out[base + c] = 0.0

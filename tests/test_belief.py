@@ -72,6 +72,34 @@ def test_noiseless_readings_recover_the_source_within_a_millimetre(seed):
     assert est.converged.all()
 
 
+def test_noiseless_point_readings_are_explained_or_not_trusted():
+    # Noiseless readings at points are modelled exactly, so a fit that does not explain them sits in a
+    # wrong basin: the search goes on from every cell the prior allows (finely), and what it cannot
+    # explain is not flagged reliable. (Measured on 6000 problems of this generator, seeds 0-5: one miss,
+    # by 0.14 m beside an attenuating obstacle's edge, unreliable; 7 before, 4 of them reliable, 3 in these.)
+    problems = noiseless_problems(1000, 2)
+    est = problems.estimate(noise="none")
+    error = np.linalg.norm(est.position - problems.source, axis=1)
+    assert not np.any(est.reliable & (error > 1e-3)), np.flatnonzero(est.reliable & (error > 1e-3))
+    assert np.sum(error > 1e-3) <= 2, np.sort(error)[-3:]
+
+
+def test_a_reading_near_the_source_does_not_swamp_the_closed_form_guess():
+    # open field, one of 8 points 0.5-1 m from the source: the closed-form guess's normal matrix then
+    # holds columns some ten orders of magnitude apart, and a ridge of one scale had taken the
+    # strength's column (12 of 2000 such problems ended 1-3 m off, flagged reliable)
+    rng = np.random.default_rng(11)
+    n_problems, n = 1000, 8
+    sources = np.column_stack([rng.uniform(-4, 9, n_problems), rng.uniform(1, 9, n_problems)])
+    points = np.stack([rng.uniform([-4.5, 0.5], [9.5, 9.5], (n, 2)) for _ in range(n_problems)])
+    angle, distance = rng.uniform(0, 2 * np.pi, n_problems), rng.uniform(0.5, 1.0, n_problems)
+    points[:, 0] = sources + distance[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    strength, background = np.exp(rng.uniform(np.log(5e3), np.log(5e4), n_problems)), rng.uniform(20, 80, n_problems)
+    readings = dose_rate(points, sources[:, None], strength[:, None], None, background[:, None])
+    est = estimate_sources(points, readings, background=background, noise="none")
+    assert np.linalg.norm(est.position - sources, axis=1).max() < 1e-3
+
+
 def test_a_wrong_warm_start_does_not_hide_the_source():
     problems = noiseless_problems(20, 2)
     est = problems.estimate(noise="none", initial=np.tile([9.5, 0.5], (20, 1)))

@@ -14,7 +14,7 @@ from helpers import fly, run_batch
 
 
 def test_ilqr_captures_on_paper_obstacle_without_entering_the_obstacle():
-    env = gym.make("DroneRad-v4", scenario="paper_obstacle", noise="none")
+    env = gym.make("DroneRad-v5", scenario="paper_obstacle", noise="none")
     (obstacle,) = make_preset("paper_obstacle").obstacles
     clearances = []
 
@@ -34,9 +34,9 @@ def test_ilqr_captures_on_paper_obstacle_without_entering_the_obstacle():
 
 @pytest.mark.slow
 def test_ilqr_success_rate_on_random_noisy_scenes_through_evaluate_policy():
-    """The default DroneRad-v4 (0-4 obstacles, Poisson counts), 80 episodes over 4 envs."""
+    """The default DroneRad-v5 (0-4 obstacles, Poisson counts), 80 episodes over 4 envs."""
     n_envs, episodes, seed = 4, 80, 0
-    vec_env = DummyVecEnv([lambda: Monitor(gym.make("DroneRad-v4")) for _ in range(n_envs)])
+    vec_env = DummyVecEnv([lambda: Monitor(gym.make("DroneRad-v5")) for _ in range(n_envs)])
     vec_env.seed(seed)
     causes = []
 
@@ -83,14 +83,14 @@ FAINT_BEHIND_SHIELDS = Scenario(
 @pytest.mark.parametrize("make", [ILQRExpert, InfoExpert], ids=["iLQR", "Info"])
 @pytest.mark.parametrize("scenario", [BLOCKED_LINE_OF_SIGHT, FAINT_BEHIND_SHIELDS], ids=["blocked", "shielded"])
 def test_experts_find_the_source_in_hard_scenes(scenario, make):
-    env = gym.make("DroneRad-v4", scenario=scenario, noise="none")
+    env = gym.make("DroneRad-v5", scenario=scenario, noise="none")
     info, steps = fly(env, make(env))
     assert info["cause"] == "capture", (info["cause"], info["estimate"])
 
 
 def test_experts_see_every_obstacle_beyond_the_observations_slots():
     """Eight obstacles, one observation slot: the iLQR still plans around all of them."""
-    env = gym.make("DroneRad-v4", tier="cluttered", observed_obstacles=1)
+    env = gym.make("DroneRad-v5", tier="cluttered", observed_obstacles=1)
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=3)
     frame = expert.view.frame(obs)

@@ -13,7 +13,7 @@ KEYWORDS = {"tier": "cluttered", "min_obstacles": 7, "observed_obstacles": 4}  #
 
 
 def scalar():
-    return gym.make("DroneRad-v4", **KEYWORDS)
+    return gym.make("DroneRad-v5", **KEYWORDS)
 
 
 def vector():
@@ -138,7 +138,7 @@ def test_env_view_refuses_other_envs():
         EnvView(gym.make("CartPole-v1"))
     with pytest.raises(ValueError, match="a DroneRad environment is needed"):
         EnvView(DummyVecEnv([lambda: gym.make("CartPole-v1")]))
-    sync = gym.make_vec("DroneRad-v4", num_envs=2, vectorization_mode="sync")  # each copy apart: no batch scene
+    sync = gym.make_vec("DroneRad-v5", num_envs=2, vectorization_mode="sync")  # each copy apart: no batch scene
     with pytest.raises(ValueError, match="vector_entry_point"):
         EnvView(sync)
     sync.close()
@@ -149,14 +149,14 @@ def test_an_expert_refuses_the_observation_of_another_environment():
     different background, another arena) is refused, not flown into the other scene's obstacles."""
     from baselines import ILQRExpert
 
-    built_on, other = gym.make("DroneRad-v4", tier="cluttered"), gym.make("DroneRad-v4", tier="cluttered")
+    built_on, other = gym.make("DroneRad-v5", tier="cluttered"), gym.make("DroneRad-v5", tier="cluttered")
     own, _ = built_on.reset(seed=100)
     foreign, _ = other.reset(seed=200)
     expert = ILQRExpert(built_on)
     with pytest.raises(ValueError, match="not of this environment's scene"):
         expert.predict(foreign)
     expert.predict(own, episode_start=np.array([True]))
-    wide = gym.make("DroneRad-v4", arena=drone_rad_env.Arena(-8.0, 12.0, 10.0))
+    wide = gym.make("DroneRad-v5", arena=drone_rad_env.Arena(-8.0, 12.0, 10.0))
     foreign, _ = wide.reset(seed=100)
     with pytest.raises(ValueError, match="walls 20 m apart"):
         ILQRExpert(built_on).predict(foreign)

@@ -33,7 +33,7 @@ def test_the_layout_names_bounds_and_sizes_every_feature(slots):
 
 def flown_env(**keywords):
     """An env flown a few seconds with random actions (a reading and a posterior to decode)."""
-    env = gym.make("DroneRad-v4", **keywords)
+    env = gym.make("DroneRad-v5", **keywords)
     obs, info = env.reset(seed=3)
     rng = np.random.default_rng(0)
     frames = [(obs, info, env.unwrapped.state)]
@@ -105,7 +105,7 @@ def test_decode_keeps_batch_axes():
 
 def test_slots_hold_the_nearest_obstacles_whatever_max_obstacles():
     # 8 obstacles in the scene, 4 slots: 49 features, holding the 4 nearest
-    env = gym.make("DroneRad-v4", tier="cluttered", min_obstacles=8, observed_obstacles=4)
+    env = gym.make("DroneRad-v5", tier="cluttered", min_obstacles=8, observed_obstacles=4)
     assert env.observation_space.shape == (49,)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (49,)
@@ -121,18 +121,18 @@ def test_slots_hold_the_nearest_obstacles_whatever_max_obstacles():
 
 
 def test_empty_slots_are_zero_and_no_slots_at_all():
-    env = gym.make("DroneRad-v4", max_obstacles=0, observed_obstacles=6)
+    env = gym.make("DroneRad-v5", max_obstacles=0, observed_obstacles=6)
     obs, _ = env.reset(seed=0)
     layout = env.unwrapped.layout
     assert obs.shape == (23 + 36 + 2,)
     np.testing.assert_array_equal(obs[OBSTACLES_START : layout.time_start], 0.0)
-    env = gym.make("DroneRad-v4", observed_obstacles=0)
+    env = gym.make("DroneRad-v5", observed_obstacles=0)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (25,) and env.unwrapped.layout.decode(obs).obstacles.shape == (0, 4)
 
 
 def test_features_are_clipped_to_their_bounds():
-    env = gym.make("DroneRad-v4", scenario="paper_obstacle", noise="none")
+    env = gym.make("DroneRad-v5", scenario="paper_obstacle", noise="none")
     env.reset(seed=0)
     layout = env.unwrapped.layout
     for _ in range(300):  # full thrust sideways: it flies far out, fast
@@ -153,7 +153,7 @@ def test_check_passes_the_envs_own_observations_as_a_batch():
 
 
 def test_check_refuses_a_normalized_observation_and_says_why():
-    env = NormalizeObservation(gym.make("DroneRad-v4"))
+    env = NormalizeObservation(gym.make("DroneRad-v5"))
     layout = env.unwrapped.layout
     obs, _ = env.reset(seed=0)
     for _ in range(5):
@@ -173,10 +173,30 @@ def test_check_refuses_a_normalized_observation_and_says_why():
     (lambda o: np.where(np.arange(49) == 9, 3.0, o), "outside their bounds"),
 ])
 def test_check_refuses_short_nan_and_foreign_observations(change, match):
-    env = gym.make("DroneRad-v4")
+    env = gym.make("DroneRad-v5")
     obs, _ = env.reset(seed=0)
     layout = env.unwrapped.layout
     with pytest.raises(ValueError, match=match):
         layout.check(change(obs))
     with pytest.raises(ValueError, match="actions"):
         layout.check(change(obs), what="actions")
+
+
+def test_a_dense_shield_and_a_large_obstacle_are_observed_as_they_are():
+    # mu was clipped at 10 /m (lead's is some 120 /m at 662 keV) and the radius at 10 m: the experts read
+    # the true scene, a policy saw another one
+    from drone_rad_env import Arena, Scenario
+
+    arena = Arena(x_min=-15.0, x_max=15.0, ceiling=28.0)
+    scenario = Scenario(source=(13.0, 26.0), start=(-13.0, 1.0), arena=arena,
+                        obstacles=((0.0, 13.0, 11.0, 0.0), (-13.0, 20.0, 0.5, 120.0), (13.0, 5.0, 0.5, 1.0e5)))
+    env = gym.make("DroneRad-v5", scenario=scenario, observed_obstacles=3)
+    obs, _ = env.reset(seed=0)
+    d = env.unwrapped.layout.decode(obs)
+    assert env.observation_space.contains(obs)
+    by_radius = d.obstacles[np.argsort(d.obstacles[:, 2])]
+    np.testing.assert_allclose(by_radius[:, 2], [0.5, 0.5, 11.0], rtol=1e-6)
+    mus = sorted(d.obstacles[:, 3])
+    assert mus[0] == 0.0
+    assert mus[1] == pytest.approx(120.0, rel=1e-5)
+    assert mus[2] == pytest.approx(9999.0, rel=1e-5)  # the encoding's end: e^-10 through a millimetre

@@ -21,7 +21,7 @@ EXPERTS = {
 
 @pytest.mark.parametrize("name", list(EXPERTS))
 def test_experts_capture_the_source_on_paper_open_without_noise(name):
-    env = gym.make("DroneRad-v4", scenario="paper_open", noise="none")
+    env = gym.make("DroneRad-v5", scenario="paper_open", noise="none")
     info, steps = fly(env, EXPERTS[name](env))
     assert info["is_success"], f"{name}: {info['cause']} after {steps} steps"
     assert info["cause"] == "capture"
@@ -30,11 +30,11 @@ def test_experts_capture_the_source_on_paper_open_without_noise(name):
 
 
 def test_an_expert_held_off_a_loose_estimate_by_an_obstacle_sweeps_on():
-    # DroneRad-v4, tier weak, seed 1,000,049 (a scene of the benchmark): from 9 s on the estimate,
+    # DroneRad-v5, tier weak, seed 1,000,049 (a scene of the benchmark): from 9 s on the estimate,
     # (2.65, 3.61), lies inside an obstacle's safety disc and its 90 % radius stays near 3 m; the
     # iLQR expert hovered at the disc's edge, reading the same point, until the time limit. Held
     # there with a loose posterior, it now sweeps on and captures (in 7.7 s).
-    env = gym.make("DroneRad-v4", tier="weak")
+    env = gym.make("DroneRad-v5", tier="weak")
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=1_000_049)
     for step in range(env.spec.max_episode_steps):
@@ -52,8 +52,8 @@ def test_an_expert_held_off_a_loose_estimate_by_an_obstacle_sweeps_on():
 def test_experts_act_the_same_in_the_scalar_and_the_vector_env(name):
     seed, n, steps = 7, 3, 40
     make = EXPERTS[name]
-    vec_env = gym.make_vec("DroneRad-v4", num_envs=n)
-    scalar_envs = [gym.make("DroneRad-v4") for _ in range(n)]
+    vec_env = gym.make_vec("DroneRad-v5", num_envs=n)
+    scalar_envs = [gym.make("DroneRad-v5") for _ in range(n)]
     vec_expert, scalar_experts = make(vec_env), [make(env) for env in scalar_envs]
     vec_obs, _ = vec_env.reset(seed=seed)
     scalar_obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(scalar_envs)]
@@ -73,6 +73,27 @@ def test_experts_act_the_same_in_the_scalar_and_the_vector_env(name):
     vec_env.close()
 
 
+@pytest.mark.parametrize("make", [PDExpert, ILQRExpert, InfoExpert], ids=["PD", "iLQR", "Info"])
+def test_predict_twice_on_one_observation_acts_the_same_and_flies_the_same(make):
+    # a second call on one step (to render it, to log it) must not advance the plan or set the goal again
+    # (it did: the expert counted calls, not steps, and a second call at a reading replanned as if the
+    # readings had come twice)
+    env_once, env_twice = gym.make_vec("DroneRad-v5", num_envs=2), gym.make_vec("DroneRad-v5", num_envs=2)
+    once, twice = make(env_once), make(env_twice)
+    obs_once, _ = env_once.reset(seed=3)
+    obs_twice, _ = env_twice.reset(seed=3)
+    for _ in range(60):
+        action = once.predict(obs_once)[0]
+        first, second = twice.predict(obs_twice)[0], twice.predict(obs_twice)[0]
+        np.testing.assert_array_equal(first, second)
+        np.testing.assert_array_equal(action, first)
+        obs_once = env_once.step(action)[0]
+        obs_twice = env_twice.step(first)[0]
+    np.testing.assert_array_equal(once.goal, twice.goal)
+    env_once.close()
+    env_twice.close()
+
+
 # -- the stop criterion of Algorithm 1 -----------------------------------------------------------------------
 
 
@@ -82,7 +103,7 @@ def test_stop_criterion_is_reported_during_the_approach_on_paper_open():
     With the default 0.5 m capture radius the episode ends by capture before this stricter test
     holds, so the approach is continued with a 0.1 m capture radius.
     """
-    env = gym.make("DroneRad-v4", scenario="paper_open", noise="none", capture_radius=0.1)
+    env = gym.make("DroneRad-v5", scenario="paper_open", noise="none", capture_radius=0.1)
     expert = PDExpert(env)
     obs, info = env.reset(seed=0)
     met = []
@@ -106,7 +127,7 @@ def test_stop_criterion_is_reported_during_the_approach_on_paper_open():
 
 
 def test_experts_refuse_observations_that_are_not_the_environments_own():
-    env = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v4"))
+    env = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v5"))
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=0)
     for _ in range(3):
@@ -116,9 +137,9 @@ def test_experts_refuse_observations_that_are_not_the_environments_own():
 
 
 def test_experts_refuse_observations_that_are_not_real_numbers_or_not_flat():
-    env = gym.make("DroneRad-v4")
+    env = gym.make("DroneRad-v5")
     obs, _ = env.reset(seed=0)
-    belief_map = gym.make("DroneRad-v4", observation="belief_map")
+    belief_map = gym.make("DroneRad-v5", observation="belief_map")
     observation, _ = belief_map.reset(seed=0)
     for make in (PDExpert, ILQRExpert, InfoExpert):
         expert = make(env)
@@ -131,7 +152,7 @@ def test_experts_refuse_observations_that_are_not_real_numbers_or_not_flat():
 
 
 def test_bad_arguments_raise_value_errors_that_name_them():
-    env = gym.make("DroneRad-v4")
+    env = gym.make("DroneRad-v5")
     for name in ("epsilon", "delta", "exploration_step", "wall_margin", "obstacle_margin"):
         with pytest.raises(ValueError, match=name):
             PDExpert(env, **{name: -1.0})
@@ -175,7 +196,7 @@ def test_safe_goal_keeps_goals_inside_the_margins_and_outside_every_safety_disc(
     """Random goals, many inside an obstacle's safety disc or past the walls (an empty slot
     beside it): a goal clear of the disc is the goal clipped to the wall margins; one inside it
     lands on the disc's edge, on the ray from the centre through the clipped goal."""
-    env = gym.make("DroneRad-v4")
+    env = gym.make("DroneRad-v5")
     env.reset(seed=0)
     expert = PDExpert(env)
     rng = np.random.default_rng(7)
@@ -205,7 +226,7 @@ def test_safe_goal_keeps_goals_inside_the_margins_and_outside_every_safety_disc(
 
 
 def test_safe_goal_refuses_goals_bounds_and_obstacles_that_do_not_match():
-    env = gym.make("DroneRad-v4")
+    env = gym.make("DroneRad-v5")
     env.reset(seed=0)
     expert = PDExpert(env)
     bounds, none = np.array([[-5.0, 10.0, 0.0, 10.0]]), np.zeros((1, 0, 4))

@@ -9,7 +9,7 @@ from drone_rad_env.interface import EnvView
 
 
 def test_told_the_source_puts_the_truth_in_the_belief():
-    env = TellTheSource(gym.make_vec("DroneRad-v4", num_envs=3, vectorization_mode="vector_entry_point", tier="weak"))
+    env = TellTheSource(gym.make_vec("DroneRad-v5", num_envs=3, vectorization_mode="vector_entry_point", tier="weak"))
     layout = env.unwrapped.layout
     obs, _ = env.reset(seed=11)
     for _ in range(7):
@@ -25,7 +25,7 @@ def test_told_the_source_puts_the_truth_in_the_belief():
 
 
 def test_told_the_source_the_belief_image_is_the_truths_cell_alone():
-    env = TellTheSource(gym.make_vec("DroneRad-v4", num_envs=2, observation="belief_map", vectorization_mode="vector_entry_point"))
+    env = TellTheSource(gym.make_vec("DroneRad-v5", num_envs=2, observation="belief_map", vectorization_mode="vector_entry_point"))
     obs, _ = env.reset(seed=3)
     nx, ny = env.unwrapped.config.belief.grid
     image = obs["belief"].reshape(2, ny, nx)  # flat, row by row

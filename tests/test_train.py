@@ -19,7 +19,7 @@ def test_short_training_run_records_what_ran_and_reloads(short_run):
     assert record["n_timesteps"] == 1500 and record["trained_timesteps"] == 1536  # three whole rollouts of 8 x 64
     assert record["eval"]["every_timesteps"] <= 512  # scaled to the budget: evaluations happened
     assert len(record["eval_success_rate"]) >= 2
-    env = Monitor(gym.make("DroneRad-v4"))
+    env = Monitor(gym.make("DroneRad-v5"))
     agent = PPOAgent.load(env, short_run)
     obs, _ = env.reset(seed=0)
     action, _ = agent.predict(obs)
@@ -54,10 +54,10 @@ def test_hyperparameters_with_an_unknown_guidance_setting_are_refused_naming_it(
 
     config = training.load_hyperparams()
     path = tmp_path / "ppo.yml"
-    path.write_text(yaml.safe_dump({"DroneRad-v4": dict(config, guidance={**config["guidance"], "max_acel": 5.0})}))
+    path.write_text(yaml.safe_dump({"DroneRad-v5": dict(config, guidance={**config["guidance"], "max_acel": 5.0})}))
     with pytest.raises(ValueError, match=r"unknown guidance settings \['max_acel'\]"):
         training.load_hyperparams(path=path)
-    path.write_text(yaml.safe_dump({"DroneRad-v4": dict(config, n_steps="many")}))
+    path.write_text(yaml.safe_dump({"DroneRad-v5": dict(config, n_steps="many")}))
     with pytest.raises(ValueError, match="hyperparameter n_steps must be a whole number"):
         training.load_hyperparams(path=path)
 
@@ -67,7 +67,7 @@ def test_hyperparameters_for_an_observation_the_training_cannot_read_are_refused
 
     config = training.load_hyperparams()
     path = tmp_path / "ppo.yml"
-    path.write_text(yaml.safe_dump({"DroneRad-v4": dict(config, env_kwargs={"observation": "belief_map"})}))
+    path.write_text(yaml.safe_dump({"DroneRad-v5": dict(config, env_kwargs={"observation": "belief_map"})}))
     with pytest.raises(ValueError, match="observation: features"):
         training.load_hyperparams(path=path)
 
@@ -83,7 +83,7 @@ def test_hyperparameters_that_are_not_finite_numbers_are_refused_naming_them(tmp
 
     config = training.load_hyperparams()
     path = tmp_path / "ppo.yml"
-    text = yaml.safe_dump({"DroneRad-v4": dict(config, **{key: "VALUE"})}).replace("'VALUE'", str(value).lower())
+    text = yaml.safe_dump({"DroneRad-v5": dict(config, **{key: "VALUE"})}).replace("'VALUE'", str(value).lower())
     path.write_text(text)
     with pytest.raises(ValueError, match=message):
         training.load_hyperparams(path=path)

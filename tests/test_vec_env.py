@@ -15,7 +15,7 @@ def test_adapter_agrees_with_dummy_vec_env_over_scalar_envs():
     groups, seed = [(2, {}), (3, {"tier": "weak"})], 21
     ours = make_vec_env(groups, seed=seed)
     keywords = [{}] * 2 + [{"tier": "weak"}] * 3
-    reference = DummyVecEnv([lambda kw=kw: gym.make("DroneRad-v4", **kw) for kw in keywords])
+    reference = DummyVecEnv([lambda kw=kw: gym.make("DroneRad-v5", **kw) for kw in keywords])
     reference.seed(seed)
     np.testing.assert_array_equal(ours.reset(), reference.reset())
     rng = np.random.default_rng(0)
@@ -58,7 +58,7 @@ def test_an_interval_step_is_a_measurement_interval_flown_by_the_goal_layer():
     settings = GuidanceSettings(layer="goal")
     venv = make_vec_env([(3, {}), (2, {"tier": "weak"})], seed=8, goals=settings)
     assert isinstance(venv, IntervalVecEnv) and venv.steps_per_interval == 10
-    hand = gym.make_vec("DroneRad-v4", num_envs=3, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
+    hand = gym.make_vec("DroneRad-v5", num_envs=3, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
     layer = GoalLayer(hand, settings)
     obs = venv.reset()
     hand_obs, _ = hand.reset(seed=8)
@@ -90,7 +90,7 @@ def test_an_interval_step_is_a_measurement_interval_flown_by_the_goal_layer():
 
 
 def test_the_interval_vec_env_needs_envs_that_do_not_reset_themselves():
-    env = gym.make_vec("DroneRad-v4", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="same_step")
+    env = gym.make_vec("DroneRad-v5", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="same_step")
     with pytest.raises(ValueError, match="DISABLED"):
         IntervalVecEnv([env], GuidanceSettings(layer="goal"))
 

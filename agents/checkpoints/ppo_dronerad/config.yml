@@ -50,7 +50,7 @@ guidance:
 eval:
   every_timesteps: 90112
   episodes: 64
-env_id: DroneRad-v4
+env_id: DroneRad-v5
 seed: 0
 observed_obstacles: 4
 trained_timesteps: 360448
