@@ -209,8 +209,9 @@ class PPOAgent:
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """Environment actions ``[n, 2]`` (or ``[2]``) for observations ``[n, D]`` (or ``[D]``).
 
-        The observations it last acted on, given again (a second call on one step), get the same
-        actions again: the recurrent memory, the expert's plan and the shield do not advance.
+        The batch of observations it last acted on, given again whole (a second call on one
+        step), gets the same actions again: the recurrent memory, the expert's plan and the
+        shield do not advance. (A batch that repeats some rows and not others is a new one.)
 
         Raises:
             ValueError: the observation is not the environment's own (a wrong shape, a non-finite

@@ -104,12 +104,13 @@ class ReplanningExpert:
         the decoding, for a caller that has decoded them already (the agent's goal layer).
 
         A row whose observation is the one it last acted on (the same step of the same episode:
-        its ``time_left`` unchanged) gets the same action again, and its plan does not advance.
+        its ``time_left`` unchanged) gets the same action again, and its plan does not advance;
+        past the time limit (``time_left`` 0, a scalar env stepped on) every step is new.
         """
         restart = self._restarts(frame)
         if len(frame.state) != self._slots:
             self._allocate(len(frame.state))
-        fresh = restart | (frame.time_left != self._time_left)
+        fresh = self._fresh(frame) | restart
         if restart.any():
             self._restart(np.flatnonzero(restart), frame)
         self._time_left[fresh] = frame.time_left[fresh]
@@ -127,7 +128,11 @@ class ReplanningExpert:
         restart = self._restarts(frame)
         if len(frame.state) != self._slots:  # (every row restarts)
             return restart
-        return frame.new_reading & (frame.time_left != self._time_left) | restart
+        return frame.new_reading & self._fresh(frame) | restart
+
+    def _fresh(self, frame: Frame) -> np.ndarray:
+        """Which rows ``[n]`` (of a batch the slots fit) show a step not acted on yet."""
+        return (frame.time_left != self._time_left) | (frame.time_left <= 0.0)
 
     def _restarts(self, frame: Frame) -> np.ndarray:
         """Which rows ``[n]`` start afresh: an episode's first observation, or every row of a batch

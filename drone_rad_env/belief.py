@@ -47,8 +47,11 @@ cell of the rest (the second mode) and its mass, and ``reliable``: the credible 
 most ``reliable_radius`` (2 m), the point estimate is a fit (three readings or more, ending
 outside every obstacle) and the fit explains the readings (its chi-square within what counting
 noise leaves: readings that no source of the prior explains, such as no signal above the
-background anywhere, are never reliable). A mirror ambiguity shows as two modes and a wide
-radius.
+background anywhere, are never reliable). Noiseless readings each taken at one point are
+modelled exactly, so there a fit that leaves more than a tenth of a standard deviation a
+reading sits in a wrong basin: the refinement then starts from a fine lattice in every cell the
+prior allows until a fit explains them, and an estimate none explains is not reliable. A mirror
+ambiguity shows as two modes and a wide radius.
 
 Every problem of a batch is computed independently and identically, which is what lets the
 scalar and the vector environment agree bit for bit.
@@ -1002,6 +1005,14 @@ def _explains(chi2, count, params):
 
 
 @njit(cache=True)
+def _explains_exactly(chi2, count):
+    """Whether a fit explains noiseless readings that its model holds exact (:func:`_point_readings`)
+    well enough to be trusted: within a tenth of a standard deviation a reading (readings rounded
+    to whole counts per second still are; the wrong basins measured leave 0.3 a reading or more)."""
+    return chi2 <= 0.01 * count
+
+
+@njit(cache=True)
 def _point_readings(paths, count):
     """Whether every reading was taken at one point (both halves of its path there, without
     spread): then the readings' model is exact, with no path-average error."""
@@ -1029,7 +1040,8 @@ def _consistent(chi2, count):
 MODES = 4
 """Distinct fits a summary hands to the next as warm starts (the posterior's basins)."""
 _MAX_FITS = 40
-"""Distinct fits a summary keeps: the starts of both rounds (up to 11) and the ring (24)."""
+"""Distinct fits a summary keeps: the starts of both rounds (up to 11) and the ring (24); past it
+(the search of noiseless point readings, from every cell) a new fit takes the least likely one's place."""
 FIT_WIDTH = 7
 """A fit's row: ``(x, y, log k, chi2, iterations, converged, D)``."""
 
@@ -1287,11 +1299,12 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
                                positions, readings, paths, count, params, obstacles, attenuating, settings[3], weights,
                                fits, normals, tally)
         exact = params[COUNTING] < 0.5 and _point_readings(paths, count)
-        if exact and tally[0] > 0 and count >= 4 and not _explains(_best_chi2(fits, tally[0]), count, params):
+        if exact and tally[0] > 0 and not _explains(_best_chi2(fits, tally[0]), count, params):
             # Noiseless readings each taken at one point: the model is exact, so the right basin
             # explains them to the last digits and a fit that does not is a wrong basin. Every cell
             # the prior allows is a start then (a narrow basin's cell may be out of the running),
-            # the lowest chi-square first, until a fit explains them.
+            # the lowest chi2 + D first, until a fit explains them to the last digits. (Readings
+            # rounded, which none does, pay the whole search: some 10 ms a problem on the default grid.)
             flat = q_cells.ravel()
             for c in np.argsort(flat):
                 if flat[c] >= 1e300:
@@ -1305,7 +1318,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     best = _best_fit(fits, n_fits) if fitted else -1
     # (readings the model holds exact, noiseless and at points, that the best fit does not explain
     # hold no reliable estimate: the search missed the basin that does)
-    unexplained = fitted and exact and not _explains(fits[best, 3], count, params)
+    unexplained = fitted and exact and not _explains_exactly(fits[best, 3], count)
     # 4. the sharp modes: Laplace's approximation about every converged fit narrower than a cell
     components = np.zeros((n_fits, 6))  # log mass relative to the peak cell, x, y, cov xx, xy, yy
     n_components = 0

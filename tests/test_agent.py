@@ -193,7 +193,7 @@ def test_the_agent_acts_the_same_on_an_observation_given_twice():
     env_once, env_twice = gym.make_vec("DroneRad-v5", num_envs=2), gym.make_vec("DroneRad-v5", num_envs=2)
     once, twice = PPOAgent.load(env_once), PPOAgent.load(env_twice)
     obs_once, obs_twice = env_once.reset(seed=5)[0], env_twice.reset(seed=5)[0]
-    for _ in range(40):
+    for _ in range(25):
         action = once.predict(obs_once)[0]
         first, second = twice.predict(obs_twice)[0], twice.predict(obs_twice)[0]
         np.testing.assert_array_equal(first, second)

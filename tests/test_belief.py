@@ -84,6 +84,15 @@ def test_noiseless_point_readings_are_explained_or_not_trusted():
     assert np.sum(error > 1e-3) <= 2, np.sort(error)[-3:]
 
 
+def test_noiseless_readings_rounded_to_whole_counts_are_still_trusted():
+    # no fit explains rounded readings to the last digits, but within a tenth of a standard deviation each
+    problems = noiseless_problems(60, 4)
+    problems.readings[:] = np.round(problems.readings)
+    est = problems.estimate(noise="none")
+    error = np.linalg.norm(est.position - problems.source, axis=1)
+    assert est.reliable.mean() >= 0.9 and error[est.reliable].max() < 0.1
+
+
 def test_a_reading_near_the_source_does_not_swamp_the_closed_form_guess():
     # open field, one of 8 points 0.5-1 m from the source: the closed-form guess's normal matrix then
     # holds columns some ten orders of magnitude apart, and a ridge of one scale had taken the

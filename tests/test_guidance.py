@@ -360,7 +360,7 @@ def test_the_shields_tracking_law_is_the_experts():
         frame = view.frame(obs)
         replanned = expert.replans(frame)[0]
         action = expert.act(frame)
-        step, plan = int(expert._steps[0]) - 1, expert.last_results[0]
+        step, plan = int(expert._steps[0]), expert.last_results[0]  # the step this control is at
         held = expert._held[0].copy() if step % expert._hold else np.zeros(2)  # (recomputed at a plan step)
         _track(frame.state[0], step, plan.states, plan.controls, plan.gains, expert._hold, hover, held, low, high)
         np.testing.assert_allclose(held, expert._held[0], rtol=1e-12, atol=1e-12)
@@ -376,7 +376,7 @@ def test_the_shields_tracking_law_is_the_experts():
             copy[3] += 1
             compared += 1
         else:
-            copy = [plan.states.copy(), plan.controls.copy(), plan.gains.copy(), int(expert._steps[0]), expert._held[0].copy()]
+            copy = [plan.states.copy(), plan.controls.copy(), plan.gains.copy(), int(expert._steps[0]) + 1, expert._held[0].copy()]
         obs, _, terminated, truncated, _ = env.step(action)
         if terminated[0] or truncated[0]:
             break

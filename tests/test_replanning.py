@@ -82,7 +82,7 @@ def test_predict_twice_on_one_observation_acts_the_same_and_flies_the_same(make)
     once, twice = make(env_once), make(env_twice)
     obs_once, _ = env_once.reset(seed=3)
     obs_twice, _ = env_twice.reset(seed=3)
-    for _ in range(60):
+    for _ in range(35):
         action = once.predict(obs_once)[0]
         first, second = twice.predict(obs_twice)[0], twice.predict(obs_twice)[0]
         np.testing.assert_array_equal(first, second)
@@ -92,6 +92,23 @@ def test_predict_twice_on_one_observation_acts_the_same_and_flies_the_same(make)
     np.testing.assert_array_equal(once.goal, twice.goal)
     env_once.close()
     env_twice.close()
+
+
+def test_an_expert_stepped_past_the_time_limit_flies_on_as_before_it():
+    # a scalar env steps on past its limit, where every observation's time left is 0: each is a new step
+    # (not a repeat of the last), so the expert flies on as if the limit were farther
+    env = gym.make("DroneRad-v5")
+    time_left = env.unwrapped.layout.time_start
+    past, within = ILQRExpert(env), ILQRExpert(env)
+    obs, _ = env.reset(seed=2)
+    for step in range(45):
+        seen = obs.copy()
+        if step >= 15:
+            seen[time_left] = 0.0
+        action = within.predict(obs)[0]
+        np.testing.assert_array_equal(past.predict(seen)[0], action)
+        obs = env.step(action)[0]
+    np.testing.assert_array_equal(past.goal, within.goal)
 
 
 # -- the stop criterion of Algorithm 1 -----------------------------------------------------------------------

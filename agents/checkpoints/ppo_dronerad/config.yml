@@ -54,8 +54,8 @@ env_id: DroneRad-v5
 seed: 0
 observed_obstacles: 4
 trained_timesteps: 360448
-wall_time_s: 1395.5
-steps_per_s: 258.3
+wall_time_s: 1175.3
+steps_per_s: 306.7
 versions:
   drone-rad: 0.2.0
   gymnasium: 1.4.0
