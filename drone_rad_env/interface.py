@@ -181,17 +181,29 @@ def _check_scene(decoded: np.ndarray, scene: KnownScene) -> None:
     """A ``ValueError`` where an observation row does not show its row's known scene (its
     background, or its wall distances against the arena's width): an observation of another
     environment, which a policy built on this one would fly into that one's obstacles."""
-    background = scene.background
-    width = scene.arena[:, 1] - scene.arena[:, 0]
-    walls = decoded[:, D_WALLS : D_WALLS + 2]
-    inside = (walls > -0.99 * LENGTH_SCALE).all(axis=1) & (walls < 4.99 * LENGTH_SCALE).all(axis=1)  # (not clipped)
-    wrong = ((np.abs(decoded[:, D_BACKGROUND] - background) > 1e-4 * (1.0 + background)) & (background < 1e11)) \
-        | (inside & (np.abs(walls.sum(axis=1) - width) > 1e-3 * (1.0 + width)))
-    if wrong.any():
-        i = int(np.flatnonzero(wrong)[0])
+    background = np.ascontiguousarray(scene.background, dtype=np.float64)
+    i = _first_foreign_row(decoded, background, np.ascontiguousarray(scene.arena, dtype=np.float64))
+    if i >= 0:
+        walls, width = decoded[:, D_WALLS : D_WALLS + 2], scene.arena[:, 1] - scene.arena[:, 0]
         raise ValueError(f"observation row {i} is not of this environment's scene: it shows a background of "
                          f"{decoded[i, D_BACKGROUND]:.6g} cps and walls {walls[i].sum():.6g} m apart, the scene has "
                          f"{background[i]:.6g} cps and {width[i]:.6g} m; a policy flies the environment it was built on")
+
+
+@njit(cache=True)
+def _first_foreign_row(decoded, background, arena):
+    """The first row of decoded observations whose background or walls (where they are not
+    clipped) do not match its known scene, -1 if none (:func:`_check_scene`'s test, compiled:
+    as array operations it cost an expert's step a third of its time)."""
+    for i in range(decoded.shape[0]):
+        b, width = background[i], arena[i, 1] - arena[i, 0]
+        left, right = decoded[i, D_WALLS], decoded[i, D_WALLS + 1]
+        inside = left > -0.99 * LENGTH_SCALE and right > -0.99 * LENGTH_SCALE \
+            and left < 4.99 * LENGTH_SCALE and right < 4.99 * LENGTH_SCALE  # (not clipped)
+        if (abs(decoded[i, D_BACKGROUND] - b) > 1e-4 * (1.0 + b) and b < 1e11) \
+                or (inside and abs(left + right - width) > 1e-3 * (1.0 + width)):
+            return i
+    return -1
 
 
 @njit(cache=True)
