@@ -1,10 +1,11 @@
-"""The drone-rad command line: compare, train and paper.
+"""The drone-rad command line: compare, train, paper and calibration.
 
     drone-rad compare                  the benchmark suite: PD, iLQR, Info, PPO and the oracle
     drone-rad compare --policies PD iLQR --conditions default weak
     drone-rad compare --ray            the same suite as Ray tasks, on every core or a cluster
     drone-rad train                    reproduce the shipped checkpoint
     drone-rad paper                    the paper's figures 1-5
+    drone-rad calibration              the belief's calibration table (synthetic flights and in the env)
 
 Run drone-rad <command> --help for each command's options; python -m agents is the same command.
 """
@@ -60,6 +61,15 @@ def _paper(args: argparse.Namespace) -> int:
     from agents.evaluation.paper import reproduce_figures
 
     reproduce_figures(Path(args.output))
+    return 0
+
+
+def _calibration(args: argparse.Namespace) -> int:
+    from agents.evaluation.calibration import calibrate
+
+    table = calibrate(Path(args.output), synthetic=args.synthetic, env_seeds=args.seeds, num_envs=args.num_envs,
+                      steps=args.steps, progress=not args.no_progress)
+    print(table, end="")
     return 0
 
 
@@ -142,6 +152,22 @@ def build_parser() -> argparse.ArgumentParser:
     paper = commands.add_parser("paper", help="reproduce the paper's figures 1-5 as PNG files and print the times to capture")
     paper.add_argument("--output", default="figures", help="folder for the figures (default: figures)")
     paper.set_defaults(run=_paper)
+
+    from agents.evaluation.calibration import ENV_SEEDS
+
+    calibration = commands.add_parser(
+        "calibration", help="the belief's calibration: how often its 90 %% credible disc holds the source",
+        description="Judge the belief against the truth on synthetic flights and on the iLQR expert's flights in "
+                    "the env (without and with attenuation), print the Markdown table and write calibration.md "
+                    "and calibration.json.")
+    calibration.add_argument("--output", default="calibration", help="folder for the table (default: calibration)")
+    calibration.add_argument("--synthetic", type=int, default=400, help="synthetic flights of 30 readings (default: 400)")
+    calibration.add_argument("--seeds", type=int, nargs="+", default=list(ENV_SEEDS),
+                             help="seeds of the in-env batches (default: 13 seeds, some 5700 episodes a condition)")
+    calibration.add_argument("--num-envs", type=int, default=64, help="envs of each in-env batch (default: 64)")
+    calibration.add_argument("--steps", type=int, default=300, help="steps of each in-env batch (default: 300)")
+    calibration.add_argument("--no-progress", action="store_true", help="no progress bar")
+    calibration.set_defaults(run=_calibration)
     return parser
 
 

@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 from scipy import integrate
 
+from agents.evaluation.calibration import (ARENA_ROW, ENV_SEEDS, Judged, calibration_figures, judge_flights, judge_in_env,
+                                           path_row, synthetic_flights)
 from drone_rad_env import belief
 from drone_rad_env.belief import BeliefSettings, SourceEstimate, estimate_source, estimate_sources, log_strength_integral
 from drone_rad_env.radiation import dose_rate, transmission
-from flights import ARENA_ROW, Judged, calibration, flights, judge_flights, judge_in_env, noiseless_problems, path_row
+from flights import noiseless_problems
 
 
 def assert_finite(est: SourceEstimate):
@@ -142,13 +144,13 @@ def assert_calibrated(figures, *, broad_high=0.95):
 def synthetic_calibration():
     # 400 flights of 30 Poisson readings (strengths 300-50000, backgrounds 20-80, 0-4 obstacles of
     # which half attenuate), the belief judged after every reading: 12000 estimates
-    return calibration(judge_flights(flights(400, seed=0), range(1, 31)))
+    return calibration_figures(judge_flights(synthetic_flights(400, seed=0), range(1, 31)))
 
 
 def test_calibration_on_synthetic_flights(synthetic_calibration):
-    # Measured (seed 0): coverage 0.910; per band < 1 m 0.910 (n = 7436), 1-3 m 0.921 (1892),
-    # > 3 m 0.903 (2672); among the reliable (90 % radius within 2 m) 0.911; far-off reliable 0.15 %;
-    # reliable share 0.72.
+    # Measured (seed 0; drone-rad calibration prints these figures): coverage 0.910; per band < 1 m 0.910
+    # (n = 7441), 1-3 m 0.920 (1886), > 3 m 0.903 (2673); among the reliable (90 % radius within 2 m) 0.913;
+    # far-off reliable 0.15 %; reliable share 0.717.
     # Seeds 0-5 of 200 flights each ranged 0.88-0.94 per band: the bounds lie 2.5 standard errors or
     # more beyond the measured figures.
     assert_calibrated(synthetic_calibration)
@@ -157,28 +159,28 @@ def test_calibration_on_synthetic_flights(synthetic_calibration):
 
 @pytest.fixture(scope="module", params=[False, True], ids=["default", "attenuation"])
 def env_calibration(request):
-    seeds = (100, 200, 300, *range(1000, 11000, 1000))  # ~5700 episodes: enough reliable estimates to bound a 1 % rate
-    judged = Judged.concatenate([judge_in_env(64, seed, attenuation=request.param) for seed in seeds])
-    return request.param, calibration(judged)
+    judged = Judged.concatenate([judge_in_env(64, seed, attenuation=request.param) for seed in ENV_SEEDS])
+    return request.param, calibration_figures(judged)
 
 
 @pytest.mark.slow
 def test_calibration_on_flights_in_the_env(env_calibration):
     # The iLQR expert flying 64 envs for 300 steps, 13 seeds (about 5700 episodes, 27000 readings).
-    # Measured, default / attenuation=True: coverage 0.941 / 0.940; < 1 m 0.905 (n = 6399) / 0.889
-    # (5329); 1-3 m 0.926 (4816) / 0.943 (5640); > 3 m 0.960 (15809) / 0.956 (16160); among the
-    # reliable (90 % radius within 2 m) 0.909 / 0.908; far-off reliable 0.37 % (34 of 9278) / 0.53 %
-    # (44 of 8353). (DroneRad-v2, without the likelihood's normalisation D: 0.53 % / 0.91 %.)
+    # Measured (DroneRad-v5; drone-rad calibration prints these figures), default / attenuation=True:
+    # coverage 0.940 / 0.939; < 1 m 0.901 (n = 6324) / 0.887 (5322); 1-3 m 0.927 (4838) / 0.942 (5602);
+    # > 3 m 0.959 (15858) / 0.955 (16194); among the reliable (90 % radius within 2 m) 0.907 / 0.907;
+    # far-off reliable 0.39 % (36 of 9247) / 0.56 % (47 of 8352). (DroneRad-v2, without the likelihood's
+    # normalisation D: 0.53 % / 0.91 %.)
     # Broad posteriors cover more than 95 % in the env by design: the prior is uniform over the arena
     # (issue 7), the generator keeps the source 1 m from the walls and 4 m from the start; on the
-    # synthetic flights, whose sources follow the prior, the same band is 0.896.
+    # synthetic flights, whose sources follow the prior, the same band is 0.903.
     _, figures = env_calibration
     assert_calibrated(figures, broad_high=0.98)  # far-off reliable <= 1 % among its checks
 
 
 @pytest.mark.slow
 def test_a_quarter_of_the_readings_in_the_env_are_reliable(env_calibration):
-    # Measured: 0.343 (default), 0.308 (attenuation). The experts capture about one reading after
+    # Measured: 0.342 (default), 0.308 (attenuation). The experts capture about one reading after
     # the belief turns tight, so the flag's 2 m (not 1 m: 0.212 / 0.158 in v2) is what lets a
     # quarter of a flight's readings be flagged.
     _, figures = env_calibration
@@ -295,7 +297,7 @@ def test_the_credible_radius_agrees_with_a_dense_subsampling_of_the_cells():
     x, y = cell_centres()
     broad = 0
     for seed in range(10):
-        fl = flights(1, seed + 10, n_readings=1 + seed % 2)
+        fl = synthetic_flights(1, seed + 10, n_readings=1 + seed % 2)
         est, log_mass = cells_posterior(fl.positions[0], fl.readings[0], background=fl.background[0], obstacles=fl.obstacles[0],
                                         paths=fl.paths[0], strength_range=(300.0, 5.0e4))
         mass = np.exp(log_mass)
@@ -311,7 +313,7 @@ def test_the_credible_radius_agrees_with_a_dense_subsampling_of_the_cells():
 
 
 def test_the_kernels_incremental_path_equals_estimate_source():
-    fl = flights(3, 7, n_readings=12)
+    fl = synthetic_flights(3, 7, n_readings=12)
     for f in range(3):
         est, _ = cells_posterior(fl.positions[f], fl.readings[f], background=fl.background[f], obstacles=fl.obstacles[f],
                                  paths=fl.paths[f], strength_range=(300.0, 5.0e4))
@@ -673,7 +675,7 @@ def test_the_strength_integral_matches_quad_at_random_points():
 
 
 def test_a_batch_equals_its_problems_one_by_one():
-    fl = flights(12, 3, n_readings=10)
+    fl = synthetic_flights(12, 3, n_readings=10)
     readings = fl.readings.copy()
     for f in range(12):
         readings[f, 10 - f % 5:] = np.nan  # 5 to 10 readings each
@@ -698,7 +700,7 @@ def test_a_large_batch_runs_in_parallel_and_equals_the_serial_run(monkeypatch):
     if not parallel.parallel_is_safe():
         pytest.skip("numba's threading layer here cannot run the parallel kernel from several threads")
     n = parallel.PARALLEL_BATCH
-    fl = flights(n, 4, n_readings=6)
+    fl = synthetic_flights(n, 4, n_readings=6)
     kwargs = dict(background=fl.background, obstacles=fl.obstacles, path_rows=fl.paths, strength_range=(300.0, 5.0e4))
     calls = []
     for name in ("_estimate_parallel", "_estimate_serial"):
@@ -721,7 +723,7 @@ def test_a_forked_child_estimates_after_its_parent_ran_the_parallel_build():
     if "fork" not in multiprocessing.get_all_start_methods():
         pytest.skip("no fork on this platform")
     n = parallel.PARALLEL_BATCH
-    fl = flights(n, 5, n_readings=5)
+    fl = synthetic_flights(n, 5, n_readings=5)
     kwargs = dict(background=fl.background, obstacles=fl.obstacles, path_rows=fl.paths, strength_range=(300.0, 5.0e4))
     expected = estimate_sources(fl.positions, fl.readings, **kwargs).position
     context = multiprocessing.get_context("fork")

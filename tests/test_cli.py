@@ -27,7 +27,7 @@ def test_version_and_help_have_no_restructuredtext(capsys):
     with pytest.raises(SystemExit) as exit_:
         main(["--version"])
     assert exit_.value.code == 0 and capsys.readouterr().out.strip() == f"drone-rad {drone_rad_env.__version__}"
-    for run, command in ((main, []), (main, ["compare"]), (main, ["paper"]), (main, ["train"]), (drone_rad_env_main, [])):
+    for run, command in ((main, []), (main, ["compare"]), (main, ["paper"]), (main, ["train"]), (main, ["calibration"]), (drone_rad_env_main, [])):
         with pytest.raises(SystemExit):
             run([*command, "--help"])
         text = capsys.readouterr().out
@@ -45,6 +45,7 @@ def test_train_reports_its_progress_by_default():
     ["paper"],
     ["compare", "--policies", "PD", "--conditions", "paper", "--no-progress", "--no-gif"],
     ["train", "--timesteps", "1", "--no-progress"],
+    ["calibration", "--synthetic", "1", "--seeds", "1", "--num-envs", "1", "--steps", "1", "--no-progress"],
 ])
 def test_an_output_folder_under_a_regular_file_is_a_one_line_error(tmp_path, capsys, command):
     regular = tmp_path / "a_file"

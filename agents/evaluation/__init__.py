@@ -12,6 +12,7 @@
 - :mod:`~agents.evaluation.policies`: the built-in policies by name and users' ``module:factory``.
 - :mod:`~agents.evaluation.tables`: Wilson and paired bootstrap intervals, Markdown, CSV, JSON.
 - :mod:`~agents.evaluation.plots`, :mod:`~agents.evaluation.paper`, :mod:`~agents.evaluation.compare`.
+- :mod:`~agents.evaluation.calibration`: the belief's calibration table (``drone-rad calibration``).
 - :mod:`~agents.evaluation.distributed`: the chunks as Ray tasks (``drone-rad compare --ray``; needs Ray).
 
 Nothing below ``agents/evaluation`` is imported by the environment or the experts: this package

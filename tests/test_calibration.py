@@ -1,0 +1,84 @@
+"""agents.evaluation.calibration: the figures, their intervals over flights, the table and ``drone-rad calibration``.
+
+The bounds the belief must meet on these figures are asserted in ``tests/test_belief.py``."""
+
+import json
+
+import numpy as np
+import pytest
+
+from agents.cli import main
+from agents.evaluation.calibration import (Judged, calibrate, calibration_figures, flight_bootstrap, judge_flights,
+                                           judge_in_env, synthetic_flights)
+
+
+def judged_of(error, radius, reliable, flight):
+    return Judged(np.asarray(error, float), np.asarray(radius, float), np.asarray(reliable, bool), np.asarray(flight))
+
+
+def test_the_figures_count_what_they_say():
+    # 6 estimates of 2 flights: radii in each band, two reliable of which one is 4 m off
+    judged = judged_of(error=[0.1, 2.0, 0.5, 5.0, 4.0, 0.2], radius=[0.5, 1.5, 2.0, 4.0, 1.9, 0.3],
+                       reliable=[True, False, False, False, True, False], flight=[0, 0, 0, 1, 1, 1])
+    figures = calibration_figures(judged)
+    assert figures["n"] == 6 and figures["flights"] == 2
+    assert figures["coverage"] == pytest.approx(3 / 6)  # 0.1 <= 0.5, 0.5 <= 2.0, 0.2 <= 0.3
+    assert figures["coverage < 1 m"] == pytest.approx(2 / 2) and figures["n < 1 m"] == 2
+    assert figures["coverage 1-3 m"] == pytest.approx(1 / 3) and figures["n 1-3 m"] == 3
+    assert figures["coverage > 3 m"] == 0.0 and figures["n > 3 m"] == 1
+    assert figures["coverage reliable"] == pytest.approx(1 / 2) and figures["n reliable"] == 2
+    assert figures["far reliable"] == pytest.approx(1 / 2) and figures["n far reliable"] == 1
+    assert figures["reliable share"] == pytest.approx(2 / 6)
+
+
+def test_a_band_with_no_estimates_is_nan_not_zero():
+    figures = calibration_figures(judged_of([0.1], [0.5], [False], [0]))
+    assert np.isnan(figures["coverage > 3 m"]) and np.isnan(figures["coverage reliable"]) and np.isnan(figures["far reliable"])
+
+
+def test_the_interval_is_over_flights_not_estimates():
+    # 100 flights of 50 estimates each, every estimate of a flight inside or every one outside: the
+    # share's spread is that of 100 flights (sd 0.05), not of 5000 estimates (sd 0.007)
+    rng = np.random.default_rng(1)
+    inside = np.repeat(rng.permutation(np.arange(100) < 50), 50)
+    judged = judged_of(np.where(inside, 0.5, 2.0), np.ones(5000), np.zeros(5000), np.repeat(np.arange(100), 50))
+    low, high = flight_bootstrap(judged, resamples=2000)["coverage"]
+    assert low < 0.5 < high
+    assert 0.08 < (high - low) / 2 < 0.12  # 1.96 sd
+    with pytest.raises(ValueError, match="no estimates"):
+        flight_bootstrap(judged_of([], [], [], []))
+
+
+def test_calibrate_writes_the_table_of_the_functions_it_names(tmp_path):
+    table = calibrate(tmp_path, synthetic=4, env_seeds=(5,), num_envs=3, steps=40, progress=False)
+    assert (tmp_path / "calibration.md").read_text() == table
+    lines = table.splitlines()
+    assert lines[0].count("|") == 5  # the label and three columns
+    data = json.loads((tmp_path / "calibration.json").read_text())
+    assert list(data) == ["synthetic, 4 flights x 30 readings", "in the env, default", "in the env, attenuating"]
+    # each column is what its function gives on its own
+    expected = {"synthetic, 4 flights x 30 readings": judge_flights(synthetic_flights(4, seed=0), range(1, 31)),
+                "in the env, default": judge_in_env(3, 5, 40, attenuation=False),
+                "in the env, attenuating": judge_in_env(3, 5, 40, attenuation=True)}
+    for title, judged in expected.items():
+        figures = calibration_figures(judged)
+        for name, value in figures.items():
+            written = data[title]["figures"][name]
+            assert (written is None and np.isnan(value)) or written == pytest.approx(value), (title, name)
+        low, high = data[title]["intervals"]["coverage"]
+        assert low <= figures["coverage"] <= high
+
+
+def test_the_command_prints_and_writes_the_table(tmp_path, capsys):
+    assert main(["calibration", "--output", str(tmp_path), "--synthetic", "2", "--seeds", "3", "--num-envs", "2",
+                 "--steps", "20", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert printed == (tmp_path / "calibration.md").read_text()
+    assert "reliable estimates more than 3 m off" in printed
+
+
+@pytest.mark.parametrize("keywords", [{"synthetic": 0}, {"num_envs": 0}, {"steps": 0}, {"env_seeds": ()}])
+def test_an_empty_calibration_is_refused(keywords, tmp_path):
+    with pytest.raises(ValueError, match="at least one"):
+        calibrate(tmp_path, progress=False, **keywords)
+    assert not (tmp_path / "calibration.md").exists()
