@@ -12,6 +12,15 @@ The names below are imported on first use (PEP 562), so that ``import agents.eva
 """
 
 import importlib
+import importlib.util
+from pathlib import Path
+
+import drone_rad_env
+from drone_rad_env.caching import refresh_stale_kernels
+
+# numba's cache, kept honest: the agent's kernels call the experts' and the environment's
+refresh_stale_kernels(Path(__file__).parent, below=(Path(drone_rad_env.__file__).parent,
+                                                    Path(importlib.util.find_spec("baselines").origin).parent))
 
 __all__ = ["SHIPPED_CHECKPOINT", "GoalLayer", "GuidanceLayer", "GuidanceSettings", "GuidanceVectorWrapper", "GuidanceWrapper",
            "PPOAgent", "make_layer"]

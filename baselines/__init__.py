@@ -10,6 +10,13 @@ The planner itself is ``baselines.ilqr.ilqr`` (not re-exported here, where the n
 the module ``baselines.ilqr``); its initial guesses are in ``baselines.guesses``.
 """
 
+from pathlib import Path
+
+import drone_rad_env
+from drone_rad_env.caching import refresh_stale_kernels
+
+refresh_stale_kernels(Path(__file__).parent, below=(Path(drone_rad_env.__file__).parent,))  # numba's cache, kept honest
+
 from baselines.pd import PDGains, attitude_loop, pd_control, position_loop
 from baselines.guesses import replan_guesses
 from baselines.ilqr import PRESETS, CostWeights, ILQRSettings, ILQRSolution, PaperCost, QuadrotorDynamics, SolverOptions

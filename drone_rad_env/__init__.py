@@ -9,7 +9,13 @@ Importing the package registers ``DroneRad-v5`` and one id per difficulty tier::
     envs = gym.make_vec("DroneRad-v5", num_envs=64)    # natively batched
 """
 
+from pathlib import Path
+
 from gymnasium.envs.registration import register
+
+from drone_rad_env.caching import refresh_stale_kernels
+
+refresh_stale_kernels(Path(__file__).parent)  # before any kernel runs: numba's cache does not see a changed callee
 
 from drone_rad_env import belief, radiation
 from drone_rad_env.belief import BeliefSettings, SourceEstimate, estimate_source, estimate_sources
