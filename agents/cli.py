@@ -67,7 +67,7 @@ def _paper(args: argparse.Namespace) -> int:
 def _calibration(args: argparse.Namespace) -> int:
     from agents.evaluation.calibration import calibrate
 
-    table = calibrate(Path(args.output), synthetic=args.synthetic, env_seeds=args.seeds, num_envs=args.num_envs,
+    table = calibrate(Path(args.output), synthetic=args.synthetic, seeds=args.seeds, num_envs=args.num_envs,
                       steps=args.steps, progress=not args.no_progress)
     print(table, end="")
     return 0

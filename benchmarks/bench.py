@@ -15,15 +15,20 @@ import math
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import gymnasium as gym
 
 import numpy as np
 from numba import njit, prange
 
-import drone_rad_env  # noqa: F401  (registers DroneRad-v5)
+import drone_rad_env  # (registers DroneRad-v5)
 from drone_rad_env.belief import BeliefSettings
+from drone_rad_env.caching import refresh_stale_kernels
 from drone_rad_env.radiation import MIN_DISTANCE, transmission_at
+
+# this script's own kernel (the belief's floor) calls the radiation model's
+refresh_stale_kernels(Path(__file__).parent, below=(Path(drone_rad_env.__file__).parent,))
 
 ENV_ID = "DroneRad-v5"
 GRID = BeliefSettings().grid

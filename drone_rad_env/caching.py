@@ -5,52 +5,60 @@ calls a kernel of another module keeps the machine code it was compiled with aft
 module changes, and runs the old callee, silently (numba documents this limitation of
 ``cache=True``). So each package of the project calls :func:`refresh_stale_kernels` when it
 is imported, before any of its kernels runs: it hashes the package's kernel modules (every
-module that uses ``njit``) with those of the packages below it, and where a module's cache
+module that compiles one with numba) with those of the packages below it, and where a module's cache
 folder holds kernels cached for another digest, it removes them, so that they compile again
-on their first call. A fresh cache, or a change of any kernel the package's kernels may call,
-recompiles once; an unchanged tree costs the hash, about a millisecond.
+on their first call. A fresh cache, or an edit of any kernel module the package's kernels may
+call (a comment too), recompiles once; an unchanged tree costs the hash, a few milliseconds.
+
+The rule this rests on: a kernel reads only kernel modules, their kernels and their constants
+(numba freezes a global's value into the machine code); ``tests/test_caching.py`` holds every
+kernel of the project to it. The limit: a process that imported the old sources and is still
+running when they change can cache a kernel for a new argument type after the refresh; restart
+such processes after an edit of a kernel.
 
 The cache folder of a module is the one numba itself picks (``NUMBA_CACHE_DIR``, else the
-module's ``__pycache__``, else the user-wide cache), found through numba's own locators:
-numba has no public call that names it or drops a file's cache, hence this module.
+module's ``__pycache__``, else the user-wide cache), asked of numba's own per-function cache:
+numba has no call that drops a file's cached kernels, hence this module.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import warnings
 from pathlib import Path
 
-from numba.core.caching import CacheImpl
+from numba.core.caching import FunctionCache
 
-__all__ = ["kernel_digest", "refresh_stale_kernels"]
+__all__ = ["cache_folder", "kernel_digest", "kernel_modules", "refresh_stale_kernels"]
+
+_KERNEL_MARK = b"njit" b"("  # what a kernel module's source holds (spelt apart, so that this module does not)
 
 
-def _kernel_modules(folder: Path) -> list[Path]:
-    """The package's modules (its subpackages' too) that compile with numba, in a fixed order."""
-    return sorted(path for path in folder.rglob("*.py") if "njit" in path.read_text(encoding="utf-8"))
+def kernel_modules(folder: str | Path) -> list[Path]:
+    """The package's modules (its subpackages' too) that compile with numba, in a fixed order
+    (editors' hidden files and broken links skipped)."""
+    paths = (path for path in Path(folder).rglob("*.py") if not path.name.startswith(".") and path.is_file())
+    return sorted(path for path in paths if _KERNEL_MARK in path.read_bytes())
 
 
 def kernel_digest(folder: str | Path) -> str:
     """The SHA-256 of the package's kernel modules' paths (relative to ``folder``) and sources."""
     folder = Path(folder)
     digest = hashlib.sha256()
-    for path in _kernel_modules(folder):
+    for path in kernel_modules(folder):
         digest.update(path.relative_to(folder).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
     return digest.hexdigest()
 
 
-def _probe():
-    """A function for numba's locators, which read a function's first line."""
-
-
 def cache_folder(module: str | Path) -> Path | None:
-    """The folder numba caches the kernels of the module file ``module`` in (None: it caches them nowhere)."""
-    for locator_class in CacheImpl._locator_classes:
-        locator = locator_class.from_function(_probe, str(module))
-        if locator is not None:
-            return Path(locator.get_cache_path())
-    return None
+    """The folder numba caches the kernels of the module file ``module`` in (None: nowhere)."""
+    probe = {}
+    exec(compile("def probe():\n    pass\n", str(module), "exec"), probe)  # a function "defined" in that file
+    try:
+        return Path(FunctionCache(probe["probe"]).cache_path)
+    except RuntimeError:  # (numba has no locator for the file: it caches nothing of it)
+        return None
 
 
 def refresh_stale_kernels(folder: str | Path, below: tuple[str | Path, ...] = ()) -> int:
@@ -60,20 +68,32 @@ def refresh_stale_kernels(folder: str | Path, below: tuple[str | Path, ...] = ()
 
     Each kernel module's cache folder keeps the digest its kernels were cached for beside them
     (``<module>.digest``); where it differs, the module's index and data files (``<module>.*.nbi``
-    and ``.nbc``) go, and the new digest is written.
+    and ``.nbc``) go, and the new digest is written. Where the sources or the cache cannot be
+    read or written, a ``RuntimeWarning`` says so and nothing is dropped: the package still
+    imports, and its cached kernels may be stale.
     """
     folder = Path(folder)
+    try:
+        return _refresh(folder, below)
+    except OSError as error:
+        warnings.warn(f"numba's cached kernels of {folder} were not checked against their sources ({error}); "
+                      f"after an edit of a kernel, delete the *.nbi and *.nbc files of its cache", RuntimeWarning,
+                      stacklevel=2)
+        return 0
+
+
+def _refresh(folder: Path, below) -> int:
     digest = hashlib.sha256("".join(kernel_digest(f) for f in (folder, *below)).encode()).hexdigest()
     removed = 0
-    for module in _kernel_modules(folder):
+    for module in kernel_modules(folder):
         cache = cache_folder(module)
         if cache is None:
             continue
         stamp = cache / f"{module.stem}.digest"
         try:
-            if stamp.read_text() == digest:
+            if stamp.read_bytes() == digest.encode():
                 continue
-        except OSError:  # no digest yet: whatever is cached for the module predates it
+        except FileNotFoundError:  # no digest yet: whatever is cached for the module predates it
             pass
         for stale in (*cache.glob(f"{module.stem}.*.nbi"), *cache.glob(f"{module.stem}.*.nbc")):
             stale.unlink(missing_ok=True)  # (another process may have removed it first)

@@ -30,7 +30,7 @@ def paper_plan(settings):
     return plan(settings, np.zeros(6))
 
 
-# -- a short PPO run (test_train, test_agent): trained once, shared by both ----------------------------------
+# -- a short PPO run (test_train, test_agent): trained once per test worker, shared by both --------------------
 
 
 @pytest.fixture(scope="session")

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from agents.cli import main
+from agents.evaluation.tables import wilson_interval
 from agents.evaluation.calibration import (Judged, calibrate, calibration_figures, flight_bootstrap, judge_flights,
                                            judge_in_env, synthetic_flights)
 
@@ -50,7 +51,7 @@ def test_the_interval_is_over_flights_not_estimates():
 
 
 def test_calibrate_writes_the_table_of_the_functions_it_names(tmp_path):
-    table = calibrate(tmp_path, synthetic=4, env_seeds=(5,), num_envs=3, steps=40, progress=False)
+    table = calibrate(tmp_path, synthetic=4, seeds=(5,), num_envs=3, steps=40, progress=False)
     assert (tmp_path / "calibration.md").read_text() == table
     lines = table.splitlines()
     assert lines[0].count("|") == 5  # the label and three columns
@@ -77,8 +78,20 @@ def test_the_command_prints_and_writes_the_table(tmp_path, capsys):
     assert "reliable estimates more than 3 m off" in printed
 
 
-@pytest.mark.parametrize("keywords", [{"synthetic": 0}, {"num_envs": 0}, {"steps": 0}, {"env_seeds": ()}])
-def test_an_empty_calibration_is_refused(keywords, tmp_path):
-    with pytest.raises(ValueError, match="at least one"):
-        calibrate(tmp_path, progress=False, **keywords)
-    assert not (tmp_path / "calibration.md").exists()
+@pytest.mark.parametrize("keywords, message", [
+    ({"synthetic": 0}, "synthetic must be a whole number >= 1"), ({"num_envs": 0}, "num_envs must be a whole number >= 1"),
+    ({"steps": 2.5}, "steps must be a whole number >= 1"), ({"seeds": ()}, "seeds must hold at least one seed"),
+    ({"seeds": (1, -1)}, "seeds must be whole numbers >= 0, got -1"), ({"seeds": (3, 3)}, "seeds must be distinct"),
+])
+def test_a_bad_calibration_argument_is_named(keywords, message, tmp_path):
+    with pytest.raises(ValueError, match=message):
+        calibrate(tmp_path / "out", progress=False, **keywords)
+    assert not (tmp_path / "out").exists()  # refused before anything is made
+
+
+def test_a_share_every_resample_agrees_on_gets_the_wilson_interval_of_its_flights():
+    # 0 of 26 reliable estimates far off, in 13 flights: no resample moves the share from 0
+    judged = judged_of(np.full(26, 0.5), np.ones(26), np.ones(26), np.repeat(np.arange(13), 2))
+    low, high = flight_bootstrap(judged)["far reliable"]
+    assert low == 0.0 and high == pytest.approx(wilson_interval(0, 13)[1])
+    assert high > 0.1

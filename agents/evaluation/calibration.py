@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from agents.evaluation.tables import wilson_interval
 from drone_rad_env import belief
 from drone_rad_env.belief import estimate_sources
 from drone_rad_env.radiation import chord_length, dose_rate
@@ -260,7 +261,8 @@ def calibration_figures(judged: Judged) -> dict[str, float]:
 
 def flight_bootstrap(judged: Judged, resamples: int = 1000, confidence: float = 0.95, seed: int = 0) -> dict[str, tuple[float, float]]:
     """Each share's ``confidence`` interval, the flights resampled with replacement (the estimates
-    of one flight are correlated: resampling them one by one would narrow the intervals)."""
+    of one flight are correlated: resampling them one by one would narrow the intervals); where
+    every resample gives the same share, the Wilson interval of as many trials as flights."""
     if len(judged.error) == 0:
         raise ValueError("no estimates to bootstrap")
     _, flight = np.unique(judged.flight, return_inverse=True)
@@ -275,8 +277,17 @@ def flight_bootstrap(judged: Judged, resamples: int = 1000, confidence: float = 
         with np.errstate(invalid="ignore", divide="ignore"):  # (a resample that holds none of them: NaN, skipped)
             ratios = (weights @ per_hits) / (weights @ per_of)
         ratios = ratios[np.isfinite(ratios)]
-        intervals[name] = ((float(np.quantile(ratios, tail)), float(np.quantile(ratios, 1.0 - tail))) if len(ratios)
-                           else (float("nan"), float("nan")))
+        if not len(ratios):
+            intervals[name] = (float("nan"), float("nan"))
+            continue
+        low, high = float(np.quantile(ratios, tail)), float(np.quantile(ratios, 1.0 - tail))
+        if low == high:
+            # every resample gives the same share (0 or 1, or a single flight): the resampling
+            # cannot say how far it may be off, so the Wilson interval of as many trials as
+            # flights with an estimate counted, as if each flight were one estimate
+            flights = int(np.count_nonzero(per_of))
+            low, high = wilson_interval(round(low * flights), flights, confidence)
+        intervals[name] = (low, high)
     return intervals
 
 
@@ -308,19 +319,27 @@ def format_calibration(columns: dict[str, tuple[dict[str, float], dict[str, tupl
     return "\n".join(lines) + "\n"
 
 
-def calibrate(output: str | Path | None = None, *, synthetic: int = 400, env_seeds=ENV_SEEDS, num_envs: int = 64,
+def calibrate(output: str | Path | None = None, *, synthetic: int = 400, seeds=ENV_SEEDS, num_envs: int = 64,
               steps: int = 300, progress: bool = True) -> str:
     """The calibration table (returned; and with ``output``, written there as ``calibration.md`` and
     ``calibration.json``): ``synthetic`` flights of 30 readings, and the iLQR expert in the env on
-    ``env_seeds``, ``num_envs`` envs for ``steps`` steps each, without and with attenuation."""
-    if synthetic < 1 or num_envs < 1 or steps < 1 or not len(env_seeds):
-        raise ValueError(f"need at least one synthetic flight, env, step and seed, got synthetic={synthetic}, "
-                         f"num_envs={num_envs}, steps={steps}, env_seeds={tuple(env_seeds)}")
+    ``seeds``, ``num_envs`` envs for ``steps`` steps each, without and with attenuation."""
+    for name, value in (("synthetic", synthetic), ("num_envs", num_envs), ("steps", steps)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
+    seeds = tuple(seeds)
+    if not seeds:
+        raise ValueError("seeds must hold at least one seed")
+    for seed in seeds:
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seeds must be whole numbers >= 0, got {seed!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must be distinct (a seed given twice counts its episodes twice), got {seeds}")
     folder = None if output is None else Path(output)
     if folder is not None:  # (before the flights: a folder that cannot be made fails at once)
         folder.mkdir(parents=True, exist_ok=True)
     jobs = [("synthetic", None)] + [(title, (seed, attenuation)) for title, attenuation in
-                                    (("in the env, default", False), ("in the env, attenuating", True)) for seed in env_seeds]
+                                    (("in the env, default", False), ("in the env, attenuating", True)) for seed in seeds]
     judged: dict[str, list[Judged]] = {}
     for title, job in tqdm(jobs, desc="calibration", unit="batch", disable=not progress):
         if job is None:
