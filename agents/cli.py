@@ -158,8 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     calibration = commands.add_parser(
         "calibration", help="the belief's calibration: how often its 90 %% credible disc holds the source",
         description="Judge the belief against the truth on synthetic flights and on the iLQR expert's flights in "
-                    "the env (without and with attenuation), print the Markdown table and write calibration.md "
-                    "and calibration.json.")
+                    "the env (without and with attenuation), print the Markdown table and write calibration.md, "
+                    "calibration.json and the plot calibration.png.")
     calibration.add_argument("--output", default="calibration", help="folder for the table (default: calibration)")
     calibration.add_argument("--synthetic", type=int, default=400, help="synthetic flights of 30 readings (default: 400)")
     calibration.add_argument("--seeds", type=int, nargs="+", default=list(ENV_SEEDS),

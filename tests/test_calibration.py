@@ -53,6 +53,7 @@ def test_the_interval_is_over_flights_not_estimates():
 def test_calibrate_writes_the_table_of_the_functions_it_names(tmp_path):
     table = calibrate(tmp_path, synthetic=4, seeds=(5,), num_envs=3, steps=40, progress=False)
     assert (tmp_path / "calibration.md").read_text() == table
+    assert (tmp_path / "calibration.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     lines = table.splitlines()
     assert lines[0].count("|") == 5  # the label and three columns
     data = json.loads((tmp_path / "calibration.json").read_text())
@@ -95,3 +96,11 @@ def test_a_share_every_resample_agrees_on_gets_the_wilson_interval_of_its_flight
     low, high = flight_bootstrap(judged)["far reliable"]
     assert low == 0.0 and high == pytest.approx(wilson_interval(0, 13)[1])
     assert high > 0.1
+
+
+def test_the_plot_needs_a_judged_set(tmp_path):
+    from agents.evaluation.plots import plot_calibration
+
+    with pytest.raises(ValueError, match="at least one judged set"):
+        plot_calibration(tmp_path / "c.png", {})
+    assert not (tmp_path / "c.png").exists()

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from agents.evaluation.plots import plot_calibration
 from agents.evaluation.tables import wilson_interval
 from drone_rad_env import belief
 from drone_rad_env.belief import estimate_sources
@@ -322,7 +323,7 @@ def format_calibration(columns: dict[str, tuple[dict[str, float], dict[str, tupl
 def calibrate(output: str | Path | None = None, *, synthetic: int = 400, seeds=ENV_SEEDS, num_envs: int = 64,
               steps: int = 300, progress: bool = True) -> str:
     """The calibration table (returned; and with ``output``, written there as ``calibration.md`` and
-    ``calibration.json``): ``synthetic`` flights of 30 readings, and the iLQR expert in the env on
+    ``calibration.json``, with the plot ``calibration.png``): ``synthetic`` flights of 30 readings, and the iLQR expert in the env on
     ``seeds``, ``num_envs`` envs for ``steps`` steps each, without and with attenuation."""
     for name, value in (("synthetic", synthetic), ("num_envs", num_envs), ("steps", steps)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -359,6 +360,7 @@ def calibrate(output: str | Path | None = None, *, synthetic: int = 400, seeds=E
         data = {title: {"figures": _nan_as_null(figures), "intervals": {k: _nan_as_null(v) for k, v in intervals.items()}}
                 for title, (figures, intervals) in columns.items()}
         (folder / "calibration.json").write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+        plot_calibration(folder / "calibration.png", columns)
     return table
 
 

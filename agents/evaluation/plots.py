@@ -150,6 +150,47 @@ def plot_ranking(path: Path, summaries: Sequence, conditions: Sequence[str], ref
     return path
 
 
+def plot_calibration(path: Path, columns: dict[str, tuple[dict[str, float], dict[str, tuple[float, float]]]]) -> Path:
+    """The belief's calibration (:mod:`agents.evaluation.calibration`), one colour per judged set
+    ``{title: (figures, intervals)}``: how often the 90 % credible disc holds the source, overall,
+    per band of radius and among the reliable, against the 85-95 % the belief must keep (left);
+    the share of reliable estimates more than 3 m off, against its 1 % bound (right); each share
+    with its 95 % interval over flights. Saved as PNG."""
+    if not columns:
+        raise ValueError("plot_calibration needs at least one judged set")
+    shares = (("overall", "coverage"), ("< 1 m", "coverage < 1 m"), ("1-3 m", "coverage 1-3 m"),
+              ("> 3 m", "coverage > 3 m"), ("reliable", "coverage reliable"))
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10.5, 4.0), width_ratios=(3, 1), layout="constrained")
+    width = 0.8 / len(columns)
+    for c, (title, (figures, intervals)) in enumerate(columns.items()):
+        color = f"C{c}"
+        for axis, names in ((left, [name for _, name in shares]), (right, ["far reliable"])):
+            x = np.arange(len(names)) + (c - (len(columns) - 1) / 2) * width
+            value = np.array([figures[name] for name in names], dtype=float)
+            low = np.array([intervals[name][0] for name in names], dtype=float)
+            high = np.array([intervals[name][1] for name in names], dtype=float)
+            scale = 100.0 if axis is right else 1.0
+            axis.bar(x, scale * value, width=width, color=color, label=title if axis is left else None)
+            axis.errorbar(x, scale * value, yerr=scale * np.array([value - low, high - value]), fmt="none", color="black",
+                          capsize=2, lw=1)
+    left.axhspan(0.85, 0.95, color="0.85", zorder=0, label="85-95 %")
+    left.axhline(0.9, color="0.3", ls="--", lw=1)
+    left.set_ylim(0.75, 1.0)
+    left.set_xticks(range(len(shares)), [label for label, _ in shares])
+    left.set_ylabel("the 90 % credible disc holds the source")
+    fig.legend(loc="outside lower center", ncol=len(columns) + 1, fontsize=8)
+    right.axhline(1.0, color="0.3", ls="--", lw=1)
+    right.set_xticks([0], ["reliable, > 3 m off"])
+    right.set_ylabel("share of the reliable estimates [%]")
+    right.set_ylim(0, 1.2)
+    for axis in (left, right):
+        axis.grid(axis="y", alpha=0.3)
+    fig.suptitle("The belief's calibration (95 % intervals over flights)", fontsize=11)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def save_gif(path: Path, frames: Sequence[np.ndarray], fps: int = 10) -> Path:
     """Frames ``[H, W, 3]`` uint8 as an animated GIF (Pillow, which matplotlib already needs)."""
     from PIL import Image
