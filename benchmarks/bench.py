@@ -109,6 +109,30 @@ def fly_circles(num_envs: int, seed: int, steps: int = 300, **keywords) -> list[
     return record
 
 
+def fly_expert(num_envs: int, seed: int, steps: int = 150, **keywords) -> list[tuple[float, int, float]]:
+    """A vector env of the default scenes flown by the iLQR expert (its own time not counted): per
+    step, the env's wall time, how many sub-environments took a reading in it, and the sum of
+    their belief summaries' Levenberg-Marquardt iterations. The PD circles of :func:`fly_circles`
+    keep each drone near its start, where few fits are needed; an expert searching the arena,
+    episodes ending and starting apart, is the belief's usual load."""
+    from baselines import ILQRExpert
+    from drone_rad_env.belief import ITERATIONS
+
+    env = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", **keywords)
+    sim = env.unwrapped._sim
+    policy = ILQRExpert(env)
+    obs, _ = env.reset(seed=seed)
+    record = []
+    for _ in range(steps):
+        action, _ = policy.predict(obs, deterministic=True)
+        start = time.perf_counter()
+        obs, _, _, _, info = env.step(action)
+        seconds = time.perf_counter() - start
+        new = info["new_reading"]
+        record.append((seconds, int(new.sum()), float(sim.report[new, ITERATIONS].sum())))
+    return record
+
+
 def flown_steps_per_second(num_envs: int, steps: int = 300) -> float:
     """Steps/s of the vector env flown by :func:`fly_circles` (the median of the repeats)."""
     rates = []
@@ -258,6 +282,19 @@ def section_belief() -> None:
         print(f"belief       in flight, {n} envs, {label}: one reading's update of every env's belief (a reading step "
               f"less a step without one) {figures}; the floor (one reading added to a {GRID[0]} x {GRID[1]} grid, "
               f"strength profiled, normalised; no summary) {floor * 1e3:.1f} ms")
+        # the same update in the iLQR expert's searches of the default scenes: a step's time is
+        # fitted as a constant plus a cost per sub-environment that takes a reading in it (episodes
+        # end and start apart, so the readings of a step soon spread over the interval)
+        per_reading, iterations = [], []
+        for repeat in range(3):  # (each flight replans 1024 iLQRs at every reading: some 20 s)
+            record = fly_expert(n, repeat, **keywords)
+            seconds, readers = np.array([r[0] for r in record]), np.array([r[1] for r in record], dtype=float)
+            per_reading.append(np.polyfit(readers, seconds, 1)[0] * n)
+            iterations.append(sum(r[2] for r in record) / max(readers.sum(), 1.0))
+        print(f"belief       in the iLQR expert's flights, {n} envs, {label}: one reading's update of every env's belief "
+              f"{statistics.median(per_reading) * 1e3:.1f} ms = {statistics.median(per_reading) / floor:.1f}x the floor "
+              f"(a step's time fitted as a constant plus a cost per env reading); "
+              f"Levenberg-Marquardt iterations a summary {statistics.median(iterations):.1f} (the median of the flights' means)")
 
 
 def section_ilqr() -> None:

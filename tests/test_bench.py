@@ -108,3 +108,15 @@ def test_the_endgames_misses_are_drones_at_a_wrong_estimate_for_more_than_a_read
     assert (flights["distance"][missed] > flights["capture_radius"]).all()
     assert (flights["time"][missed] - flights["miss"][missed] > flights["interval"]).all()
     assert np.isnan(flights["error"][~missed]).all() and (flights["error"][missed] >= 0).all()
+
+
+def test_the_experts_flights_count_each_steps_readings_and_the_fits_iterations():
+    """fly_expert's rows: every sub-environment reads at the close of each interval (from a
+    common start), and the summaries' fits begin at the third reading (three parameters)."""
+    record = bench.fly_expert(3, 0, steps=31)
+    assert len(record) == 31
+    readers = [row[1] for row in record]
+    assert readers == [3 if k in (9, 19, 29) else 0 for k in range(31)]  # the 1 s intervals close at steps 10, 20, 30
+    assert record[9][2] == 0.0  # the second reading: no fit yet
+    assert record[19][2] >= 3.0  # the third: a fit in each
+    assert all(seconds > 0.0 for seconds, _, _ in record)
