@@ -154,6 +154,8 @@ class PPOAgent:
             ValueError: a file of the run is missing, damaged or does not fit the environment
                 (the message names it and says what is wrong).
         """
+        if not isinstance(checkpoint, (str, Path)):
+            raise TypeError(f"checkpoint must be a path (a str or a Path) to a run folder, got {type(checkpoint).__name__}")
         folder = Path(checkpoint)
         if folder.suffix == ".zip":
             folder = folder.parent

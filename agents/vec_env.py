@@ -36,6 +36,8 @@ class VectorEnvAdapter(VecEnv):
 
     def __init__(self, envs: gym.vector.VectorEnv | list[gym.vector.VectorEnv], seed: int | None = None):
         self.envs = list(envs) if isinstance(envs, (list, tuple)) else [envs]
+        if not self.envs:
+            raise ValueError(f"{type(self).__name__} needs at least one vector env, got none")
         first = self.envs[0]
         for env in self.envs:
             if env.metadata.get("autoreset_mode") != self.autoreset_mode:
@@ -60,9 +62,19 @@ class VectorEnvAdapter(VecEnv):
         return [None if seed is None else seed + i for i in range(self.num_envs)]
 
     def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions)
+        if actions.ndim == 0 or actions.shape[0] != self.num_envs or actions.size % self.num_envs:
+            raise ValueError(f"actions must have one row per sub-environment, [{self.num_envs}, ...], got shape {actions.shape}")
+        if isinstance(self.action_space, gym.spaces.Box) and actions.dtype.kind == "f":
+            # clipped to the space (as the vector envs clip them) before the cast to float32, so that
+            # a huge action is clipped rather than overflowing the cast into inf (a NaN stays NaN,
+            # for the env to refuse)
+            actions = np.clip(actions, self.action_space.low, self.action_space.high)
         self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
 
     def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait() needs actions: call step_async(actions) first")
         observations, rewards, dones, infos = [], [], [], []
         for env, start, stop in zip(self.envs, self._offsets[:-1], self._offsets[1:]):
             obs, reward, terminated, truncated, info = env.step(self._actions[start:stop])
@@ -75,6 +87,7 @@ class VectorEnvAdapter(VecEnv):
             rewards.append(reward)
             dones.append(done)
             infos += batch_infos
+        self._actions = None
         return np.concatenate(observations), np.concatenate(rewards).astype(np.float32), np.concatenate(dones), infos
 
     def close(self) -> None:
@@ -190,6 +203,7 @@ class IntervalVecEnv(VectorEnvAdapter):
             rewards.append(total)
             dones.append(ended)
             infos += batch_infos
+        self._actions = None
         return np.concatenate(observations), np.concatenate(rewards), np.concatenate(dones), infos
 
 

@@ -1771,7 +1771,9 @@ def estimate_sources(
             position is a missing reading, one farther than 1e6 m outside the arena counts as that far.
             Every array argument holds real numbers: booleans, complex numbers and strings are refused.
         readings: readings ``[B, n]`` [cps], count rates over ``dwell``; a NaN reading is a
-            missing one and is left out.
+            missing one and is left out, and one above :data:`MAX_READING` (1e15 cps, beyond any
+            detector) counts as that much: the posterior of such readings is not to be trusted,
+            and the environment refuses a configuration whose readings could reach it.
         valid: which readings to use ``[B, n]`` (a padded history), a bool array: numbers and
             strings are refused, not cast; all finite ones when None.
         background: known background ``[B]`` or scalar [cps], finite and non-negative.
@@ -1941,6 +1943,9 @@ def _arena_rows(arena, n_problems: int, grid: tuple[int, int]) -> np.ndarray:
     rows = _finite_array(arena, "arena")
     if rows.shape[-1:] != (3,):
         raise ValueError(f"arena must be (x_min, x_max, ceiling) or [B, 3] of them, got shape {rows.shape}")
+    if rows.ndim > 2 or (rows.ndim == 2 and rows.shape[0] not in (1, n_problems)):
+        raise ValueError(f"arena must be (x_min, x_max, ceiling) or one row of them per problem, [{n_problems}, 3], "
+                         f"got shape {rows.shape}")
     rows = np.broadcast_to(rows, (n_problems, 3))
     if not (np.isfinite(rows).all() and (rows[:, 1] > rows[:, 0]).all() and (rows[:, 2] > 0).all()):
         raise ValueError(f"arena rows must be finite with x_max > x_min and ceiling > 0, got {rows}")
@@ -1974,5 +1979,9 @@ def estimate_source(positions, readings, **kwargs) -> SourceEstimate:
             batched[name] = _finite_array(value, name)[None] if name != "valid" else _valid_array(value)[None]
         else:
             batched[name] = value
-    return estimate_sources(_finite_array(positions, "positions")[None], _finite_array(readings, "readings")[None],
-                            **batched)[0]
+    positions, readings = _finite_array(positions, "positions"), _finite_array(readings, "readings")
+    if positions.size == 0 and positions.ndim == 1:  # ([] for no readings: no columns to tell its shape)
+        positions = positions.reshape(0, 2)
+    if positions.ndim != 2 or readings.ndim != 1:
+        raise ValueError(f"positions must have shape [n, 2] and readings [n], got {positions.shape} and {readings.shape}")
+    return estimate_sources(positions[None], readings[None], **batched)[0]

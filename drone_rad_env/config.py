@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from drone_rad_env.belief import BeliefSettings
+from drone_rad_env.belief import MAX_READING, BeliefSettings
 from drone_rad_env.dynamics import QuadrotorParams
 from drone_rad_env.observation import check_arena
 from drone_rad_env.radiation import MIN_DISTANCE, NOISE_MODELS
@@ -67,6 +67,34 @@ observation's ``time_left`` (float32) by more than :data:`~drone_rad_env.observa
 leaves to rounding."""
 
 
+MAX_PHYSICS_SUBSTEPS = 10_000
+"""The most RK4 substeps a control period may take: 10 us steps of the default 0.1 s period,
+far finer than the drone's fastest motion needs (the kernels hold the count as a float64
+constant, and a count beyond 2^53 would not survive the round trip)."""
+
+
+def _check_readings_reach(strength: float, background: float, min_distance: float, what: str) -> None:
+    """A ``ValueError`` if a source of ``strength`` [cps m^2] over ``background`` [cps] could give
+    readings above the belief's :data:`~drone_rad_env.belief.MAX_READING` (at the stand-off
+    ``min_distance``): the belief counts a reading above it as that much, and its posterior of
+    such readings would be confidently wrong."""
+    peak = strength / (min_distance * min_distance) + background
+    if not peak <= MAX_READING:
+        raise ValueError(f"{what} could give readings up to {peak:.6g} cps (at min_distance {min_distance!r} m), beyond "
+                         f"the {MAX_READING:.0e} cps the belief counts: lower the strength or the background, or raise "
+                         "min_distance")
+
+
+def _check_stand_off(min_distance: float, arena: Arena, what: str) -> None:
+    """A ``ValueError`` if the stand-off ``min_distance`` exceeds the arena's diagonal (as
+    :func:`~drone_rad_env.belief.estimate_sources` refuses it): every reading would be within the
+    stand-off of every cell, and the posterior would learn nothing of the source's position."""
+    diagonal = float(np.hypot(arena.width, arena.ceiling))
+    if min_distance > diagonal:
+        raise ValueError(f"min_distance {min_distance!r} is larger than {what} (its diagonal is {diagonal!r} m): every "
+                         "reading would be within the stand-off of every point of it")
+
+
 def check_scenario(scenario: Scenario, config: DroneRadConfig) -> None:
     """A ``ValueError`` if a given scene does not fit the environment of ``config``: more obstacles
     than ``max_obstacles`` (the scene arrays' width), an arena the observation cannot encode, or a
@@ -76,6 +104,9 @@ def check_scenario(scenario: Scenario, config: DroneRadConfig) -> None:
     if len(scenario.obstacles) > config.max_obstacles:
         raise ValueError(f"the scenario has {len(scenario.obstacles)} obstacles, more than max_obstacles={config.max_obstacles}")
     check_arena(scenario.arena, "the scenario's arena")
+    _check_stand_off(config.min_distance, scenario.arena, "the scenario's arena")
+    _check_readings_reach(scenario.strength, scenario.background, config.min_distance,
+                          f"the scenario's source ({scenario.strength!r} cps m^2 over a background of {scenario.background!r} cps)")
     low, high = config.belief.prior_strength_range(config.source_strength)
     if not low <= scenario.strength <= high:
         raise ValueError(f"the scenario's strength {scenario.strength!r} cps m^2 lies outside the belief's prior "
@@ -161,6 +192,9 @@ class DroneRadConfig:
         for name in ("measurement_interval", "control_period", "capture_radius", "capture_speed", "min_distance"):
             put(name, finite_number(getattr(self, name), name, low=0.0, strict=True))
         put("physics_substeps", integer(self.physics_substeps, "physics_substeps", 1))
+        if self.physics_substeps > MAX_PHYSICS_SUBSTEPS:
+            raise ValueError(f"physics_substeps must be at most {MAX_PHYSICS_SUBSTEPS} (RK4 steps of "
+                             f"{self.control_period / MAX_PHYSICS_SUBSTEPS:.3g} s), got {self.physics_substeps}")
         put("max_episode_steps", integer(self.max_episode_steps, "max_episode_steps", 1))
         if self.max_episode_steps > MAX_EPISODE_STEPS:
             raise ValueError(f"max_episode_steps must be at most {MAX_EPISODE_STEPS} (the observation's time left "
@@ -184,6 +218,10 @@ class DroneRadConfig:
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         check_arena(self.arena, "arena")
+        _check_stand_off(self.min_distance, self.arena, "the arena")
+        _check_readings_reach(self.source_strength[1], self.background[1], self.min_distance,
+                              f"source_strength up to {self.source_strength[1]!r} cps m^2 over a background up to "
+                              f"{self.background[1]!r} cps")
         fixed = self.fixed_scenario()  # a Scenario, or a preset's, checked alike
         if fixed is not None:
             check_scenario(fixed, self)

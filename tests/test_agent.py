@@ -90,6 +90,11 @@ def test_a_damaged_checkpoint_is_refused_naming_the_file(short_run, tmp_path, da
         PPOAgent.load(gym.make("DroneRad-v5"), run)
 
 
+def test_a_checkpoint_that_is_not_a_path_is_a_type_error_that_says_so():
+    with pytest.raises(TypeError, match="checkpoint must be a path .* got NoneType"):
+        PPOAgent.load(gym.make("DroneRad-v5"), None)
+
+
 def _garble_zip(path):
     data = bytearray(path.read_bytes())
     with zipfile.ZipFile(path) as archive:

@@ -431,6 +431,19 @@ def test_invalid_arguments_are_value_errors_that_name_them(keywords, match):
         estimate_source(arguments.pop("positions"), arguments.pop("readings"), **arguments)
 
 
+def test_shapes_are_named_in_the_callers_own_terms():
+    """A batch's arena rows must be one or one per problem, and a single problem's arrays are
+    named by its own shapes (no readings at all, ``[]``, are a problem of no readings)."""
+    batch_points, batch_readings = np.stack([POINTS] * 3), np.stack([READINGS] * 3)
+    with pytest.raises(ValueError, match=r"arena must be .* one row of them per problem, \[3, 3\], got shape \(2, 3\)"):
+        estimate_sources(batch_points, batch_readings, background=30.0, arena=np.array([[-5.0, 10.0, 10.0]] * 2))
+    assert estimate_sources(batch_points, batch_readings, background=30.0, arena=np.array([[-5.0, 10.0, 10.0]] * 3)).position.shape == (3, 2)
+    with pytest.raises(ValueError, match=r"positions must have shape \[n, 2\] and readings \[n\], got \(10, 2\) and \(1, 10\)"):
+        estimate_source(POINTS, READINGS[None], background=30.0)
+    empty = estimate_source([], [], background=30.0)
+    assert not empty.reliable and empty.n_readings == 0 and np.isfinite(empty.position).all()
+
+
 def test_bad_settings_are_named():
     for keywords, name in (({"grid": (3, 10)}, "grid"), ({"grid": (10.5, 10)}, "grid"), ({"strength_margin": 0.5}, "strength_margin"),
                            ({"credible_mass": 1.0}, "credible_mass"), ({"reliable_radius": 0.0}, "reliable_radius"),

@@ -64,6 +64,8 @@ def test_an_output_folder_under_a_regular_file_is_a_one_line_error(tmp_path, cap
     (["--engine", "rllib", "--n-envs", "0"], "--n-envs and --tensorboard are options of the sb3 engine"),
     (["--env", "DroneRad-v9"], "env_id must be one of the registered DroneRad ids"),
     (["--env", "CartPole-v1"], "env_id must be one of the registered DroneRad ids"),
+    (["--seed", "-1"], "--seed must be from 0 to 2**32 - 1, got -1"),
+    (["--seed", str(2**32)], "--seed must be from 0 to 2**32 - 1"),
 ])
 def test_train_refuses_a_bad_budget_before_it_writes_anything(tmp_path, capsys, arguments, message):
     output = tmp_path / "run"

@@ -50,6 +50,10 @@ BAD_VALUES = [
     ("max_episode_steps", 10**7, "max_episode_steps must be at most 1000000"),
     ("physics_substeps", 0, "physics_substeps must be an integer >= 1"),
     ("physics_substeps", 1.5, "physics_substeps"),
+    ("physics_substeps", 2**63, "physics_substeps must be at most 10000"),  # (a float64 constant in the kernels)
+    ("physics_substeps", 10**12, "physics_substeps must be at most 10000"),
+    ("source_strength", (1e30, 1e30), r"source_strength up to 1e\+30 .* readings up to 1e\+32 cps .* beyond"),
+    ("background", (20.0, 1e300), r"background up to 1e\+300 cps could give readings up to 1e\+300 cps"),
     ("params", None, "params must be a QuadrotorParams"),
     ("params", {"mass": 1.0}, "params must be a QuadrotorParams"),
     ("reward_weights", 3, "reward_weights must be a RewardWeights"),
@@ -66,6 +70,8 @@ BAD_VALUES = [
     ("max_episode_steps", 10.0, "max_episode_steps"),
     ("belief", {}, "belief must be a BeliefSettings"),
     ("min_distance", 0.0, "min_distance must be a finite positive"),
+    ("min_distance", 20.0, r"min_distance 20.0 is larger than the arena \(its diagonal is 18.0"),  # as estimate_sources says
+    ("min_distance", 1e300, "min_distance 1e\\+300 is larger than the arena"),
 ]
 
 
@@ -191,3 +197,15 @@ def test_a_preset_is_checked_against_max_obstacles_as_a_given_scenario_is():
         with pytest.raises(ValueError, match="the scenario has 1 obstacles, more than max_obstacles=0"):
             DroneRadConfig.from_keywords(scenario=scenario, max_obstacles=0)
     assert DroneRadConfig.from_keywords(scenario="paper_open", max_obstacles=0).max_obstacles == 0
+
+
+def test_a_given_scene_is_held_to_the_readings_the_belief_counts_and_the_stand_off():
+    """A scene's own source and background, and its own arena, are checked as the generator's ranges are."""
+    scene = dict(source=(5.0, 3.0), start=(0.0, 2.0), strength=1.0e4)
+    with pytest.raises(ValueError, match=r"the scenario's source .* background of 1e\+300 cps\) could give readings"):
+        DroneRadConfig.from_keywords(scenario=Scenario(**scene, background=1e300))
+    small = Arena(0.0, 3.0, 3.0)
+    with pytest.raises(ValueError, match="min_distance 5.0 is larger than the scenario's arena"):
+        DroneRadConfig.from_keywords(scenario=Scenario(source=(1.0, 1.0), start=(2.0, 2.0), strength=1.0e4, background=30.0,
+                                                       arena=small), min_distance=5.0)
+    assert DroneRadConfig.from_keywords(scenario=Scenario(**scene, background=30.0)).fixed_scenario().background == 30.0

@@ -404,10 +404,12 @@ def test_a_scenario_read_back_replays_its_episode_from_a_moving_start():
     assert env.unwrapped.scenario.start[2:] == (0.0, 0.0, 0.0, 0.0)  # a drawn scene starts at rest
 
 
-@pytest.mark.parametrize("strength", [1.0e15, 1.0e300])
-def test_a_very_strong_source_runs(strength):
-    env = gym.make("DroneRad-v5", scenario=Scenario(source=(1.0, 4.0), strength=strength, start=(0.0, 3.0), background=30.0),
-                   source_strength=(strength, strength))  # (a prior that holds it)
+def test_a_very_strong_source_runs_and_one_beyond_the_readings_the_belief_counts_is_refused():
+    """A source whose readings stay within the belief's MAX_READING (1e15 cps) runs finitely; one
+    that could exceed it at the stand-off is refused, by name, before an episode starts (the belief
+    would count its readings as 1e15 and its posterior would be confidently wrong)."""
+    scene = dict(source=(1.0, 4.0), start=(0.0, 3.0), background=30.0)
+    env = gym.make("DroneRad-v5", scenario=Scenario(**scene, strength=1.0e12), source_strength=(1.0e12, 1.0e12))  # (a prior that holds it)
     obs, info = env.reset(seed=0)
     for _ in range(40):
         obs, reward, terminated, _, info = env.step(np.array([0.15, 0.0], dtype=np.float32))
@@ -415,6 +417,9 @@ def test_a_very_strong_source_runs(strength):
         if terminated:
             break
     assert info["reading"] > 1e10
+    for strength in (1.0e15, 1.0e300):
+        with pytest.raises(ValueError, match=r"source_strength up to .* could give readings up to .* beyond the 1e\+15 cps"):
+            gym.make("DroneRad-v5", scenario=Scenario(**scene, strength=strength), source_strength=(strength, strength))
 
 
 # -- the documented interface --------------------------------------------------------------------------------

@@ -37,6 +37,25 @@ def test_adapter_agrees_with_dummy_vec_env_over_scalar_envs():
     assert ended >= 5
 
 
+def test_adapter_refuses_misused_calls_by_name_and_clips_huge_actions_as_the_env_does():
+    from agents.vec_env import VectorEnvAdapter
+
+    with pytest.raises(ValueError, match="needs at least one vector env"):
+        VectorEnvAdapter([])
+    venv, twin = make_vec_env([(2, {})], seed=5), make_vec_env([(2, {})], seed=5)
+    venv.reset(), twin.reset()
+    with pytest.raises(RuntimeError, match="call step_async"):
+        venv.step_wait()
+    with pytest.raises(ValueError, match=r"one row per sub-environment, \[2, ...\], got shape \(3, 2\)"):
+        venv.step_async(np.zeros((3, 2)))
+    venv.step_async(np.array([[1e300, -1e300], [0.5, 2.0]]))  # (no overflow in a cast to float32: warnings are errors here)
+    huge = venv.step_wait()
+    twin.step_async(np.array([[1.0, -1.0], [0.5, 1.0]], dtype=np.float32))
+    np.testing.assert_array_equal(huge[0], twin.step_wait()[0])
+    with pytest.raises(RuntimeError, match="call step_async"):  # the actions are used once
+        venv.step_wait()
+
+
 def test_adapter_answers_the_environment_interface_row_by_row():
     venv = make_vec_env([(2, {}), (2, {"tier": "cluttered"})], seed=3)
     venv.reset()
