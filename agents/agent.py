@@ -17,6 +17,7 @@ when loaded) in place of ``model.zip`` and no normaliser (:mod:`agents.rllib`).
 
 from __future__ import annotations
 
+import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -153,8 +154,9 @@ class PPOAgent:
         Raises:
             ValueError: a file of the run is missing, damaged or does not fit the environment
                 (the message names it and says what is wrong).
+            TypeError: ``checkpoint`` is not a path.
         """
-        if not isinstance(checkpoint, (str, Path)):
+        if not isinstance(checkpoint, (str, os.PathLike)):
             raise TypeError(f"checkpoint must be a path (a str or a Path) to a run folder, got {type(checkpoint).__name__}")
         folder = Path(checkpoint)
         if folder.suffix == ".zip":

@@ -34,6 +34,8 @@ def _compare(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     start = time.perf_counter()
+    if not 0 <= args.seed < 2**32:  # (the libraries' own messages name no option)
+        raise ValueError(f"--seed must be from 0 to 2**32 - 1, got {args.seed}")
     if args.engine == "rllib":
         from agents.rllib import load_rllib_hyperparams, train_rllib
 
@@ -46,8 +48,6 @@ def _train(args: argparse.Namespace) -> int:
         return 0
     from agents.train import load_hyperparams, train
 
-    if not 0 <= args.seed < 2**32:  # (SB3's own message names no option)
-        raise ValueError(f"--seed must be from 0 to 2**32 - 1, got {args.seed}")
     if args.env_runners is not None:
         raise ValueError("--env-runners is an option of the rllib engine")
     config = load_hyperparams(args.env, args.config) if args.env else load_hyperparams(path=args.config)

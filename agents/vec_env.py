@@ -63,21 +63,33 @@ class VectorEnvAdapter(VecEnv):
 
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions)
-        if actions.ndim == 0 or actions.shape[0] != self.num_envs or actions.size % self.num_envs:
+        if actions.ndim == 0 or actions.shape[0] != self.num_envs:
             raise ValueError(f"actions must have one row per sub-environment, [{self.num_envs}, ...], got shape {actions.shape}")
-        if isinstance(self.action_space, gym.spaces.Box) and actions.dtype.kind == "f":
-            # clipped to the space (as the vector envs clip them) before the cast to float32, so that
-            # a huge action is clipped rather than overflowing the cast into inf (a NaN stays NaN,
-            # for the env to refuse)
-            actions = np.clip(actions, self.action_space.low, self.action_space.high)
-        self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
+        actions = actions.reshape(self.num_envs, -1)
+        if isinstance(self.action_space, gym.spaces.Box):
+            if actions.shape[1:] != (int(np.prod(self.action_space.shape)),):
+                raise ValueError(f"actions must have shape [{self.num_envs}, {int(np.prod(self.action_space.shape))}], "
+                                 f"got {np.shape(actions)}")
+            if actions.dtype.kind == "f":
+                # finite ones clipped to the space (as the vector envs clip them) before the cast to
+                # float32, so that a huge action is clipped rather than overflowing the cast into inf;
+                # an infinite or NaN one goes on as it is, for the env to refuse
+                actions = np.where(np.isfinite(actions), np.clip(actions, self.action_space.low.ravel(),
+                                                                 self.action_space.high.ravel()), actions)
+        self._actions = np.asarray(actions, dtype=np.float32)
 
-    def step_wait(self):
+    def _take_actions(self) -> np.ndarray:
+        """The actions of the last :meth:`step_async`, used once."""
         if self._actions is None:
             raise RuntimeError("step_wait() needs actions: call step_async(actions) first")
+        actions, self._actions = self._actions, None
+        return actions
+
+    def step_wait(self):
+        actions = self._take_actions()
         observations, rewards, dones, infos = [], [], [], []
         for env, start, stop in zip(self.envs, self._offsets[:-1], self._offsets[1:]):
-            obs, reward, terminated, truncated, info = env.step(self._actions[start:stop])
+            obs, reward, terminated, truncated, info = env.step(actions[start:stop])
             done = terminated | truncated
             batch_infos: list[dict[str, Any]] = [{} for _ in range(env.num_envs)]
             if done.any():
@@ -87,7 +99,6 @@ class VectorEnvAdapter(VecEnv):
             rewards.append(reward)
             dones.append(done)
             infos += batch_infos
-        self._actions = None
         return np.concatenate(observations), np.concatenate(rewards).astype(np.float32), np.concatenate(dones), infos
 
     def close(self) -> None:
@@ -179,9 +190,10 @@ class IntervalVecEnv(VectorEnvAdapter):
                                  f"on an observation between readings, which the policy never decides on), got {limit}")
 
     def step_wait(self):
+        actions = self._take_actions()
         observations, rewards, dones, infos = [], [], [], []
         for g, (env, layer, start, stop) in enumerate(zip(self.envs, self.layers, self._offsets[:-1], self._offsets[1:])):
-            commands = self._actions[start:stop]
+            commands = actions[start:stop]
             obs = self._observations[g]
             n = env.num_envs
             total = np.zeros(n, dtype=np.float32)
@@ -203,7 +215,6 @@ class IntervalVecEnv(VectorEnvAdapter):
             rewards.append(total)
             dones.append(ended)
             infos += batch_infos
-        self._actions = None
         return np.concatenate(observations), np.concatenate(rewards), np.concatenate(dones), infos
 
 

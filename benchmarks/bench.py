@@ -87,11 +87,13 @@ def vector_steps_per_second(env_id: str, num_envs: int) -> float:
     return median_rate(work)
 
 
-def fly_circles(num_envs: int, seed: int, steps: int = 300, **keywords) -> list[tuple[float, bool, int]]:
+def fly_circles(num_envs: int, seed: int, steps: int = 300, **keywords) -> list[tuple[float, bool, int, float]]:
     """A vector env flown by a scripted PD pilot that circles each drone's start (0.5 m, 6 s a
     turn) for whole episodes, so that every reading and every refit happens: per step, its wall
-    time, whether every sub-environment took a reading in it, and the median readings held after it."""
+    time, whether every sub-environment took a reading in it, the median readings held after it,
+    and the mean Levenberg-Marquardt iterations of the summaries in it."""
     from baselines.pd import pd_control
+    from drone_rad_env.belief import ITERATIONS
     from drone_rad_env.simulation import control_to_action
 
     env = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", **keywords)
@@ -105,16 +107,19 @@ def fly_circles(num_envs: int, seed: int, steps: int = 300, **keywords) -> list[
         action = control_to_action(pd_control(env.unwrapped.state, goal, params), params).astype(np.float32)
         start = time.perf_counter()
         _, _, _, _, info = env.step(action)
-        record.append((time.perf_counter() - start, bool(info["new_reading"].all()), int(np.median(sim.counts))))
+        new = info["new_reading"]
+        record.append((time.perf_counter() - start, bool(new.all()), int(np.median(sim.counts)),
+                       float(np.mean(sim.report[new, ITERATIONS])) if new.any() else 0.0))
     return record
 
 
 def fly_expert(num_envs: int, seed: int, steps: int = 150, **keywords) -> list[tuple[float, int, float]]:
     """A vector env of the default scenes flown by the iLQR expert (its own time not counted): per
-    step, the env's wall time, how many sub-environments took a reading in it, and the sum of
-    their belief summaries' Levenberg-Marquardt iterations. The PD circles of :func:`fly_circles`
-    keep each drone near its start, where few fits are needed; an expert searching the arena,
-    episodes ending and starting apart, is the belief's usual load."""
+    step, the env's wall time, how many sub-environments took a reading in it (an episode's first,
+    at its reset, not counted), and the sum of their belief summaries' Levenberg-Marquardt
+    iterations. The PD circles of :func:`fly_circles` keep each drone near its start, where few
+    fits are needed; an expert searching the arena, episodes ending and starting apart, is the
+    belief's usual load."""
     from baselines import ILQRExpert
     from drone_rad_env.belief import ITERATIONS
 
@@ -123,12 +128,14 @@ def fly_expert(num_envs: int, seed: int, steps: int = 150, **keywords) -> list[t
     policy = ILQRExpert(env)
     obs, _ = env.reset(seed=seed)
     record = []
+    ended = np.zeros(num_envs, dtype=bool)  # rows the next step resets (next-step autoreset), whose first reading is no update
     for _ in range(steps):
         action, _ = policy.predict(obs, deterministic=True)
         start = time.perf_counter()
-        obs, _, _, _, info = env.step(action)
+        obs, _, terminated, truncated, info = env.step(action)
         seconds = time.perf_counter() - start
-        new = info["new_reading"]
+        new = info["new_reading"] & ~ended
+        ended = terminated | truncated
         record.append((seconds, int(new.sum()), float(sim.report[new, ITERATIONS].sum())))
     return record
 
@@ -138,7 +145,7 @@ def flown_steps_per_second(num_envs: int, steps: int = 300) -> float:
     rates = []
     for repeat in range(REPEATS):
         record = fly_circles(num_envs, repeat, steps)
-        rates.append(steps * num_envs / sum(seconds for seconds, _, _ in record))
+        rates.append(steps * num_envs / sum(seconds for seconds, *_ in record))
     return statistics.median(rates)
 
 
@@ -270,18 +277,21 @@ def section_belief() -> None:
                                 ("attenuating obstacles", {"attenuation": (0.5, 2.0)}, (0.5, 2.0))):
         floor = belief_floor_time(*_belief_problems(n, 30, mu))
         extra: dict[str, list[float]] = {"readings 5-10": [], "readings 25-30": []}
+        circle_iterations: list[float] = []
         for repeat in range(REPEATS):
             record = fly_circles(n, repeat, **keywords)
-            quiet = statistics.median(seconds for seconds, reading, _ in record if not reading)
-            for seconds, reading, count in record:
+            quiet = statistics.median(seconds for seconds, reading, _, _ in record if not reading)
+            for seconds, reading, count, mean_iterations in record:
                 band = "readings 5-10" if 5 <= count <= 10 else "readings 25-30" if 25 <= count <= 30 else None
                 if reading and band:
                     extra[band].append(seconds - quiet)
+                    circle_iterations.append(mean_iterations)
         figures = ", ".join(f"{band} {statistics.median(times) * 1e3:.1f} ms = {statistics.median(times) / floor:.1f}x the floor"
                             for band, times in extra.items())
         print(f"belief       in flight, {n} envs, {label}: one reading's update of every env's belief (a reading step "
               f"less a step without one) {figures}; the floor (one reading added to a {GRID[0]} x {GRID[1]} grid, "
-              f"strength profiled, normalised; no summary) {floor * 1e3:.1f} ms")
+              f"strength profiled, normalised; no summary) {floor * 1e3:.1f} ms; Levenberg-Marquardt iterations a summary "
+              f"{statistics.mean(circle_iterations):.1f}")
         # the same update in the iLQR expert's searches of the default scenes: a step's time is
         # fitted as a constant plus a cost per sub-environment that takes a reading in it (episodes
         # end and start apart, so the readings of a step soon spread over the interval)
@@ -289,6 +299,8 @@ def section_belief() -> None:
         for repeat in range(3):  # (each flight replans 1024 iLQRs at every reading: some 20 s)
             record = fly_expert(n, repeat, **keywords)
             seconds, readers = np.array([r[0] for r in record]), np.array([r[1] for r in record], dtype=float)
+            if np.ptp(readers) == 0:
+                raise RuntimeError("every step of the expert's flight had as many readings: no cost per reading to fit")
             per_reading.append(np.polyfit(readers, seconds, 1)[0] * n)
             iterations.append(sum(r[2] for r in record) / max(readers.sum(), 1.0))
         print(f"belief       in the iLQR expert's flights, {n} envs, {label}: one reading's update of every env's belief "

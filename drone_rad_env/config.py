@@ -78,7 +78,8 @@ def _check_readings_reach(strength: float, background: float, min_distance: floa
     readings above the belief's :data:`~drone_rad_env.belief.MAX_READING` (at the stand-off
     ``min_distance``): the belief counts a reading above it as that much, and its posterior of
     such readings would be confidently wrong."""
-    peak = strength / (min_distance * min_distance) + background
+    with np.errstate(over="ignore", divide="ignore"):  # (a stand-off whose square underflows: readings beyond any bound)
+        peak = float(np.float64(strength) / np.float64(min_distance) ** 2 + background)
     if not peak <= MAX_READING:
         raise ValueError(f"{what} could give readings up to {peak:.6g} cps (at min_distance {min_distance!r} m), beyond "
                          f"the {MAX_READING:.0e} cps the belief counts: lower the strength or the background, or raise "
@@ -97,10 +98,11 @@ def _check_stand_off(min_distance: float, arena: Arena, what: str) -> None:
 
 def check_scenario(scenario: Scenario, config: DroneRadConfig) -> None:
     """A ``ValueError`` if a given scene does not fit the environment of ``config``: more obstacles
-    than ``max_obstacles`` (the scene arrays' width), an arena the observation cannot encode, or a
-    source stronger or weaker than the belief's prior allows (``source_strength`` widened by
-    ``belief.strength_margin``): the posterior would have no mass at the truth, and converge,
-    confident, somewhere else."""
+    than ``max_obstacles`` (the scene arrays' width), an arena the observation cannot encode or
+    whose diagonal is shorter than ``min_distance``, readings that could pass the belief's
+    ``MAX_READING``, or a source stronger or weaker than the belief's prior allows
+    (``source_strength`` widened by ``belief.strength_margin``): the posterior would have no mass
+    at the truth, and converge, confident, somewhere else."""
     if len(scenario.obstacles) > config.max_obstacles:
         raise ValueError(f"the scenario has {len(scenario.obstacles)} obstacles, more than max_obstacles={config.max_obstacles}")
     check_arena(scenario.arena, "the scenario's arena")
@@ -136,7 +138,7 @@ class DroneRadConfig:
         observation: one of :data:`OBSERVATIONS`.
         measurement_interval: seconds per reading, a whole multiple of ``control_period``.
         control_period: seconds per step (zero-order hold).
-        physics_substeps: RK4 substeps per step.
+        physics_substeps: RK4 substeps per step (at most :data:`MAX_PHYSICS_SUBSTEPS`, 10,000).
         params: the quadrotor's :class:`~drone_rad_env.QuadrotorParams`.
         reward_weights: the reward's :class:`~drone_rad_env.RewardWeights` (or a dict of them).
         capture_radius: capture within this distance [m] of the source ...
@@ -218,13 +220,14 @@ class DroneRadConfig:
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         check_arena(self.arena, "arena")
-        _check_stand_off(self.min_distance, self.arena, "the arena")
-        _check_readings_reach(self.source_strength[1], self.background[1], self.min_distance,
-                              f"source_strength up to {self.source_strength[1]!r} cps m^2 over a background up to "
-                              f"{self.background[1]!r} cps")
         fixed = self.fixed_scenario()  # a Scenario, or a preset's, checked alike
         if fixed is not None:
             check_scenario(fixed, self)
+        else:  # the generator's scenes (a scene given at reset is checked by check_scenario then)
+            _check_stand_off(self.min_distance, self.arena, "the arena")
+            _check_readings_reach(self.source_strength[1], self.background[1], self.min_distance,
+                                  f"source_strength up to {self.source_strength[1]!r} cps m^2 over a background up to "
+                                  f"{self.background[1]!r} cps")
         self.generator  # validates the generator's own constraints (e.g. the arena's size)
 
     @classmethod

@@ -209,3 +209,18 @@ def test_a_given_scene_is_held_to_the_readings_the_belief_counts_and_the_stand_o
         DroneRadConfig.from_keywords(scenario=Scenario(source=(1.0, 1.0), start=(2.0, 2.0), strength=1.0e4, background=30.0,
                                                        arena=small), min_distance=5.0)
     assert DroneRadConfig.from_keywords(scenario=Scenario(**scene, background=30.0)).fixed_scenario().background == 30.0
+    # a fixed scene is held to its own source, not to the prior's range (which no reading comes from)
+    DroneRadConfig.from_keywords(scenario=Scenario(**scene, background=30.0), source_strength=(1e3, 1e14))
+    with pytest.raises(ValueError, match=r"source_strength up to 100000000000000.0 cps m\^2 .* readings up to 1e\+16"):
+        DroneRadConfig.from_keywords(source_strength=(1e3, 1e14))
+    with pytest.raises(ValueError, match="readings up to inf cps"):  # a stand-off whose square underflows: no ZeroDivisionError
+        DroneRadConfig.from_keywords(min_distance=1e-170)
+
+
+def test_a_scene_given_at_reset_is_held_to_the_same_limits():
+    import gymnasium as gym
+
+    env = gym.make("DroneRad-v5")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="the scenario's source .* could give readings"):
+        env.reset(options={"scenario": Scenario(source=(5.0, 3.0), start=(0.0, 2.0), strength=1.0e4, background=1e300)})

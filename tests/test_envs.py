@@ -418,7 +418,7 @@ def test_a_very_strong_source_runs_and_one_beyond_the_readings_the_belief_counts
             break
     assert info["reading"] > 1e10
     for strength in (1.0e15, 1.0e300):
-        with pytest.raises(ValueError, match=r"source_strength up to .* could give readings up to .* beyond the 1e\+15 cps"):
+        with pytest.raises(ValueError, match=r"the scenario's source .* could give readings up to .* beyond the 1e\+15 cps"):
             gym.make("DroneRad-v5", scenario=Scenario(**scene, strength=strength), source_strength=(strength, strength))
 
 

@@ -48,6 +48,12 @@ def test_adapter_refuses_misused_calls_by_name_and_clips_huge_actions_as_the_env
         venv.step_wait()
     with pytest.raises(ValueError, match=r"one row per sub-environment, \[2, ...\], got shape \(3, 2\)"):
         venv.step_async(np.zeros((3, 2)))
+    for narrow in (np.zeros((2, 1)), np.zeros((2, 3))):  # not stretched to the space's width by the clip
+        with pytest.raises(ValueError, match=r"actions must have shape \[2, 2\], got \(2, [13]\)"):
+            venv.step_async(narrow)
+    venv.step_async(np.array([[np.inf, 0.0], [0.0, 0.0]]))  # an infinite action is the env's to refuse, not clipped
+    with pytest.raises(ValueError, match="finite"):
+        venv.step_wait()
     venv.step_async(np.array([[1e300, -1e300], [0.5, 2.0]]))  # (no overflow in a cast to float32: warnings are errors here)
     huge = venv.step_wait()
     twin.step_async(np.array([[1.0, -1.0], [0.5, 1.0]], dtype=np.float32))
@@ -65,6 +71,13 @@ def test_adapter_answers_the_environment_interface_row_by_row():
     true = view.true_source()
     assert true.shape == (4, 2)
     np.testing.assert_array_equal(true[2:], venv.envs[1].unwrapped.true_source())
+
+
+def test_the_interval_vec_env_needs_its_commands_first():
+    venv = make_vec_env([(2, {})], seed=5, goals=GuidanceSettings())
+    venv.reset()
+    with pytest.raises(RuntimeError, match="call step_async"):
+        venv.step_wait()
 
 
 def test_an_interval_step_is_a_measurement_interval_flown_by_the_goal_layer():
