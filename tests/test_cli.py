@@ -21,6 +21,14 @@ def test_compare_errors_are_one_line_and_exit_code_2(tmp_path, capsys, arguments
     assert code == 2 and message in error and error.count("\n") == 1 and error.startswith("drone-rad compare: ")
 
 
+def test_a_bad_ray_worker_count_is_refused_before_anything_is_made(tmp_path, capsys):
+    output = tmp_path / "out"
+    code = main(["compare", "--policies", "PD", "--conditions", "paper", "--output", str(output), "--no-progress",
+                 "--ray", "--ray-workers", "-3"])
+    error = capsys.readouterr().err
+    assert code == 2 and "ray workers must be an integer >= 1, got -3" in error and not output.exists()
+
+
 def test_version_and_help_have_no_restructuredtext(capsys):
     from drone_rad_env.__main__ import main as drone_rad_env_main
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import gymnasium as gym
 from tqdm import tqdm
 
-from agents.evaluation.distributed import check_chunk, check_ray_policies, import_ray, run_chunks_on_ray
+from agents.evaluation.distributed import check_chunk, check_ray_policies, check_ray_workers, import_ray, run_chunks_on_ray
 from agents.evaluation.episodes import Chunk, EpisodeRecord, merge_records, plan_chunks, run_chunk
 from agents.evaluation.plots import plot_ranking, plot_trajectories, save_gif
 from agents.evaluation.policies import build_policy, check_policy_spec, resolve_policy
@@ -118,6 +118,7 @@ def compare(
     protocol = replace(protocol, policies=tuple(rows))  # what ran, as results.json records it
     if not ray and (ray_address is not None or ray_workers is not None):
         raise ValueError("a Ray address or worker count needs ray=True (--ray)")
+    check_ray_workers(ray_workers)  # (before the policies are built and the output made)
     if ray:
         check_ray_policies(rows)  # a module:factory is refused before anything is imported
         import_ray()

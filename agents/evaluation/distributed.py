@@ -57,7 +57,7 @@ from agents.evaluation.episodes import Chunk, EpisodeRecord, merge_records, run_
 from agents.evaluation.policies import BUILTIN_POLICIES, resolve_policy
 
 __all__ = ["INSTALL_HINT", "MAX_RETRIES", "POLICY_COST", "TASK_NAME", "THREAD_VARIABLES", "check_chunk",
-           "check_ray_policies", "chunk_from_data", "chunk_to_data", "import_ray", "run_chunk_task", "run_chunks_on_ray",
+           "check_ray_policies", "check_ray_workers", "chunk_from_data", "chunk_to_data", "import_ray", "run_chunk_task", "run_chunks_on_ray",
            "task_options"]
 
 INSTALL_HINT = 'pip install "drone-rad[ray]"'
@@ -280,6 +280,12 @@ def _cost(chunk: Chunk) -> float:
     return POLICY_COST.get(chunk.policy, 1.0) * chunk.count * (2 if chunk.told else 1)
 
 
+def check_ray_workers(workers: int | None) -> None:
+    """A ``ValueError`` unless ``workers`` (Ray's CPUs, or the most tasks in flight) is None or an integer >= 1."""
+    if workers is not None and (type(workers) is not int or workers < 1):
+        raise ValueError(f"ray workers must be an integer >= 1, got {workers!r}")
+
+
 def run_chunks_on_ray(
     chunks: Sequence[Chunk],
     *,
@@ -306,8 +312,7 @@ def run_chunks_on_ray(
             chunks that overlap, a chunk that failed on its worker, or a cluster that cannot be reached.
         ray.exceptions.RayError: a chunk whose worker died more than ``max_retries`` times.
     """
-    if workers is not None and (type(workers) is not int or workers < 1):
-        raise ValueError(f"ray workers must be an integer >= 1, got {workers!r}")
+    check_ray_workers(workers)
     if type(max_retries) is not int or max_retries < 0:
         raise ValueError(f"max_retries must be an integer >= 0, got {max_retries!r}")
     chunks = list(chunks)
