@@ -124,7 +124,9 @@ class DroneRadConfig:
     Args:
         scenario: ``"random"`` (scenes from the generator), a preset name (``"paper_open"``,
             ``"paper_obstacle"``) or a :class:`~drone_rad_env.Scenario`.
-        tier: the name of the :data:`TIERS` entry whose values were applied (for the record).
+        tier: the name of the :data:`TIERS` entry whose values were applied, a record:
+            :meth:`from_keywords` (which the environments call) applies the tier's values, the
+            constructor and :meth:`replace` take the fields as given.
         noise: ``"poisson"`` counting noise or ``"none"`` (the paper's expected readings).
         attenuation: obstacles' ``mu`` [1/m]: ``False`` (0), ``True`` (0.5-2), a value or a
             ``(low, high)`` range.

@@ -32,7 +32,8 @@ from numba import njit
 from drone_rad_env.radiation import chord, inside_obstacle
 from drone_rad_env.validation import number_fields
 
-__all__ = ["RewardWeights", "CAUSES", "ENTROPY_FLOOR", "REWARD_TERMS", "information_term", "outcome", "reward_terms"]
+__all__ = ["RewardWeights", "CAUSES", "ENTROPY_FLOOR", "MAX_REWARD_WEIGHT", "REWARD_TERMS", "information_term", "outcome",
+           "reward_terms"]
 
 CAUSES = ("", "capture", "collision", "out_of_arena")
 """Why an episode terminated, by code: 0 still flying, then capture, collision, out of arena."""
@@ -44,6 +45,12 @@ REWARD_TERMS = ("progress", "time", "control", "capture", "crash", "information"
 
 ENTROPY_FLOOR = -5.0
 """[nats] Below this position entropy (a posterior about 3 cm across) a narrower one earns no more information."""
+
+MAX_REWARD_WEIGHT = 1.0e9
+"""The largest reward weight: a step's reward then stays below some 1e11 (the progress term's
+distance is at most the arena's diagonal, the entropy's change at most a few dozen nats), and its
+square, which running reward statistics (SB3's ``VecNormalize``) accumulate, far from overflow.
+Weights near the float's limit made the sum of the terms overflow to -inf."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +68,10 @@ class RewardWeights:
 
     def __post_init__(self) -> None:
         number_fields(self, strict=False)
+        for name in REWARD_TERMS:  # (the fields' names)
+            value = getattr(self, name)
+            if value > MAX_REWARD_WEIGHT:
+                raise ValueError(f"RewardWeights.{name} must be at most {MAX_REWARD_WEIGHT:g}, got {value!r}")
 
     def as_array(self) -> np.ndarray:
         """The weights in the order of :data:`REWARD_TERMS`."""

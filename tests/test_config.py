@@ -59,6 +59,7 @@ BAD_VALUES = [
     ("reward_weights", 3, "reward_weights must be a RewardWeights"),
     ("reward_weights", {"bogus": 1.0}, "reward_weights: .*bogus"),
     ("reward_weights", {"progress": -1.0}, "RewardWeights.progress"),
+    ("reward_weights", {"crash": 1e308}, r"RewardWeights.crash must be at most 1e\+09"),  # (the reward overflowed)
     ("capture_radius", 0.0, "capture_radius must be a finite positive"),
     ("capture_radius", np.bool_(True), "capture_radius must be a number"),
     ("capture_speed", math.inf, "capture_speed"),
