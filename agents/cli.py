@@ -78,7 +78,7 @@ def _calibration(args: argparse.Namespace) -> int:
 def _version() -> str:
     import drone_rad_env
 
-    return f"drone-rad {drone_rad_env.__version__}"
+    return f"drone-rad {drone_rad_env.__version__} ({drone_rad_env.ENV_IDS[0]})"  # (the package's version, the env's results)
 
 
 def _shipped_conditions() -> str:

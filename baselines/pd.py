@@ -36,7 +36,8 @@ class PDGains:
 
     The position loops are critically damped at 1.2 rad/s (``k_p = 1.44 /s^2``,
     ``k_v = 2.4 /s``), the attitude loop at 6 rad/s with damping 0.8, five times faster, as a
-    cascade needs; both are stable under the environment's 0.1 s zero-order hold.
+    cascade needs; the loop is stable under a zero-order hold of up to 0.216 s (:meth:`hold_radius`), the
+    environment's 0.1 s among them.
 
     Args:
         kp_x, kv_x: horizontal position and velocity gains of eq. 13 [1/s^2, 1/s].
@@ -63,6 +64,44 @@ class PDGains:
         number_fields(self)
         if self.max_tilt >= 0.5 * math.pi:
             raise ValueError(f"PDGains.max_tilt must be below pi/2 rad (a roll of pi/2 holds no weight up), got {self.max_tilt}")
+
+    def hold_radius(self, period: float) -> float:
+        """The spectral radius of the PD law's closed loop about hover under a zero-order hold of
+        ``period`` [s]: below 1 the drone settles, from 1 it diverges.
+
+        The loop linearised about hover, in ``(x, xdot, g theta, g thetadot, y, ydot)`` (the
+        gravity cancels: the roll command is ``-a_x / g`` and the roll accelerates the drone by
+        ``-g theta``), is a chain of integrators driven by the held commands ``g thetadd`` and
+        ``ydd``; its exact discretisation over the period is the finite exponential series of
+        the nilpotent augmented matrix, closed by the law's gains (saturations aside).
+        """
+        t = float(period)
+        # continuous: z' = A z + B w, z = (x, xdot, phi, phidot, y, ydot), phi = g theta, w = (phidd, ydd)
+        augmented = np.zeros((8, 8))
+        augmented[0, 1], augmented[1, 2], augmented[2, 3], augmented[4, 5] = 1.0, -1.0, 1.0, 1.0
+        augmented[3, 6], augmented[5, 7] = 1.0, 1.0
+        step, term = np.eye(8), np.eye(8)
+        for k in range(1, 8):  # (the matrix is nilpotent: the series ends)
+            term = term @ augmented * (t / k)
+            step = step + term
+        transition, hold = step[:6, :6], step[:6, 6:]
+        # the law: phi_c = -a_x = kp_x x + kv_x xdot (goal at 0), phidd = kp_theta (phi_c - phi) - kv_theta phidot,
+        # ydd = -kp_y y - kv_y ydot
+        gains = np.array([
+            [self.kp_theta * self.kp_x, self.kp_theta * self.kv_x, -self.kp_theta, -self.kv_theta, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0, -self.kp_y, -self.kv_y],
+        ])
+        return float(np.abs(np.linalg.eigvals(transition + hold @ gains)).max())
+
+    def longest_stable_hold(self) -> float:
+        """The longest zero-order hold [s] (to a millisecond) under which :meth:`hold_radius` stays below 1."""
+        low, high = 0.0, 1.0
+        while self.hold_radius(high) < 1.0 and high < 1e3:
+            low, high = high, 2.0 * high
+        while high - low > 1e-3:
+            middle = 0.5 * (low + high)
+            low, high = (middle, high) if self.hold_radius(middle) < 1.0 else (low, middle)
+        return low
 
     def attitude_array(self) -> np.ndarray:
         """``[kp_theta, kv_theta, max_tilt, max_climb_accel, max_sink_accel]``, the form :func:`attitude_control` takes."""

@@ -39,6 +39,13 @@ class PDExpert(ReplanningExpert):
             raise ValueError(f"gains must be a PDGains, got {type(gains).__name__}")
         super().__init__(env, **kwargs)
         self.gains = PDGains() if gains is None else gains
+        period = self.config.control_period
+        if self.gains.hold_radius(period) >= 1.0:  # (a 0.3 s hold flung 19 of 20 drones out of an empty arena)
+            raise ValueError(
+                f"the PD law is unstable under the env's {period} s hold (control_period): its loops' spectral radius "
+                f"is {self.gains.hold_radius(period):.3g} (kp_theta {self.gains.kp_theta}, kv_theta {self.gains.kv_theta}); "
+                f"these gains hold at most {self.gains.longest_stable_hold():.3g} s"
+            )
 
     def _control(self, frame: Frame) -> np.ndarray:
         return pd_control(frame.state, self.goal, self.params, self.gains)

@@ -2,6 +2,7 @@
 
     python benchmarks/endgame.py                          # Info on the ranked tiers of the suite
     python benchmarks/endgame.py --policy PPO --conditions default --seed 3000000
+    python benchmarks/endgame.py --conditions default --told-from 2 3 4   # told the source from a reading on
 
 A *miss* is the first control step at which the drone is within the capture radius of its own
 estimate and slower than the capture speed, and is not captured, nor within the measurement
@@ -14,6 +15,11 @@ radius held the source), the time from the miss to the capture, the time over th
 the scenes with a miss and without, and the median overhead that the policy would have if
 every miss had been a capture (what the end-game, from the miss on, costs). The scenes are the
 suite's: the protocol's conditions, seeds from its first, flown as the suite flies them.
+
+With ``--told-from K``, it also flies the policy told the true source from its ``K``-th reading
+on (:class:`~agents.evaluation.told.TellTheSource` with ``from_reading=K``), and prints its
+median overhead: what knowing the source that early would win, the bound on what a better
+choice of where to measure can win.
 """
 
 from __future__ import annotations
@@ -26,13 +32,17 @@ import numpy as np
 from agents.evaluation.episodes import Chunk, run_chunk
 from agents.evaluation.policies import build_policy, resolve_policy
 from agents.evaluation.protocol import load_protocol
+from agents.evaluation.told import TellTheSource
 
 
-def fly_with_misses(env_id: str, env_kwargs: dict, policy: str, seed: int, episodes: int) -> dict[str, np.ndarray]:
+def fly_with_misses(env_id: str, env_kwargs: dict, policy: str, seed: int, episodes: int,
+                    told_from: int | None = None) -> dict[str, np.ndarray]:
     """One batch of the policy's episodes: per episode its time and whether it captured, and at its
     miss (NaN without one) the time, the estimate's error, the credible radius and the drone's
-    distance from the source."""
+    distance from the source; with ``told_from``, the policy told the source from that reading on."""
     env = gym.make_vec(env_id, num_envs=episodes, vectorization_mode="vector_entry_point", **env_kwargs)
+    if told_from is not None:
+        env = TellTheSource(env, from_reading=told_from)
     try:
         base = env.unwrapped
         agent = build_policy(resolve_policy(policy), env, policy)
@@ -80,7 +90,11 @@ def main() -> None:
     parser.add_argument("--conditions", nargs="+", default=["default", "weak", "shielded", "cluttered"])
     parser.add_argument("--seed", type=int, default=None, help="the first episode's seed (default: the protocol's)")
     parser.add_argument("--episodes", type=int, default=None, help="episodes per condition (default: the protocol's)")
+    parser.add_argument("--told-from", type=int, nargs="*", default=[], metavar="K",
+                        help="also fly the policy told the source from its K-th reading on (K >= 1), and print its overhead")
     args = parser.parse_args()
+    if any(k < 1 for k in args.told_from):
+        parser.error(f"--told-from takes readings counted from 1 (the reset's), got {args.told_from}")
     protocol = load_protocol()
     unknown = [name for name in args.conditions if name not in protocol.conditions]
     if unknown:
@@ -106,6 +120,12 @@ def main() -> None:
               f"{np.median(over[missed]):.2f} s with a miss, {np.median(over[~missed]):.2f} s without; median overhead "
               f"{np.median(time) / np.median(oracle):.3f}x, {np.median(if_captured) / np.median(oracle):.3f}x had every "
               f"miss been a capture")
+        for k in args.told_from:
+            told = fly_with_misses(protocol.env_id, dict(condition.env), args.policy, seed, episodes, told_from=k)
+            shared = told["captured"] & np.array([r.success for r in oracle_runs])
+            oracle_time = np.array([r.time_s for r in oracle_runs])[shared]
+            print(f"{name:10s} {args.policy} told the source from its reading {k} on: median overhead "
+                  f"{np.median(told['time'][shared]) / np.median(oracle_time):.3f}x ({shared.sum()} scenes both capture)")
 
 
 if __name__ == "__main__":

@@ -145,7 +145,9 @@ class DroneRadConfig:
         reward_weights: the reward's :class:`~drone_rad_env.RewardWeights` (or a dict of them).
         capture_radius: capture within this distance [m] of the source ...
         capture_speed: ... below this speed [m/s].
-        arena: the flight area (:class:`~drone_rad_env.Arena`).
+        arena: the flight area (:class:`~drone_rad_env.Arena`) of the generator's scenes and of a
+            preset; a :class:`~drone_rad_env.Scenario` flies in its own (another arena than the
+            default, not the scenario's, is refused).
         max_episode_steps: the time limit in steps (300 = 30 s).
         belief: the posterior's :class:`~drone_rad_env.BeliefSettings`.
         min_distance: the sensor's stand-off ``r_min`` [m].
@@ -223,6 +225,9 @@ class DroneRadConfig:
                 raise ValueError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         check_arena(self.arena, "arena")
         fixed = self.fixed_scenario()  # a Scenario, or a preset's, checked alike
+        if isinstance(self.scenario, Scenario) and self.arena not in (Arena(), self.scenario.arena):
+            raise ValueError(f"arena {self.arena} is not the scenario's own, {self.scenario.arena}: a Scenario flies in "
+                             "its arena; give it that arena (dataclasses.replace(scenario, arena=...)) and leave arena out")
         if fixed is not None:
             check_scenario(fixed, self)
         else:  # the generator's scenes (a scene given at reset is checked by check_scenario then)
@@ -286,12 +291,18 @@ class DroneRadConfig:
         )
 
     def fixed_scenario(self) -> Scenario | None:
-        """The scenario every episode runs, or None for random scenes; presets take the attenuation's middle."""
+        """The scenario every episode runs, or None for random scenes; presets fly in ``arena`` and
+        take the attenuation's middle."""
         if isinstance(self.scenario, Scenario):
             return self.scenario
         if self.scenario == "random":
             return None
         preset = PRESETS[self.scenario]()
+        if preset.arena != self.arena:  # a preset flies in the arena asked for
+            try:
+                preset = replace(preset, arena=self.arena)
+            except ValueError as e:
+                raise ValueError(f"the preset {self.scenario!r} does not fit arena {self.arena}: {e}") from None
         low, high = self.mu_range
         return preset.with_attenuation(0.5 * (low + high)) if high > 0 else preset
 

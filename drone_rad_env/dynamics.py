@@ -53,7 +53,8 @@ class QuadrotorParams:
         mass: total mass ``m`` [kg].
         inertia: moment of inertia ``J`` about the axis normal to the plane [kg m^2].
         gravity: gravitational acceleration ``g`` [m/s^2].
-        max_thrust: largest collective thrust ``F`` [N]; the smallest is 0.
+        max_thrust: largest collective thrust ``F`` [N] the rotors give (at least ``m g``); the
+            normalised action reaches ``m g`` plus or minus :attr:`thrust_span` of it.
         max_moment: largest absolute moment ``|M|`` [N m].
     """
 
@@ -77,14 +78,24 @@ class QuadrotorParams:
         return self.mass * self.gravity
 
     @property
+    def thrust_span(self) -> float:
+        """The thrust [N] that a normalised action of +1 or -1 adds to or takes from hover: the
+        smaller of the headroom above hover and the hover thrust itself, so that the action's
+        range is symmetric about hover (action 0) and lies within ``[0, max_thrust]``."""
+        return min(self.max_thrust - self.hover_thrust, self.hover_thrust)
+
+    @property
     def control_low(self) -> np.ndarray:
-        """Lower control limits ``[F_min, M_min]``."""
-        return np.array([0.0, -self.max_moment])
+        """Lower control limits ``[F_min, M_min]``: the least thrust the environment's action
+        gives, ``m g - thrust_span`` (0 when ``max_thrust >= 2 m g``), and ``-M_max``. A plan
+        within these limits is one the environment can fly."""
+        return np.array([self.hover_thrust - self.thrust_span, -self.max_moment])
 
     @property
     def control_high(self) -> np.ndarray:
-        """Upper control limits ``[F_max, M_max]``."""
-        return np.array([self.max_thrust, self.max_moment])
+        """Upper control limits ``[F_max, M_max]``: the most thrust the environment's action
+        gives, ``m g + thrust_span`` (``max_thrust`` when ``max_thrust <= 2 m g``), and ``M_max``."""
+        return np.array([self.hover_thrust + self.thrust_span, self.max_moment])
 
     def as_array(self) -> np.ndarray:
         """``[mass, inertia, gravity, max_thrust, max_moment]``, the form the kernels take."""

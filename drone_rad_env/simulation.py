@@ -48,18 +48,15 @@ _ENTROPY = _belief.ENTROPY
 _N_CONSTANTS = 14
 
 
-def _thrust_scale(params: QuadrotorParams) -> float:
-    return min(params.max_thrust - params.hover_thrust, params.hover_thrust)
-
-
 def action_to_control(action: np.ndarray, params: QuadrotorParams) -> np.ndarray:
     """Affine map of normalised actions ``[..., 2]`` in [-1, 1] to ``[F, M]``; the action 0 is hover.
 
-    ``F = m g + s a_0`` with ``s = min(F_max - m g, m g)`` and ``M = M_max a_1``.
+    ``F = m g + s a_0`` with ``s = min(F_max - m g, m g)`` (:attr:`QuadrotorParams.thrust_span`)
+    and ``M = M_max a_1``: the action's range is the quadrotor's control limits.
     """
     action = np.asarray(action, dtype=np.float64)
     control = np.empty(action.shape)
-    control[..., 0] = params.hover_thrust + _thrust_scale(params) * action[..., 0]
+    control[..., 0] = params.hover_thrust + params.thrust_span * action[..., 0]
     control[..., 1] = params.max_moment * action[..., 1]
     return control
 
@@ -68,7 +65,7 @@ def control_to_action(control: np.ndarray, params: QuadrotorParams) -> np.ndarra
     """The inverse of :func:`action_to_control`, clipped to [-1, 1]."""
     control = np.asarray(control, dtype=np.float64)
     action = np.empty(control.shape)
-    action[..., 0] = (control[..., 0] - params.hover_thrust) / _thrust_scale(params)
+    action[..., 0] = (control[..., 0] - params.hover_thrust) / params.thrust_span
     action[..., 1] = control[..., 1] / params.max_moment
     return np.clip(action, -1.0, 1.0)
 
@@ -283,7 +280,7 @@ class BatchSimulation:
         constants[_C_CAPTURE_RADIUS], constants[_C_CAPTURE_SPEED] = config.capture_radius, config.capture_speed
         constants[_C_MAX_STEPS], constants[_C_POISSON] = config.max_episode_steps, config.noise == "poisson"
         constants[_C_INTERVAL], constants[_C_R_MIN], constants[_C_SLOTS] = config.measurement_interval, config.min_distance, config.observed_obstacles
-        constants[_C_THRUST_SCALE], constants[_C_THRUST_OFFSET] = _thrust_scale(params), params.hover_thrust
+        constants[_C_THRUST_SCALE], constants[_C_THRUST_OFFSET] = params.thrust_span, params.hover_thrust
         constants[_C_MOMENT_SCALE] = params.max_moment
         constants[_C_IMAGES] = images
         self._images = images

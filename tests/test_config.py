@@ -178,6 +178,28 @@ def test_presets_take_the_attenuations_middle():
     assert DroneRadConfig.from_keywords(scenario=given, attenuation=False).fixed_scenario() is given
 
 
+def test_a_preset_flies_in_the_arena_asked_for_and_a_scenario_in_its_own():
+    """``arena`` with a preset used to be ignored (the preset kept its own arena, the config
+    reported the other): a preset now flies in it, or is refused where it does not fit; a
+    Scenario keeps its own arena, and another one asked for beside it is refused."""
+    import gymnasium as gym
+
+    wide = Arena(-10.0, 20.0, 15.0)
+    env = gym.make("DroneRad-v5", scenario="paper_open", arena=wide)
+    env.reset(seed=0)
+    assert env.unwrapped.scenario.arena == wide
+    np.testing.assert_array_equal(env.unwrapped.known_scene().arena, [[-10.0, 20.0, 15.0]])
+    with pytest.raises(ValueError, match=r"the preset 'paper_open' does not fit arena .* Scenario.source \(5.0, 5.0\) lies outside"):
+        DroneRadConfig.from_keywords(scenario="paper_open", arena=Arena(-3.0, 3.0, 6.0))
+    with pytest.raises(ValueError, match="the preset 'paper_obstacle' does not fit"):  # a preset given at reset too
+        gym.make("DroneRad-v5", arena=Arena(-3.0, 3.0, 6.0)).reset(seed=0, options={"scenario": "paper_obstacle"})
+    own = Scenario(source=(5.0, 5.0), arena=Arena(0.0, 20.0, 10.0))
+    for arena in (Arena(), own.arena):
+        assert DroneRadConfig.from_keywords(scenario=own, arena=arena).fixed_scenario().arena == own.arena
+    with pytest.raises(ValueError, match=r"arena .* is not the scenario's own"):
+        DroneRadConfig.from_keywords(scenario=own, arena=wide)
+
+
 def test_the_interval_and_the_history():
     config = DroneRadConfig.from_keywords(measurement_interval=0.3, control_period=0.1, max_episode_steps=100)
     assert config.steps_per_measurement == 3 and config.history_capacity == 100 // 3 + 1

@@ -8,8 +8,9 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from baselines import ILQRExpert, InfoExpert
-from drone_rad_env import Obstacle, Scenario, make_preset
+from baselines import ILQRExpert, InfoExpert, OracleExpert
+from drone_rad_env import Obstacle, QuadrotorParams, Scenario, make_preset
+from drone_rad_env.simulation import action_to_control
 from helpers import fly, run_batch
 
 
@@ -97,3 +98,15 @@ def test_experts_see_every_obstacle_beyond_the_observations_slots():
     assert frame.obstacle_present.sum() == len(env.unwrapped.scenario.obstacles) >= 5
     _, causes = run_batch(ILQRExpert, 12, 4_200_000, tier="cluttered", observed_obstacles=1)
     assert "collision" not in causes.tolist()
+
+
+@pytest.mark.parametrize("params", [QuadrotorParams(mass=0.9), QuadrotorParams(max_thrust=20.0)], ids=["heavy", "strong"])
+def test_experts_plan_within_the_thrust_the_action_gives(params):
+    """Away from a thrust-to-weight of 2 the action reaches hover +- min(F_max - m g, m g), not
+    [0, F_max]: plans made for [0, F_max] asked for thrust the env clipped, and the oracle fell or
+    left the arena (the heavy drone in 17 of 30 of these scenes, the strong one in 3)."""
+    np.testing.assert_array_equal(action_to_control(np.array([[-1.0, -1.0], [1.0, 1.0]]), params),
+                                  [params.control_low, params.control_high])
+    for make in (OracleExpert, ILQRExpert):
+        _, causes = run_batch(make, 12, 1000, params=params)
+        assert set(causes) == {"capture"}, (make.__name__, causes)

@@ -1,8 +1,10 @@
 """baselines.pd: the PD law is stable under the env's zero-order hold, eq. 12's printed moment sign is not."""
 
+import gymnasium as gym
 import numpy as np
+import pytest
 
-from baselines import pd_control
+from baselines import PDExpert, PDGains, pd_control
 from drone_rad_env import PlanarQuadrotor, QuadrotorParams
 
 
@@ -12,14 +14,14 @@ CONTROL_PERIOD = 0.1  # the env's control period [s], the zero-order hold of eve
 PHYSICS_SUBSTEPS = 2  # the env's RK4 substeps per control period
 
 
-def pd_closed_loop(quad, goal, flip_moment=False):
+def pd_closed_loop(quad, goal, flip_moment=False, period=CONTROL_PERIOD):
     """One env step of the PD law: ``s -> step(s, pd_control(s, goal), 0.1 s, 2 substeps)``."""
 
     def step(state):
         control = pd_control(state, goal, quad.params)
         if flip_moment:  # eq. 12 with the sign as printed
             control = control * np.array([1.0, -1.0])
-        return quad.step(state, control, CONTROL_PERIOD, PHYSICS_SUBSTEPS)
+        return quad.step(state, control, period, PHYSICS_SUBSTEPS)
 
     return step
 
@@ -60,3 +62,26 @@ def test_pd_closed_loop_is_stable_and_the_printed_moment_sign_is_not():
     np.testing.assert_allclose(flipped(hover), hover, atol=1e-12)
     flipped_moduli = np.abs(np.linalg.eigvals(jacobian(flipped, hover)))
     assert flipped_moduli.max() > 1.0, flipped_moduli
+
+
+def test_the_hold_radius_is_the_closed_loops_own():
+    """``PDGains.hold_radius`` (the loop linearised about hover, discretised exactly) against the
+    spectral radius of the env's own step under the PD law, linearised by finite differences, on
+    either side of the longest stable hold."""
+    quad, gains = PlanarQuadrotor(QuadrotorParams()), PDGains()
+    goal = np.array([2.0, 3.0])
+    hover = np.array([*goal, 0.0, 0.0, 0.0, 0.0])
+    longest = gains.longest_stable_hold()
+    assert 0.21 < longest < 0.22
+    for period in (0.02, 0.1, 0.2, 0.21, 0.23, 0.3):
+        whole = np.abs(np.linalg.eigvals(jacobian(pd_closed_loop(quad, goal, period=period), hover))).max()
+        assert gains.hold_radius(period) == pytest.approx(whole, abs=1e-4), period
+        assert (whole < 1.0) == (period < longest), (period, whole)
+
+
+def test_the_pd_expert_refuses_a_hold_its_law_cannot_survive():
+    """A 0.3 s hold flung 19 of 20 PD drones out of an empty arena; the iLQR experts refuse it too."""
+    env = gym.make("DroneRad-v5", control_period=0.3, measurement_interval=1.2)
+    with pytest.raises(ValueError, match=r"unstable under the env's 0.3 s hold .* hold at most 0.216 s"):
+        PDExpert(env)
+    PDExpert(gym.make("DroneRad-v5", control_period=0.2, measurement_interval=1.0))  # within the hold

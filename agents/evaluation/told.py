@@ -15,6 +15,10 @@ by default: a point belief has no finite differential entropy, and no clipped nu
 for it faithfully (``entropy=`` sets one, in nats). With ``observation="belief_map"`` the
 posterior image becomes the truth's cell alone.
 
+With ``from_reading=k`` only the rows whose belief holds ``k`` readings or more are told (the
+others keep their own belief): how much a policy would win by knowing the source from its
+``k``-th reading on, which bounds what a better choice of where to measure can win.
+
 What a policy reads beside the observation is not rewritten: a policy that plans on
 ``env.unwrapped.posterior()`` (the information-seeking expert) still sees the belief there.
 """
@@ -25,6 +29,7 @@ import numpy as np
 from gymnasium.vector import VectorEnv, VectorObservationWrapper
 
 from drone_rad_env.observation import ENTROPY_SCALE, FINE_RANGE, LENGTH_SCALE
+from drone_rad_env.validation import integer
 
 __all__ = ["TellTheSource"]
 
@@ -35,6 +40,8 @@ class TellTheSource(VectorObservationWrapper):
     Args:
         env: a DroneRad vector env (next-step autoreset, as the suite uses).
         entropy: the entropy [nats] to report, or None to leave the belief's own.
+        from_reading: tell only the rows whose belief holds at least this many readings (1:
+            every observation, the first reading being taken at the reset).
 
     Example:
         >>> import gymnasium as gym, drone_rad_env
@@ -44,12 +51,13 @@ class TellTheSource(VectorObservationWrapper):
         0.0
     """
 
-    def __init__(self, env: VectorEnv, entropy: float | None = None):
+    def __init__(self, env: VectorEnv, entropy: float | None = None, from_reading: int = 1):
         super().__init__(env)
         base = env.unwrapped
         if not (hasattr(base, "true_source") and hasattr(base, "layout")):
             raise ValueError(f"TellTheSource needs a DroneRad vector env, got {env!r}")
         self.entropy = None if entropy is None else float(entropy)
+        self.from_reading = integer(from_reading, "from_reading", 1)
         layout = base.layout
         self._columns = {name: layout.index(name) for name in (
             "estimate_dx", "estimate_dy", "estimate_fine_dx", "estimate_fine_dy", "estimate_reliable", "estimate_std",
@@ -57,10 +65,11 @@ class TellTheSource(VectorObservationWrapper):
         self._low, self._high = layout.low, layout.high
 
     def observations(self, observations):
+        told = None if self.from_reading == 1 else self.env.unwrapped.posterior().estimate.n_readings >= self.from_reading
         if isinstance(observations, dict):
-            return {**observations, "features": self._features(observations["features"]),
-                    "belief": self._image(observations["belief"])}
-        return self._features(observations)
+            return {**observations, "features": _where(told, self._features(observations["features"]), observations["features"]),
+                    "belief": _where(told, self._image(observations["belief"]), observations["belief"])}
+        return _where(told, self._features(observations), observations)
 
     def _features(self, features: np.ndarray) -> np.ndarray:
         base = self.env.unwrapped
@@ -90,3 +99,11 @@ class TellTheSource(VectorObservationWrapper):
         out = np.zeros_like(image)
         out[np.arange(len(out)), iy * nx + ix] = 1.0
         return out
+
+
+def _where(rows: np.ndarray | None, told: np.ndarray, own: np.ndarray) -> np.ndarray:
+    """The told observations in ``rows`` (every row for None), the env's own in the others."""
+    if rows is None:
+        return told
+    told[~rows] = own[~rows]
+    return told
