@@ -2,6 +2,7 @@
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 from agents.evaluation import Chunk, TellTheSource, run_chunk
 from baselines import ILQRExpert
@@ -46,3 +47,23 @@ def test_told_the_source_is_the_oracles_time_for_the_ilqr_expert():
     oracle = run_chunk(Chunk("default", {}, "Oracle", 1_000_000, 4))
     for told, reference in zip(records, oracle):
         assert told.told_time_s <= reference.time_s + 1.5
+
+
+def test_told_from_a_reading_on_keeps_the_belief_before_it():
+    """``from_reading=3``: the first two readings' observations are the env's own, bit for bit; from
+    the third reading on the belief features are the truth's."""
+    own = gym.make_vec("DroneRad-v5", num_envs=2, vectorization_mode="vector_entry_point")
+    told = TellTheSource(gym.make_vec("DroneRad-v5", num_envs=2, vectorization_mode="vector_entry_point"), from_reading=3)
+    radius = told.unwrapped.layout.index("credible_radius")
+    (a, _), (b, _) = own.reset(seed=5), told.reset(seed=5)
+    action = np.tile([0.1, 0.0], (2, 1))
+    for step in range(1, 26):
+        readings = told.unwrapped.posterior().estimate.n_readings
+        if (readings < 3).all():
+            np.testing.assert_array_equal(a, b)
+        if (readings >= 3).all():
+            assert (b[:, radius] == 0).all() and (a[:, radius] > 0).all()
+        (a, *_), (b, *_) = own.step(action), told.step(action)
+    assert (told.unwrapped.posterior().estimate.n_readings >= 3).all()  # the test reached the told part
+    with pytest.raises(ValueError, match="from_reading must be an integer >= 1"):
+        TellTheSource(gym.make_vec("DroneRad-v5", num_envs=1, vectorization_mode="vector_entry_point"), from_reading=0)
