@@ -362,10 +362,10 @@ def section_ilqr() -> None:
 
 def section_experts() -> None:
     """Real-time factor of whole expert episodes (simulated time / wall time), one episode per
-    batch, against the env alone. The episodes are the suite's: one-episode chunks of
-    :func:`agents.evaluation.run_chunk`."""
+    batch, against the env alone, and 64 episodes a batch as the suite flies them. The episodes
+    are the suite's: chunks of :func:`agents.evaluation.run_chunk`."""
     from agents.evaluation import Chunk, run_chunk
-    from baselines import ILQRExpert, PDExpert
+    from baselines import ILQRExpert, InfoExpert, PDExpert
 
     experts = {"PD": PDExpert, "iLQR": ILQRExpert}
     setups = [("paper_open", {"scenario": "paper_open", "noise": "none"}, [0] * REPEATS),
@@ -385,6 +385,16 @@ def section_experts() -> None:
             captured = sum(r.success for r in runs)
             print(f"experts      {name:4s} {label:20s} {simulated:5.1f} s simulated in {wall:6.3f} s = {factor:4.0f}x real time"
                   f"  (the env alone {env_alone * 1e3:5.1f} ms: expert + env = {wall / env_alone:4.1f}x env; captured {captured}/{len(runs)})")
+    # as the suite flies them: the random scenes 64 to a batch (one vector env, the expert
+    # acting on every row at once), the batch's simulated time over its wall time
+    for name, make in {**experts, "Info": InfoExpert}.items():
+        run_chunk(Chunk("random", {}, name, 0, 64), make)  # (the first batch of 64 may compile the parallel step)
+        factors = []
+        for repeat in range(3):
+            runs = run_chunk(Chunk("random", {}, name, 100 + 64 * repeat, 64), make)
+            factors.append(sum(r.time_s for r in runs) / sum(r.wall_time_s for r in runs))
+        print(f"experts      {name:4s} {'random, 64 a batch':20s} {statistics.median(factors):5.0f}x real time, the median of 3 "
+              f"batches ({min(factors):.0f}-{max(factors):.0f}x): the episodes' simulated time over the batch's wall time")
 
 
 def _training_rate(make_model: Callable[[], object], timesteps: int) -> float:
