@@ -45,9 +45,15 @@ _CONFIG_KEYS = {
     "policy_kwargs", "n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
     "ent_coef", "vf_coef", "max_grad_norm", "normalize", "env_kwargs", "mixture", "guidance", "eval", "seed",
     "observed_obstacles", "trained_timesteps", "wall_time_s", "env_runners", "envs_per_runner", "rollout_fragment_length",
-    "minibatch_size", "episode_return_mean", "steps_per_s", "eval_success_rate", "eval_timesteps", "versions",
+    "minibatch_size", "episode_return_mean", "steps_per_s", "eval_success_rate", "eval_timesteps", "final_success_rate",
+    "versions",
 }
 """Every key a run's ``config.yml`` may hold."""
+
+_RECORDED_KEYS = ("seed", "observed_obstacles", "trained_timesteps", "versions")
+"""The keys every run's ``config.yml`` holds (``drone-rad train`` writes them with either engine): a
+file without them is cut short or not a run's, and the defaults it would fall back on (the action
+layer among them) need not be the ones the policy was trained with."""
 
 
 def policy_features(layout, observation: str = "all") -> np.ndarray:
@@ -127,6 +133,10 @@ def read_run_config(path: Path) -> dict[str, Any]:
     unknown = sorted(set(config) - _CONFIG_KEYS)
     if unknown:
         raise ValueError(f"{path} has unknown keys {unknown}")
+    missing = [key for key in _RECORDED_KEYS if key not in config]
+    if missing:
+        raise ValueError(f"{path} lacks {missing}, which every run records: the file is cut short or not a run's "
+                         "(`drone-rad train` writes it)")
     return config
 
 
@@ -191,6 +201,9 @@ class PPOAgent:
         except ValueError as e:
             raise ValueError(f"{config_path}: {e}") from None
         normalizer = None
+        if not normalize["norm_obs"] and (folder / "normalizer.npz").exists():
+            raise ValueError(f"{folder} holds a normalizer.npz, but its config.yml says the policy was trained on raw "
+                             "observations (normalize.norm_obs: false): one of the two is not this run's")
         if normalize["norm_obs"]:
             path = folder / "normalizer.npz"
             if not path.exists():

@@ -175,10 +175,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; a ValueError, or an OSError (an output folder that cannot be made,
-    a file that cannot be written), ends as a one-line error and exit code 2."""
+    a file that cannot be written), ends as a one-line error and exit code 2; an interrupt (Ctrl-C)
+    as a line that says so and exit code 130."""
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
+    except KeyboardInterrupt:
+        print(f"\ndrone-rad {args.command}: interrupted (an output folder keeps what was written before)", file=sys.stderr)
+        return 130
     except (ValueError, OSError) as e:
         text = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.strerror and e.filename else str(e)
         message = " ".join(text.split())

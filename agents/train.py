@@ -11,7 +11,7 @@ stepped side by side behind one SB3 ``VecEnv`` (:mod:`agents.vec_env`), with the
 counts decisions, one per reading. Each run writes one folder:
 ``model.zip`` (the SB3 model), ``normalizer.npz`` (the observation statistics as plain arrays),
 ``config.yml`` (the hyperparameters used, the seed, what ran: timesteps, wall time, the
-evaluations), ``checkpoints/`` and ``eval/`` (the ``EvalCallback`` log, whose success rate comes
+evaluations during training and ``final_success_rate``, the saved model's own), ``checkpoints/`` and ``eval/`` (the ``EvalCallback`` log, whose success rate comes
 from ``info["is_success"]``), and with ``tensorboard=True`` a ``tb/`` log.
 """
 
@@ -28,7 +28,9 @@ import numpy as np
 import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
+from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import sync_envs_normalization
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNormalize
 from gymnasium import spaces
 
@@ -63,10 +65,44 @@ def load_hyperparams(env_id: str = _ENV_ID, path: str | Path | None = None) -> d
         config[key] = whole_hyperparameter(config[key], key)
     for key in ("learning_rate", "gamma", "gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm"):
         config[key] = real_hyperparameter(config[key], key)
+    for key, low, high, bounds in _RANGES:
+        if not (low < config[key] <= high if bounds == "(]" else low <= config[key] <= high):
+            raise ValueError(f"hyperparameter {key} must lie in {bounds[0]}{low}, {high}{bounds[1]}, got {config[key]!r}")
+    for key in ("torch_threads", "numba_threads"):
+        if config.get(key) is not None:
+            config[key] = whole_hyperparameter(config[key], key)
+    _check_net_arch((config.get("policy_kwargs") or {}).get("net_arch"))
+    eval_settings = config.get("eval") or {}
+    if not isinstance(eval_settings, dict):
+        raise ValueError(f"eval must be a mapping (every_timesteps, episodes), got {eval_settings!r}")
+    for key in ("every_timesteps", "episodes"):
+        if key in eval_settings:
+            eval_settings[key] = whole_hyperparameter(eval_settings[key], f"eval.{key}")
     mixture_groups(config)  # validates the mixture,
     GuidanceSettings.from_mapping(config.get("guidance"))  # the action layer
     normalize_settings(config)  # and the normaliser, as loading the run will
     return config
+
+
+_RANGES = (("learning_rate", 0.0, math.inf, "(]"), ("gamma", 0.0, 1.0, "(]"), ("gae_lambda", 0.0, 1.0, "[]"),
+           ("clip_range", 0.0, math.inf, "(]"), ("max_grad_norm", 0.0, math.inf, "(]"))
+"""The hyperparameters whose range PPO needs, as ``(key, low, high, brackets)``: a discount of 7
+trained on, and a negative one would not mean anything."""
+
+
+def _check_net_arch(net_arch: Any) -> None:
+    """A ``ValueError`` unless ``net_arch`` is absent, a list of layer widths (whole numbers >= 1) or
+    SB3's ``{pi: [...], vf: [...]}``: a negative width reached torch as a tensor of negative size."""
+    if net_arch is None:
+        return
+    layers = net_arch if isinstance(net_arch, list) else None
+    if isinstance(net_arch, dict) and set(net_arch) <= {"pi", "vf", "qf"}:
+        layers = [width for part in net_arch.values() for width in (part if isinstance(part, list) else [None])]
+    if layers is None:
+        raise ValueError(f"hyperparameter policy_kwargs.net_arch must be a list of layer widths or {{pi: [...], vf: [...]}}, "
+                         f"got {net_arch!r}")
+    for width in layers:
+        whole_hyperparameter(width, "policy_kwargs.net_arch")
 
 
 def mixture_groups(config: dict[str, Any], n_envs: int | None = None) -> list[tuple[int, dict]]:
@@ -152,6 +188,28 @@ def make_model(config: dict[str, Any], env, seed: int | None, **kwargs):
                            **{key: config[key] for key in _PPO_KEYS}, **kwargs)
 
 
+RUN_OUTPUTS = ("model.zip", "normalizer.npz", "config.yml", "checkpoints/model_*_steps.zip", "eval/evaluations.npz")
+"""The files :func:`train` writes into its run folder (glob patterns; TensorBoard's ``tb/`` adds a
+folder a run and is left): an earlier run's are removed before training, so that no checkpoint of
+another run is left beside this one's."""
+
+
+def final_success_rate(model, env: VecNormalize, eval_env: VecNormalize, episodes: int) -> float:
+    """The held-out success rate of ``model`` as it is saved, over ``episodes`` episodes of
+    ``eval_env`` (its normaliser synchronised with the training ``env``'s). SB3's
+    ``EvalCallback`` evaluates during the rollouts, before each rollout's update, so its last
+    evaluation is of the model one update before the saved one."""
+    sync_envs_normalization(env, eval_env)
+    successes = []
+
+    def collect(local, _):
+        if local["done"]:
+            successes.append(bool(local["info"].get("is_success", False)))
+
+    evaluate_policy(model, eval_env, n_eval_episodes=episodes, deterministic=True, callback=collect)
+    return float(np.mean(successes))
+
+
 class _Report(BaseCallback):
     """One line per evaluation: timesteps, success rate and mean reward of the held-out episodes."""
 
@@ -192,7 +250,7 @@ def train(
     n_envs = whole_hyperparameter(config["n_envs"], "n_envs")
     rollout = n_envs * whole_hyperparameter(config["n_steps"], "n_steps")
     budget = whole_hyperparameter(config["n_timesteps"] if total_timesteps is None else total_timesteps,
-                                  "n_timesteps" if total_timesteps is None else "total_timesteps")
+                                  "n_timesteps" if total_timesteps is None else "total_timesteps (--timesteps)")
     if tensorboard and importlib.util.find_spec("tensorboard") is None:
         raise ValueError('--tensorboard needs the tensorboard package: pip install "drone-rad[tensorboard]"')
     run_dir = Path(run_dir)
@@ -207,6 +265,11 @@ def train(
     eval_env = make_training_env(config, min(64, episodes), seed + 100_000, training=False)
     model = make_model(config, env, seed, verbose=0, tensorboard_log=str(run_dir / "tb") if tensorboard else None)
     run_dir.mkdir(parents=True, exist_ok=True)  # (after the envs and the model: a refused config writes nothing)
+    stale = [path for pattern in RUN_OUTPUTS for path in run_dir.glob(pattern) if path.is_file()]
+    for path in stale:  # an earlier run's files in the folder: none is left beside this run's
+        path.unlink()
+    if stale and verbose:
+        print(f"removed {len(stale)} files of an earlier run in {run_dir}/", flush=True)
     every_steps = min(int(eval_settings.get("every_timesteps", 500_000)), max(timesteps // 4, rollout))
     every = max(every_steps // n_envs, 1)
     evaluation = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=every, log_path=str(run_dir / "eval"),
@@ -228,6 +291,9 @@ def train(
                   steps_per_s=round(model.num_timesteps / wall, 1), eval=dict(eval_settings, every_timesteps=every * n_envs,
                                                                                episodes=episodes),
                   versions=_versions())
+    record["final_success_rate"] = round(final_success_rate(model, env, eval_env, episodes), 3)
+    if verbose:
+        print(f"  the saved model: held-out success {record['final_success_rate']:.1%} ({episodes} episodes)", flush=True)
     log = run_dir / "eval" / "evaluations.npz"
     if log.exists():
         with np.load(log) as data:

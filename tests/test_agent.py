@@ -74,6 +74,10 @@ def test_the_agent_refuses_observations_that_are_not_the_environments_own(short_
     (lambda run: _edit_config(run, lambda c: c.update(normalize={"norm_obs": "no"})), "config.yml: normalize.norm_obs"),
     (lambda run: _edit_config(run, lambda c: c.update(observed_obstacles="x")), "config.yml: observed_obstacles"),
     (lambda run: _edit_config(run, lambda c: c.update(observed_obstacles=-1)), "config.yml: observed_obstacles"),
+    # cut short: the guidance (the goal layer) would have fallen back to the acceleration layer
+    (lambda run: (run / "config.yml").write_text(_cut_before(run / "config.yml", "guidance:")), r"config.yml lacks \["),
+    (lambda run: _edit_config(run, lambda c: c.pop("versions")), r"config.yml lacks \['versions'\]"),
+    (lambda run: _edit_config(run, lambda c: c.update(normalize={"norm_obs": False})), "holds a normalizer.npz, but"),
     (lambda run: _edit_normalizer(run, clip=np.array([10.0, 10.0])), "normalizer.npz: clip must be one number"),
     (lambda run: _edit_normalizer(run, clip=0.0), "normalizer.npz: clip must be positive"),
     (lambda run: _edit_normalizer(run, epsilon=-1.0), "normalizer.npz: .*epsilon non-negative"),
@@ -101,6 +105,12 @@ def _garble_zip(path):
         start = archive.infolist()[0].header_offset + 40
     data[start : start + 200] = bytes(200)  # the first member's bytes zeroed: its checksum no longer holds
     path.write_bytes(bytes(data))
+
+
+def _cut_before(path, key):
+    """The text of ``path`` up to the line of ``key``: a file cut short between two settings."""
+    text = path.read_text()
+    return text[: text.index(key)]
 
 
 def _edit_config(run, edit):

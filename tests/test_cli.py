@@ -21,6 +21,22 @@ def test_compare_errors_are_one_line_and_exit_code_2(tmp_path, capsys, arguments
     assert code == 2 and message in error and error.count("\n") == 1 and error.startswith("drone-rad compare: ")
 
 
+def test_an_output_that_is_a_file_is_named_and_an_interrupt_ends_in_one_line(tmp_path, capsys, monkeypatch):
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    code = main(["compare", "--policies", "PD", "--conditions", "paper", "--output", str(afile), "--no-progress"])
+    error = capsys.readouterr().err
+    assert code == 2 and f"the output {afile} is a file; give a folder" in error
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("agents.evaluation.compare.run_chunk", interrupted)
+    code = main(["compare", "--policies", "PD", "--conditions", "paper", "--output", str(tmp_path / "out"), "--no-progress"])
+    error = capsys.readouterr().err
+    assert code == 130 and error.strip() == "drone-rad compare: interrupted (an output folder keeps what was written before)"
+
+
 def test_a_bad_ray_worker_count_is_refused_before_anything_is_made(tmp_path, capsys):
     output = tmp_path / "out"
     code = main(["compare", "--policies", "PD", "--conditions", "paper", "--output", str(output), "--no-progress",
@@ -65,8 +81,8 @@ def test_an_output_folder_under_a_regular_file_is_a_one_line_error(tmp_path, cap
 
 
 @pytest.mark.parametrize("arguments, message", [
-    (["--timesteps", "-5"], "total_timesteps must be a whole number >= 1"),
-    (["--timesteps", "0"], "total_timesteps must be a whole number >= 1"),
+    (["--timesteps", "-5"], "total_timesteps (--timesteps) must be a whole number >= 1"),
+    (["--timesteps", "0"], "total_timesteps (--timesteps) must be a whole number >= 1"),
     (["--n-envs", "0"], "n_envs must be a whole number >= 1"),
     (["--n-envs", "-1"], "n_envs must be a whole number >= 1"),
     (["--engine", "rllib", "--n-envs", "0"], "--n-envs and --tensorboard are options of the sb3 engine"),

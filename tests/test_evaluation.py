@@ -54,5 +54,29 @@ def test_a_policy_that_does_not_fit_a_later_condition_is_refused_before_any_epis
     protocol = load_protocol().select(["default"])
     slots = Condition(name="slots2", env={"observed_obstacles": 2}, episodes=1)
     protocol = dataclasses.replace(protocol, conditions={**protocol.conditions, "slots2": slots})
-    with pytest.raises(ValueError, match="condition 'slots2': .*observed_obstacles=4"):
+    with pytest.raises(ValueError, match="PPO in the environment of condition 'slots2': .*observed_obstacles=4"):
         _preflight(protocol, {"PPO": resolve_policy("PPO")})
+
+
+def test_compare_replaces_an_earlier_runs_files_and_ranks_rates_of_zero_and_one(tmp_path, capsys):
+    """A folder reused: the earlier run's plots and GIF, which this run does not make, are removed
+    (files of other names are left); 0 of 7 and 7 of 7 captures (whose Wilson bounds once rounded
+    inside 0 and 1, and the ranking plot refused its error bars) are ranked; without the Oracle
+    the ranking shows success alone."""
+    output = tmp_path / "out"
+    output.mkdir()
+    for name in ("trajectories_default.png", "ppo_flight.gif", "notes.txt"):
+        (output / name).write_text("an earlier run's")
+    code = main(["compare", "--conditions", "weak", "--episodes", "7", "--policies", "Oracle",
+                 "--policy", "test_evaluation:Hover", "--output", str(output), "--no-progress", "--no-gif"])
+    assert code == 0
+    assert "replaced 2 files of an earlier run" in capsys.readouterr().out
+    assert not (output / "trajectories_default.png").exists() and not (output / "ppo_flight.gif").exists()
+    assert (output / "notes.txt").read_text() == "an earlier run's"
+    document = json.loads((output / "results.json").read_text())
+    rates = {s["policy"]: (s["success_rate"], s["success_low"], s["success_high"]) for s in document["summary"]}
+    assert rates["Oracle"][0] == rates["Oracle"][2] == 1.0 and rates["test_evaluation:Hover"][:2] == (0.0, 0.0)
+    assert document["metadata"]["checkpoint"] is None  # no PPO row
+    assert main(["compare", "--conditions", "weak", "--episodes", "2", "--policies", "PD", "--policy", "test_evaluation:Hover",
+                 "--output", str(output), "--no-progress", "--no-gif"]) == 0
+    assert (output / "ranking.png").is_file()

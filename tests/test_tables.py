@@ -26,6 +26,17 @@ def test_wilson_interval_matches_newcombes_table(successes, trials, low, high):
     assert wilson_interval(successes, trials) == pytest.approx((low, high), abs=5e-5)
 
 
+def test_wilson_interval_holds_its_point_and_ends_exactly_at_zero_and_one():
+    """At 0 and n successes a bound is 0 or 1 exactly: computed, it rounded to 1e-17 inside (at 0
+    of 14, n of 10 and n of 100 among 519 counts up to 1000), the point fell outside its own
+    interval, and the ranking plot's error bars were refused as negative."""
+    for trials in range(1, 1001):
+        assert wilson_interval(0, trials)[0] == 0.0 and wilson_interval(trials, trials)[1] == 1.0
+        for successes in {0, 1, trials // 2, trials - 1, trials}:
+            low, high = wilson_interval(successes, trials)
+            assert 0.0 <= low <= successes / trials <= high <= 1.0
+
+
 def test_wilson_interval_refuses_impossible_counts():
     for successes, trials in ((1, 0), (-1, 5), (6, 5)):
         with pytest.raises(ValueError, match="successes"):
@@ -85,6 +96,19 @@ def test_results_json_records_the_versions_the_commit_and_the_protocol(tmp_path)
     assert meta["numpy_simd"] is None or all(isinstance(name, str) for name in meta["numpy_simd"])
     assert document["episodes"][1]["told_time_s"] is None  # NaN is null
     assert paths["episodes"].read_text().splitlines()[0].startswith("condition,policy,seed,scenario")
+    assert meta["checkpoint"] is None  # no PPO row
+
+
+def test_results_json_records_the_ppo_rows_checkpoint(tmp_path):
+    from agents import SHIPPED_CHECKPOINT
+
+    records = [_record("PPO", 0, True, 4.0)]
+    paths = write_results(tmp_path, records, summarise(records), checkpoint=SHIPPED_CHECKPOINT)
+    recorded = json.loads(paths["results"].read_text())["metadata"]["checkpoint"]
+    import hashlib
+
+    assert recorded == {"path": str(SHIPPED_CHECKPOINT),
+                        "model_sha256": hashlib.sha256((SHIPPED_CHECKPOINT / "model.zip").read_bytes()).hexdigest()}
 
 
 def test_git_commit_is_none_without_git(monkeypatch):

@@ -19,6 +19,7 @@ def test_short_training_run_records_what_ran_and_reloads(short_run):
     assert record["n_timesteps"] == 1500 and record["trained_timesteps"] == 1536  # three whole rollouts of 8 x 64
     assert record["eval"]["every_timesteps"] <= 512  # scaled to the budget: evaluations happened
     assert len(record["eval_success_rate"]) >= 2
+    assert 0.0 <= record["final_success_rate"] <= 1.0  # the saved model's, after the last update
     env = Monitor(gym.make("DroneRad-v5"))
     agent = PPOAgent.load(env, short_run)
     obs, _ = env.reset(seed=0)
@@ -87,3 +88,42 @@ def test_hyperparameters_that_are_not_finite_numbers_are_refused_naming_them(tmp
     path.write_text(text)
     with pytest.raises(ValueError, match=message):
         training.load_hyperparams(path=path)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"gamma": 7.0}, r"gamma must lie in \(0.0, 1.0\]"),  # (trained, before)
+    ({"gamma": 0.0}, r"gamma must lie in \(0.0, 1.0\]"),
+    ({"gae_lambda": -0.1}, r"gae_lambda must lie in \[0.0, 1.0\]"),
+    ({"clip_range": 0.0}, "clip_range must lie in"),
+    ({"learning_rate": -1e-3}, "learning_rate must lie in"),
+    ({"torch_threads": 0}, "torch_threads must be a whole number >= 1"),  # (torch's RuntimeError, before)
+    ({"policy_kwargs": {"net_arch": [-5]}}, "net_arch must be a whole number >= 1"),  # (a negative tensor size)
+    ({"policy_kwargs": {"net_arch": {"pi": [64], "vf": [0]}}}, "net_arch must be a whole number >= 1"),
+    ({"policy_kwargs": {"net_arch": "big"}}, "net_arch must be a list of layer widths"),
+    ({"eval": {"every_timesteps": 1000, "episodes": 0}}, "eval.episodes must be a whole number >= 1"),
+    ({"eval": {"every_timesteps": "xyz", "episodes": 4}}, "eval.every_timesteps must be a whole number"),
+    ({"eval": [1, 2]}, "eval must be a mapping"),
+])
+def test_hyperparameters_out_of_their_range_are_refused_naming_them(tmp_path, changes, message):
+    from agents import train as training
+
+    config = training.load_hyperparams()
+    path = tmp_path / "ppo.yml"
+    path.write_text(yaml.safe_dump({"DroneRad-v5": dict(config, **changes)}))
+    with pytest.raises(ValueError, match=message):
+        training.load_hyperparams(path=path)
+
+
+def test_a_run_folder_reused_keeps_none_of_the_earlier_runs_files(tmp_path):
+    from agents import train as training
+
+    config = training.load_hyperparams()
+    config.update(n_envs=8, n_steps=64, batch_size=128, n_epochs=1, policy_kwargs={"net_arch": [16, 16]},
+                  mixture=[{"share": 1, "keywords": {}}])
+    config["eval"] = {"every_timesteps": 100_000, "episodes": 2}
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "model_999999_steps.zip").write_text("an earlier run's")
+    (tmp_path / "notes.txt").write_text("mine")
+    training.train(config, tmp_path, seed=1, total_timesteps=512, progress_bar=False, verbose=0)
+    assert not (tmp_path / "checkpoints" / "model_999999_steps.zip").exists()
+    assert (tmp_path / "notes.txt").read_text() == "mine" and (tmp_path / "model.zip").is_file()

@@ -12,6 +12,11 @@ merges the records, and writes into the output folder (the same files either way
 - ``trajectories_<condition>.png`` (the first scenes of each condition, every policy's path),
   ``ranking.png`` (success and search overhead per policy, a panel per tier) and, when PPO
   runs, ``ppo_flight.gif`` (a PPO flight in a scene with obstacles that it solves).
+
+A folder that holds an earlier run's files gets this run's alone: once the episodes have run,
+the files of those names (:data:`OUTPUT_PATTERNS`) are removed before the new ones are written,
+so that no plot or GIF of another run is left beside the tables (an interrupted run leaves the
+earlier one whole).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from pathlib import Path
 import gymnasium as gym
 from tqdm import tqdm
 
+from agents.agent import SHIPPED_CHECKPOINT
 from agents.evaluation.distributed import check_chunk, check_ray_policies, check_ray_workers, import_ray, run_chunks_on_ray
 from agents.evaluation.episodes import Chunk, EpisodeRecord, merge_records, plan_chunks, run_chunk
 from agents.evaluation.plots import plot_ranking, plot_trajectories, save_gif
@@ -128,6 +134,8 @@ def compare(
     factories = {spec: resolve_policy(spec, checkpoint) for spec in rows}
     _preflight(protocol, factories)
     output = Path(output)
+    if output.exists() and not output.is_dir():
+        raise ValueError(f"the output {output} is a file; give a folder (it is made if it does not exist)")
     output.mkdir(parents=True, exist_ok=True)
 
     chunks = plan_chunks(protocol, rows, checkpoint)
@@ -157,12 +165,18 @@ def compare(
     searchers = [p for p in rows if p != reference]
     ratios = pairwise_ratios(records, list(protocol.conditions), searchers, resamples=protocol.bootstrap_resamples,
                              seed=protocol.bootstrap_seed)
-    write_results(output, records, summaries, ratios, protocol)
+    stale = _clear_outputs(output)
+    if stale and echo:
+        print(f"\nreplaced {stale} files of an earlier run in {output}/")
+    ppo_checkpoint = None if "PPO" not in rows else (checkpoint or SHIPPED_CHECKPOINT)
+    write_results(output, records, summaries, ratios, protocol, checkpoint=ppo_checkpoint)
     _write_summary(output / "summary.md", protocol, rows, reference, summaries, ratios, echo)
     for condition in protocol.conditions:
         _plot_condition(output, condition, rows, records)
     if protocol.ranking:
         plot_ranking(output / "ranking.png", summaries, protocol.ranking, reference=reference or protocol.reference)
+    elif echo:
+        print("\nno ranking.png: none of the conditions that run is one of the ranked tiers")
     if gif and "PPO" in rows:
         if _gif(output / "ppo_flight.gif", protocol, records, factories["PPO"]) is None and echo:
             print("\nno ppo_flight.gif: the agent captured no scene with obstacles in these conditions")
@@ -170,6 +184,19 @@ def compare(
     if echo:
         print(f"\n{len(records)} episodes in {seconds:.0f} s; results in {output}/")
     return CompareResult(protocol, tuple(rows), records, summaries, ratios, output, seconds)
+
+
+OUTPUT_PATTERNS = ("summary.md", "summary.csv", "episodes.csv", "results.json", "ranking.png", "trajectories_*.png",
+                   "ppo_flight.gif")
+"""The files :func:`compare` writes into its output folder (glob patterns)."""
+
+
+def _clear_outputs(folder: Path) -> int:
+    """Remove the files of :data:`OUTPUT_PATTERNS` from ``folder``; returns how many there were."""
+    stale = [path for pattern in OUTPUT_PATTERNS for path in folder.glob(pattern) if path.is_file()]
+    for path in stale:
+        path.unlink()
+    return len(stale)
 
 
 def _preflight(protocol: Protocol, factories) -> None:
@@ -190,7 +217,7 @@ def _preflight(protocol: Protocol, factories) -> None:
                     try:
                         build_policy(factory, env, spec)
                     except ValueError as e:
-                        raise ValueError(f"condition {name!r}: {e}") from None
+                        raise ValueError(f"{spec} in the environment of condition {name!r}: {e}") from None
             finally:
                 env.close()
 

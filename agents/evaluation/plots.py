@@ -107,7 +107,7 @@ def plot_controls(path: Path, series: dict[str, tuple[np.ndarray, np.ndarray]], 
 
 def plot_ranking(path: Path, summaries: Sequence, conditions: Sequence[str], reference: str = "Oracle") -> Path:
     """Per condition (a column each): success with its Wilson interval (top) and the search
-    overhead with its paired bootstrap interval (bottom) of every policy; saved as PNG.
+    overhead with its paired bootstrap interval (bottom, where the reference ran) of every policy; saved as PNG.
 
     ``summaries`` are :class:`~agents.evaluation.tables.Summary` rows. The reference's own
     overhead is 1 by definition and is drawn as the dashed line instead of a bar.
@@ -116,11 +116,13 @@ def plot_ranking(path: Path, summaries: Sequence, conditions: Sequence[str], ref
     if not conditions:
         raise ValueError("plot_ranking needs summaries of at least one of the conditions")
     policies = list(dict.fromkeys(s.policy for s in summaries if s.condition in conditions))
-    fig, axes = plt.subplots(2, len(conditions), figsize=(3.3 * len(conditions) + 0.8, 6.4), squeeze=False,
-                             sharey="row", layout="constrained")
+    # (without the reference's row no overhead is known: the success row alone)
+    overheads = any(np.isfinite(s.overhead) for s in summaries if s.condition in conditions and s.policy != reference)
+    fig, axes = plt.subplots(2 if overheads else 1, len(conditions), figsize=(3.3 * len(conditions) + 0.8, 6.4 if overheads else 3.4),
+                             squeeze=False, sharey="row", layout="constrained")
     for column, condition in enumerate(conditions):
         rows = {s.policy: s for s in summaries if s.condition == condition}
-        top, bottom = axes[0, column], axes[1, column]
+        top, bottom = axes[0, column], (axes[1, column] if overheads else None)
         for x, policy in enumerate(policies):
             s = rows.get(policy)
             if s is None:
@@ -130,21 +132,26 @@ def plot_ranking(path: Path, summaries: Sequence, conditions: Sequence[str], ref
             top.errorbar(x, 100 * s.success_rate, yerr=[[100 * (s.success_rate - s.success_low)],
                                                          [100 * (s.success_high - s.success_rate)]],
                          color="black", capsize=3, lw=1)
-            if policy != reference and np.isfinite(s.overhead):
+            if bottom is not None and policy != reference and np.isfinite(s.overhead):
                 error = [[s.overhead - s.overhead_low], [s.overhead_high - s.overhead]] if np.isfinite(s.overhead_low) else None
                 bottom.bar(x, s.overhead, color=color, width=0.7)
                 if error is not None:
                     bottom.errorbar(x, s.overhead, yerr=error, color="black", capsize=3, lw=1)
         episodes = max((s.episodes for s in rows.values()), default=0)
         top.set_title(f"{condition} ({episodes} scenes)", fontsize=10)
-        bottom.axhline(1.0, color="0.3", ls="--", lw=1)
-        for ax in (top, bottom):
+        if bottom is not None:
+            bottom.axhline(1.0, color="0.3", ls="--", lw=1)
+        for ax in (top, bottom) if bottom is not None else (top,):
             ax.set_xticks(range(len(policies)), policies, rotation=45, ha="right", fontsize=8)
             ax.grid(axis="y", alpha=0.3)
         top.set_ylim(0, 105)
     axes[0, 0].set_ylabel("success [%] (Wilson 95 %)")
-    axes[1, 0].set_ylabel(f"time over the {reference}'s\n(paired bootstrap 95 %)")
-    fig.suptitle(f"Success and search overhead per policy (the {reference}: dashed line)", fontsize=11)
+    if overheads:
+        axes[1, 0].set_ylabel(f"time over the {reference}'s\n(paired bootstrap 95 %)")
+        title = f"Success and search overhead per policy\n(the {reference}: dashed line)"
+    else:
+        title = f"Success per policy\n(no overhead: the {reference} did not run)"
+    fig.suptitle(title if len(conditions) < 3 else title.replace("\n", " "), fontsize=11)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

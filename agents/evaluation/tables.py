@@ -14,6 +14,7 @@ Markdown table and :func:`write_results` the CSV and JSON files with the metadat
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import platform
@@ -54,7 +55,11 @@ def wilson_interval(successes: int, trials: int, confidence: float = CONFIDENCE)
     z2n = z * z / trials
     center = (p + z2n / 2) / (1 + z2n)
     half = z / (1 + z2n) * math.sqrt(p * (1 - p) / trials + z2n / (4 * trials))
-    return max(0.0, center - half), min(1.0, center + half)
+    # (at 0 and at n successes a bound is 0 or 1 exactly; computed, it rounds to 1e-17 inside,
+    # and the point then lies outside its own interval)
+    low = 0.0 if successes == 0 else max(0.0, center - half)
+    high = 1.0 if successes == trials else min(1.0, center + half)
+    return low, high
 
 
 @dataclass(frozen=True)
@@ -270,11 +275,12 @@ LIBRARIES = ("numpy", "numba", "gymnasium", "stable-baselines3", "torch", "scipy
 """The libraries whose versions ``results.json`` records."""
 
 
-def run_metadata(protocol: Protocol | None = None) -> dict[str, Any]:
+def run_metadata(protocol: Protocol | None = None, checkpoint: str | Path | None = None) -> dict[str, Any]:
     """What produced a result: the package version, the git commit (None outside a git
     checkout), the library versions, Python, the platform, the CPU and the SIMD kernels numpy
     dispatches to (Info's flights, and so the agent's, depend on them in the last bit), the time,
-    and the protocol."""
+    the protocol, and the PPO row's checkpoint (its folder and the SHA-256 of its ``model.zip``;
+    None where no PPO row ran)."""
     import drone_rad_env
 
     versions = {}
@@ -294,7 +300,15 @@ def run_metadata(protocol: Protocol | None = None) -> dict[str, Any]:
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "protocol": None if protocol is None else protocol.as_dict(),
         "protocol_file": None if protocol is None else protocol.source,
+        "checkpoint": None if checkpoint is None else _checkpoint_record(Path(checkpoint)),
     }
+
+
+def _checkpoint_record(folder: Path) -> dict[str, Any]:
+    """A checkpoint folder and the SHA-256 of its model (None where there is none: an RLlib run's)."""
+    model = folder / "model.zip"
+    digest = hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None
+    return {"path": str(folder), "model_sha256": digest}
 
 
 def cpu_name() -> str | None:
@@ -339,8 +353,10 @@ def write_results(
     summaries: Sequence[Summary],
     ratios: Sequence[PairedRatio] = (),
     protocol: Protocol | None = None,
+    checkpoint: str | Path | None = None,
 ) -> dict[str, Path]:
-    """``episodes.csv``, ``summary.csv`` and ``results.json`` (with :func:`run_metadata`) in ``folder``.
+    """``episodes.csv``, ``summary.csv`` and ``results.json`` (with :func:`run_metadata`, of the
+    ``protocol`` and the PPO row's ``checkpoint``) in ``folder``.
 
     NaN is written as an empty CSV cell and as JSON ``null``.
     """
@@ -350,7 +366,7 @@ def write_results(
     _write_csv(paths["episodes"], [r.row() for r in records], [f for f in EpisodeRecord.__dataclass_fields__ if f != "trace"])
     _write_csv(paths["summary"], [asdict(s) for s in summaries], list(Summary.__dataclass_fields__))
     document = {
-        "metadata": run_metadata(protocol),
+        "metadata": run_metadata(protocol, checkpoint),
         "summary": [asdict(s) for s in summaries],
         "comparisons": [asdict(r) for r in ratios],
         "episodes": [r.row() for r in records],
