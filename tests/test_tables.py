@@ -74,6 +74,7 @@ def test_summaries_count_the_causes_and_measure_the_overhead_against_the_referen
     assert oracle.overhead == 1.0 and math.isnan(oracle.overhead_low)
     table = tables.format_table([pd, oracle], "c")
     assert "| PD | 50.0% [15.0, 85.0] |" in table and "2.50x [" in table
+    assert "| 3.0 (50% captured) |" in table and "| 2.0 | 1.00x |" in table  # the told flights that did not capture shown
 
 
 # -- results -----------------------------------------------------------------------------------

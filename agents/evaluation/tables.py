@@ -239,11 +239,20 @@ TABLE_COLUMNS = ("policy", "success [95 % CI]", "collisions", "out of arena", "t
 """The columns of :func:`format_table`."""
 
 
+def _told(s: Summary) -> str:
+    """The told time, and the told flights' capture rate where it is below 1 (a median over the
+    captures alone would hide the others)."""
+    time = _number(s.median_told_time_s, "{:.1f}")
+    rate = s.told_success_rate
+    return f"{time} ({100 * rate:.0f}% captured)" if isinstance(rate, float) and math.isfinite(rate) and rate < 1.0 else time
+
+
 def format_table(summaries: Sequence[Summary], condition: str) -> str:
     """The Markdown table of one condition: a row per policy.
 
     ``success`` is the capture rate with its Wilson interval; ``time``, ``path`` and ``effort``
-    medians over captures; ``told`` the median time to capture told the source; ``overhead``
+    medians over captures; ``told`` the median time to capture told the source (with the share
+    of the told flights that captured, where some did not); ``overhead``
     the median time over the oracle's on the episodes both capture, with its paired bootstrap
     interval; ``final error`` the median distance of the last estimate from the source.
     """
@@ -252,7 +261,7 @@ def format_table(summaries: Sequence[Summary], condition: str) -> str:
         cells = [
             s.policy, _percent(s.success_rate, s.success_low, s.success_high), _percent(s.collision_rate),
             _percent(s.out_of_arena_rate), _percent(s.timeout_rate), _number(s.median_time_s, "{:.1f}"),
-            _number(s.median_told_time_s, "{:.1f}"), _ratio(s.overhead, s.overhead_low, s.overhead_high),
+            _told(s), _ratio(s.overhead, s.overhead_low, s.overhead_high),
             _number(s.median_path_m, "{:.1f}"), _number(s.median_effort, "{:.2f}"), _number(s.final_error_m, "{:.2f}"),
             _number(s.wall_ms, "{:.0f}"),
         ]
