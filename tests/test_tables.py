@@ -108,8 +108,10 @@ def test_results_json_records_the_ppo_rows_checkpoint(tmp_path):
     recorded = json.loads(paths["results"].read_text())["metadata"]["checkpoint"]
     import hashlib
 
-    assert recorded == {"path": str(SHIPPED_CHECKPOINT),
+    assert recorded == {"path": "agents/checkpoints/ppo_dronerad",
                         "model_sha256": hashlib.sha256((SHIPPED_CHECKPOINT / "model.zip").read_bytes()).hexdigest()}
+    elsewhere = write_results(tmp_path / "b", records, summarise(records), checkpoint=tmp_path / "run")["results"]
+    assert json.loads(elsewhere.read_text())["metadata"]["checkpoint"] == {"path": str(tmp_path / "run"), "model_sha256": None}
 
 
 def test_git_commit_is_none_without_git(monkeypatch):

@@ -314,10 +314,16 @@ def run_metadata(protocol: Protocol | None = None, checkpoint: str | Path | None
 
 
 def _checkpoint_record(folder: Path) -> dict[str, Any]:
-    """A checkpoint folder and the SHA-256 of its model (None where there is none: an RLlib run's)."""
+    """A checkpoint folder (relative to the package's root where it lies inside it: the shipped
+    one's is the same on every machine) and the SHA-256 of its model (None where there is none:
+    an RLlib run's)."""
     model = folder / "model.zip"
     digest = hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None
-    return {"path": str(folder), "model_sha256": digest}
+    try:
+        path = folder.resolve().relative_to(Path(__file__).resolve().parents[2]).as_posix()
+    except ValueError:
+        path = str(folder)
+    return {"path": path, "model_sha256": digest}
 
 
 def cpu_name() -> str | None:
