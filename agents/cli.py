@@ -181,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.run(args)
     except KeyboardInterrupt:
-        print(f"\ndrone-rad {args.command}: interrupted (an output folder keeps what was written before)", file=sys.stderr)
+        print(f"\ndrone-rad {args.command}: interrupted; the output folder holds what was written until then", file=sys.stderr)
         return 130
     except (ValueError, OSError) as e:
         text = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.strerror and e.filename else str(e)

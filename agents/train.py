@@ -68,9 +68,10 @@ def load_hyperparams(env_id: str = _ENV_ID, path: str | Path | None = None) -> d
     for key, low, high, bounds in _RANGES:
         if not (low < config[key] <= high if bounds == "(]" else low <= config[key] <= high):
             raise ValueError(f"hyperparameter {key} must lie in {bounds[0]}{low}, {high}{bounds[1]}, got {config[key]!r}")
-    for key in ("torch_threads", "numba_threads"):
-        if config.get(key) is not None:
-            config[key] = whole_hyperparameter(config[key], key)
+    if "torch_threads" in config:
+        config["torch_threads"] = whole_hyperparameter(config["torch_threads"], "torch_threads")
+    if "numba_threads" in config:  # (0: numba's own default)
+        config["numba_threads"] = whole_hyperparameter(config["numba_threads"], "numba_threads", minimum=0)
     _check_net_arch((config.get("policy_kwargs") or {}).get("net_arch"))
     eval_settings = config.get("eval") or {}
     if not isinstance(eval_settings, dict):
@@ -190,8 +191,8 @@ def make_model(config: dict[str, Any], env, seed: int | None, **kwargs):
 
 RUN_OUTPUTS = ("model.zip", "normalizer.npz", "config.yml", "checkpoints/model_*_steps.zip", "eval/evaluations.npz")
 """The files :func:`train` writes into its run folder (glob patterns; TensorBoard's ``tb/`` adds a
-folder a run and is left): an earlier run's are removed before training, so that no checkpoint of
-another run is left beside this one's."""
+folder a run and is left): an earlier run's that this one has not written again are removed once
+it has trained, so that no checkpoint of another run is left beside this one's."""
 
 
 def final_success_rate(model, env: VecNormalize, eval_env: VecNormalize, episodes: int) -> float:
@@ -265,11 +266,7 @@ def train(
     eval_env = make_training_env(config, min(64, episodes), seed + 100_000, training=False)
     model = make_model(config, env, seed, verbose=0, tensorboard_log=str(run_dir / "tb") if tensorboard else None)
     run_dir.mkdir(parents=True, exist_ok=True)  # (after the envs and the model: a refused config writes nothing)
-    stale = [path for pattern in RUN_OUTPUTS for path in run_dir.glob(pattern) if path.is_file()]
-    for path in stale:  # an earlier run's files in the folder: none is left beside this run's
-        path.unlink()
-    if stale and verbose:
-        print(f"removed {len(stale)} files of an earlier run in {run_dir}/", flush=True)
+    earlier = {path: path.stat().st_mtime_ns for pattern in RUN_OUTPUTS for path in run_dir.glob(pattern) if path.is_file()}
     every_steps = min(int(eval_settings.get("every_timesteps", 500_000)), max(timesteps // 4, rollout))
     every = max(every_steps // n_envs, 1)
     evaluation = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=every, log_path=str(run_dir / "eval"),
@@ -283,10 +280,18 @@ def train(
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=progress_bar)
     wall = time.perf_counter() - start
+    # an earlier run's files that this one has not written again (checkpoints of other step
+    # counts): none is left beside this run's, and an interrupted run leaves the earlier one whole
+    stale = [path for path, stamp in earlier.items() if path.is_file() and path.stat().st_mtime_ns == stamp]
+    for path in stale:
+        path.unlink()
+    if stale and verbose:
+        print(f"removed {len(stale)} files of an earlier run in {run_dir}/", flush=True)
     model.save(run_dir / "model.zip")
-    stats = env.obs_rms
-    Normalizer(stats.mean.astype(np.float64), stats.var.astype(np.float64), float(env.clip_obs), float(env.epsilon)).save(
-        run_dir / "normalizer.npz")
+    if env.norm_obs:  # (a run on raw observations has no statistics to load)
+        stats = env.obs_rms
+        Normalizer(stats.mean.astype(np.float64), stats.var.astype(np.float64), float(env.clip_obs), float(env.epsilon)).save(
+            run_dir / "normalizer.npz")
     record = dict(config, seed=seed, observed_obstacles=EnvView(env).layout.observed_obstacles, n_timesteps=budget, trained_timesteps=int(model.num_timesteps), wall_time_s=round(wall, 1),
                   steps_per_s=round(model.num_timesteps / wall, 1), eval=dict(eval_settings, every_timesteps=every * n_envs,
                                                                                episodes=episodes),

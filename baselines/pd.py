@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from drone_rad_env.dynamics import GRAVITY, INERTIA, MASS, MAX_MOMENT, MAX_THRUST, QuadrotorParams
+from drone_rad_env.dynamics import GRAVITY, INERTIA, MASS, MAX_MOMENT, QuadrotorParams, action_thrust_span
 from drone_rad_env.validation import number_fields
 
 __all__ = ["PDGains", "attitude_control", "attitude_loop", "pd_control", "position_loop"]
@@ -94,7 +94,9 @@ class PDGains:
         return float(np.abs(np.linalg.eigvals(transition + hold @ gains)).max())
 
     def longest_stable_hold(self) -> float:
-        """The longest zero-order hold [s] (to a millisecond) under which :meth:`hold_radius` stays below 1."""
+        """The longest zero-order hold [s] (to a millisecond) under which :meth:`hold_radius` stays
+        below 1, found by bisection: it takes the stable holds to be one interval from 0, as they
+        are for gains whose attitude loop is the faster (the default's up to 0.216 s)."""
         low, high = 0.0, 1.0
         while self.hold_radius(high) < 1.0 and high < 1e3:
             low, high = high, 2.0 * high
@@ -138,7 +140,8 @@ def attitude_control(state, accel_x, accel_y, p, gains):
     cos_theta = max(math.cos(state[2]), 0.5)
     thrust = p[MASS] * (p[GRAVITY] + accel_y) / cos_theta
     moment = -p[INERTIA] * (gains[_KP_THETA] * (theta_c - state[2]) - gains[_KV_THETA] * state[5])
-    thrust = min(max(thrust, 0.0), p[MAX_THRUST])
+    hover, span = p[MASS] * p[GRAVITY], action_thrust_span(p)  # (the control limits: the action's range)
+    thrust = min(max(thrust, hover - span), hover + span)
     moment = min(max(moment, -p[MAX_MOMENT]), p[MAX_MOMENT])
     return thrust, moment
 

@@ -29,6 +29,7 @@ from drone_rad_env.validation import finite_array, number_fields
 __all__ = [
     "QuadrotorParams",
     "PlanarQuadrotor",
+    "action_thrust_span",
     "STATE_DIM",
     "CONTROL_DIM",
     "derivative",
@@ -53,8 +54,9 @@ class QuadrotorParams:
         mass: total mass ``m`` [kg].
         inertia: moment of inertia ``J`` about the axis normal to the plane [kg m^2].
         gravity: gravitational acceleration ``g`` [m/s^2].
-        max_thrust: largest collective thrust ``F`` [N] the rotors give (at least ``m g``); the
-            normalised action reaches ``m g`` plus or minus :attr:`thrust_span` of it.
+        max_thrust: largest collective thrust ``F`` [N] the rotors give (more than ``m g``); the
+            normalised action reaches ``m g`` plus or minus :attr:`thrust_span` of it, and the
+            control limits (:attr:`control_low`, :attr:`control_high`) are that range.
         max_moment: largest absolute moment ``|M|`` [N m].
     """
 
@@ -79,10 +81,9 @@ class QuadrotorParams:
 
     @property
     def thrust_span(self) -> float:
-        """The thrust [N] that a normalised action of +1 or -1 adds to or takes from hover: the
-        smaller of the headroom above hover and the hover thrust itself, so that the action's
-        range is symmetric about hover (action 0) and lies within ``[0, max_thrust]``."""
-        return min(self.max_thrust - self.hover_thrust, self.hover_thrust)
+        """The thrust [N] that a normalised action of +1 or -1 adds to or takes from hover
+        (:func:`action_thrust_span` of these parameters)."""
+        return float(action_thrust_span(self.as_array()))
 
     @property
     def control_low(self) -> np.ndarray:
@@ -100,6 +101,17 @@ class QuadrotorParams:
     def as_array(self) -> np.ndarray:
         """``[mass, inertia, gravity, max_thrust, max_moment]``, the form the kernels take."""
         return np.array([self.mass, self.inertia, self.gravity, self.max_thrust, self.max_moment])
+
+
+@njit(cache=True)
+def action_thrust_span(p):
+    """The thrust [N] that a normalised action of +1 or -1 adds to or takes from hover, for a
+    parameter row ``p`` (:meth:`QuadrotorParams.as_array`): the smaller of the headroom above
+    hover and the hover thrust itself, so that the action's range is symmetric about hover
+    (action 0) and lies within ``[0, max_thrust]``. The one rule of the env's action map, the
+    control limits and the PD law's clip."""
+    hover = p[MASS] * p[GRAVITY]
+    return min(p[MAX_THRUST] - hover, hover)
 
 
 @njit(cache=True)

@@ -34,7 +34,7 @@ def test_an_output_that_is_a_file_is_named_and_an_interrupt_ends_in_one_line(tmp
     monkeypatch.setattr("agents.evaluation.compare.run_chunk", interrupted)
     code = main(["compare", "--policies", "PD", "--conditions", "paper", "--output", str(tmp_path / "out"), "--no-progress"])
     error = capsys.readouterr().err
-    assert code == 130 and error.strip() == "drone-rad compare: interrupted (an output folder keeps what was written before)"
+    assert code == 130 and error.strip() == "drone-rad compare: interrupted; the output folder holds what was written until then"
 
 
 def test_a_bad_ray_worker_count_is_refused_before_anything_is_made(tmp_path, capsys):

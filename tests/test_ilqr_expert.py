@@ -104,7 +104,7 @@ def test_experts_see_every_obstacle_beyond_the_observations_slots():
 def test_experts_plan_within_the_thrust_the_action_gives(params):
     """Away from a thrust-to-weight of 2 the action reaches hover +- min(F_max - m g, m g), not
     [0, F_max]: plans made for [0, F_max] asked for thrust the env clipped, and the oracle fell or
-    left the arena (the heavy drone in 17 of 30 of these scenes, the strong one in 3)."""
+    left the arena (in 30 default scenes from seed 1000: the heavy drone in 18, the strong one in 3)."""
     np.testing.assert_array_equal(action_to_control(np.array([[-1.0, -1.0], [1.0, 1.0]]), params),
                                   [params.control_low, params.control_high])
     for make in (OracleExpert, ILQRExpert):

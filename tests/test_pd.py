@@ -85,3 +85,14 @@ def test_the_pd_expert_refuses_a_hold_its_law_cannot_survive():
     with pytest.raises(ValueError, match=r"unstable under the env's 0.3 s hold .* hold at most 0.216 s"):
         PDExpert(env)
     PDExpert(gym.make("DroneRad-v5", control_period=0.2, measurement_interval=1.0))  # within the hold
+
+
+def test_the_pd_law_clips_its_thrust_to_the_range_the_action_gives():
+    """A heavy drone (thrust-to-weight 1.1): the action reaches hover +- 0.98 N, and the law's
+    thrust stays within it (it clipped at [0, F_max] before: 5.2 N asked, 7.8 N flown)."""
+    params = QuadrotorParams(mass=0.9)
+    low, high = params.control_low[0], params.control_high[0]
+    assert (low, high) == pytest.approx((0.9 * 9.81 - 0.981, 9.81))
+    for goal in ([0.0, 1.0], [0.0, 9.0], [5.0, 5.0]):
+        thrust = pd_control(np.array([0.0, 5.0, 0.0, 0.0, 0.0, 0.0]), np.array(goal), params)[0]
+        assert low <= thrust <= high

@@ -109,9 +109,10 @@ def test_results_json_records_the_ppo_rows_checkpoint(tmp_path):
     import hashlib
 
     assert recorded == {"path": "agents/checkpoints/ppo_dronerad",
-                        "model_sha256": hashlib.sha256((SHIPPED_CHECKPOINT / "model.zip").read_bytes()).hexdigest()}
+                        "sha256": {name: hashlib.sha256((SHIPPED_CHECKPOINT / name).read_bytes()).hexdigest()
+                                   for name in ("model.zip", "normalizer.npz", "config.yml")}}
     elsewhere = write_results(tmp_path / "b", records, summarise(records), checkpoint=tmp_path / "run")["results"]
-    assert json.loads(elsewhere.read_text())["metadata"]["checkpoint"] == {"path": str(tmp_path / "run"), "model_sha256": None}
+    assert json.loads(elsewhere.read_text())["metadata"]["checkpoint"] == {"path": str((tmp_path / "run").resolve()), "sha256": {}}
 
 
 def test_git_commit_is_none_without_git(monkeypatch):

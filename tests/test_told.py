@@ -65,5 +65,10 @@ def test_told_from_a_reading_on_keeps_the_belief_before_it():
             assert (b[:, radius] == 0).all() and (a[:, radius] > 0).all()
         (a, *_), (b, *_) = own.step(action), told.step(action)
     assert (told.unwrapped.posterior().estimate.n_readings >= 3).all()  # the test reached the told part
+    # one row started anew, the other told: each row by its own count
+    mask = np.array([True, False])
+    (a, _), (b, _) = own.reset(options={"reset_mask": mask}), told.reset(options={"reset_mask": mask})
+    np.testing.assert_array_equal(a[0], b[0])
+    assert b[1, radius] == 0 and a[1, radius] > 0
     with pytest.raises(ValueError, match="from_reading must be an integer >= 1"):
         TellTheSource(gym.make_vec("DroneRad-v5", num_envs=1, vectorization_mode="vector_entry_point"), from_reading=0)

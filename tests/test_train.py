@@ -127,3 +127,20 @@ def test_a_run_folder_reused_keeps_none_of_the_earlier_runs_files(tmp_path):
     training.train(config, tmp_path, seed=1, total_timesteps=512, progress_bar=False, verbose=0)
     assert not (tmp_path / "checkpoints" / "model_999999_steps.zip").exists()
     assert (tmp_path / "notes.txt").read_text() == "mine" and (tmp_path / "model.zip").is_file()
+
+
+
+def test_a_run_on_raw_observations_has_no_normaliser_and_loads(tmp_path):
+    """``norm_obs: false``: no statistics are written (a normaliser beside it is refused at load)."""
+    import gymnasium as gym
+
+    from agents import PPOAgent
+    from agents import train as training
+
+    config = training.load_hyperparams()
+    config.update(n_envs=8, n_steps=64, batch_size=128, n_epochs=1, policy_kwargs={"net_arch": [16, 16]},
+                  mixture=[{"share": 1, "keywords": {}}], normalize={"norm_obs": False})
+    config["eval"] = {"every_timesteps": 100_000, "episodes": 2}
+    training.train(config, tmp_path, seed=2, total_timesteps=512, progress_bar=False, verbose=0)
+    assert not (tmp_path / "normalizer.npz").exists()
+    PPOAgent.load(gym.make("DroneRad-v5"), tmp_path)

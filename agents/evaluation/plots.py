@@ -149,6 +149,8 @@ def plot_ranking(path: Path, summaries: Sequence, conditions: Sequence[str], ref
     if overheads:
         axes[1, 0].set_ylabel(f"time over the {reference}'s\n(paired bootstrap 95 %)")
         title = f"Success and search overhead per policy\n(the {reference}: dashed line)"
+    elif any(s.policy == reference for s in summaries):
+        title = f"Success per policy\n(no overhead: no capture shared with the {reference})"
     else:
         title = f"Success per policy\n(no overhead: the {reference} did not run)"
     fig.suptitle(title if len(conditions) < 3 else title.replace("\n", " "), fontsize=11)

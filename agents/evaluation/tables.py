@@ -288,8 +288,8 @@ def run_metadata(protocol: Protocol | None = None, checkpoint: str | Path | None
     """What produced a result: the package version, the git commit (None outside a git
     checkout), the library versions, Python, the platform, the CPU and the SIMD kernels numpy
     dispatches to (Info's flights, and so the agent's, depend on them in the last bit), the time,
-    the protocol, and the PPO row's checkpoint (its folder and the SHA-256 of its ``model.zip``;
-    None where no PPO row ran)."""
+    the protocol, and the PPO row's checkpoint (its folder and the SHA-256 of its files; None
+    where no PPO row ran)."""
     import drone_rad_env
 
     versions = {}
@@ -314,16 +314,18 @@ def run_metadata(protocol: Protocol | None = None, checkpoint: str | Path | None
 
 
 def _checkpoint_record(folder: Path) -> dict[str, Any]:
-    """A checkpoint folder (relative to the package's root where it lies inside it: the shipped
-    one's is the same on every machine) and the SHA-256 of its model (None where there is none:
-    an RLlib run's)."""
-    model = folder / "model.zip"
-    digest = hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None
+    """A checkpoint folder (relative to the package's root where it lies inside it, the shipped
+    one's the same on every machine; else absolute) and the SHA-256 of each of its files that
+    decide the actions (the model, the normaliser, the config with the action layer; those
+    present)."""
+    folder = folder.resolve()
     try:
-        path = folder.resolve().relative_to(Path(__file__).resolve().parents[2]).as_posix()
+        path = folder.relative_to(Path(__file__).resolve().parents[2]).as_posix()
     except ValueError:
         path = str(folder)
-    return {"path": path, "model_sha256": digest}
+    digests = {name: hashlib.sha256((folder / name).read_bytes()).hexdigest()
+               for name in ("model.zip", "normalizer.npz", "config.yml") if (folder / name).is_file()}
+    return {"path": path, "sha256": digests}
 
 
 def cpu_name() -> str | None:
