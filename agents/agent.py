@@ -18,6 +18,7 @@ when loaded) in place of ``model.zip`` and no normaliser (:mod:`agents.rllib`).
 from __future__ import annotations
 
 import os
+import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +30,7 @@ from agents.files import read_yaml
 from drone_rad_env.observation import EPISODE_START
 from agents.guidance import GoalLayer, GuidanceLayer, GuidanceSettings, make_layer
 
-__all__ = ["SHIPPED_CHECKPOINT", "PPOAgent", "Normalizer", "read_run_config", "RUN_FILES", "policy_features"]
+__all__ = ["SHIPPED_CHECKPOINT", "PPOAgent", "Normalizer", "checkpoint_files", "read_run_config", "RUN_FILES", "policy_features"]
 
 SHIPPED_CHECKPOINT = Path(__file__).with_name("checkpoints") / "ppo_dronerad"
 """The checkpoint that ships with the package: ``model.zip``, ``normalizer.npz``, ``config.yml``."""
@@ -140,6 +141,18 @@ def read_run_config(path: Path) -> dict[str, Any]:
     return config
 
 
+def checkpoint_files(path: Path) -> tuple[Path, Path, Path]:
+    """``(run folder, model, normaliser)`` of a checkpoint given as a run folder, its
+    ``model.zip``, or one of its training checkpoints (``RUN/checkpoints/model_<N>_steps.zip``,
+    whose statistics ``model_normalizer_<N>_steps.npz`` lie beside it and whose config is the run's)."""
+    if path.suffix != ".zip":
+        return path, path / "model.zip", path / "normalizer.npz"
+    match = re.fullmatch(r"model_(\d+)_steps\.zip", path.name)
+    if path.parent.name == "checkpoints" and match:
+        return path.parent.parent, path, path.with_name(f"model_normalizer_{match.group(1)}_steps.npz")
+    return path.parent, path, path.parent / "normalizer.npz"
+
+
 class PPOAgent:
     """A trained policy (PPO, or sb3-contrib's RecurrentPPO) with its normaliser and action layer.
 
@@ -168,9 +181,7 @@ class PPOAgent:
         """
         if not isinstance(checkpoint, (str, os.PathLike)):
             raise TypeError(f"checkpoint must be a path (a str or a Path) to a run folder, got {type(checkpoint).__name__}")
-        folder = Path(checkpoint)
-        if folder.suffix == ".zip":
-            folder = folder.parent
+        folder, model_file, normalizer_file = checkpoint_files(Path(checkpoint))
         if not folder.is_dir():
             raise ValueError(f"{folder} is not a run folder of `drone-rad train` (it holds {', '.join(RUN_FILES)})")
         config_path = folder / "config.yml"
@@ -201,17 +212,16 @@ class PPOAgent:
         except ValueError as e:
             raise ValueError(f"{config_path}: {e}") from None
         normalizer = None
-        if not normalize["norm_obs"] and (folder / "normalizer.npz").exists():
-            raise ValueError(f"{folder} holds a normalizer.npz, but its config.yml says the policy was trained on raw "
+        if not normalize["norm_obs"] and normalizer_file.exists():
+            raise ValueError(f"{normalizer_file} is there, but its run's config.yml says the policy was trained on raw "
                              "observations (normalize.norm_obs: false): one of the two is not this run's")
         if normalize["norm_obs"]:
-            path = folder / "normalizer.npz"
-            if not path.exists():
-                raise ValueError(f"{folder} has no normalizer.npz, but its config.yml says the policy was trained on "
+            if not normalizer_file.exists():
+                raise ValueError(f"{normalizer_file} is missing, but its run's config.yml says the policy was trained on "
                                  "normalised observations: without the statistics it would act on the wrong inputs")
-            normalizer = Normalizer.load(path, len(features))
+            normalizer = Normalizer.load(normalizer_file, len(features))
         algorithm = config.get("algorithm", "PPO")
-        model_path = folder / ("rllib_module" if algorithm == "RLlibPPO" else "model.zip")
+        model_path = folder / "rllib_module" if algorithm == "RLlibPPO" else model_file
         model = _load_model(model_path, algorithm)
         expected = (len(features),)
         if model.observation_space.shape != expected:

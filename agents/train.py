@@ -189,10 +189,33 @@ def make_model(config: dict[str, Any], env, seed: int | None, **kwargs):
                            **{key: config[key] for key in _PPO_KEYS}, **kwargs)
 
 
-RUN_OUTPUTS = ("model.zip", "normalizer.npz", "config.yml", "checkpoints/model_*_steps.zip", "eval/evaluations.npz")
+RUN_OUTPUTS = ("model.zip", "normalizer.npz", "config.yml", "checkpoints/model_*_steps.zip",
+               "checkpoints/model_normalizer_*_steps.npz", "eval/evaluations.npz")
 """The files :func:`train` writes into its run folder (glob patterns; TensorBoard's ``tb/`` adds a
 folder a run and is left): an earlier run's that this one has not written again are removed once
 it has trained, so that no checkpoint of another run is left beside this one's."""
+
+
+def save_normalizer(env: VecNormalize, path: str | Path) -> None:
+    """The observation statistics of a training ``env`` as plain arrays (:class:`~agents.agent.Normalizer`)."""
+    stats = env.obs_rms
+    Normalizer(stats.mean.astype(np.float64), stats.var.astype(np.float64), float(env.clip_obs), float(env.epsilon)).save(path)
+
+
+class _RunCheckpoint(CheckpointCallback):
+    """SB3's checkpoints, each with its observation statistics beside it
+    (``model_normalizer_<N>_steps.npz``, plain arrays as the run's own ``normalizer.npz``), so
+    that ``PPOAgent.load(env, "RUN/checkpoints/model_<N>_steps.zip")`` runs a checkpoint as it
+    was (SB3's own ``save_vecnormalize`` pickles the whole wrapper, which loading refuses to
+    unpickle)."""
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.save_freq == 0:
+            env = self.model.get_vec_normalize_env()
+            if env is not None and env.norm_obs:
+                Path(self.save_path).mkdir(parents=True, exist_ok=True)
+                save_normalizer(env, self._checkpoint_path("normalizer_", extension="npz"))
+        return super()._on_step()
 
 
 def final_success_rate(model, env: VecNormalize, eval_env: VecNormalize, episodes: int) -> float:
@@ -271,8 +294,8 @@ def train(
     every = max(every_steps // n_envs, 1)
     evaluation = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=every, log_path=str(run_dir / "eval"),
                               best_model_save_path=None, deterministic=True, verbose=0)
-    callbacks = [CheckpointCallback(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="model",
-                                    save_vecnormalize=False), evaluation]
+    callbacks = [_RunCheckpoint(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="model",
+                                save_vecnormalize=False), evaluation]
     if verbose:
         callbacks.append(_Report(evaluation))
         print(f"training {config.get('algorithm', 'PPO')} for {timesteps} steps ({n_envs} sub-environments), "
@@ -289,9 +312,7 @@ def train(
         print(f"removed {len(stale)} files of an earlier run in {run_dir}/", flush=True)
     model.save(run_dir / "model.zip")
     if env.norm_obs:  # (a run on raw observations has no statistics to load)
-        stats = env.obs_rms
-        Normalizer(stats.mean.astype(np.float64), stats.var.astype(np.float64), float(env.clip_obs), float(env.epsilon)).save(
-            run_dir / "normalizer.npz")
+        save_normalizer(env, run_dir / "normalizer.npz")
     record = dict(config, seed=seed, observed_obstacles=EnvView(env).layout.observed_obstacles, n_timesteps=budget, trained_timesteps=int(model.num_timesteps), wall_time_s=round(wall, 1),
                   steps_per_s=round(model.num_timesteps / wall, 1), eval=dict(eval_settings, every_timesteps=every * n_envs,
                                                                                episodes=episodes),

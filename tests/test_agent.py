@@ -77,7 +77,7 @@ def test_the_agent_refuses_observations_that_are_not_the_environments_own(short_
     # cut short: the guidance (the goal layer) would have fallen back to the acceleration layer
     (lambda run: (run / "config.yml").write_text(_cut_before(run / "config.yml", "guidance:")), r"config.yml lacks \["),
     (lambda run: _edit_config(run, lambda c: c.pop("versions")), r"config.yml lacks \['versions'\]"),
-    (lambda run: _edit_config(run, lambda c: c.update(normalize={"norm_obs": False})), "holds a normalizer.npz, but"),
+    (lambda run: _edit_config(run, lambda c: c.update(normalize={"norm_obs": False})), "normalizer.npz is there, but"),
     (lambda run: _edit_normalizer(run, clip=np.array([10.0, 10.0])), "normalizer.npz: clip must be one number"),
     (lambda run: _edit_normalizer(run, clip=0.0), "normalizer.npz: clip must be positive"),
     (lambda run: _edit_normalizer(run, epsilon=-1.0), "normalizer.npz: .*epsilon non-negative"),

@@ -144,3 +144,32 @@ def test_a_run_on_raw_observations_has_no_normaliser_and_loads(tmp_path):
     training.train(config, tmp_path, seed=2, total_timesteps=512, progress_bar=False, verbose=0)
     assert not (tmp_path / "normalizer.npz").exists()
     PPOAgent.load(gym.make("DroneRad-v5"), tmp_path)
+
+
+def test_a_training_checkpoint_loads_with_its_own_statistics(short_run, tmp_path):
+    """``RUN/checkpoints/model_<N>_steps.zip`` runs as it was: its model, the statistics saved
+    beside it and the run's config (it had neither a config nor statistics it could load)."""
+    import shutil
+
+    import gymnasium as gym
+
+    from agents import PPOAgent
+    from agents.agent import Normalizer
+
+    checkpoints = sorted((short_run / "checkpoints").glob("model_*_steps.zip"))
+    assert len(checkpoints) >= 2, checkpoints
+    first = checkpoints[0]
+    env = gym.make("DroneRad-v5")
+    agent = PPOAgent.load(env, first)
+    size = len(agent.features)
+    own = Normalizer.load(first.with_name(first.name.replace("model_", "model_normalizer_").replace(".zip", ".npz")), size)
+    np.testing.assert_array_equal(agent.normalizer.mean, own.mean)
+    assert not np.array_equal(own.mean, Normalizer.load(short_run / "normalizer.npz", size).mean)  # not the final one's
+    obs, _ = env.reset(seed=0)
+    assert agent.predict(obs)[0].shape == (2,)
+    run = tmp_path / "run"
+    shutil.copytree(short_run, run)
+    copy = run / "checkpoints" / first.name
+    copy.with_name(first.name.replace("model_", "model_normalizer_").replace(".zip", ".npz")).unlink()
+    with pytest.raises(ValueError, match=r"model_normalizer_\d+_steps.npz is missing"):
+        PPOAgent.load(env, copy)

@@ -314,17 +314,20 @@ def run_metadata(protocol: Protocol | None = None, checkpoint: str | Path | None
 
 
 def _checkpoint_record(folder: Path) -> dict[str, Any]:
-    """A checkpoint folder (relative to the package's root where it lies inside it, the shipped
-    one's the same on every machine; else absolute) and the SHA-256 of each of its files that
-    decide the actions (the model, the normaliser, the config with the action layer; those
+    """A checkpoint (relative to the package's root where it lies inside it, the shipped one's
+    the same on every machine; else absolute) and the SHA-256 of each of its files that decide
+    the actions (the model, the normaliser, the run's config with the action layer; those
     present)."""
+    from agents.agent import checkpoint_files
+
     folder = folder.resolve()
     try:
         path = folder.relative_to(Path(__file__).resolve().parents[2]).as_posix()
     except ValueError:
         path = str(folder)
-    digests = {name: hashlib.sha256((folder / name).read_bytes()).hexdigest()
-               for name in ("model.zip", "normalizer.npz", "config.yml") if (folder / name).is_file()}
+    run, model, normalizer = checkpoint_files(folder)  # (a run folder, or one of its checkpoints' models)
+    digests = {file.name: hashlib.sha256(file.read_bytes()).hexdigest()
+               for file in (model, normalizer, run / "config.yml") if file.is_file()}
     return {"path": path, "sha256": digests}
 
 
