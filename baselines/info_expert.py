@@ -5,7 +5,8 @@ candidate points that the drone can reach within one measurement interval by the
 information gain of a reading there (the mutual information between the reading and the
 source's position under the posterior) plus the progress it makes toward the posterior's mass
 (the expected distance to the source shortened, with the spread a reading there would leave
-counted as distance still to go), and flies to the best with the iLQR and its obstacle cost; once the posterior is tight (its 90 %
+counted as distance still to go) and toward the point estimate (as far as the estimate's mode
+holds the posterior's mass), and flies to the best with the iLQR and its obstacle cost; once the posterior is tight (its 90 %
 credible radius within ``tight_radius``) it goes for the estimate like the iLQR expert. It reads
 the whole posterior through the environment's documented interface
 (``env.unwrapped.posterior()``, :class:`~drone_rad_env.Posterior`), as the experts read their
@@ -177,8 +178,13 @@ class CandidateScores(NamedTuple):
     """the posterior's expected distance [m] from the drone."""
     there: np.ndarray
     """the posterior's expected distance [m] from each point."""
+    toward_estimate: np.ndarray
+    """how much nearer [m] to the point estimate each point is than the drone (negative: farther)."""
+    mode_mass: float
+    """the posterior's mass in the estimate's mode."""
     score: np.ndarray
-    """``gain + progress_weight * (here - there - spread_weight * spread)``: the best is flown to."""
+    """``gain + progress_weight * (here - there - spread_weight * spread) + estimate_weight *
+    mode_mass * toward_estimate``: the best is flown to."""
 
 
 class InfoExpert(ILQRExpert):
@@ -194,6 +200,10 @@ class InfoExpert(ILQRExpert):
         spread_weight: metres of distance still to go that a metre of the posterior's spread
             after the reading (:func:`expected_spread`) counts as: where the source is still
             uncertain, the drone is farther from capture than the distance to the mass says.
+        estimate_weight: nats a metre of progress toward the point estimate is worth, times the
+            posterior's mass in the estimate's mode: where one mode holds most of the mass, the
+            way to the source is the way to the estimate, though the credible radius is still too
+            wide to chase it outright.
         tight_radius: a posterior whose 90 % credible radius is within this [m] is chased directly.
         cells: the most probable cells that represent the posterior in the gain's computation.
         **kwargs: the iLQR expert's and the replanning loop's settings.
@@ -204,12 +214,13 @@ class InfoExpert(ILQRExpert):
     """
 
     def __init__(self, env, settings: ILQRSettings | None = None, *, reach: float = 3.0, progress_weight: float = 0.5,
-                 spread_weight: float = 3.0, tight_radius: float = 2.0, cells: int = 48, **kwargs):
+                 spread_weight: float = 3.0, estimate_weight: float = 1.0, tight_radius: float = 2.0, cells: int = 48,
+                 **kwargs):
         super().__init__(env, settings, **kwargs)
-        self.reach, self.progress_weight, self.spread_weight, self.tight_radius = (
+        self.reach, self.progress_weight, self.spread_weight, self.estimate_weight, self.tight_radius = (
             finite_number(value, name, low=0.0) for name, value in (
                 ("reach", reach), ("progress_weight", progress_weight), ("spread_weight", spread_weight),
-                ("tight_radius", tight_radius)))
+                ("estimate_weight", estimate_weight), ("tight_radius", tight_radius)))
         self.cells = integer(cells, "cells", 2)
         angles = np.arange(16) * (2.0 * np.pi / 16)
         ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
@@ -257,8 +268,12 @@ class InfoExpert(ILQRExpert):
         gain, spread = _gain_and_spread(p, _stabilised(rates * dwell), points, True)
         here = (np.linalg.norm(points - position, axis=1) * p).sum()
         there = (np.linalg.norm(points[None] - candidates[:, None], axis=2) * p).sum(axis=1)
-        score = gain + self.progress_weight * (here - there - self.spread_weight * spread)
-        return CandidateScores(candidates, gain, spread, float(here), there, score)
+        estimate = frame.estimate[slot]
+        toward = np.linalg.norm(estimate - position) - np.linalg.norm(candidates - estimate, axis=1)
+        mode_mass = float(frame.mode_mass[slot])
+        score = (gain + self.progress_weight * (here - there - self.spread_weight * spread)
+                 + self.estimate_weight * mode_mass * toward)
+        return CandidateScores(candidates, gain, spread, float(here), there, toward, mode_mass, score)
 
     def _most_informative(self, slot: int, frame: Frame, posterior: Posterior) -> np.ndarray:
         """The goal toward the candidate point of the best score, for one slot."""

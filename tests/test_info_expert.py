@@ -104,7 +104,9 @@ def test_cells_without_mass_change_nothing_even_where_their_weights_underflow():
 def test_the_expert_scores_each_candidate_by_gain_progress_and_the_spread_left():
     env = gym.make("DroneRad-v5")
     shipped = InfoExpert(env)
-    spread_only, gain_only = InfoExpert(env, spread_weight=1e6), InfoExpert(env, progress_weight=0.0)
+    spread_only = InfoExpert(env, spread_weight=1e6, estimate_weight=0.0)
+    gain_only = InfoExpert(env, progress_weight=0.0, estimate_weight=0.0)
+    estimate_only = InfoExpert(env, progress_weight=0.0, estimate_weight=1e6)
     obs, info = env.reset(seed=3)
     torn = 0  # readings where the most informative point is not the one that leaves the least spread
     while True:
@@ -114,7 +116,15 @@ def test_the_expert_scores_each_candidate_by_gain_progress_and_the_spread_left()
             posterior = shipped.view.posterior().row(np.array([0])).row(0)
             ref = shipped.candidate_scores(0, frame, posterior)
             assert np.isfinite(ref.score).all() and len(ref.candidates) == 34
-            np.testing.assert_allclose(ref.score, ref.gain + 0.5 * (ref.here - ref.there - 3.0 * ref.spread), rtol=1e-12)
+            position, estimate = frame.state[0, :2], frame.estimate[0]
+            np.testing.assert_allclose(ref.toward_estimate, np.linalg.norm(estimate - position)
+                                       - np.linalg.norm(ref.candidates - estimate, axis=1), rtol=1e-12, atol=1e-12)
+            assert ref.mode_mass == frame.mode_mass[0] and 0.0 <= ref.mode_mass <= 1.0
+            np.testing.assert_allclose(ref.score, ref.gain + 0.5 * (ref.here - ref.there - 3.0 * ref.spread)
+                                       + 1.0 * ref.mode_mass * ref.toward_estimate, rtol=1e-12)
+            if ref.mode_mass > 1e-3:  # the estimate's own point is among the candidates (moved clear if needed)
+                best = estimate_only.candidate_scores(0, frame, posterior)
+                assert np.argmax(best.score) == np.argmax(ref.toward_estimate)
             assert np.argmax(spread_only.candidate_scores(0, frame, posterior).score) == np.argmin(ref.spread)
             assert np.argmax(gain_only.candidate_scores(0, frame, posterior).score) == np.argmax(ref.gain)
             torn += np.argmax(ref.gain) != np.argmin(ref.spread)

@@ -183,7 +183,7 @@ def test_bad_arguments_raise_value_errors_that_name_them():
         ILQRExpert(env, settings=ILQRSettings.paper_high_cost(dt=0.05))  # shorter than one control period
     with pytest.raises(ValueError, match="DroneRad"):
         PDExpert(gym.make("CartPole-v1"))
-    for name in ("reach", "progress_weight", "spread_weight", "tight_radius"):
+    for name in ("reach", "progress_weight", "spread_weight", "estimate_weight", "tight_radius"):
         with pytest.raises(ValueError, match=name):
             InfoExpert(env, **{name: -1.0})
         assert getattr(InfoExpert(env, **{name: np.float32(0.5)}), name) == 0.5  # numpy's numbers are numbers
