@@ -95,16 +95,16 @@ def test_the_belief_floor_is_timed_on_its_problems():
 
 
 def test_the_endgames_misses_are_drones_at_a_wrong_estimate_for_more_than_a_reading():
-    """benchmarks/endgame.py: Info on 20 of the suite's `default` scenes reaches a wrong estimate
-    in some of them (a third of the suite's), and never in a way the env would have captured: at
+    """benchmarks/endgame.py: Info on 40 of the suite's `default` scenes reaches a wrong estimate
+    in some of them (a fifth of the suite's), and never in a way the env would have captured: at
     every miss the drone is farther than the capture radius from the source, and the capture
     comes more than a measurement interval later."""
     spec = importlib.util.spec_from_file_location("endgame", Path(__file__).parents[1] / "benchmarks" / "endgame.py")
     endgame = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(endgame)
-    flights = endgame.fly_with_misses("DroneRad-v5", {}, "Info", 1_000_000, 20)
+    flights = endgame.fly_with_misses("DroneRad-v5", {}, "Info", 1_000_000, 40)
     missed = ~np.isnan(flights["miss"])
-    assert flights["captured"].all() and 0 < missed.sum() < 20
+    assert flights["captured"].all() and 0 < missed.sum() < 40
     assert (flights["distance"][missed] > flights["capture_radius"]).all()
     assert (flights["time"][missed] - flights["miss"][missed] > flights["interval"]).all()
     assert np.isnan(flights["error"][~missed]).all() and (flights["error"][missed] >= 0).all()
