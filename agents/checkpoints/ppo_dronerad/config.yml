@@ -54,8 +54,8 @@ env_id: DroneRad-v5
 seed: 0
 observed_obstacles: 4
 trained_timesteps: 360448
-wall_time_s: 1175.3
-steps_per_s: 306.7
+wall_time_s: 1179.1
+steps_per_s: 305.7
 versions:
   drone-rad: 0.2.0
   gymnasium: 1.4.0
@@ -63,6 +63,7 @@ versions:
   numpy: 2.4.6
   stable-baselines3: 2.9.2
   torch: 2.13.0+cpu
+final_success_rate: 1.0
 eval_success_rate:
 - 1.0
 - 1.0
