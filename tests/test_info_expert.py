@@ -151,6 +151,16 @@ def test_information_seeking_expert_measures_where_the_posterior_is_uncertain_th
     assert all(np.isnan(g) for g in chased)  # and chased a tight posterior without weighing information
 
 
+def test_leaning_toward_the_estimate_is_faster_where_the_estimate_is_right_early():
+    """With noiseless readings the estimate is the source within a few readings: weighing the
+    progress toward it (``estimate_weight``) reaches the source sooner than Info without it (on
+    500 such scenes, 0.21 s sooner on average; here 48)."""
+    leaning, causes = run_batch(InfoExpert, 48, 4_200_000, noise="none")
+    without, _ = run_batch(lambda env: InfoExpert(env, estimate_weight=0.0), 48, 4_200_000, noise="none")
+    assert np.isfinite(leaning).all() and np.isfinite(without).all(), list(causes)
+    assert np.mean(leaning) < np.mean(without) - 0.1
+
+
 @pytest.mark.parametrize("tier", ["default", "weak", "shielded", "cluttered"])
 def test_information_seeking_expert_and_oracle_capture_in_every_tier(tier):
     oracle, _ = run_batch(OracleExpert, 16, 4_000_000, tier=tier)
