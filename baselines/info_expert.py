@@ -203,7 +203,8 @@ class InfoExpert(ILQRExpert):
         estimate_weight: nats a metre of progress toward the point estimate is worth, times the
             posterior's mass in the estimate's mode: where one mode holds most of the mass, the
             way to the source is the way to the estimate, though the credible radius is still too
-            wide to chase it outright.
+            wide to chase it outright. It pays where the estimate is right early (noiseless
+            readings); on noisy scenes its gain is within their chance (README, "What the tiers show").
         tight_radius: a posterior whose 90 % credible radius is within this [m] is chased directly.
         cells: the most probable cells that represent the posterior in the gain's computation.
         **kwargs: the iLQR expert's and the replanning loop's settings.
