@@ -142,10 +142,20 @@ class BeliefSettings:
                 object.__setattr__(self, f.name, int(getattr(self, f.name)) if f.name == "max_iterations"
                                    else float(getattr(self, f.name)))
 
-    def prior_strength_range(self, strength_range: tuple[float, float]) -> tuple[float, float]:
-        """The strength prior's support for an environment whose sources lie in ``strength_range``."""
+    def prior_strength_range(self, strength_range: tuple[float, float], name: str = "strength_range") -> tuple[float, float]:
+        """The strength prior's support for an environment whose sources lie in ``strength_range``.
+
+        Raises:
+            ValueError: the widened range is not positive normal floats, finite (the kernels take
+                their logarithms); the message calls the range ``name``.
+        """
         low, high = strength_range
-        return low / self.strength_margin, high * self.strength_margin
+        wide_low, wide_high = low / self.strength_margin, high * self.strength_margin
+        if not (wide_low >= sys.float_info.min and math.isfinite(wide_high)):
+            raise ValueError(f"{name} {tuple(strength_range)!r} widened by the belief's strength_margin "
+                             f"({self.strength_margin!r}) is ({wide_low!r}, {wide_high!r}): it must stay positive normal "
+                             "floats, finite")
+        return wide_low, wide_high
 
 
 # The per-problem constants the kernels read, by column of one row per problem.
@@ -1833,11 +1843,7 @@ def estimate_sources(
     if np.isinf(readings).any() or np.isinf(positions).any():  # NaN marks a missing reading; infinity is no reading
         raise ValueError("readings and positions must be finite (NaN marks a missing reading), got an infinity")
     low, high = number_range(strength_range, "strength_range", positive=True)
-    wide_low, wide_high = settings.prior_strength_range((low, high))
-    if not (wide_low >= sys.float_info.min and math.isfinite(wide_high)):  # the kernels take their logarithms
-        raise ValueError(f"strength_range {strength_range!r} widened by the prior's strength_margin "
-                         f"({settings.strength_margin}) is ({wide_low!r}, {wide_high!r}): it must stay positive normal "
-                         "floats, finite")
+    settings.prior_strength_range((low, high))  # validates the widened range
     arena = _arena_rows(arena, n_problems, settings.grid)
     diagonal = np.hypot(arena[:, 1] - arena[:, 0], arena[:, 2])
     if (min_distance > diagonal).any():

@@ -186,6 +186,8 @@ class DroneRadConfig:
             raise ValueError(f"noise must be one of {NOISE_MODELS}, got {self.noise!r}")
         attenuation_range(self.attenuation)  # validates
         put("source_strength", number_range(self.source_strength, "source_strength", positive=True))
+        if isinstance(self.belief, BeliefSettings):  # (its type is checked below)
+            self.belief.prior_strength_range(self.source_strength, "source_strength")  # validates the belief's prior
         put("background", number_range(self.background, "background", positive=False))
         put("min_obstacles", integer(self.min_obstacles, "min_obstacles", 0))
         put("max_obstacles", integer(self.max_obstacles, "max_obstacles", 0))
@@ -304,7 +306,7 @@ class DroneRadConfig:
             except ValueError as e:
                 raise ValueError(f"the preset {self.scenario!r} does not fit arena {self.arena}: {e}") from None
         low, high = self.mu_range
-        return preset.with_attenuation(0.5 * (low + high)) if high > 0 else preset
+        return preset.with_attenuation(0.5 * low + 0.5 * high) if high > 0 else preset  # (halves: no overflow)
 
     def as_dict(self) -> dict[str, Any]:
         """A plain-data view (for records and ``spec.to_json``)."""

@@ -35,15 +35,25 @@ def _check_actions(action, shape: tuple[int, ...], name: str = "action") -> np.n
     array = np.asarray(action) if not isinstance(action, np.ndarray) else action
     if array.dtype.kind not in "fiu":  # booleans, complex numbers, strings and objects are not actions
         raise ValueError(f"{name} must be real numbers with shape {shape}, got {action!r} (dtype {array.dtype})")
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
     array = np.ascontiguousarray(array, dtype=np.float64)  # (a strided or read-only array would compile another kernel)
     if not array.flags.writeable:
         array = array.copy()
-    if array.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
     # (the scalar env's two numbers checked as floats: the array check costs more than its step's Python)
     if not (math.isfinite(array[0]) and math.isfinite(array[1]) if shape == (2,) else np.isfinite(array).all()):
         raise ValueError(f"{name} must be finite, got {array}")
     return array
+
+
+def _seed_value(seed, name: str = "seed") -> int | None:
+    """``seed`` as a Python int (or None), or a ``ValueError``: a seed is None or a non-negative
+    integer (Gymnasium's rule; numpy's integers are taken too)."""
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"{name} must be None or a non-negative integer, got {seed!r}")
+    return int(seed)
 
 
 def _pairs_shape(value, name: str) -> tuple[int, ...]:
@@ -375,7 +385,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         requested = self._requested(options, 1)  # before seeding: a refused reset changes nothing
-        super().reset(seed=seed)
+        super().reset(seed=_seed_value(seed))
         sim = self._sim
         if seed is not None or sim.streams.generators[0] is not self.np_random:
             sim.streams.seed(slice(None), [self.np_random])
@@ -502,8 +512,9 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         if isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
                 raise ValueError(f"reset got {len(seed)} seeds for {self.num_envs} environments")
-            seeds = list(seed)
+            seeds = [_seed_value(value, f"seed[{i}]") for i, value in enumerate(seed)]  # every one, reset or not
         else:
+            seed = _seed_value(seed)
             super().reset(seed=seed)
             seeds = [None if seed is None else seed + i for i in range(self.num_envs)]
         sim = self._sim

@@ -218,7 +218,7 @@ class ObservationLayout:
     def decode(self, observation: np.ndarray) -> DecodedObservation:
         """Physical quantities from observations ``[..., D]`` (the inverse of :func:`encode`)."""
         obs = np.asarray(observation, dtype=np.float64)
-        if obs.shape[-1] != self.size:
+        if obs.ndim == 0 or obs.shape[-1] != self.size:
             raise ValueError(f"observations must have {self.size} features, got shape {obs.shape}")
         k = self.observed_obstacles
         lead = obs.shape[:-1]

@@ -70,6 +70,8 @@ BAD_VALUES = [
     ("max_episode_steps", 0, "max_episode_steps must be an integer >= 1"),
     ("max_episode_steps", 10.0, "max_episode_steps"),
     ("belief", {}, "belief must be a BeliefSettings"),
+    ("belief", BeliefSettings(strength_margin=1e306), r"source_strength \(5000.0, 50000.0\) widened by the belief's strength_margin .* inf"),
+    ("source_strength", (3e-308, 1e-300), r"source_strength .* widened by the belief's strength_margin \(2.0\) .* positive normal"),
     ("min_distance", 0.0, "min_distance must be a finite positive"),
     ("min_distance", 20.0, r"min_distance 20.0 is larger than the arena \(its diagonal is 18.0"),  # as estimate_sources says
     ("min_distance", 1e300, "min_distance 1e\\+300 is larger than the arena"),
@@ -174,6 +176,8 @@ def test_presets_take_the_attenuations_middle():
     config = DroneRadConfig.from_keywords(scenario="paper_obstacle", attenuation=(1.0, 3.0))
     assert config.fixed_scenario().obstacles[0].mu == 2.0
     assert DroneRadConfig.from_keywords(scenario="paper_obstacle").fixed_scenario().obstacles[0].mu == 0.0
+    huge = DroneRadConfig.from_keywords(scenario="paper_obstacle", attenuation=(1e308, 1.7e308))  # (their sum overflows)
+    assert huge.fixed_scenario().obstacles[0].mu == 1.35e308
     given = Scenario(source=(3.0, 4.0), obstacles=((1.0, 1.0, 0.5, 2.0),))
     assert DroneRadConfig.from_keywords(scenario=given, attenuation=False).fixed_scenario() is given
 

@@ -333,6 +333,45 @@ def test_bad_vector_actions_raise_and_leave_the_env_usable(actions):
     assert data_equivalence(envs.step(good), reference.step(good), exact=True)
 
 
+def test_an_action_s_wrong_shape_is_named_as_given():
+    env = gym.make("DroneRad-v5")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action must have shape \(2,\), got \(\)"):
+        env.step(0.5)
+    envs = DroneRadVectorEnv(3)
+    envs.reset(seed=0)
+    with pytest.raises(ValueError, match=r"shape \(3, 2\), got \(\)"):
+        envs.step(0.5)
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, True, "3", np.float64(2.0)], ids=repr)
+def test_a_bad_seed_is_refused_by_name_and_changes_nothing(seed):
+    """A seed is None or a non-negative integer; any other is a ``ValueError`` (not Gymnasium's own
+    error type), in a list too, for every row whether the reset starts it or not."""
+    env, reference = gym.make("DroneRad-v5"), gym.make("DroneRad-v5")
+    env.reset(seed=1)
+    reference.reset(seed=1)
+    with pytest.raises(ValueError, match="seed must be None or a non-negative integer"):
+        env.reset(seed=seed)
+    assert data_equivalence(env.reset(), reference.reset(), exact=True)
+    envs, reference = DroneRadVectorEnv(3), DroneRadVectorEnv(3)
+    envs.reset(seed=1)
+    reference.reset(seed=1)
+    with pytest.raises(ValueError, match=r"seed\[2\] must be None or a non-negative integer"):
+        envs.reset(seed=[1, 2, seed], options={"reset_mask": np.array([True, False, False])})
+    with pytest.raises(ValueError, match="seed must be None"):
+        envs.reset(seed=seed)
+    assert data_equivalence(envs.reset(), reference.reset(), exact=True)
+
+
+def test_numpy_integer_seeds_are_seeds():
+    ours, python = gym.make("DroneRad-v5"), gym.make("DroneRad-v5")
+    assert data_equivalence(ours.reset(seed=np.int64(7)), python.reset(seed=7), exact=True)
+    envs, reference = DroneRadVectorEnv(2), DroneRadVectorEnv(2)
+    assert data_equivalence(envs.reset(seed=np.uint8(7)), reference.reset(seed=7), exact=True)
+    assert data_equivalence(envs.reset(seed=[np.int32(3), None]), reference.reset(seed=[3, None]), exact=True)
+
+
 def test_a_refused_reset_does_not_reseed():
     env, reference = gym.make("DroneRad-v5"), gym.make("DroneRad-v5")
     env.reset(seed=1)

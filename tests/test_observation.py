@@ -182,6 +182,13 @@ def test_check_refuses_short_nan_and_foreign_observations(change, match):
         layout.check(change(obs), what="actions")
 
 
+@pytest.mark.parametrize("observation", [np.float64(1.0), np.zeros(48), np.zeros((2, 50))], ids=lambda o: str(np.shape(o)))
+def test_decode_refuses_a_wrong_shape_by_name(observation):
+    layout = gym.make("DroneRad-v5").unwrapped.layout
+    with pytest.raises(ValueError, match=r"observations must have 49 features, got shape"):
+        layout.decode(observation)
+
+
 def test_a_dense_shield_and_a_large_obstacle_are_observed_as_they_are():
     # mu was clipped at 10 /m (lead's is some 120 /m at 662 keV) and the radius at 10 m: the experts read
     # the true scene, a policy saw another one
