@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 
 from agents.files import read_yaml
+from drone_rad_env import ENV_IDS, DroneRadConfig
+from drone_rad_env.config import POLICY_FIELDS
 from drone_rad_env.observation import EPISODE_START
 from agents.guidance import GoalLayer, GuidanceLayer, GuidanceSettings, make_layer
 
@@ -153,6 +155,33 @@ def checkpoint_files(path: Path) -> tuple[Path, Path, Path]:
     return path.parent, path, path.parent / "normalizer.npz"
 
 
+def _check_trained_environment(config: dict[str, Any], config_path: Path, env_config: DroneRadConfig) -> None:
+    """A ``ValueError`` where a run was trained on another environment than ``env_config``'s: an id
+    of another version (its observations or dynamics differ: the README's Version History), or
+    keywords (``env_kwargs`` and each mixture group's) that differ from it in a setting a policy
+    flies by (:data:`~drone_rad_env.config.POLICY_FIELDS`). Scene settings (tier, strength,
+    obstacles ...) may differ: a policy is flown on other conditions than it was trained on."""
+    env_id = config.get("env_id")
+    if env_id is not None and env_id not in ENV_IDS:
+        raise ValueError(f"{config_path}: the run was trained on {env_id!r}, not one of this version's environments "
+                         f"{list(ENV_IDS)}: its observations or dynamics differ (the README's Version History); "
+                         "train it again")
+    common = config.get("env_kwargs") or {}
+    groups = [m.get("keywords") or {} for m in config.get("mixture") or [] if isinstance(m, dict)] or [{}]
+    for keywords in groups:
+        if not (isinstance(common, dict) and isinstance(keywords, dict)):
+            raise ValueError(f"{config_path}: env_kwargs and each mixture group's keywords must be mappings")
+        try:
+            trained = DroneRadConfig.from_keywords(**{**common, **keywords})
+        except ValueError as e:
+            raise ValueError(f"{config_path}: the environment it records is not one: {e}") from None
+        for name in POLICY_FIELDS:
+            if getattr(trained, name) != getattr(env_config, name):
+                raise ValueError(f"{config_path}: the policy was trained with {name}={getattr(trained, name)!r}, the "
+                                 f"environment has {name}={getattr(env_config, name)!r}: make the environment with the "
+                                 "run's settings, or train on this one")
+
+
 class PPOAgent:
     """A trained policy (PPO, or sb3-contrib's RecurrentPPO) with its normaliser and action layer.
 
@@ -203,6 +232,7 @@ class PPOAgent:
         if slots != layer.layout.observed_obstacles:
             raise ValueError(f"{folder} was trained with observed_obstacles={slots}, the environment observes "
                              f"{layer.layout.observed_obstacles}: make the environment with observed_obstacles={slots}")
+        _check_trained_environment(config, config_path, layer.config)
         try:
             features = policy_features(layer.layout, config.get("observation", "all"))
         except ValueError as e:

@@ -73,6 +73,15 @@ far finer than the drone's fastest motion needs (the kernels hold the count as a
 constant, and a count beyond 2^53 would not survive the round trip)."""
 
 
+POLICY_FIELDS = ("params", "control_period", "physics_substeps", "measurement_interval", "max_episode_steps",
+                 "min_distance", "capture_radius", "capture_speed", "observed_obstacles", "belief")
+"""The settings a policy built on an environment flies by (its drone, timing, observation slots
+and belief); the others draw the scenes (tier, strength, background, obstacles, arena, noise),
+score them (reward weights) or package the observation (``observation``: the flat vector alone or
+in a dict, from which a policy takes ``obs["features"]``), and the observation and the known scene
+carry the scene row by row. The sub-environments of one batch must agree on these."""
+
+
 def _check_readings_reach(strength: float, background: float, min_distance: float, what: str) -> None:
     """A ``ValueError`` if a source of ``strength`` [cps m^2] over ``background`` [cps] could give
     readings above the belief's :data:`~drone_rad_env.belief.MAX_READING` (at the stand-off
@@ -237,7 +246,10 @@ class DroneRadConfig:
             _check_readings_reach(self.source_strength[1], self.background[1], self.min_distance,
                                   f"source_strength up to {self.source_strength[1]!r} cps m^2 over a background up to "
                                   f"{self.background[1]!r} cps")
-        self.generator  # validates the generator's own constraints (e.g. the arena's size)
+        try:
+            self.generator  # validates the generator's own constraints (every env holds one, a preset's too)
+        except ValueError as e:  # (the only generator setting not checked above is the arena)
+            raise ValueError(f"arena {self.arena} does not fit the scene generator: {e}") from None
 
     @classmethod
     def from_keywords(cls, **keywords: Any) -> DroneRadConfig:

@@ -26,9 +26,10 @@ import numpy as np
 from numba import njit
 
 from drone_rad_env import belief as _belief
-from drone_rad_env.observation import (D_ANGULAR_RATE, D_BACKGROUND, D_ESTIMATE, D_MODE_MASS, D_PHASE, D_RADIUS, D_READING,
-                                       D_RELIABLE, D_SECOND, D_SECOND_MASS, D_STD, D_THETA, D_TIME_LEFT, D_VELOCITY, D_WALLS,
-                                       EPISODE_START, LENGTH_SCALE)
+from drone_rad_env.config import POLICY_FIELDS
+from drone_rad_env.observation import (D_ANGULAR_RATE, D_BACKGROUND, D_ESTIMATE, D_MODE_MASS, D_OBSTACLES, D_PHASE,
+                                       D_RADIUS, D_READING, D_RELIABLE, D_SECOND, D_SECOND_MASS, D_STD, D_THETA, D_TIME_LEFT,
+                                       D_VELOCITY, D_WALLS, EPISODE_START, LENGTH_SCALE)
 
 __all__ = ["KnownScene", "Posterior", "Frame", "EnvView"]
 
@@ -161,7 +162,7 @@ class Frame:
         if np.shape(scene.arena) != (n, 3):
             raise ValueError(f"the known scene's arena must be [{n}, 3] (x_min, x_max, ceiling), got {np.shape(scene.arena)}")
         d = layout.decode_packed(obs)
-        _check_scene(d, scene)
+        _check_scene(d, scene, layout.observed_obstacles)
         state, bounds, estimate, second_mode = np.empty((n, 6)), np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2))
         _place(d, scene.arena, state, bounds, estimate, second_mode)
         return cls(
@@ -177,24 +178,37 @@ class Frame:
         return Frame(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
 
-def _check_scene(decoded: np.ndarray, scene: KnownScene) -> None:
+def _check_scene(decoded: np.ndarray, scene: KnownScene, slots: int) -> None:
     """A ``ValueError`` where an observation row does not show its row's known scene (its
-    background, or its wall distances against the arena's width): an observation of another
-    environment, which a policy built on this one would fly into that one's obstacles."""
+    background, its wall distances against the arena's width, or its obstacle slots against the
+    scene's obstacles): an observation of another environment, which a policy built on this one
+    would fly into that one's obstacles."""
     background = np.ascontiguousarray(scene.background, dtype=np.float64)
-    i = _first_foreign_row(decoded, background, np.ascontiguousarray(scene.arena, dtype=np.float64))
+    i = _first_foreign_row(decoded, background, np.ascontiguousarray(scene.arena, dtype=np.float64),
+                           np.ascontiguousarray(scene.obstacles, dtype=np.float64), slots)
     if i >= 0:
         walls, width = decoded[:, D_WALLS : D_WALLS + 2], scene.arena[:, 1] - scene.arena[:, 0]
+        present = int(decoded[i, D_OBSTACLES + 4 * slots : D_OBSTACLES + 5 * slots].sum())
         raise ValueError(f"observation row {i} is not of this environment's scene: it shows a background of "
-                         f"{decoded[i, D_BACKGROUND]:.6g} cps and walls {walls[i].sum():.6g} m apart, the scene has "
-                         f"{background[i]:.6g} cps and {width[i]:.6g} m; a policy flies the environment it was built on")
+                         f"{decoded[i, D_BACKGROUND]:.6g} cps, walls {walls[i].sum():.6g} m apart and {present} obstacle "
+                         f"slot(s) filled, the scene has {background[i]:.6g} cps, {width[i]:.6g} m and "
+                         f"{int((scene.obstacles[i, :, 2] > 0).sum())} obstacle(s) (the slots must show the nearest of "
+                         "them); a policy flies the environment it was built on")
 
 
 @njit(cache=True)
-def _first_foreign_row(decoded, background, arena):
-    """The first row of decoded observations whose background or walls (where they are not
-    clipped) do not match its known scene, -1 if none (:func:`_check_scene`'s test, compiled:
-    as array operations it cost an expert's step a third of its time)."""
+def _close(a, b):
+    return abs(a - b) <= 1e-3 * (1.0 + abs(b))
+
+
+@njit(cache=True)
+def _first_foreign_row(decoded, background, arena, obstacles, slots):
+    """The first row of decoded observations whose background, walls or obstacle slots (where
+    they are not clipped) do not match its known scene, -1 if none (:func:`_check_scene`'s test,
+    compiled: as array operations it cost an expert's step a third of its time). Every filled
+    slot must show one of the scene's obstacles (its position from the drone's, its radius and
+    its ``mu``), and as many slots must be filled as the scene has obstacles, up to ``slots``."""
+    clipped = 2.99 * LENGTH_SCALE  # (a slot's offsets and radius are clipped at 3 units)
     for i in range(decoded.shape[0]):
         b, width = background[i], arena[i, 1] - arena[i, 0]
         left, right = decoded[i, D_WALLS], decoded[i, D_WALLS + 1]
@@ -202,6 +216,30 @@ def _first_foreign_row(decoded, background, arena):
             and left < 4.99 * LENGTH_SCALE and right < 4.99 * LENGTH_SCALE  # (not clipped)
         if (abs(decoded[i, D_BACKGROUND] - b) > 1e-4 * (1.0 + b) and b < 1e11) \
                 or (inside and abs(left + right - width) > 1e-3 * (1.0 + width)):
+            return i
+        known = 0
+        for j in range(obstacles.shape[1]):
+            if obstacles[i, j, 2] > 0.0:
+                known += 1
+        filled = 0
+        x, y = arena[i, 0] + left, decoded[i, D_WALLS + 2]
+        for s in range(slots):
+            if decoded[i, D_OBSTACLES + 4 * slots + s] < 0.5:
+                continue
+            filled += 1
+            dx, dy = decoded[i, D_OBSTACLES + 4 * s], decoded[i, D_OBSTACLES + 4 * s + 1]
+            radius, mu = decoded[i, D_OBSTACLES + 4 * s + 2], decoded[i, D_OBSTACLES + 4 * s + 3]
+            where = inside and abs(dx) < clipped and abs(dy) < clipped
+            shown = False
+            for j in range(obstacles.shape[1]):
+                ob = obstacles[i, j]
+                if ob[2] > 0.0 and (not where or (_close(x + dx, ob[0]) and _close(y + dy, ob[1]))) \
+                        and (radius >= clipped or _close(radius, ob[2])) and (mu >= 9.7e3 or _close(mu, ob[3])):
+                    shown = True
+                    break
+            if not shown:
+                return i
+        if filled != min(known, slots):
             return i
     return -1
 
@@ -223,6 +261,20 @@ def _place(decoded, arena, state, bounds, estimate, second_mode):
             second_mode[i, 0], second_mode[i, 1] = x + decoded[i, D_SECOND], y + decoded[i, D_SECOND + 1]
         else:
             second_mode[i, 0], second_mode[i, 1] = estimate[i, 0], estimate[i, 1]
+
+
+def _check_alike(configs) -> None:
+    """A ``ValueError`` naming the first sub-environment of a batch whose configuration differs
+    from the first one's in a setting a policy flies by (:data:`~drone_rad_env.config.POLICY_FIELDS`):
+    a policy built on the batch reads the first one's, and would fly the others by it. They may
+    differ in their scenes (tier, strength, background, obstacles, arena)."""
+    first = configs[0]
+    for i, config in enumerate(configs):
+        for name in POLICY_FIELDS:
+            if getattr(config, name) != getattr(first, name):
+                raise ValueError(f"sub-environment {i}'s {name} is {getattr(config, name)!r}, sub-environment 0's "
+                                 f"{getattr(first, name)!r}: a policy flies one drone, timing, observation slots and belief; "
+                                 "the sub-environments of one batch may differ only in their scenes")
 
 
 class EnvView:
@@ -248,6 +300,9 @@ class EnvView:
                 hint = ('; for a batch, gym.make_vec("DroneRad-v5", n, vectorization_mode="vector_entry_point") (the '
                         "DroneRad vector env) or an SB3 VecEnv of DroneRad envs, not gymnasium's sync or async vector env")
             raise ValueError(f"a DroneRad environment is needed, got {env!r}{hint}") from None
+        if self._vec:
+            _check_alike(env.get_attr("config"))
+
 
     def _call(self, method: str, concatenate):
         if self._vec:

@@ -85,6 +85,12 @@ def test_the_agent_refuses_observations_that_are_not_the_environments_own(short_
     (lambda run: _edit_normalizer(run, epsilon=0.0, var=lambda var: np.where(np.arange(len(var)) == 2, 0.0, var)),
      "normalizer.npz: var \\+ epsilon"),
     (lambda run: _edit_normalizer(run, var=lambda var: var[:-1]), "normalizer.npz holds statistics of"),
+    (lambda run: _edit_config(run, lambda c: c.update(env_id="DroneRad-v4")), "trained on 'DroneRad-v4', not one of this version's"),
+    (lambda run: _edit_config(run, lambda c: c.update(env_id="CartPole-v1")), "trained on 'CartPole-v1'"),
+    (lambda run: _edit_config(run, lambda c: c.update(env_kwargs={"measurement_interval": 0.5, "control_period": 0.05})),
+     r"trained with control_period=0.05, the environment has control_period=0.1"),
+    (lambda run: _edit_config(run, lambda c: c.update(mixture=[{"share": 1.0, "keywords": {"capture_radius": 0.2}}])),
+     r"trained with capture_radius=0.2"),
 ])
 def test_a_damaged_checkpoint_is_refused_naming_the_file(short_run, tmp_path, damage, match):
     run = tmp_path / "run"

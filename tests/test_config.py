@@ -65,6 +65,7 @@ BAD_VALUES = [
     ("capture_speed", math.inf, "capture_speed"),
     ("arena", (0.0, 1.0, 2.0), "arena must be a Arena"),
     ("arena", Arena(0.0, 1.5, 10.0), "arena .* too small"),
+    ("arena", Arena(0.0, 30.0, 3.0), r"arena .* does not fit the scene generator: .*start_height_range \(1.0, 3.0\)"),
     ("arena", Arena(-100.0, 100.0, 10.0), "arena is 200 m wide and 10 m high; the observation encodes arenas of at most 30 m"),
     ("arena", Arena(0.0, 10.0, 31.0), "arena is 10 m wide and 31 m high"),
     ("max_episode_steps", 0, "max_episode_steps must be an integer >= 1"),

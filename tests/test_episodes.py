@@ -2,11 +2,12 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from agents.evaluation import Chunk, load_protocol, merge_records, plan_chunks, run_chunk
 from baselines import ILQRExpert, PDExpert
-from helpers import WrongShape, _record
+from helpers import Hover, WrongShape, _record
 
 
 def test_records_compare_every_field_but_the_wall_time_and_nan_equals_nan():
@@ -54,3 +55,17 @@ def test_every_policy_flies_the_same_scenes():
 def test_a_policy_returning_actions_of_the_wrong_shape_is_named():
     with pytest.raises(ValueError, match=r"policy 'mine:wrong' returned actions of shape \(2, 3\).*\[n, 2\]"):
         run_chunk(Chunk("default", {}, "mine:wrong", 1_000_000, 2), WrongShape)
+
+
+class NotFinite(Hover):
+    """A user's policy whose last row's action is NaN."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        action = np.zeros((len(observation), 2))
+        action[-1, 1] = np.nan
+        return action, state
+
+
+def test_a_policy_returning_a_non_finite_action_is_named():
+    with pytest.raises(ValueError, match=r"policy 'mine:nan' returned a non-finite action \[0.0, nan\] for observation row 1"):
+        run_chunk(Chunk("default", {}, "mine:nan", 1_000_000, 2), NotFinite)

@@ -160,3 +160,42 @@ def test_an_expert_refuses_the_observation_of_another_environment():
     foreign, _ = wide.reset(seed=100)
     with pytest.raises(ValueError, match="walls 20 m apart"):
         ILQRExpert(built_on).predict(foreign)
+
+
+def test_another_environment_s_observation_is_refused_by_its_obstacles_alone():
+    """Two envs alike in background and arena, each with four obstacles: the obstacle slots tell
+    one's observation from the other's (every slot must show one of the scene's obstacles, and as
+    many slots must be filled as it has), and each env's own observations pass, step after step."""
+    from baselines import ILQRExpert
+
+    keywords = dict(background=(50.0, 50.0), min_obstacles=4, max_obstacles=4)
+    built_on, other = gym.make("DroneRad-v5", **keywords), gym.make("DroneRad-v5", **keywords)
+    own, _ = built_on.reset(seed=1)
+    foreign, _ = other.reset(seed=2)
+    expert = ILQRExpert(built_on)
+    with pytest.raises(ValueError, match=r"not of this environment's scene: .*4 obstacle slot\(s\) filled"):
+        expert.predict(foreign)
+    for _ in range(40):
+        action, _ = expert.predict(own)
+        own, _, terminated, truncated, _ = built_on.step(action)
+        if terminated or truncated:
+            break
+    fewer = gym.make("DroneRad-v5", background=(50.0, 50.0), min_obstacles=2, max_obstacles=2)
+    foreign, _ = fewer.reset(seed=1)
+    with pytest.raises(ValueError, match="2 obstacle slot"):
+        expert.predict(foreign)
+
+
+def test_a_batch_whose_sub_environments_fly_differently_is_refused_by_name():
+    """A policy built on an SB3 VecEnv reads one configuration: sub-environments that differ in a
+    setting it flies by are refused, naming it; sub-environments of other tiers (other scenes) are not."""
+    from baselines import ILQRExpert, PDExpert
+
+    mixed = DummyVecEnv([lambda: gym.make("DroneRad-v5"), lambda: gym.make("DroneRad-v5", control_period=0.05)])
+    with pytest.raises(ValueError, match=r"sub-environment 1's control_period is 0.05, sub-environment 0's 0.1"):
+        PDExpert(mixed)
+    tiers = DummyVecEnv([lambda: gym.make("DroneRad-v5"), lambda: gym.make("DroneRad-v5", tier="cluttered"),
+                         lambda: gym.make("DroneRad-v5", tier="weak", noise="none")])
+    expert = ILQRExpert(tiers)
+    action, _ = expert.predict(tiers.reset())
+    assert action.shape == (3, 2)

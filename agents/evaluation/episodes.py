@@ -399,7 +399,12 @@ def _actions(action, n: int, spec: str) -> np.ndarray:
     if array.shape != (n, 2):
         raise ValueError(f"policy {spec!r} returned actions of shape {array.shape} for {n} observations; "
                          f"predict() must return one action per observation row, shape [n, 2] = ({n}, 2)")
-    return array.astype(np.float64)
+    array = array.astype(np.float64)
+    if not np.isfinite(array).all():
+        row = int(np.flatnonzero(~np.isfinite(array).all(axis=1))[0])
+        raise ValueError(f"policy {spec!r} returned a non-finite action {array[row].tolist()} for observation row {row}; "
+                         "actions must be finite numbers in [-1, 1]")
+    return array
 
 
 class _Recorder:
