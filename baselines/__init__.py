@@ -1,6 +1,6 @@
 """The experts: the paper's PD and iLQR in its replanning loop (Algorithm 1), the information-seeking expert and the oracle.
 
-Both are policies with stable-baselines3's ``predict`` interface::
+Each is a policy with stable-baselines3's ``predict`` interface::
 
     from stable_baselines3.common.evaluation import evaluate_policy
     from baselines import ILQRExpert

@@ -57,7 +57,7 @@ __all__ = [
     "radiation",
 ]
 
-__version__ = "0.2.0"
+__version__ = "0.3.0.dev0"
 
 TIER_IDS = {tier: f"DroneRad-{tier.capitalize()}-v5" for tier in TIERS if tier != "default"}
 """The registered id of each non-default tier (``DroneRad-Weak-v5`` ...)."""

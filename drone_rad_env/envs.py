@@ -220,8 +220,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     | 19-20   | the second mode minus the drone (zeros without one)         | -3  | 3   |
     | 21      | posterior mass about the second mode                        | 0   | 1   |
     | 22      | entropy of the position posterior, / 10 nats                | -3  | 1   |
-    | 23-46   | per obstacle slot, nearest surface first: present, centre   |     |     |
-    |         | dx, dy, radius, clearance to the surface, mu; zeros if empty| -3  | 10  |
+    | 23-46   | per obstacle slot, nearest surface first: present (0/1),    |     |     |
+    |         | centre dx, dy (+-3), radius (0-3), clearance to the surface |     |     |
+    |         | (-1-3), ``log10(1 + mu)`` (0-4); zeros if empty             | -3  | 4   |
     | 47      | fraction of the time limit left                             | 0   | 1   |
     | 48      | phase in the measurement interval (0 right after a reading) | 0   | 1   |
 
@@ -229,7 +230,8 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     indices follow it.) :class:`~drone_rad_env.observation.ObservationLayout` lists every
     feature and decodes observations back to SI units. ``observation="belief_map"`` gives a
     ``Dict`` of this vector (``"features"``) and the posterior's cell masses scaled to their peak
-    (``"belief"``, ``[20, 30]``), for SB3's ``MultiInputPolicy``.
+    (``"belief"``, flat ``[NY * NX]``, ``600`` on the default grid, row by row: ``reshape(NY, NX)``
+    gives the image), for SB3's ``MultiInputPolicy``.
 
     The observation's slots hold the ``observed_obstacles`` nearest obstacles; the sensor and
     the belief see every obstacle, and so do the experts and the agent's safety filter, through
@@ -265,7 +267,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
 
     1. Termination: capture, within ``capture_radius`` (0.5 m) of the source at a speed
        below ``capture_speed`` (1 m/s); ``info["is_success"]`` is True.
-    2. Termination: collision, the drone's centre inside an obstacle.
+    2. Termination: collision, the drone's centre inside an obstacle, or its step's path through one.
     3. Termination: out of arena, beyond a wall, the ceiling, or below the ground (y < 0).
     4. Truncation: the time limit, ``max_episode_steps`` steps (300, i.e. 30 s). The env keeps
        its own clock (the time-left feature, the reading history) and truncates by itself;
