@@ -48,6 +48,8 @@ def test_every_paper_run_captures_and_is_printed(paper):
         assert times[name] is not None, f"{name} did not capture the source"
         assert 0.0 < times[name] < 30.0
         assert name in printed and f"captured in {times[name]:.1f} s" in printed
+        line = next(line for line in printed.splitlines() if line.strip().startswith(name))
+        assert "thrust effort" in line and "moment effort" in line and "at a control limit" in line
     assert f"times to capture: {capture_sentence(times)}" in printed
 
 
@@ -59,3 +61,18 @@ def test_the_readme_quotes_the_times_the_code_prints(paper):
     if sentence not in readme:
         pytest.fail(f"README.md does not quote what `drone-rad paper` prints now: {sentence!r}; run "
                     "`drone-rad paper --output docs/figures` and update the README's sentence", pytrace=False)
+
+
+def test_a_flight_s_effort_is_its_inputs_integrated():
+    """``int |F - m g| dt``, ``int |M| dt`` and the share of steps at a limit, on four steps of 0.1 s:
+    hover, full thrust, a full negative moment, half the moment."""
+    from agents.evaluation.paper import Flight, _effort
+    from drone_rad_env import QuadrotorParams, Scenario
+
+    params = QuadrotorParams()
+    hover, top, moment = params.hover_thrust, params.control_high[0], params.max_moment
+    controls = np.array([[hover, 0.0], [top, 0.0], [hover, -moment], [hover, 0.5 * moment]])
+    flight = Flight(Scenario(source=(5.0, 5.0)), np.zeros((5, 6)), controls, 0.1, np.zeros((1, 2)), np.zeros((1, 2)),
+                    np.zeros(1, dtype=bool))
+    assert _effort(flight) == (f"thrust effort {(top - hover) * 0.1:.2f} N s, moment effort {1.5 * moment * 0.1:.4f} N m s, "
+                               "at a control limit 50% of steps")

@@ -44,6 +44,7 @@ from agents.evaluation.plots import draw_scene, plot_controls  # noqa: E402
 from baselines.ilqr import ILQRSettings  # noqa: E402
 from baselines.ilqr_expert import ILQRExpert  # noqa: E402
 from baselines.pd_expert import PDExpert  # noqa: E402
+from drone_rad_env.dynamics import QuadrotorParams  # noqa: E402
 from drone_rad_env.scenarios import Scenario  # noqa: E402
 
 __all__ = ["FIGURES", "RUNS", "Flight", "capture_sentence", "fly", "reproduce_figures"]
@@ -103,6 +104,19 @@ def fly(scenario: str, make_expert: Callable[[object], object], label: str, seed
     chunk = Chunk(condition="paper", env={"scenario": scenario, "noise": "none"}, policy=label, first_seed=seed, count=1)
     (record,) = run_chunk(chunk, make_expert, trace=True)
     return Flight(**{f.name: getattr(record.trace, f.name) for f in fields(Trace)}, label=label, cause=record.cause)
+
+
+def _effort(flight: Flight) -> str:
+    """The flight's control effort, for the paper's comparisons of the inputs (its sections 5.2.1
+    and 5.2.2): ``int |F - m g| dt``, ``int |M| dt`` and the share of steps at a control limit."""
+    params = QuadrotorParams()  # (the paper's runs fly the default drone)
+    controls = np.asarray(flight.controls, dtype=np.float64).reshape(-1, 2)
+    thrust = float(np.abs(controls[:, 0] - params.hover_thrust).sum() * flight.dt)
+    moment = float(np.abs(controls[:, 1]).sum() * flight.dt)
+    low, high = params.control_low, params.control_high
+    at_limit = np.any((controls <= low + 1e-9 * np.abs(low)) | (controls >= high - 1e-9 * np.abs(high)), axis=1)
+    share = float(at_limit.mean()) if len(controls) else 0.0
+    return f"thrust effort {thrust:.2f} N s, moment effort {moment:.4f} N m s, at a control limit {share:.0%} of steps"
 
 
 def _outcome(flight: Flight) -> str:
@@ -215,7 +229,7 @@ def reproduce_figures(output: Path) -> dict[str, float | None]:
     times = {name: flight.capture_time for name, flight in runs.items()}
     print(f"figures 1-5 in {output}/")
     for name, flight in runs.items():
-        print(f"  {name:20s} {flight.label:45s} {flight.scenario.name:15s} {_outcome(flight)}")
+        print(f"  {name:20s} {flight.label:45s} {flight.scenario.name:15s} {_outcome(flight)}; {_effort(flight)}")
     print(f"times to capture: {capture_sentence(times)}")
     return times
 
