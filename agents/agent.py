@@ -77,6 +77,9 @@ def normalize_settings(config: dict[str, Any]) -> dict[str, Any]:
     normalize = {} if normalize is None else normalize
     if not isinstance(normalize, dict):
         raise ValueError(f"'normalize' must be a mapping (norm_obs, norm_reward, clip_obs), got {normalize!r}")
+    unknown = sorted(map(str, set(normalize) - {"norm_obs", "norm_reward", "clip_obs"}))
+    if unknown:
+        raise ValueError(f"normalize has unknown keys {unknown}; its keys are norm_obs, norm_reward and clip_obs")
     settings = {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0, **normalize}
     for name in ("norm_obs", "norm_reward"):
         if not isinstance(settings[name], bool):

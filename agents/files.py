@@ -29,7 +29,7 @@ def hyperparameters_of(path: str | Path, env_id: str) -> dict[str, Any]:
     layout), with ``env_id`` set; a ``ValueError`` naming the file when it has none."""
     table = read_yaml(path)
     if not isinstance(table, dict) or not isinstance(table.get(env_id), dict):
-        raise ValueError(f"{path} has no hyperparameters for {env_id!r}; it has {sorted(table) if isinstance(table, dict) else table!r}")
+        raise ValueError(f"{path} has no hyperparameters for {env_id!r}; it has {sorted(map(str, table)) if isinstance(table, dict) else table!r}")
     return dict(copy.deepcopy(table[env_id]), env_id=env_id)
 
 

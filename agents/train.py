@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,15 @@ def load_hyperparams(env_id: str = _ENV_ID, path: str | Path | None = None) -> d
     missing = [key for key in _REQUIRED if key not in config]
     if missing:
         raise ValueError(f"hyperparameters for {env_id!r} in {path} lack {missing}")
+    unknown = sorted(map(str, set(config) - _HYPERPARAMETER_KEYS))
+    if unknown:  # (a misspelt key would train on the default it was meant to change)
+        raise ValueError(f"hyperparameters for {env_id!r} in {path} have unknown keys {unknown}; the keys are "
+                         f"{sorted(_HYPERPARAMETER_KEYS)}")
+    for key in ("policy_kwargs", "env_kwargs"):
+        if not isinstance(config.get(key) or {}, dict):
+            raise ValueError(f"hyperparameter {key} must be a mapping, got {config[key]!r}")
+    if config["policy"] not in _POLICIES:
+        raise ValueError(f"hyperparameter policy must be one of {list(_POLICIES)} (the flat observation's), got {config['policy']!r}")
     for key in ("n_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs"):
         config[key] = whole_hyperparameter(config[key], key)
     for key in ("learning_rate", "gamma", "gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm"):
@@ -74,8 +84,8 @@ def load_hyperparams(env_id: str = _ENV_ID, path: str | Path | None = None) -> d
         config["numba_threads"] = whole_hyperparameter(config["numba_threads"], "numba_threads", minimum=0)
     _check_net_arch((config.get("policy_kwargs") or {}).get("net_arch"))
     eval_settings = config.get("eval") or {}
-    if not isinstance(eval_settings, dict):
-        raise ValueError(f"eval must be a mapping (every_timesteps, episodes), got {eval_settings!r}")
+    if not isinstance(eval_settings, dict) or not set(eval_settings) <= {"every_timesteps", "episodes"}:
+        raise ValueError(f"eval must be a mapping of every_timesteps and episodes, got {eval_settings!r}")
     for key in ("every_timesteps", "episodes"):
         if key in eval_settings:
             eval_settings[key] = whole_hyperparameter(eval_settings[key], f"eval.{key}")
@@ -86,9 +96,18 @@ def load_hyperparams(env_id: str = _ENV_ID, path: str | Path | None = None) -> d
 
 
 _RANGES = (("learning_rate", 0.0, math.inf, "(]"), ("gamma", 0.0, 1.0, "(]"), ("gae_lambda", 0.0, 1.0, "[]"),
-           ("clip_range", 0.0, math.inf, "(]"), ("max_grad_norm", 0.0, math.inf, "(]"))
+           ("clip_range", 0.0, math.inf, "(]"), ("max_grad_norm", 0.0, math.inf, "(]"), ("ent_coef", 0.0, math.inf, "[]"),
+           ("vf_coef", 0.0, math.inf, "[]"), ("batch_size", 1, math.inf, "(]"))
 """The hyperparameters whose range PPO needs, as ``(key, low, high, brackets)``: a discount of 7
-trained on, and a negative one would not mean anything."""
+trained on, and a negative one (or a negative entropy bonus, or minibatches of one sample, which
+SB3 asserts against) would not mean anything."""
+
+_HYPERPARAMETER_KEYS = {"env_id", "algorithm", "observation", "policy", "policy_kwargs", "torch_threads", "numba_threads", "normalize",
+                        "env_kwargs", "mixture", "guidance", "eval", *_REQUIRED}
+"""The keys of a hyperparameter file's section."""
+
+_POLICIES = ("MlpPolicy", "MlpLstmPolicy")
+"""SB3's policies for the flat observation (PPO's and RecurrentPPO's)."""
 
 
 def _check_net_arch(net_arch: Any) -> None:
@@ -121,17 +140,26 @@ def mixture_groups(config: dict[str, Any], n_envs: int | None = None) -> list[tu
         return [(n_envs, common)]
     if not isinstance(mixture, list) or not all(isinstance(m, dict) and "share" in m for m in mixture):
         raise ValueError(f"mixture must be a list of {{share, keywords}}, got {mixture!r}")
-    shares = np.array([float(m["share"]) for m in mixture])
+    for i, m in enumerate(mixture):
+        if not set(m) <= {"share", "keywords"}:
+            raise ValueError(f"mixture group {i} has unknown keys {sorted(map(str, set(m) - {'share', 'keywords'}))}; "
+                             "a group is {share, keywords}")
+        if not isinstance(m.get("keywords") or {}, dict):
+            raise ValueError(f"mixture group {i}'s keywords must be a mapping of environment keywords, got {m['keywords']!r}")
+    shares = np.array([real_hyperparameter(m["share"], f"mixture group {i}'s share") for i, m in enumerate(mixture)])
     if (shares <= 0).any() or not np.isfinite(shares).all():
         raise ValueError(f"mixture shares must be positive, got {shares.tolist()}")
     counts = np.floor(shares / shares.sum() * n_envs).astype(int)
     counts[np.argsort(-(shares / shares.sum() * n_envs - counts))[: n_envs - counts.sum()]] += 1  # largest remainders
+    if (counts == 0).any():  # (a group of no sub-environment would leave its condition out of the training)
+        raise ValueError(f"n_envs={n_envs} gives no sub-environment to mixture group(s) "
+                         f"{np.flatnonzero(counts == 0).tolist()} of {len(mixture)} (shares {shares.tolist()}): give at "
+                         "least one sub-environment to every group")
     groups = []
     for count, m in zip(counts, mixture):
         keywords = {**common, **(m.get("keywords", {}) or {})}
         _trainable(keywords)
-        if count > 0:
-            groups.append((int(count), keywords))
+        groups.append((int(count), keywords))
     return groups
 
 
@@ -184,16 +212,23 @@ def make_training_env(config: dict[str, Any], n_envs: int, seed: int | None, *, 
 
 def make_model(config: dict[str, Any], env, seed: int | None, **kwargs):
     """The model of ``config`` (PPO, or sb3-contrib's RecurrentPPO) on ``env`` (CPU); ``kwargs`` go to its constructor."""
-    algorithm_class = sb3_algorithm(config.get("algorithm", "PPO"))
-    return algorithm_class(config["policy"], env, seed=seed, device="cpu", policy_kwargs=dict(config.get("policy_kwargs", {})),
-                           **{key: config[key] for key in _PPO_KEYS}, **kwargs)
+    algorithm = config.get("algorithm", "PPO")
+    algorithm_class = sb3_algorithm(algorithm)
+    try:
+        return algorithm_class(config["policy"], env, seed=seed, device="cpu", policy_kwargs=dict(config.get("policy_kwargs", {})),
+                               **{key: config[key] for key in _PPO_KEYS}, **kwargs)
+    except (TypeError, AssertionError) as e:  # (SB3 and torch refuse a policy_kwargs entry so, or assert on a setting)
+        raise ValueError(f"the hyperparameters make no {algorithm} model: {type(e).__name__}: {e}") from None
 
+
+STAGING = ".training"
+"""The folder inside a run folder that a run is written into while it trains."""
 
 RUN_OUTPUTS = ("model.zip", "normalizer.npz", "config.yml", "checkpoints/model_*_steps.zip",
                "checkpoints/model_normalizer_*_steps.npz", "eval/evaluations.npz")
 """The files :func:`train` writes into its run folder (glob patterns; TensorBoard's ``tb/`` adds a
-folder a run and is left): an earlier run's that this one has not written again are removed once
-it has trained, so that no checkpoint of another run is left beside this one's."""
+folder a run and is left): an earlier run's are removed once this one has trained and is moved
+in from :data:`STAGING`, so that no checkpoint of another run is left beside this one's."""
 
 
 def save_normalizer(env: VecNormalize, path: str | Path) -> None:
@@ -289,12 +324,19 @@ def train(
     eval_env = make_training_env(config, min(64, episodes), seed + 100_000, training=False)
     model = make_model(config, env, seed, verbose=0, tensorboard_log=str(run_dir / "tb") if tensorboard else None)
     run_dir.mkdir(parents=True, exist_ok=True)  # (after the envs and the model: a refused config writes nothing)
-    earlier = {path: path.stat().st_mtime_ns for pattern in RUN_OUTPUTS for path in run_dir.glob(pattern) if path.is_file()}
+    # the run is written into a staging folder and moved into place once it has trained: an
+    # interrupted run leaves the earlier one whole, and no checkpoint of one beside the other's
+    staging = run_dir / STAGING
+    if staging.exists():  # an interrupted run's
+        shutil.rmtree(staging)
+        if verbose:
+            print(f"removed {staging}/, an interrupted run's", flush=True)
+    staging.mkdir()
     every_steps = min(int(eval_settings.get("every_timesteps", 500_000)), max(timesteps // 4, rollout))
     every = max(every_steps // n_envs, 1)
-    evaluation = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=every, log_path=str(run_dir / "eval"),
+    evaluation = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=every, log_path=str(staging / "eval"),
                               best_model_save_path=None, deterministic=True, verbose=0)
-    callbacks = [_RunCheckpoint(save_freq=every, save_path=str(run_dir / "checkpoints"), name_prefix="model",
+    callbacks = [_RunCheckpoint(save_freq=every, save_path=str(staging / "checkpoints"), name_prefix="model",
                                 save_vecnormalize=False), evaluation]
     if verbose:
         callbacks.append(_Report(evaluation))
@@ -303,16 +345,9 @@ def train(
     start = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks), progress_bar=progress_bar)
     wall = time.perf_counter() - start
-    # an earlier run's files that this one has not written again (checkpoints of other step
-    # counts): none is left beside this run's, and an interrupted run leaves the earlier one whole
-    stale = [path for path, stamp in earlier.items() if path.is_file() and path.stat().st_mtime_ns == stamp]
-    for path in stale:
-        path.unlink()
-    if stale and verbose:
-        print(f"removed {len(stale)} files of an earlier run in {run_dir}/", flush=True)
-    model.save(run_dir / "model.zip")
+    model.save(staging / "model.zip")
     if env.norm_obs:  # (a run on raw observations has no statistics to load)
-        save_normalizer(env, run_dir / "normalizer.npz")
+        save_normalizer(env, staging / "normalizer.npz")
     record = dict(config, seed=seed, observed_obstacles=EnvView(env).layout.observed_obstacles, n_timesteps=budget, trained_timesteps=int(model.num_timesteps), wall_time_s=round(wall, 1),
                   steps_per_s=round(model.num_timesteps / wall, 1), eval=dict(eval_settings, every_timesteps=every * n_envs,
                                                                                episodes=episodes),
@@ -320,17 +355,35 @@ def train(
     record["final_success_rate"] = round(final_success_rate(model, env, eval_env, episodes), 3)
     if verbose:
         print(f"  the saved model: held-out success {record['final_success_rate']:.1%} ({episodes} episodes)", flush=True)
-    log = run_dir / "eval" / "evaluations.npz"
+    log = staging / "eval" / "evaluations.npz"
     if log.exists():
         with np.load(log) as data:
             if "successes" in data and len(data["successes"]):
                 record["eval_success_rate"] = [round(float(np.mean(s)), 3) for s in data["successes"]]
                 record["eval_timesteps"] = [int(t) for t in data["timesteps"]]
-    with open(run_dir / "config.yml", "w") as f:
+    with open(staging / "config.yml", "w") as f:
         yaml.safe_dump(record, f, sort_keys=False)
     env.close()
     eval_env.close()
+    replaced = _move_into_place(staging, run_dir)
+    if replaced and verbose:
+        print(f"replaced {replaced} files of an earlier run in {run_dir}/", flush=True)
     return run_dir
+
+
+def _move_into_place(staging: Path, run_dir: Path) -> int:
+    """Every earlier run's output in ``run_dir`` (:data:`RUN_OUTPUTS`) removed, then the staged
+    run's files moved in; returns how many earlier files there were."""
+    earlier = [path for pattern in RUN_OUTPUTS for path in run_dir.glob(pattern) if path.is_file()]
+    for path in earlier:
+        path.unlink()
+    for path in sorted(staging.rglob("*")):
+        if path.is_file():
+            target = run_dir / path.relative_to(staging)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            path.replace(target)
+    shutil.rmtree(staging)
+    return len(earlier)
 
 
 def _versions() -> dict[str, str]:

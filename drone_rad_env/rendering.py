@@ -59,14 +59,25 @@ def picture(sim, i: int, trajectory: np.ndarray | None = None) -> Scene:
     )
 
 
+RENDER_EXTRA_HINT = 'pygame is not installed, run `pip install "drone-rad[render]"`'
+"""What to do when rendering needs pygame and it is missing."""
+
+
+def require_pygame():
+    """The ``pygame`` module, or Gymnasium's ``DependencyNotInstalled`` saying how to install it
+    (the ``[render]`` extra); callers that render later check it before their work starts."""
+    try:
+        import pygame
+    except ImportError as e:
+        raise DependencyNotInstalled(RENDER_EXTRA_HINT) from e
+    return pygame
+
+
 class Renderer:
     """Draws :class:`Scene` frames headless (``"rgb_array"``) or in a window (``"human"``)."""
 
     def __init__(self, mode: str, fps: int = 10, width: int = 640, height: int = 480):
-        try:
-            import pygame
-        except ImportError as e:
-            raise DependencyNotInstalled('pygame is not installed, run `pip install "drone-rad[render]"`') from e
+        pygame = require_pygame()
         if mode not in ("rgb_array", "human"):
             raise ValueError(f"render mode must be 'rgb_array' or 'human', got {mode!r}")
         self.mode, self.fps, self.size = mode, fps, (width, height)

@@ -69,3 +69,16 @@ class NotFinite(Hover):
 def test_a_policy_returning_a_non_finite_action_is_named():
     with pytest.raises(ValueError, match=r"policy 'mine:nan' returned a non-finite action \[0.0, nan\] for observation row 1"):
         run_chunk(Chunk("default", {}, "mine:nan", 1_000_000, 2), NotFinite)
+
+
+class Refusing(Hover):
+    """A user's policy that refuses its observations."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        raise ValueError("flaky policy gave up")
+
+
+def test_a_policy_s_own_refusal_names_the_policy_and_the_condition():
+    with pytest.raises(ValueError, match=r"policy 'mine:refusing' refused to act in condition 'default' \(seeds "
+                                         r"1000000-1000001\): flaky policy gave up"):
+        run_chunk(Chunk("default", {}, "mine:refusing", 1_000_000, 2), Refusing)

@@ -1,5 +1,7 @@
 """agents.train: a short training run records what ran and reloads; tensorboard without its extra is named."""
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -103,6 +105,20 @@ def test_hyperparameters_that_are_not_finite_numbers_are_refused_naming_them(tmp
     ({"eval": {"every_timesteps": 1000, "episodes": 0}}, "eval.episodes must be a whole number >= 1"),
     ({"eval": {"every_timesteps": "xyz", "episodes": 4}}, "eval.every_timesteps must be a whole number"),
     ({"eval": [1, 2]}, "eval must be a mapping"),
+    ({"eval": {"every_timesteps": 1000, "episode": 4}}, "eval must be a mapping of every_timesteps and episodes"),
+    ({"ent_coeff": 0.5}, r"unknown keys \['ent_coeff'\]"),  # (a misspelt key trained on the default)
+    ({"normalize": {"norm_reward_typo": False}}, r"normalize has unknown keys \['norm_reward_typo'\]"),
+    ({"mixture": [{"share": 0.5, "keyword": {"tier": "weak"}}]}, r"mixture group 0 has unknown keys \['keyword'\]"),
+    ({"mixture": [{"share": "half", "keywords": {}}]}, "mixture group 0's share must be a finite number"),
+    ({"mixture": [{"share": True, "keywords": {}}]}, "mixture group 0's share must be a finite number"),
+    ({"mixture": [{"share": 1.0, "keywords": [1, 2]}]}, "mixture group 0's keywords must be a mapping"),
+    ({"env_kwargs": [1]}, "env_kwargs must be a mapping"),
+    ({"policy_kwargs": [1]}, "policy_kwargs must be a mapping"),
+    ({"policy": "CnnPolicy"}, r"policy must be one of \['MlpPolicy', 'MlpLstmPolicy'\]"),
+    ({"batch_size": 1}, r"batch_size must lie in \(1, inf\]"),
+    ({"ent_coef": -0.1}, r"ent_coef must lie in \[0.0, inf\]"),
+    ({"vf_coef": -1.0}, "vf_coef must lie in"),
+    ({"n_envs": 3}, r"n_envs=3 gives no sub-environment to mixture group\(s\) \[3, 4\] of 5"),
 ])
 def test_hyperparameters_out_of_their_range_are_refused_naming_them(tmp_path, changes, message):
     from agents import train as training
@@ -173,3 +189,57 @@ def test_a_training_checkpoint_loads_with_its_own_statistics(short_run, tmp_path
     copy.with_name(first.name.replace("model_", "model_normalizer_").replace(".zip", ".npz")).unlink()
     with pytest.raises(ValueError, match=r"model_normalizer_\d+_steps.npz is missing"):
         PPOAgent.load(env, copy)
+
+
+def test_hyperparameters_that_make_no_model_are_refused_naming_the_error(tmp_path):
+    """SB3 and torch refuse some settings only when the model is built: that is a ``ValueError``
+    too, before any rollout, not their own ``TypeError``."""
+    from agents import train as training
+
+    config = training.load_hyperparams()
+    config.update(n_envs=8, batch_size=128, policy_kwargs={"net_arch": [16], "foo": 1})
+    with pytest.raises(ValueError, match=r"the hyperparameters make no PPO model: TypeError: .*foo"):
+        training.train(config, tmp_path, total_timesteps=10, progress_bar=False, verbose=0)
+    assert not (tmp_path / "model.zip").exists()
+
+
+def test_a_file_keyed_by_other_things_than_env_ids_is_named_not_a_type_error(tmp_path):
+    from agents import train as training
+
+    path = tmp_path / "ppo.yml"
+    path.write_text("1: {}\nfoo: {}\n")
+    with pytest.raises(ValueError, match=r"has no hyperparameters for 'DroneRad-v5'; it has \['1', 'foo'\]"):
+        training.load_hyperparams(path=path)
+
+
+def test_an_interrupted_run_leaves_the_earlier_run_whole_and_the_next_one_clears_it(tmp_path, monkeypatch):
+    """A run trains into ``STAGING`` and is moved in once trained: interrupted after its first
+    checkpoint, it has written nothing beside the earlier run's files; the next run removes it."""
+    from agents import train as training
+
+    config = training.load_hyperparams()
+    config.update(n_envs=8, n_steps=64, batch_size=128, n_epochs=1, policy_kwargs={"net_arch": [16, 16]},
+                  mixture=[{"share": 1, "keywords": {}}])
+    config["eval"] = {"every_timesteps": 512, "episodes": 2}
+    training.train(config, tmp_path, seed=1, total_timesteps=1024, progress_bar=False, verbose=0)
+    before = {path.relative_to(tmp_path): path.read_bytes() for path in tmp_path.rglob("*") if path.is_file()}
+    assert {str(p) for p in before} >= {"model.zip", "config.yml", "checkpoints/model_512_steps.zip"}
+
+    save = training._RunCheckpoint._on_step
+
+    def interrupted(self):
+        done = save(self)
+        if any(Path(self.save_path).glob("*.zip")):
+            raise KeyboardInterrupt
+        return done
+
+    monkeypatch.setattr(training._RunCheckpoint, "_on_step", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        training.train(config, tmp_path, seed=2, total_timesteps=2048, progress_bar=False, verbose=0)
+    after = {path.relative_to(tmp_path): path.read_bytes() for path in tmp_path.rglob("*")
+             if path.is_file() and training.STAGING not in path.parts}
+    assert after == before  # the earlier run, whole, and nothing of the interrupted one beside it
+    monkeypatch.undo()
+    training.train(config, tmp_path, seed=2, total_timesteps=1024, progress_bar=False, verbose=0)
+    assert not (tmp_path / training.STAGING).exists()
+    assert yaml.safe_load((tmp_path / "config.yml").read_text())["seed"] == 2

@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import gymnasium as gym
+from gymnasium.error import DependencyNotInstalled
 from tqdm import tqdm
 
 from agents.agent import SHIPPED_CHECKPOINT
@@ -37,6 +38,7 @@ from agents.evaluation.policies import build_policy, check_policy_spec, resolve_
 from agents.evaluation.protocol import Protocol, load_protocol
 from agents.evaluation.tables import (PairedRatio, Summary, format_comparisons, format_table, pairwise_ratios, summarise,
                                       write_results)
+from drone_rad_env.rendering import require_pygame
 
 __all__ = ["CompareResult", "compare"]
 
@@ -131,6 +133,11 @@ def compare(
     if checkpoint is not None and "PPO" not in rows:
         raise ValueError(f"a checkpoint ({checkpoint}) is the PPO row's, and PPO is not among the policies {rows}")
     checkpoint = None if checkpoint is None else str(checkpoint)
+    if gif and "PPO" in rows:  # (the GIF is drawn last: without pygame every episode would run for nothing)
+        try:
+            require_pygame()
+        except DependencyNotInstalled as e:
+            raise ValueError(f"the PPO flight's GIF needs pygame: {e}, or leave the GIF out (--no-gif)") from None
     factories = {spec: resolve_policy(spec, checkpoint) for spec in rows}
     _preflight(protocol, factories)
     output = Path(output)

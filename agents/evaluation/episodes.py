@@ -354,7 +354,11 @@ def _fly(chunk: Chunk, factory: PolicyFactory, *, told: bool, keep: set[int], fr
         state = None
         position = base.state[:, :2]
         while active.any():
-            action, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+            try:
+                action, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+            except ValueError as e:  # (which policy, where: a suite runs many)
+                raise ValueError(f"policy {chunk.policy!r} refused to act in condition {chunk.condition!r} (seeds "
+                                 f"{chunk.first_seed}-{chunk.first_seed + chunk.count - 1}): {e}") from e
             action = np.clip(_actions(action, n, chunk.policy), -1.0, 1.0)
             obs, _, terminated, truncated, info = env.step(action)
             previous, position = position, base.state[:, :2]
