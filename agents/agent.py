@@ -177,7 +177,7 @@ def _check_trained_environment(config: dict[str, Any], config_path: Path, env_co
         try:
             trained = DroneRadConfig.from_keywords(**{**common, **keywords})
         except ValueError as e:
-            raise ValueError(f"{config_path}: the environment it records is not one: {e}") from None
+            raise ValueError(f"{config_path}: its environment keywords make no environment: {e}") from None
         for name in POLICY_FIELDS:
             if getattr(trained, name) != getattr(env_config, name):
                 raise ValueError(f"{config_path}: the policy was trained with {name}={getattr(trained, name)!r}, the "

@@ -198,6 +198,7 @@ def _check_scene(decoded: np.ndarray, scene: KnownScene, slots: int) -> None:
 
 @njit(cache=True)
 def _close(a, b):
+    """Whether a decoded value ``a`` is the scene's ``b`` (within float32's rounding, with room)."""
     return abs(a - b) <= 1e-3 * (1.0 + abs(b))
 
 
@@ -302,7 +303,6 @@ class EnvView:
             raise ValueError(f"a DroneRad environment is needed, got {env!r}{hint}") from None
         if self._vec:
             _check_alike(env.get_attr("config"))
-
 
     def _call(self, method: str, concatenate):
         if self._vec:
