@@ -36,7 +36,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNorma
 from gymnasium import spaces
 
 import drone_rad_env
-from drone_rad_env.interface import EnvView
+from drone_rad_env.interface import EnvView, check_alike
 from agents.agent import Normalizer, normalize_settings, policy_features, sb3_algorithm
 from agents.files import hyperparameters_of, real_hyperparameter, whole_hyperparameter
 from agents.guidance import GuidanceSettings, GuidanceVectorWrapper
@@ -149,27 +149,27 @@ def mixture_groups(config: dict[str, Any], n_envs: int | None = None) -> list[tu
     shares = np.array([real_hyperparameter(m["share"], f"mixture group {i}'s share") for i, m in enumerate(mixture)])
     if (shares <= 0).any() or not np.isfinite(shares).all():
         raise ValueError(f"mixture shares must be positive, got {shares.tolist()}")
-    counts = np.floor(shares / shares.sum() * n_envs).astype(int)
-    counts[np.argsort(-(shares / shares.sum() * n_envs - counts))[: n_envs - counts.sum()]] += 1  # largest remainders
+    exact = shares / shares.sum() * n_envs
+    counts = np.floor(exact).astype(int)
+    # largest remainders, ties to the group with fewer sub-environments, then to the first
+    counts[np.lexsort((counts, -(exact - counts)))[: n_envs - counts.sum()]] += 1
     if (counts == 0).any():  # (a group of no sub-environment would leave its condition out of the training)
         raise ValueError(f"n_envs={n_envs} gives no sub-environment to mixture group(s) "
-                         f"{np.flatnonzero(counts == 0).tolist()} of {len(mixture)} (shares {shares.tolist()}): give at "
-                         "least one sub-environment to every group")
-    groups = []
-    for count, m in zip(counts, mixture):
-        keywords = {**common, **(m.get("keywords", {}) or {})}
-        _trainable(keywords)
-        groups.append((int(count), keywords))
+                         f"{np.flatnonzero(counts == 0).tolist()} of {len(mixture)} (shares {shares.tolist()}): give "
+                         "more sub-environments, or fewer groups")
+    groups = [(int(count), {**common, **(m.get("keywords", {}) or {})}) for count, m in zip(counts, mixture)]
+    check_alike([_trainable(keywords) for _, keywords in groups], "mixture group")
     return groups
 
 
-def _trainable(keywords: dict[str, Any]) -> None:
+def _trainable(keywords: dict[str, Any]) -> drone_rad_env.DroneRadConfig:
     """A ``ValueError`` for environment keywords the training cannot run: a bad keyword (named here,
     not mid-training), or an observation but the flat ``"features"`` (the policy reads its columns)."""
     config = drone_rad_env.DroneRadConfig.from_keywords(**keywords)
     if config.observation != "features":
         raise ValueError(f"drone-rad train trains on the flat observation (observation: features), got "
                          f"observation: {config.observation!r}")
+    return config
 
 
 class _Features(VecEnvWrapper):
@@ -321,13 +321,20 @@ def train(
     env = make_training_env(config, n_envs, seed)
     eval_settings = dict(config.get("eval", {}) or {})
     episodes = int(eval_settings.get("episodes", 64))
-    eval_env = make_training_env(config, min(64, episodes), seed + 100_000, training=False)
+    groups = len(config.get("mixture") or []) or 1  # (every group among the evaluation's sub-environments)
+    eval_env = make_training_env(config, max(min(64, episodes), groups), seed + 100_000, training=False)
     model = make_model(config, env, seed, verbose=0, tensorboard_log=str(run_dir / "tb") if tensorboard else None)
     run_dir.mkdir(parents=True, exist_ok=True)  # (after the envs and the model: a refused config writes nothing)
     # the run is written into a staging folder and moved into place once it has trained: an
     # interrupted run leaves the earlier one whole, and no checkpoint of one beside the other's
     staging = run_dir / STAGING
-    if staging.exists():  # an interrupted run's
+    if staging.exists() or staging.is_symlink():  # an interrupted run's, and nothing else
+        foreign = staging.is_symlink() or not staging.is_dir() or any(
+            p.is_symlink() or (p.is_file() and not any(p.relative_to(staging).match(pattern) for pattern in RUN_OUTPUTS))
+            for p in staging.rglob("*"))
+        if foreign:
+            raise ValueError(f"{staging} is there and holds more than an interrupted run's files; train writes its run "
+                             "there while it trains: move it, or train into another folder")
         shutil.rmtree(staging)
         if verbose:
             print(f"removed {staging}/, an interrupted run's", flush=True)

@@ -31,7 +31,7 @@ from drone_rad_env.observation import (D_ANGULAR_RATE, D_BACKGROUND, D_ESTIMATE,
                                        D_RADIUS, D_READING, D_RELIABLE, D_SECOND, D_SECOND_MASS, D_STD, D_THETA, D_TIME_LEFT,
                                        D_VELOCITY, D_WALLS, EPISODE_START, LENGTH_SCALE)
 
-__all__ = ["KnownScene", "Posterior", "Frame", "EnvView"]
+__all__ = ["KnownScene", "Posterior", "Frame", "EnvView", "check_alike"]
 
 
 def _rows(obj, index):
@@ -264,18 +264,19 @@ def _place(decoded, arena, state, bounds, estimate, second_mode):
             second_mode[i, 0], second_mode[i, 1] = estimate[i, 0], estimate[i, 1]
 
 
-def _check_alike(configs) -> None:
-    """A ``ValueError`` naming the first sub-environment of a batch whose configuration differs
-    from the first one's in a setting a policy flies by (:data:`~drone_rad_env.config.POLICY_FIELDS`):
-    a policy built on the batch reads the first one's, and would fly the others by it. They may
-    differ in their scenes (tier, strength, background, obstacles, arena)."""
+def check_alike(configs, what: str = "sub-environment") -> None:
+    """A ``ValueError`` naming the first of ``configs`` (a batch's sub-environments, or a training
+    mixture's groups: ``what``) that differs from the first one in a setting a policy flies by
+    (:data:`~drone_rad_env.config.POLICY_FIELDS`): a policy built on the batch reads the first
+    one's, and would fly the others by it. They may differ in their scenes (tier, strength,
+    background, obstacles, arena)."""
     first = configs[0]
     for i, config in enumerate(configs):
         for name in POLICY_FIELDS:
             if getattr(config, name) != getattr(first, name):
-                raise ValueError(f"sub-environment {i}'s {name} is {getattr(config, name)!r}, sub-environment 0's "
+                raise ValueError(f"{what} {i}'s {name} is {getattr(config, name)!r}, {what} 0's "
                                  f"{getattr(first, name)!r}: a policy flies one drone, timing, observation slots and belief; "
-                                 "the sub-environments of one batch may differ only in their scenes")
+                                 f"the {what}s of one batch may differ only in their scenes")
 
 
 class EnvView:
@@ -302,7 +303,7 @@ class EnvView:
                         "DroneRad vector env) or an SB3 VecEnv of DroneRad envs, not gymnasium's sync or async vector env")
             raise ValueError(f"a DroneRad environment is needed, got {env!r}{hint}") from None
         if self._vec:
-            _check_alike(env.get_attr("config"))
+            check_alike(env.get_attr("config"))
 
     def _call(self, method: str, concatenate):
         if self._vec:

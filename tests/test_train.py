@@ -119,6 +119,8 @@ def test_hyperparameters_that_are_not_finite_numbers_are_refused_naming_them(tmp
     ({"ent_coef": -0.1}, r"ent_coef must lie in \[0.0, inf\]"),
     ({"vf_coef": -1.0}, "vf_coef must lie in"),
     ({"n_envs": 3}, r"n_envs=3 gives no sub-environment to mixture group\(s\) \[3, 4\] of 5"),
+    ({"mixture": [{"share": 1, "keywords": {}}, {"share": 1, "keywords": {"capture_radius": 0.3}}]},
+     r"mixture group 1's capture_radius is 0.3, mixture group 0's 0.5"),  # (refused before it trains, not after)
 ])
 def test_hyperparameters_out_of_their_range_are_refused_naming_them(tmp_path, changes, message):
     from agents import train as training
@@ -243,3 +245,34 @@ def test_an_interrupted_run_leaves_the_earlier_run_whole_and_the_next_one_clears
     training.train(config, tmp_path, seed=2, total_timesteps=1024, progress_bar=False, verbose=0)
     assert not (tmp_path / training.STAGING).exists()
     assert yaml.safe_load((tmp_path / "config.yml").read_text())["seed"] == 2
+
+
+def test_every_mixture_group_gets_a_sub_environment_when_there_are_enough():
+    """Largest remainders, ties to the group with fewer sub-environments: five groups share five
+    envs one each; the shipped 128 and its evaluation's 64 split as they always did."""
+    from agents import train as training
+
+    config = training.load_hyperparams()
+    assert [count for count, _ in training.mixture_groups(config, 5)] == [1, 1, 1, 1, 1]
+    assert [count for count, _ in training.mixture_groups(config, 128)] == [45, 19, 26, 19, 19]
+    assert [count for count, _ in training.mixture_groups(config, 64)] == [22, 10, 13, 10, 9]
+
+
+def test_a_staging_folder_that_holds_other_files_is_not_deleted(tmp_path):
+    from agents import train as training
+
+    config = training.load_hyperparams()
+    config.update(n_envs=8, n_steps=64, batch_size=128, n_epochs=1, policy_kwargs={"net_arch": [16, 16]},
+                  mixture=[{"share": 1, "keywords": {}}])
+    config["eval"] = {"every_timesteps": 512, "episodes": 2}
+    mine = tmp_path / training.STAGING / "my_notes.txt"
+    mine.parent.mkdir()
+    mine.write_text("mine")
+    with pytest.raises(ValueError, match=r"\.training is there and holds more than an interrupted run's files"):
+        training.train(config, tmp_path, seed=1, total_timesteps=512, progress_bar=False, verbose=0)
+    assert mine.read_text() == "mine"
+    mine.unlink()
+    (tmp_path / training.STAGING / "checkpoints").mkdir()
+    (tmp_path / training.STAGING / "checkpoints" / "model_512_steps.zip").write_text("an interrupted run's")
+    training.train(config, tmp_path, seed=1, total_timesteps=512, progress_bar=False, verbose=0)  # cleared, then trained
+    assert not (tmp_path / training.STAGING).exists() and (tmp_path / "model.zip").is_file()
