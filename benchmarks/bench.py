@@ -1,20 +1,28 @@
 """DroneRad performance, as ratios against references measured in the same run.
 
-    python benchmarks/bench.py                 # every section
-    python benchmarks/bench.py env belief      # some of them
+    python benchmarks/bench.py                                   # every section
+    python benchmarks/bench.py env belief                        # some of them
+    python benchmarks/bench.py --output docs/performance         # and write the targets' table
 
 Absolute timings on a shared machine drift; a ratio against a reference timed minutes apart in
 the same process does not drift as much, so every section prints both. Each measurement is the
-median of several repeats.
+median of several repeats. With ``--output`` the run also writes ``bench.json`` (every figure
+measured against a target, with the machine and the versions) and ``bench.md`` (the targets'
+table, each row met or missed by the figure of this run), which the README quotes.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import json
 import math
+import os
+import platform
 import statistics
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -33,6 +41,80 @@ refresh_stale_kernels(Path(__file__).parent, below=(Path(drone_rad_env.__file__)
 ENV_ID = "DroneRad-v5"
 GRID = BeliefSettings().grid
 REPEATS = 5
+
+
+@dataclass(frozen=True)
+class Target:
+    """A figure of the compiled core's targets: what it is, ``DroneRad-v0``'s figure, the goal."""
+
+    figure: str
+    unit: str
+    before: str
+    goal: float
+    at_least: bool  # the figure must reach ``goal`` (else stay within it)
+
+    def met(self, value: float) -> bool:
+        return value >= self.goal if self.at_least else value <= self.goal
+
+
+TARGETS = {
+    "scalar": Target("`gym.make`, random actions, resets included, ÷ `CartPole-v1`", "x", "0.05-0.08x", 0.3, True),
+    "vector": Target("vector env at 1024 ÷ CartPole's vector env at 1024, random actions", "x", "0.01-0.03x", 0.3, True),
+    "flown": Target("the same, flown (PD circles: every reading and belief update), ÷ `DroneRad-v0`'s 0.0127", "x", "1x", 5.0, True),
+    "reset": Target("reset", "us", "159 us", 50.0, False),
+    "ilqr_warm": Target("iLQR replan, 25 steps, warm (+5 steps), open", "ms", "3.3 ms", 0.5, False),
+    "ilqr_cold": Target("iLQR replan, 25 steps, cold (tracking guess), open", "ms", "15.9 ms", 2.0, False),
+    "expert_one": Target("iLQR expert, simulated ÷ wall time, one episode a batch (random scenes, median of 10)", "x", "62-106x", 600.0, True),
+    "expert_batch": Target("iLQR expert, simulated ÷ wall time, 64 episodes a batch (as the suite flies them)", "x", "—", 600.0, True),
+    "training": Target("PPO training, shipped config ÷ CartPole-v1 at the same updates per sample and network (4 envs)", "x", "3.4x (per sample, against SB3's default PPO)", 5.0, True),
+    "belief_flight": Target("belief in flight, 1024 envs: one reading's update of every env's posterior (PD circles, readings 25-30, obstacles not attenuating)", "ms", "—", 10.0, False),
+    "belief_scratch": Target("belief refit from scratch, 1024 envs x 60 readings, obstacles, cold", "ms", "109 ms (a point fit)", 10.0, False),
+}
+"""The targets of the compiled core, in the order of its table; the sections record their figures against them."""
+
+MEASURED: dict[str, tuple[float, str]] = {}
+"""What this run measured against :data:`TARGETS`: key -> (the figure, how it was measured)."""
+
+
+def record(key: str, value: float, detail: str) -> None:
+    """Hold ``value`` as this run's figure for target ``key`` (``detail``: the figures behind it)."""
+    if key not in TARGETS:
+        raise KeyError(f"no target {key!r}; the targets are {list(TARGETS)}")
+    if not math.isfinite(value):
+        raise ValueError(f"the figure for {key!r} is {value}, not a finite number")
+    MEASURED[key] = (float(value), detail)
+
+
+def _format(value: float, unit: str) -> str:
+    number = f"{value:.3g}" if abs(value) < 100 else f"{value:.0f}"
+    return f"{number}x" if unit == "x" else f"{number} {unit}"
+
+
+def write_report(directory: Path, sections: list[str]) -> None:
+    """``bench.json`` and ``bench.md`` in ``directory``: this run's figures against their targets."""
+    import numba
+    import torch
+
+    directory.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for key, target in TARGETS.items():
+        if key in MEASURED:
+            value, detail = MEASURED[key]
+            rows.append({"key": key, "figure": target.figure, "unit": target.unit, "value": value, "detail": detail,
+                         "goal": target.goal, "at_least": target.at_least, "met": target.met(value)})
+    machine = {"processor": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+               "python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
+               "torch": torch.__version__, "gymnasium": gym.__version__}
+    report = {"env_id": ENV_ID, "date": datetime.date.today().isoformat(), "sections": sections, "machine": machine,
+              "figures": rows}
+    (directory / "bench.json").write_text(json.dumps(report, indent=2) + "\n")
+    lines = ["| figure | `DroneRad-v0` | this run | target | |", "|---|---|---|---|---|"]
+    for row in rows:
+        target = TARGETS[row["key"]]
+        sign = ">=" if target.at_least else "<="
+        lines.append(f"| {target.figure} | {target.before} | {_format(row['value'], target.unit)} ({row['detail']}) "
+                     f"| {sign} {_format(target.goal, target.unit)} | {'met' if row['met'] else 'missed'} |")
+    (directory / "bench.md").write_text("\n".join(lines) + "\n")
 
 
 def median_rate(work: Callable[[], int], seconds: float = 1.0, repeats: int = REPEATS) -> float:
@@ -154,6 +236,7 @@ def section_env() -> None:
     cartpole = scalar_steps_per_second("CartPole-v1")
     drone = scalar_steps_per_second(ENV_ID)
     print(f"scalar env   {ENV_ID} {drone:10.0f} steps/s   CartPole-v1 {cartpole:10.0f} steps/s   ratio {drone / cartpole:.3f}")
+    record("scalar", drone / cartpole, f"{drone / 1e3:.1f}k steps/s, CartPole {cartpole / 1e3:.1f}k")
     env = gym.make(ENV_ID)
     env.reset(seed=0)
     reset = median_time(env.reset, repeats=500)
@@ -161,13 +244,16 @@ def section_env() -> None:
     cart.reset(seed=0)
     cart_reset = median_time(cart.reset, repeats=500)
     print(f"reset        {ENV_ID} {reset * 1e6:10.1f} us        CartPole-v1 {cart_reset * 1e6:10.1f} us        ratio {reset / cart_reset:.1f}")
+    record("reset", reset * 1e6, f"CartPole's {cart_reset * 1e6:.1f} us")
     n = 1024
     cv = vector_steps_per_second("CartPole-v1", n)
     dv = vector_steps_per_second(ENV_ID, n)
     print(f"vector env   num_envs={n}, random actions: DroneRad {dv:10.0f} steps/s   CartPole {cv:10.0f} steps/s   ratio {dv / cv:.3f}")
+    record("vector", dv / cv, f"{dv / 1e3:.0f}k steps/s, CartPole's {cv / 1e6:.2f}M")
     flown = flown_steps_per_second(n)
     print(f"vector env   num_envs={n}, flown (PD circles, every reading and refit): DroneRad {flown:10.0f} steps/s   "
           f"ratio to CartPole's vector env {flown / cv:.4f} (DroneRad-v0: 0.0127)")
+    record("flown", flown / cv / 0.0127, f"{flown / cv:.4f}x CartPole's vector env, {flown / 1e3:.0f}k steps/s")
 
 
 def _belief_problems(n: int, m: int, mu: tuple[float, float], seed: int = 0):
@@ -259,6 +345,7 @@ def section_belief() -> None:
     from drone_rad_env.radiation import dose_rate
 
     n, m = 1024, 60
+    scratch: dict[str, tuple[float, float]] = {}  # label -> (cold, warm) [s]
     for label, mu in (("obstacles, no attenuation", (0.0, 0.0)), ("attenuating obstacles", (0.5, 2.0))):
         scenes, points, readings = _belief_problems(n, m, mu)
         kwargs = dict(background=scenes.background, obstacles=scenes.obstacles)
@@ -268,11 +355,15 @@ def section_belief() -> None:
         model = median_time(lambda: dose_rate(points, scenes.source[:, None], scenes.strength[:, None], scenes.obstacles[:, None],
                                               scenes.background[:, None]), repeats=30)
         error = np.linalg.norm(first.position - scenes.source, axis=1)
+        scratch[label] = cold, warm
         print(f"belief       {n} problems x {m} readings, {label}: cold {cold * 1e3:.1f} ms, warm {warm * 1e3:.1f} ms "
               f"(= {cold / model:.0f} and {warm / model:.0f} evaluations of the model); median error {np.median(error):.3f} m, "
               f"reliable {np.mean(first.reliable):.0%}")
+    (cold, warm), (attenuating, _) = scratch.values()
+    record("belief_scratch", cold * 1e3, f"warm {warm * 1e3:.0f} ms; attenuating obstacles {attenuating * 1e3:.0f} ms cold")
     # in flight the env refits incrementally: a reading adds its term to every cell and the
     # posterior is summarised again (warm: the refinement starts from the last summary's modes)
+    flight: dict[str, tuple[dict[str, float], float, float]] = {}  # label -> (band -> [s], floor [s], expert [s])
     for label, keywords, mu in (("obstacles, no attenuation", {}, (0.0, 0.0)),
                                 ("attenuating obstacles", {"attenuation": (0.5, 2.0)}, (0.5, 2.0))):
         floor = belief_floor_time(*_belief_problems(n, 30, mu))
@@ -307,6 +398,13 @@ def section_belief() -> None:
               f"{statistics.median(per_reading) * 1e3:.1f} ms = {statistics.median(per_reading) / floor:.1f}x the floor "
               f"(a step's time fitted as a constant plus a cost per env reading); "
               f"Levenberg-Marquardt iterations a summary {statistics.median(iterations):.1f} (the median of the flights' means)")
+        flight[label] = {band: statistics.median(times) for band, times in extra.items()}, floor, statistics.median(per_reading)
+    (bands, floor, expert), (bands_attenuating, floor_attenuating, expert_attenuating) = flight.values()
+    record("belief_flight", bands["readings 25-30"] * 1e3,
+           f"{bands['readings 25-30'] / floor:.1f}x the floor of {floor * 1e3:.1f} ms; readings 5-10 "
+           f"{bands['readings 5-10'] * 1e3:.1f} ms; in the iLQR expert's flights {expert * 1e3:.1f} ms; attenuating "
+           f"{bands_attenuating['readings 25-30'] * 1e3:.0f} ms, {bands_attenuating['readings 25-30'] / floor_attenuating:.1f}x "
+           f"its floor of {floor_attenuating * 1e3:.1f} ms, {expert_attenuating * 1e3:.0f} ms in the expert's flights")
 
 
 def section_ilqr() -> None:
@@ -344,20 +442,28 @@ def section_ilqr() -> None:
     jacobians = median_time(lambda: jacobian_pass(*args), repeats=2000)
     print(f"iLQR         horizon {horizon} x {settings.dt} s, (0, 0) -> (5, 5), median of {solves} solves; "
           f"reference: one compiled rk4_step_jacobians pass over the {horizon} stages {jacobians * 1e6:.1f} us")
+    timed: dict[tuple[str, str], float] = {}
+    titles = {"cold": "cold, tracking guess", "warm": f"warm replan (+{shift} steps)",
+              "every guess": f"expert replan (+{shift}), all guesses"}
     for label, obstacles in (("open", None), ("obstacle", np.array([[1.0, 5.0, 0.5]]))):
         first = plan(x0, tracking_guess(dynamics, settings, x0, goal), obstacles)
         x_next = first.states[shift].copy()  # where the previous plan says the drone is after 1 s
         cases = {
-            "cold, tracking guess": lambda: plan(x0, tracking_guess(dynamics, settings, x0, goal), obstacles),
-            f"warm replan (+{shift} steps)": lambda: plan(x_next, warm_start(dynamics, settings, x_next, first, shift), obstacles),
-            f"expert replan (+{shift}), all guesses": lambda: plan(
+            "cold": lambda: plan(x0, tracking_guess(dynamics, settings, x0, goal), obstacles),
+            "warm": lambda: plan(x_next, warm_start(dynamics, settings, x_next, first, shift), obstacles),
+            "every guess": lambda: plan(
                 x_next, replan_guesses(dynamics, settings, x_next, goal, first, shift, obstacles), obstacles),
         }
         for name, work in cases.items():
             result = work()  # the first call may compile
-            seconds = median_time(work, repeats=solves)
-            print(f"  {label:8s} {name:32s} {seconds * 1e3:7.3f} ms  {result.iterations:2d} iterations  "
+            seconds = timed[label, name] = median_time(work, repeats=solves)
+            print(f"  {label:8s} {titles[name]:32s} {seconds * 1e3:7.3f} ms  {result.iterations:2d} iterations  "
                   f"= {seconds / jacobians:5.1f} Jacobian passes  (cost {result.cost:.2f}, {result.status})")
+    for name in ("warm", "cold"):
+        record(f"ilqr_{name}", timed["open", name] * 1e3,
+               f"{timed['open', name] / jacobians:.1f} Jacobian passes of {jacobians * 1e6:.0f} us; "
+               f"beside an obstacle {timed['obstacle', name] * 1e3:.2f} ms"
+               + (f"; with every guess {timed['open', 'every guess'] * 1e3:.2f} ms" if name == "warm" else ""))
 
 
 def section_experts() -> None:
@@ -371,6 +477,7 @@ def section_experts() -> None:
     setups = [("paper_open", {"scenario": "paper_open", "noise": "none"}, [0] * REPEATS),
               ("paper_obstacle", {"scenario": "paper_obstacle", "noise": "none"}, [0] * REPEATS),
               ("random, median of 10", {}, list(range(10)))]
+    one_a_batch: dict[tuple[str, str], float] = {}
     for label, kwargs, seeds in setups:
         env = gym.make("DroneRad-v5", **kwargs)
         for name, make in experts.items():
@@ -383,10 +490,14 @@ def section_experts() -> None:
             hover = np.zeros(2, dtype=np.float32)
             env_alone = median_time(lambda: (env.reset(seed=seeds[0]), [env.step(hover) for _ in range(steps)]), repeats=REPEATS)
             captured = sum(r.success for r in runs)
+            one_a_batch[label, name] = factor
             print(f"experts      {name:4s} {label:20s} {simulated:5.1f} s simulated in {wall:6.3f} s = {factor:4.0f}x real time"
                   f"  (the env alone {env_alone * 1e3:5.1f} ms: expert + env = {wall / env_alone:4.1f}x env; captured {captured}/{len(runs)})")
     # as the suite flies them: the random scenes 64 to a batch (one vector env, the expert
     # acting on every row at once), the batch's simulated time over its wall time
+    record("expert_one", one_a_batch["random, median of 10", "iLQR"],
+           f"PD {one_a_batch['random, median of 10', 'PD']:.0f}x; the paper's open run {one_a_batch['paper_open', 'iLQR']:.0f}x")
+    batches: dict[str, list[float]] = {}
     for name, make in {**experts, "Info": InfoExpert}.items():
         run_chunk(Chunk("random", {}, name, 0, 64), make)  # (the first batch of 64 may compile the parallel step)
         factors = []
@@ -395,6 +506,10 @@ def section_experts() -> None:
             factors.append(sum(r.time_s for r in runs) / sum(r.wall_time_s for r in runs))
         print(f"experts      {name:4s} {'random, 64 a batch':20s} {statistics.median(factors):5.0f}x real time, the median of 3 "
               f"batches ({min(factors):.0f}-{max(factors):.0f}x): the episodes' simulated time over the batch's wall time")
+        batches[name] = factors
+    record("expert_batch", statistics.median(batches["iLQR"]),
+           f"{min(batches['iLQR']):.0f}-{max(batches['iLQR']):.0f}x over 3 batches; Info {statistics.median(batches['Info']):.0f}x, "
+           f"PD {statistics.median(batches['PD']):.0f}x")
 
 
 def _training_rate(make_model: Callable[[], object], timesteps: int) -> float:
@@ -433,6 +548,7 @@ def section_training() -> None:
 
     updates = config["n_epochs"] * rollout // config["batch_size"] / rollout
     default_updates = 10 * 8192 // 64 / 8192
+    passes = []
     for _ in range(2):  # twice, interleaved, so that drift shows
         ours = _training_rate(dronerad, 8 * rollout)
         reference = _training_rate(cartpole, 4 * 2048 * 3)
@@ -442,6 +558,10 @@ def section_training() -> None:
               f"(minibatch updates per sample {updates:.4f} against {default_updates:.4f})")
         print(f"training     the same against CartPole-v1 at the shipped config's updates per sample and network "
               f"{same:7.0f} steps/s   ratio {ours / same:5.2f}")
+        passes.append((ours, reference, same))
+    record("training", statistics.median(ours / same for ours, _, same in passes),
+           "; ".join(f"{ours:.0f} samples/s, {ours / reference:.2f}x SB3's default PPO on CartPole per sample"
+                     for ours, reference, _ in passes) + " (two passes)")
 
 
 SECTIONS = {"env": section_env, "belief": section_belief, "ilqr": section_ilqr, "experts": section_experts,
@@ -452,12 +572,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     # no argparse ``choices`` here: with ``nargs="*"`` they reject an empty list on some Pythons
     parser.add_argument("sections", nargs="*", metavar="section", help=f"sections to run, of {', '.join(SECTIONS)} (default: all)")
+    parser.add_argument("--output", type=Path, metavar="DIR",
+                        help="also write bench.json and bench.md (this run's figures against the targets) into DIR")
     args = parser.parse_args()
     unknown = [name for name in args.sections if name not in SECTIONS]
     if unknown:
         parser.error(f"unknown sections {unknown}; the sections are {list(SECTIONS)}")
-    for name in args.sections or SECTIONS:
+    sections = list(args.sections or SECTIONS)
+    if args.output is not None:  # before the run, not after minutes of it
+        try:
+            args.output.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            parser.error(f"--output {args.output}: {error}")
+    for name in sections:
         SECTIONS[name]()
+    if args.output is not None:
+        write_report(args.output, sections)
+        print(f"wrote {args.output / 'bench.json'} and {args.output / 'bench.md'}")
 
 
 if __name__ == "__main__":

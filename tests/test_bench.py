@@ -1,6 +1,7 @@
 """benchmarks/bench.py: its references do the work they stand for."""
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -120,3 +121,22 @@ def test_the_experts_flights_count_each_steps_readings_and_the_fits_iterations()
     assert record[9][2] == 0.0  # the second reading: no fit yet
     assert record[19][2] >= 3.0  # the third: a fit in each
     assert all(seconds > 0.0 for seconds, _, _ in record)
+
+
+def test_the_report_holds_each_figure_against_its_target(tmp_path, monkeypatch):
+    """``--output``: each recorded figure is a row of ``bench.md`` and ``bench.json``, met or missed
+    by its own target's direction; an unknown target or a figure that is not finite is refused."""
+    monkeypatch.setattr(bench, "MEASURED", {})
+    bench.record("reset", 49.0, "CartPole's 5 us")  # at most 50 us: met
+    bench.record("scalar", 0.29, "a slow draw")  # at least 0.3: missed
+    with pytest.raises(KeyError, match="no target 'speed'"):
+        bench.record("speed", 1.0, "")
+    with pytest.raises(ValueError, match="not a finite number"):
+        bench.record("vector", float("nan"), "")
+    bench.write_report(tmp_path, ["env"])
+    report = json.loads((tmp_path / "bench.json").read_text())
+    assert report["env_id"] == bench.ENV_ID and report["sections"] == ["env"]
+    assert [(row["key"], row["met"]) for row in report["figures"]] == [("scalar", False), ("reset", True)]
+    table = (tmp_path / "bench.md").read_text().splitlines()
+    assert len(table) == 4 and table[2].endswith("| >= 0.3x | missed |") and table[3].endswith("| <= 50 us | met |")
+    assert "0.29x (a slow draw)" in table[2] and "49 us (CartPole's 5 us)" in table[3]
