@@ -62,8 +62,8 @@ TARGETS = {
     "vector": Target("vector env at 1024 ÷ CartPole's vector env at 1024, random actions", "x", "0.01-0.03x", 0.3, True),
     "flown": Target("the same, flown (PD circles: every reading and belief update), ÷ `DroneRad-v0`'s 0.0127", "x", "1x", 5.0, True),
     "reset": Target("reset", "us", "159 us", 50.0, False),
-    "ilqr_warm": Target("iLQR replan, 25 steps, warm (+5 steps), open", "ms", "3.3 ms", 0.5, False),
-    "ilqr_cold": Target("iLQR replan, 25 steps, cold (tracking guess), open", "ms", "15.9 ms", 2.0, False),
+    "ilqr_warm": Target("iLQR replan, 25 steps, warm: 1 s on, from the plan shifted (open)", "ms", "3.3 ms", 0.5, False),
+    "ilqr_cold": Target("iLQR plan, 25 steps, cold: the first, from rest, tracking guess (open)", "ms", "15.9 ms", 2.0, False),
     "expert_one": Target("iLQR expert, simulated ÷ wall time, one episode a batch (random scenes, median of 10)", "x", "62-106x", 600.0, True),
     "expert_batch": Target("iLQR expert, simulated ÷ wall time, 64 episodes a batch (as the suite flies them)", "x", "—", 600.0, True),
     "training": Target("PPO training, shipped config ÷ CartPole-v1 at the same updates per sample and network (4 envs)", "x", "3.4x (per sample, against SB3's default PPO)", 5.0, True),
@@ -76,7 +76,7 @@ MEASURED: dict[str, tuple[float, str]] = {}
 """What this run measured against :data:`TARGETS`: key -> (the figure, how it was measured)."""
 
 
-def record(key: str, value: float, detail: str) -> None:
+def record_figure(key: str, value: float, detail: str) -> None:
     """Hold ``value`` as this run's figure for target ``key`` (``detail``: the figures behind it)."""
     if key not in TARGETS:
         raise KeyError(f"no target {key!r}; the targets are {list(TARGETS)}")
@@ -236,7 +236,7 @@ def section_env() -> None:
     cartpole = scalar_steps_per_second("CartPole-v1")
     drone = scalar_steps_per_second(ENV_ID)
     print(f"scalar env   {ENV_ID} {drone:10.0f} steps/s   CartPole-v1 {cartpole:10.0f} steps/s   ratio {drone / cartpole:.3f}")
-    record("scalar", drone / cartpole, f"{drone / 1e3:.1f}k steps/s, CartPole {cartpole / 1e3:.1f}k")
+    record_figure("scalar", drone / cartpole, f"{drone / 1e3:.1f}k steps/s, CartPole {cartpole / 1e3:.1f}k")
     env = gym.make(ENV_ID)
     env.reset(seed=0)
     reset = median_time(env.reset, repeats=500)
@@ -244,16 +244,16 @@ def section_env() -> None:
     cart.reset(seed=0)
     cart_reset = median_time(cart.reset, repeats=500)
     print(f"reset        {ENV_ID} {reset * 1e6:10.1f} us        CartPole-v1 {cart_reset * 1e6:10.1f} us        ratio {reset / cart_reset:.1f}")
-    record("reset", reset * 1e6, f"CartPole's {cart_reset * 1e6:.1f} us")
+    record_figure("reset", reset * 1e6, f"CartPole's {cart_reset * 1e6:.1f} us")
     n = 1024
     cv = vector_steps_per_second("CartPole-v1", n)
     dv = vector_steps_per_second(ENV_ID, n)
     print(f"vector env   num_envs={n}, random actions: DroneRad {dv:10.0f} steps/s   CartPole {cv:10.0f} steps/s   ratio {dv / cv:.3f}")
-    record("vector", dv / cv, f"{dv / 1e3:.0f}k steps/s, CartPole's {cv / 1e6:.2f}M")
+    record_figure("vector", dv / cv, f"{dv / 1e3:.0f}k steps/s, CartPole's {cv / 1e6:.2f}M")
     flown = flown_steps_per_second(n)
     print(f"vector env   num_envs={n}, flown (PD circles, every reading and refit): DroneRad {flown:10.0f} steps/s   "
           f"ratio to CartPole's vector env {flown / cv:.4f} (DroneRad-v0: 0.0127)")
-    record("flown", flown / cv / 0.0127, f"{flown / cv:.4f}x CartPole's vector env, {flown / 1e3:.0f}k steps/s")
+    record_figure("flown", flown / cv / 0.0127, f"{flown / cv:.4f}x CartPole's vector env, {flown / 1e3:.0f}k steps/s")
 
 
 def _belief_problems(n: int, m: int, mu: tuple[float, float], seed: int = 0):
@@ -360,7 +360,7 @@ def section_belief() -> None:
               f"(= {cold / model:.0f} and {warm / model:.0f} evaluations of the model); median error {np.median(error):.3f} m, "
               f"reliable {np.mean(first.reliable):.0%}")
     (cold, warm), (attenuating, _) = scratch.values()
-    record("belief_scratch", cold * 1e3, f"warm {warm * 1e3:.0f} ms; attenuating obstacles {attenuating * 1e3:.0f} ms cold")
+    record_figure("belief_scratch", cold * 1e3, f"warm {warm * 1e3:.0f} ms; attenuating obstacles {attenuating * 1e3:.0f} ms cold")
     # in flight the env refits incrementally: a reading adds its term to every cell and the
     # posterior is summarised again (warm: the refinement starts from the last summary's modes)
     flight: dict[str, tuple[dict[str, float], float, float]] = {}  # label -> (band -> [s], floor [s], expert [s])
@@ -400,7 +400,7 @@ def section_belief() -> None:
               f"Levenberg-Marquardt iterations a summary {statistics.median(iterations):.1f} (the median of the flights' means)")
         flight[label] = {band: statistics.median(times) for band, times in extra.items()}, floor, statistics.median(per_reading)
     (bands, floor, expert), (bands_attenuating, floor_attenuating, expert_attenuating) = flight.values()
-    record("belief_flight", bands["readings 25-30"] * 1e3,
+    record_figure("belief_flight", bands["readings 25-30"] * 1e3,
            f"{bands['readings 25-30'] / floor:.1f}x the floor of {floor * 1e3:.1f} ms; readings 5-10 "
            f"{bands['readings 5-10'] * 1e3:.1f} ms; in the iLQR expert's flights {expert * 1e3:.1f} ms; attenuating "
            f"{bands_attenuating['readings 25-30'] * 1e3:.0f} ms, {bands_attenuating['readings 25-30'] / floor_attenuating:.1f}x "
@@ -443,13 +443,16 @@ def section_ilqr() -> None:
     print(f"iLQR         horizon {horizon} x {settings.dt} s, (0, 0) -> (5, 5), median of {solves} solves; "
           f"reference: one compiled rk4_step_jacobians pass over the {horizon} stages {jacobians * 1e6:.1f} us")
     timed: dict[tuple[str, str], float] = {}
-    titles = {"cold": "cold, tracking guess", "warm": f"warm replan (+{shift} steps)",
-              "every guess": f"expert replan (+{shift}), all guesses"}
+    titles = {"cold": "first plan, from rest, tracking guess", "replan cold": f"replan (+{shift}), tracking guess",
+              "warm": f"replan (+{shift}), the plan shifted", "every guess": f"replan (+{shift}), every guess"}
     for label, obstacles in (("open", None), ("obstacle", np.array([[1.0, 5.0, 0.5]]))):
         first = plan(x0, tracking_guess(dynamics, settings, x0, goal), obstacles)
         x_next = first.states[shift].copy()  # where the previous plan says the drone is after 1 s
+        # the first plan (from rest, 5 m from the goal) is a harder problem than a replan 1 s on:
+        # the replan's cold and warm cases share the problem, so they show what the warm start buys
         cases = {
             "cold": lambda: plan(x0, tracking_guess(dynamics, settings, x0, goal), obstacles),
+            "replan cold": lambda: plan(x_next, tracking_guess(dynamics, settings, x_next, goal), obstacles),
             "warm": lambda: plan(x_next, warm_start(dynamics, settings, x_next, first, shift), obstacles),
             "every guess": lambda: plan(
                 x_next, replan_guesses(dynamics, settings, x_next, goal, first, shift, obstacles), obstacles),
@@ -457,13 +460,15 @@ def section_ilqr() -> None:
         for name, work in cases.items():
             result = work()  # the first call may compile
             seconds = timed[label, name] = median_time(work, repeats=solves)
-            print(f"  {label:8s} {titles[name]:32s} {seconds * 1e3:7.3f} ms  {result.iterations:2d} iterations  "
+            print(f"  {label:8s} {titles[name]:38s} {seconds * 1e3:7.3f} ms  {result.iterations:2d} iterations  "
                   f"= {seconds / jacobians:5.1f} Jacobian passes  (cost {result.cost:.2f}, {result.status})")
-    for name in ("warm", "cold"):
-        record(f"ilqr_{name}", timed["open", name] * 1e3,
-               f"{timed['open', name] / jacobians:.1f} Jacobian passes of {jacobians * 1e6:.0f} us; "
-               f"beside an obstacle {timed['obstacle', name] * 1e3:.2f} ms"
-               + (f"; with every guess {timed['open', 'every guess'] * 1e3:.2f} ms" if name == "warm" else ""))
+    record_figure("ilqr_warm", timed["open", "warm"] * 1e3,
+                  f"{timed['open', 'warm'] / jacobians:.1f} Jacobian passes of {jacobians * 1e6:.0f} us; the same replan "
+                  f"from the tracking guess {timed['open', 'replan cold'] * 1e3:.2f} ms, with every guess "
+                  f"{timed['open', 'every guess'] * 1e3:.2f} ms; beside an obstacle {timed['obstacle', 'warm'] * 1e3:.2f} ms")
+    record_figure("ilqr_cold", timed["open", "cold"] * 1e3,
+                  f"{timed['open', 'cold'] / jacobians:.1f} Jacobian passes; beside an obstacle "
+                  f"{timed['obstacle', 'cold'] * 1e3:.2f} ms")
 
 
 def section_experts() -> None:
@@ -495,7 +500,7 @@ def section_experts() -> None:
                   f"  (the env alone {env_alone * 1e3:5.1f} ms: expert + env = {wall / env_alone:4.1f}x env; captured {captured}/{len(runs)})")
     # as the suite flies them: the random scenes 64 to a batch (one vector env, the expert
     # acting on every row at once), the batch's simulated time over its wall time
-    record("expert_one", one_a_batch["random, median of 10", "iLQR"],
+    record_figure("expert_one", one_a_batch["random, median of 10", "iLQR"],
            f"PD {one_a_batch['random, median of 10', 'PD']:.0f}x; the paper's open run {one_a_batch['paper_open', 'iLQR']:.0f}x")
     batches: dict[str, list[float]] = {}
     for name, make in {**experts, "Info": InfoExpert}.items():
@@ -507,7 +512,7 @@ def section_experts() -> None:
         print(f"experts      {name:4s} {'random, 64 a batch':20s} {statistics.median(factors):5.0f}x real time, the median of 3 "
               f"batches ({min(factors):.0f}-{max(factors):.0f}x): the episodes' simulated time over the batch's wall time")
         batches[name] = factors
-    record("expert_batch", statistics.median(batches["iLQR"]),
+    record_figure("expert_batch", statistics.median(batches["iLQR"]),
            f"{min(batches['iLQR']):.0f}-{max(batches['iLQR']):.0f}x over 3 batches; Info {statistics.median(batches['Info']):.0f}x, "
            f"PD {statistics.median(batches['PD']):.0f}x")
 
@@ -559,7 +564,7 @@ def section_training() -> None:
         print(f"training     the same against CartPole-v1 at the shipped config's updates per sample and network "
               f"{same:7.0f} steps/s   ratio {ours / same:5.2f}")
         passes.append((ours, reference, same))
-    record("training", statistics.median(ours / same for ours, _, same in passes),
+    record_figure("training", statistics.median(ours / same for ours, _, same in passes),
            "; ".join(f"{ours:.0f} samples/s, {ours / reference:.2f}x SB3's default PPO on CartPole per sample"
                      for ours, reference, _ in passes) + " (two passes)")
 

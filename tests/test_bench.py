@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import symtable
 import sys
 from pathlib import Path
 
@@ -127,12 +128,12 @@ def test_the_report_holds_each_figure_against_its_target(tmp_path, monkeypatch):
     """``--output``: each recorded figure is a row of ``bench.md`` and ``bench.json``, met or missed
     by its own target's direction; an unknown target or a figure that is not finite is refused."""
     monkeypatch.setattr(bench, "MEASURED", {})
-    bench.record("reset", 49.0, "CartPole's 5 us")  # at most 50 us: met
-    bench.record("scalar", 0.29, "a slow draw")  # at least 0.3: missed
+    bench.record_figure("reset", 49.0, "CartPole's 5 us")  # at most 50 us: met
+    bench.record_figure("scalar", 0.29, "a slow draw")  # at least 0.3: missed
     with pytest.raises(KeyError, match="no target 'speed'"):
-        bench.record("speed", 1.0, "")
+        bench.record_figure("speed", 1.0, "")
     with pytest.raises(ValueError, match="not a finite number"):
-        bench.record("vector", float("nan"), "")
+        bench.record_figure("vector", float("nan"), "")
     bench.write_report(tmp_path, ["env"])
     report = json.loads((tmp_path / "bench.json").read_text())
     assert report["env_id"] == bench.ENV_ID and report["sections"] == ["env"]
@@ -140,3 +141,15 @@ def test_the_report_holds_each_figure_against_its_target(tmp_path, monkeypatch):
     table = (tmp_path / "bench.md").read_text().splitlines()
     assert len(table) == 4 and table[2].endswith("| >= 0.3x | missed |") and table[3].endswith("| <= 50 us | met |")
     assert "0.29x (a slow draw)" in table[2] and "49 us (CartPole's 5 us)" in table[3]
+
+
+def test_every_section_that_records_a_figure_reaches_the_modules_recorder():
+    """A section that binds the recorder's name locally would fail at its first figure, after
+    minutes of measuring (``section_belief`` once did: ``record = fly_circles(...)``)."""
+    table = symtable.symtable(Path(bench.__file__).read_text(), bench.__file__, "exec")
+    callers = [child for child in table.get_children()
+               if child.get_type() == "function" and "record_figure" in child.get_identifiers()]
+    assert {child.get_name() for child in callers} >= {"section_env", "section_belief", "section_ilqr", "section_experts",
+                                                       "section_training"}
+    for child in callers:
+        assert child.lookup("record_figure").is_global(), child.get_name()
