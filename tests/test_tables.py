@@ -61,6 +61,20 @@ def test_paired_bootstrap_covers_a_known_ratio_and_is_reproducible():
     assert paired_time_ratio(records, "other", "Info", "Oracle").shared == 0
 
 
+def test_a_paired_ratio_of_few_shared_episodes_has_no_interval():
+    """The bootstrap of two episodes takes three values: its "95 % interval" would be the range
+    of their two ratios. Below ``MIN_BOOTSTRAP_PAIRS`` shared episodes the ratio stands alone."""
+    def ratio(n):
+        records = [_record("Oracle", i, True, 2.0 + 0.1 * i) for i in range(n)]
+        records += [_record("Info", i, True, (2.0 + 0.1 * i) * (1.5 + 0.1 * (i % 3))) for i in range(n)]
+        return paired_time_ratio(records, "c", "Info", "Oracle", resamples=500)
+
+    few, enough = ratio(tables.MIN_BOOTSTRAP_PAIRS - 1), ratio(tables.MIN_BOOTSTRAP_PAIRS)
+    assert few.shared == tables.MIN_BOOTSTRAP_PAIRS - 1 and math.isfinite(few.ratio)
+    assert math.isnan(few.low) and math.isnan(few.high)
+    assert enough.low <= enough.ratio <= enough.high and enough.low < enough.high
+
+
 def test_summaries_count_the_causes_and_measure_the_overhead_against_the_reference():
     records = [_record("Oracle", s, True, 2.0, told=2.0) for s in range(4)]
     records += [_record("PD", 0, True, 6.0, told=3.0), _record("PD", 1, True, 4.0, told=3.0),
@@ -73,7 +87,7 @@ def test_summaries_count_the_causes_and_measure_the_overhead_against_the_referen
     assert pd.overhead == pytest.approx(2.5) and pd.overhead_shared == 2
     assert oracle.overhead == 1.0 and math.isnan(oracle.overhead_low)
     table = tables.format_table([pd, oracle], "c")
-    assert "| PD | 50.0% [15.0, 85.0] |" in table and "2.50x [" in table
+    assert "| PD | 50.0% [15.0, 85.0] |" in table and "| 2.50x |" in table  # two shared episodes: no bootstrap interval
     assert "| 3.0 (50% captured) |" in table and "| 2.0 | 1.00x |" in table  # the told flights that did not capture shown
 
 

@@ -36,8 +36,8 @@ from agents.evaluation.episodes import Chunk, EpisodeRecord, merge_records, plan
 from agents.evaluation.plots import plot_ranking, plot_trajectories, save_gif
 from agents.evaluation.policies import build_policy, check_policy_spec, resolve_policy
 from agents.evaluation.protocol import Protocol, load_protocol
-from agents.evaluation.tables import (PairedRatio, Summary, format_comparisons, format_table, pairwise_ratios, summarise,
-                                      write_results)
+from agents.evaluation.tables import (MIN_BOOTSTRAP_PAIRS, PairedRatio, Summary, format_comparisons, format_table,
+                                      pairwise_ratios, summarise, write_results)
 from drone_rad_env.rendering import require_pygame
 
 __all__ = ["CompareResult", "compare"]
@@ -238,7 +238,7 @@ def _write_summary(path: Path, protocol: Protocol, rows, reference, summaries, r
     told = " Told: each policy's median time to capture when its observation's belief is the truth." \
         if protocol.told_the_source else ""
     overhead = (f" Overhead: the median time over the {reference}'s on the episodes both capture, with a paired "
-                "bootstrap interval." if reference else
+                f"bootstrap interval where they share {MIN_BOOTSTRAP_PAIRS} or more." if reference else
                 f" (No overhead: the reference {protocol.reference} did not run.)")
     lines = [
         f"# DroneRad benchmark ({protocol.env_id}): seeds from {protocol.first_seed}, the same scenes for every policy",

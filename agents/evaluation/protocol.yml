@@ -3,9 +3,17 @@
 # Every condition is a set of DroneRad-v5 keywords (the fields of drone_rad_env.DroneRadConfig)
 # and a number of episodes. Episode i of a condition is the scene the environment draws from
 # seed `first_seed + i`, the same for every policy, so that two policies are compared on the
-# same scenes (paired). A condition with `scenarios` flies each preset named there instead,
-# `episodes` times each. The time limit is the environment's own (300 steps, 30 s) in every
-# condition: no condition may ease itself by lengthening it.
+# same scenes (paired). The seeds are the same in every condition too, and the generator draws a
+# scene's uniforms in the same order whatever its ranges, so the conditions share their scenes
+# as far as their ranges allow: `obstacles`, `default`, `attenuating`, `weak` and `shielded` fly
+# the same starts, sources and obstacle layouts seed for seed, apart in the noise, the strength
+# or the attenuation alone; `open_field` the same starts and sources without the obstacles, and
+# `cluttered` the same starts and sources in 198 of its 200 scenes. These are common random
+# numbers: a difference between two conditions is the conditions', not the scenes' chance, but
+# the conditions' figures are not independent samples of the scenes. A condition with
+# `scenarios` flies each preset named there instead, `episodes` times each. The time limit is
+# the environment's own (300 steps, 30 s) in every condition: no condition may ease itself by
+# lengthening it.
 #
 # Load it with agents.evaluation.load_protocol(); `drone-rad compare --protocol FILE` runs
 # another file of this form.

@@ -36,6 +36,12 @@ __all__ = ["PairedRatio", "Summary", "format_comparisons", "format_table", "git_
            "pairwise_ratios", "run_metadata", "summarise", "wilson_interval", "write_results"]
 
 CONFIDENCE = 0.95
+
+MIN_BOOTSTRAP_PAIRS = 10
+"""The fewest shared episodes a paired ratio is given a bootstrap interval for: below that the
+resamples' medians take a handful of values and the percentiles are the sample's own extremes
+(two episodes give three values, the "interval" the range of their two ratios), not an interval
+of ``CONFIDENCE``."""
 """The level of every interval in the tables."""
 
 
@@ -70,7 +76,7 @@ class PairedRatio:
         condition, policy, reference: what is compared.
         shared: the number of episodes both capture.
         ratio: the median time of ``policy`` over that of ``reference`` (NaN without shared episodes).
-        low, high: the paired bootstrap interval of the ratio (NaN with fewer than 2 shared).
+        low, high: the paired bootstrap interval of the ratio (NaN with fewer than :data:`MIN_BOOTSTRAP_PAIRS` shared).
     """
 
     condition: str
@@ -97,7 +103,7 @@ def paired_time_ratio(
     The interval is the percentile bootstrap: ``resamples`` draws with replacement of the
     shared episodes (each draw the same episodes for both policies), the ratio of medians of
     each, and the central ``confidence`` of those ratios. The same ``seed`` gives the same
-    interval.
+    interval. Fewer than :data:`MIN_BOOTSTRAP_PAIRS` shared episodes get the ratio without one.
     """
     captured: dict[tuple[str, str, int], dict[str, float]] = {}
     for r in records:
@@ -109,7 +115,7 @@ def paired_time_ratio(
     if shared == 0:
         return PairedRatio(condition, policy, reference, 0, nan, nan, nan)
     ratio = float(np.median(pairs[:, 0]) / np.median(pairs[:, 1]))
-    if shared < 2:
+    if shared < MIN_BOOTSTRAP_PAIRS:
         return PairedRatio(condition, policy, reference, shared, ratio, nan, nan)
     rng = np.random.default_rng(seed)
     draws = rng.integers(0, shared, size=(resamples, shared))
