@@ -5,7 +5,11 @@ by one in Python; this adapter instead steps whole :class:`~drone_rad_env.DroneR
 batches (one, or several side by side, e.g. one per tier of a training mixture) and only
 translates the conventions: SB3 resets an ended sub-environment in the same step and reports the
 last observation in ``info["terminal_observation"]`` (the vector envs run with
-``AutoresetMode.SAME_STEP``), and it wants a list of per-environment info dicts.
+``AutoresetMode.SAME_STEP``), and it wants a list of per-environment info dicts: each step's
+info of every sub-environment (an ended one's of its last step, its reset's in
+``reset_infos``), as ``DummyVecEnv`` gives. ``Dict`` observations (``observation="belief_map"``)
+are stacked key by key; options set with ``set_options`` reach the next reset; ``render()``
+tiles every sub-environment's frame, as SB3's ``VecEnv`` does.
 """
 
 from __future__ import annotations
@@ -18,9 +22,6 @@ from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 __all__ = ["IntervalVecEnv", "VectorEnvAdapter", "make_vec_env"]
-
-_INFO_KEYS = ("is_success", "cause", "distance")
-
 
 class VectorEnvAdapter(VecEnv):
     """Wraps Gymnasium ``VectorEnv``s whose ``autoreset_mode`` is ``SAME_STEP``, side by side.
@@ -50,12 +51,25 @@ class VectorEnvAdapter(VecEnv):
         self._seed = seed
         self._actions: np.ndarray | None = None
 
-    def reset(self) -> np.ndarray:
-        self._observations = [env.reset(seed=None if self._seed is None else self._seed + int(offset))[0]
-                              for env, offset in zip(self.envs, self._offsets)]
-        self._seed = None  # like DummyVecEnv: a seed applies to the next reset only
-        self.reset_infos = [{} for _ in range(self.num_envs)]
-        return np.concatenate(self._observations)
+    def reset(self):
+        self._observations, self.reset_infos = [], []
+        for env, start, stop in zip(self.envs, self._offsets[:-1], self._offsets[1:]):
+            seed = None if self._seed is None else self._seed + int(start)
+            obs, info = env.reset(seed=seed, options=self._group_options(start, stop) or None)
+            self._observations.append(obs)
+            self.reset_infos += _info_rows(info, env.num_envs)
+        self._seed = None  # like DummyVecEnv: a seed and options apply to the next reset only
+        self._reset_options()
+        return _stack(self._observations)
+
+    def _group_options(self, start: int, stop: int) -> dict:
+        """The options SB3's ``set_options`` left for sub-environments ``start .. stop``, which one
+        vector env resets together: they must agree."""
+        options = self._options[start:stop]
+        if any(option != options[0] for option in options):
+            raise ValueError(f"sub-environments {start}-{stop - 1} are rows of one vector env, reset together with one "
+                             f"options dict; set_options gave them different ones: {options}")
+        return dict(options[0]) if options else {}
 
     def seed(self, seed: int | None = None):
         self._seed = seed
@@ -91,23 +105,23 @@ class VectorEnvAdapter(VecEnv):
         for env, start, stop in zip(self.envs, self._offsets[:-1], self._offsets[1:]):
             obs, reward, terminated, truncated, info = env.step(actions[start:stop])
             done = terminated | truncated
-            batch_infos: list[dict[str, Any]] = [{} for _ in range(env.num_envs)]
+            batch_infos = _info_rows(info, env.num_envs)
             if done.any():
-                for i in np.flatnonzero(done):
-                    batch_infos[i] = _episode_end(info["final_info"], info["final_obs"], terminated, truncated, i)
+                final = _info_rows(info["final_info"], env.num_envs)
+                for i in np.flatnonzero(done):  # the reset's info to reset_infos, the episode's last step's here
+                    self.reset_infos[start + i] = batch_infos[i]
+                    batch_infos[i] = _episode_end(final[i], info["final_obs"], terminated, truncated, i)
+            for i in np.flatnonzero(~done):
+                batch_infos[i]["TimeLimit.truncated"] = False  # (as DummyVecEnv: in every step's info)
             observations.append(obs)
             rewards.append(reward)
             dones.append(done)
             infos += batch_infos
-        return np.concatenate(observations), np.concatenate(rewards).astype(np.float32), np.concatenate(dones), infos
+        return _stack(observations), np.concatenate(rewards).astype(np.float32), np.concatenate(dones), infos
 
     def close(self) -> None:
         for env in self.envs:
             env.close()
-
-    def render(self, mode: str | None = None):
-        frames = self.envs[0].render()
-        return None if frames is None else frames[0]
 
     def get_images(self):
         images = []
@@ -198,16 +212,20 @@ class IntervalVecEnv(VectorEnvAdapter):
             n = env.num_envs
             total = np.zeros(n, dtype=np.float32)
             ended = np.zeros(n, dtype=bool)
-            batch_infos: list[dict[str, Any]] = [{} for _ in range(n)]
+            endings: dict[int, dict[str, Any]] = {}
             for _ in range(self.steps_per_interval):
                 obs, reward, terminated, truncated, info = env.step(layer.act(obs, commands))
                 total += reward.astype(np.float32)  # (0 for the ended ones, which wait; SB3's float32)
                 now = terminated | truncated
-                for i in np.flatnonzero(now):
-                    batch_infos[i] = _episode_end(info, obs, terminated, truncated, i)
+                if now.any():
+                    rows = _info_rows(info, n)
+                    for i in np.flatnonzero(now):
+                        endings[int(i)] = _episode_end(rows[i], obs, terminated, truncated, i)
                 ended |= now
                 if ended.all():
                     break
+            batch_infos = _info_rows(info, n)  # the interval's last step's, or an ended row's last
+            batch_infos = [endings.get(i, {**row, "TimeLimit.truncated": False}) for i, row in enumerate(batch_infos)]
             if ended.any():
                 obs, _ = env.reset(options={"reset_mask": ended})
             self._observations[g] = obs
@@ -215,20 +233,42 @@ class IntervalVecEnv(VectorEnvAdapter):
             rewards.append(total)
             dones.append(ended)
             infos += batch_infos
-        return np.concatenate(observations), np.concatenate(rewards), np.concatenate(dones), infos
+        return _stack(observations), np.concatenate(rewards), np.concatenate(dones), infos
 
 
-def _episode_end(info: dict, last_obs: np.ndarray, terminated: np.ndarray, truncated: np.ndarray, i: int) -> dict[str, Any]:
-    """SB3's info of sub-environment ``i``'s episode end: its diagnostics, its last observation,
-    and whether the time limit ended it (SB3 bootstraps the value there)."""
-    entry = {key: _item(info[key][i]) for key in _INFO_KEYS if key in info}
-    entry["terminal_observation"] = last_obs[i].copy()
+def _stack(observations: list):
+    """The vector envs' observation batches as one, row after row (a ``Dict``'s key by key)."""
+    if isinstance(observations[0], dict):
+        return {key: np.concatenate([obs[key] for obs in observations]) for key in observations[0]}
+    return np.concatenate(observations)
+
+
+def _info_rows(info: dict, n: int) -> list[dict[str, Any]]:
+    """A Gymnasium vector info (arrays of ``n`` rows, ``_key`` masks) as ``n`` dicts, as
+    ``gymnasium.wrappers.vector.DictInfoToList`` splits it (its converter is private, so the few
+    lines are here); ``final_obs`` and ``final_info`` are left to the episode end's entry."""
+    rows: list[dict[str, Any]] = [{} for _ in range(n)]
+    for key, value in info.items():
+        if key.startswith("_") or key in ("final_obs", "final_info"):
+            continue
+        values = _info_rows(value, n) if isinstance(value, dict) else value
+        present = info.get(f"_{key}")
+        for i in range(n):
+            if present is None or present[i]:
+                rows[i][key] = values[i].item() if isinstance(values[i], np.generic) else values[i]
+    return rows
+
+
+def _episode_end(info: dict[str, Any], last_obs, terminated: np.ndarray, truncated: np.ndarray, i: int) -> dict[str, Any]:
+    """SB3's info of sub-environment ``i``'s episode end: its last step's ``info``, its last
+    observation, and whether the time limit ended it (SB3 bootstraps the value there)."""
+    entry = dict(info)
+    # a batch's row, or (``final_obs`` of a Dict space: an object array of dicts) a row's dict
+    row = {key: value[i] for key, value in last_obs.items()} if isinstance(last_obs, dict) else last_obs[i]
+    entry["terminal_observation"] = ({key: np.array(value) for key, value in row.items()} if isinstance(row, dict)
+                                     else np.array(row))
     entry["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
     return entry
-
-
-def _item(value):
-    return value.item() if hasattr(value, "item") else value
 
 
 def _row(result, i: int):

@@ -18,6 +18,7 @@ def test_adapter_agrees_with_dummy_vec_env_over_scalar_envs():
     reference = DummyVecEnv([lambda kw=kw: gym.make("DroneRad-v5", **kw) for kw in keywords])
     reference.seed(seed)
     np.testing.assert_array_equal(ours.reset(), reference.reset())
+    _assert_infos_equal(ours.reset_infos, reference.reset_infos)
     rng = np.random.default_rng(0)
     ended = 0
     for _ in range(150):
@@ -29,12 +30,54 @@ def test_adapter_agrees_with_dummy_vec_env_over_scalar_envs():
         np.testing.assert_array_equal(obs, ref_obs)
         np.testing.assert_array_equal(reward, ref_reward)
         np.testing.assert_array_equal(done, ref_done)
-        for i in np.flatnonzero(done):
-            np.testing.assert_array_equal(infos[i]["terminal_observation"], ref_infos[i]["terminal_observation"])
-            assert infos[i]["TimeLimit.truncated"] == ref_infos[i].get("TimeLimit.truncated", False)
-            assert infos[i]["is_success"] == ref_infos[i]["is_success"]
-            ended += 1
+        _assert_infos_equal(infos, ref_infos)  # every step's, the ended ones' of their last step
+        _assert_infos_equal(ours.reset_infos, reference.reset_infos)
+        ended += int(done.sum())
     assert ended >= 5
+
+
+def _assert_infos_equal(ours, reference):
+    assert len(ours) == len(reference)
+    for mine, theirs in zip(ours, reference):
+        assert mine.keys() == theirs.keys()
+        for key in theirs:
+            if isinstance(theirs[key], dict):
+                _assert_infos_equal([theirs[key]], [mine[key]])
+            else:
+                np.testing.assert_array_equal(mine[key], theirs[key], err_msg=key)
+
+
+def test_adapter_stacks_dict_observations_honours_set_options_and_tiles_its_frames():
+    """``observation="belief_map"`` (a ``Dict`` for ``MultiInputPolicy``), options for the next
+    reset, and ``render()``: as DummyVecEnv over the scalar envs."""
+    ours = make_vec_env(2, seed=3, observation="belief_map", render_mode="rgb_array")
+    reference = DummyVecEnv([lambda: gym.make("DroneRad-v5", observation="belief_map", render_mode="rgb_array")] * 2)
+    for venv in (ours, reference):
+        venv.seed(3)
+        venv.set_options({"scenario": "paper_obstacle"})
+    obs, ref_obs = ours.reset(), reference.reset()
+    assert obs.keys() == ref_obs.keys() == {"belief", "features"}
+    for key in obs:
+        np.testing.assert_array_equal(obs[key], ref_obs[key])
+    np.testing.assert_array_equal(np.concatenate(ours.env_method("true_source")), [[5.0, 5.0]] * 2)
+    frame, ref_frame = ours.render(), reference.render()
+    assert frame.shape == ref_frame.shape and frame.shape[0] > ours.get_images()[0].shape[0]  # tiled, not env 0's alone
+    np.testing.assert_array_equal(frame, ref_frame)
+    rng, ended = np.random.default_rng(1), 0
+    for _ in range(80):
+        actions = np.clip(rng.normal(0.0, 0.5, (2, 2)), -1, 1).astype(np.float32)
+        (obs, _, done, infos), (ref_obs, _, _, ref_infos) = ours.step(actions), reference.step(actions)
+        for key in obs:
+            np.testing.assert_array_equal(obs[key], ref_obs[key])
+        _assert_infos_equal(infos, ref_infos)
+        ended += int(done.sum())
+    assert ended >= 1
+    ours.reset()  # the options were for one reset: a random scene now
+    assert not np.any(np.all(np.concatenate(ours.env_method("true_source")) == [5.0, 5.0], axis=1))
+    mixed = make_vec_env(2)
+    mixed.set_options([{"scenario": "paper_open"}, {}])
+    with pytest.raises(ValueError, match="rows of one vector env, reset together with one options dict"):
+        mixed.reset()
 
 
 def test_adapter_refuses_misused_calls_by_name_and_clips_huge_actions_as_the_env_does():
