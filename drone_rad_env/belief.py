@@ -83,6 +83,11 @@ MAX_READING = 1.0e15
 """Readings above this [cps] count as this much: far beyond any detector, and it keeps the squares finite."""
 
 
+MAX_GRID = 256
+"""The most cells a posterior's grid may have each way (the default 30 x 20 is 0.5 m cells; 256 x 256
+would be 6 cm cells in the default arena, and a reading's update costs every cell)."""
+
+
 MAX_ITERATIONS = 10**6
 """The most Levenberg-Marquardt iterations a refinement may be given (far beyond what any converges in)."""
 
@@ -92,7 +97,7 @@ class BeliefSettings:
     """The posterior's grid, prior margin, noise model and report thresholds.
 
     Args:
-        grid: cells ``(across, up)`` spanning each scene's own arena.
+        grid: cells ``(across, up)`` spanning each scene's own arena, 4 to :data:`MAX_GRID` each way.
         strength_margin: the strength prior is log-uniform over the environment's strength
             range widened by this factor at each end.
         relative_error: fractional calibration uncertainty of a reading, added in quadrature.
@@ -118,6 +123,9 @@ class BeliefSettings:
             raise ValueError(f"BeliefSettings.grid must be two whole numbers (across, up), got {self.grid!r}") from None
         if nx < 4 or ny < 4 or (nx, ny) != tuple(self.grid):
             raise ValueError(f"BeliefSettings.grid must be two whole numbers of at least 4 cells, got {self.grid!r}")
+        if nx > MAX_GRID or ny > MAX_GRID:
+            raise ValueError(f"BeliefSettings.grid must be at most {MAX_GRID} cells each way (every reading updates every "
+                             f"cell of every env), got {self.grid!r}")
         object.__setattr__(self, "grid", (nx, ny))
         for f in fields(self):
             if f.name == "grid":

@@ -16,11 +16,11 @@ import numpy as np
 
 from drone_rad_env.belief import MAX_READING, BeliefSettings
 from drone_rad_env.dynamics import QuadrotorParams
-from drone_rad_env.observation import check_arena
+from drone_rad_env.observation import check_arena, check_start
 from drone_rad_env.radiation import MIN_DISTANCE, NOISE_MODELS
 from drone_rad_env.scenarios import PRESETS, Arena, Scenario, ScenarioGenerator
 from drone_rad_env.task import RewardWeights
-from drone_rad_env.validation import finite_number, integer, number_range
+from drone_rad_env.validation import dataclass_from, finite_number, integer, number_range
 
 __all__ = ["DroneRadConfig", "TIERS", "OBSERVATIONS", "DEFAULT_ATTENUATION_RANGE"]
 
@@ -67,6 +67,12 @@ observation's ``time_left`` (float32) by more than :data:`~drone_rad_env.observa
 leaves to rounding."""
 
 
+MAX_OBSTACLES = 64
+"""The most obstacles a scene may hold and the observation may carry slots for: a reading costs
+the belief cells x obstacles, and every obstacle's row is held per env (the cluttered tier's
+scenes hold 5-8)."""
+
+
 MAX_PHYSICS_SUBSTEPS = 10_000
 """The most RK4 substeps a control period may take: 10 us steps of the default 0.1 s period,
 far finer than the drone's fastest motion needs (the kernels hold the count as a float64
@@ -107,14 +113,16 @@ def _check_stand_off(min_distance: float, arena: Arena, what: str) -> None:
 
 def check_scenario(scenario: Scenario, config: DroneRadConfig) -> None:
     """A ``ValueError`` if a given scene does not fit the environment of ``config``: more obstacles
-    than ``max_obstacles`` (the scene arrays' width), an arena the observation cannot encode or
-    whose diagonal is shorter than ``min_distance``, readings that could pass the belief's
-    ``MAX_READING``, or a source stronger or weaker than the belief's prior allows
+    than ``max_obstacles`` (the scene arrays' width), an arena the observation cannot encode, a
+    start faster than it encodes, an arena whose diagonal is shorter than ``min_distance``,
+    readings that could pass the belief's ``MAX_READING``, or a source stronger or weaker than
+    the belief's prior allows
     (``source_strength`` widened by ``belief.strength_margin``): the posterior would have no mass
     at the truth, and converge, confident, somewhere else."""
     if len(scenario.obstacles) > config.max_obstacles:
         raise ValueError(f"the scenario has {len(scenario.obstacles)} obstacles, more than max_obstacles={config.max_obstacles}")
     check_arena(scenario.arena, "the scenario's arena")
+    check_start(scenario.start, "the scenario's start")
     _check_stand_off(config.min_distance, scenario.arena, "the scenario's arena")
     _check_readings_reach(scenario.strength, scenario.background, config.min_distance,
                           f"the scenario's source ({scenario.strength!r} cps m^2 over a background of {scenario.background!r} cps)")
@@ -129,6 +137,10 @@ def check_scenario(scenario: Scenario, config: DroneRadConfig) -> None:
 @dataclass(frozen=True)
 class DroneRadConfig:
     """Every setting of a DroneRad environment; the field names are the environments' keywords.
+
+    The dataclass fields (``params``, ``reward_weights``, ``arena``, ``belief`` and a ``scenario``)
+    also take a dict of their fields, which is what ``EnvSpec.to_json`` writes of them: an env's
+    spec round-trips through JSON (``gym.make(EnvSpec.from_json(env.spec.to_json()))``).
 
     Args:
         scenario: ``"random"`` (scenes from the generator), a preset name (``"paper_open"``,
@@ -187,6 +199,12 @@ class DroneRadConfig:
 
     def __post_init__(self) -> None:
         put = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        # the dataclass keywords, also as the dicts of their fields that a spec's JSON holds
+        for name, kind in (("params", QuadrotorParams), ("reward_weights", RewardWeights), ("arena", Arena),
+                           ("belief", BeliefSettings)):
+            put(name, dataclass_from(getattr(self, name), kind, name))
+        if isinstance(self.scenario, dict):
+            put("scenario", dataclass_from(self.scenario, Scenario, "scenario"))
         if not (isinstance(self.scenario, Scenario) or (isinstance(self.scenario, str) and (self.scenario == "random" or self.scenario in PRESETS))):
             raise ValueError(f"scenario must be 'random', one of the presets {sorted(PRESETS)} or a Scenario, got {self.scenario!r}")
         if not isinstance(self.tier, str) or self.tier not in TIERS:
@@ -194,16 +212,22 @@ class DroneRadConfig:
         if not isinstance(self.noise, str) or self.noise not in NOISE_MODELS:
             raise ValueError(f"noise must be one of {NOISE_MODELS}, got {self.noise!r}")
         attenuation_range(self.attenuation)  # validates
+        if self.attenuation is not None and not isinstance(self.attenuation, (bool, np.bool_, int, float, np.integer, np.floating)):
+            put("attenuation", number_range(self.attenuation, "attenuation", positive=False))  # a pair as a tuple (hashable)
         put("source_strength", number_range(self.source_strength, "source_strength", positive=True))
-        if isinstance(self.belief, BeliefSettings):  # (its type is checked below)
-            self.belief.prior_strength_range(self.source_strength, "source_strength")  # validates the belief's prior
+        self.belief.prior_strength_range(self.source_strength, "source_strength")  # validates the belief's prior
         put("background", number_range(self.background, "background", positive=False))
         put("min_obstacles", integer(self.min_obstacles, "min_obstacles", 0))
         put("max_obstacles", integer(self.max_obstacles, "max_obstacles", 0))
+        if self.max_obstacles > MAX_OBSTACLES:
+            raise ValueError(f"max_obstacles must be at most {MAX_OBSTACLES}, got {self.max_obstacles}")
         if self.min_obstacles > self.max_obstacles:
             raise ValueError(f"min_obstacles ({self.min_obstacles}) must not exceed max_obstacles ({self.max_obstacles})")
         put("obstacle_gap", finite_number(self.obstacle_gap, "obstacle_gap", low=0.0))
         put("observed_obstacles", integer(self.observed_obstacles, "observed_obstacles", 0))
+        if self.observed_obstacles > MAX_OBSTACLES:
+            raise ValueError(f"observed_obstacles must be at most {MAX_OBSTACLES} (a scene's most obstacles), got "
+                             f"{self.observed_obstacles}")
         if not isinstance(self.observation, str) or self.observation not in OBSERVATIONS:
             raise ValueError(f"observation must be one of {OBSERVATIONS}, got {self.observation!r}")
         for name in ("measurement_interval", "control_period", "capture_radius", "capture_speed", "min_distance"):
@@ -225,15 +249,6 @@ class DroneRadConfig:
                 f"measurement_interval ({self.measurement_interval} s) must be a whole multiple of "
                 f"control_period ({self.control_period} s)"
             )
-        if isinstance(self.reward_weights, dict):
-            try:
-                put("reward_weights", RewardWeights(**self.reward_weights))
-            except TypeError as e:
-                raise ValueError(f"reward_weights: {e}") from None
-        for name, kind in (("params", QuadrotorParams), ("reward_weights", RewardWeights), ("arena", Arena),
-                           ("belief", BeliefSettings)):
-            if not isinstance(getattr(self, name), kind):
-                raise ValueError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         check_arena(self.arena, "arena")
         fixed = self.fixed_scenario()  # a Scenario, or a preset's, checked alike
         if isinstance(self.scenario, Scenario) and self.arena not in (Arena(), self.scenario.arena):

@@ -273,7 +273,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
        its own clock (the time-left feature, the reading history) and truncates by itself;
        ``gym.make``'s own ``max_episode_steps`` parameter sets only Gymnasium's ``TimeLimit``
        wrapper (registered at the same 300), so for another limit construct
-       ``DroneRadEnv(max_episode_steps=N)`` or pass ``max_episode_steps=N`` to ``gym.make_vec``.
+       ``DroneRadEnv(max_episode_steps=N)`` or pass ``max_episode_steps=N`` to ``gym.make_vec``
+       with ``vectorization_mode="vector_entry_point"`` (its ``"sync"`` and ``"async"`` modes
+       hand it to ``gym.make``, where again it sets only the wrapper).
 
     ``info`` carries ``is_success``, ``cause`` (``"capture"``, ``"collision"``,
     ``"out_of_arena"``, ``"time_limit"`` or ``""`` while flying), ``distance`` to the source,

@@ -28,7 +28,8 @@ from numba import njit
 from drone_rad_env import belief as _b
 
 __all__ = ["ObservationLayout", "DecodedObservation", "LENGTH_SCALE", "SPEED_SCALE", "RATE_SCALE", "FINE_RANGE",
-           "READING_DECADES", "ENTROPY_SCALE", "EPISODE_START", "MAX_ARENA_EXTENT", "check_arena", "encode"]
+           "READING_DECADES", "ENTROPY_SCALE", "EPISODE_START", "MAX_ARENA_EXTENT", "MAX_SPEED", "MAX_RATE", "check_arena",
+           "check_start", "encode"]
 
 LENGTH_SCALE = 10.0
 """Metres per unit of a position feature."""
@@ -45,6 +46,10 @@ ENTROPY_SCALE = 10.0
 MAX_ARENA_EXTENT = 3.0 * LENGTH_SCALE
 """[m] The widest and highest arena the observation encodes: offsets within the arena (to the
 estimate, to an obstacle) are clipped at 3 units, so past 30 m a policy would read a wrong place."""
+MAX_SPEED = 5.0 * SPEED_SCALE
+"""[m/s] The fastest velocity component the observation encodes (its features clip at 5 units)."""
+MAX_RATE = 5.0 * RATE_SCALE
+"""[rad/s] The fastest roll rate the observation encodes."""
 EPISODE_START = 1.0 - 5.0e-7
 """An observation whose ``time_left`` is at least this is an episode's first (one step of the
 longest time limit, :data:`~drone_rad_env.config.MAX_EPISODE_STEPS`, takes it below)."""
@@ -332,6 +337,17 @@ def check_arena(arena, name: str) -> None:
     if width > MAX_ARENA_EXTENT or height > MAX_ARENA_EXTENT:
         raise ValueError(f"{name} is {width:g} m wide and {height:g} m high; the observation encodes arenas of at most "
                          f"{MAX_ARENA_EXTENT:g} m each way (its offsets are scaled by {LENGTH_SCALE:g} m and clipped at 3)")
+
+
+def check_start(start, name: str) -> None:
+    """A ``ValueError`` naming ``name`` if a start state ``(x, y, theta, xdot, ydot, thetadot)``
+    moves faster than the observation encodes (:data:`MAX_SPEED` a component, :data:`MAX_RATE`):
+    a policy would read a wrong speed from the first step, and the reward's progress term, which
+    grows with the speed, would dwarf every other."""
+    speed, rate = max(abs(start[3]), abs(start[4])), abs(start[5])
+    if speed > MAX_SPEED or rate > MAX_RATE:
+        raise ValueError(f"{name} {tuple(start)} moves at {speed:g} m/s and {rate:g} rad/s; the observation encodes "
+                         f"velocities of at most {MAX_SPEED:g} m/s a component and roll rates of {MAX_RATE:g} rad/s")
 
 
 @njit(cache=True)

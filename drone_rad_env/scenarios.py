@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from drone_rad_env.validation import finite_number, number_pair
+from drone_rad_env.validation import dataclass_from, finite_number, number_pair
 
 __all__ = ["Arena", "Obstacle", "Scenario", "ScenarioBatch", "ScenarioGenerator", "PRESETS", "make_preset", "sample_scene",
            "MAX_UNIFORMS_PER_SCENE"]
@@ -115,8 +115,7 @@ class Scenario:
         set_("background", finite_number(self.background, "Scenario.background", low=0.0))
         start = _start(self.start)
         set_("start", start)
-        if not isinstance(self.arena, Arena):
-            raise ValueError(f"Scenario.arena must be an Arena, got {type(self.arena).__name__}")
+        set_("arena", dataclass_from(self.arena, Arena, "Scenario.arena"))
         if not isinstance(self.name, str):
             raise ValueError(f"Scenario.name must be a string, got {self.name!r}")
         set_("obstacles", _obstacles(self.obstacles))
@@ -175,6 +174,8 @@ def _obstacles(value: Any) -> tuple[Obstacle, ...]:
         raise ValueError(f"Scenario.obstacles must be a sequence of Obstacles or (x, y, radius[, mu]) rows, got {value!r}")
     obstacles = []
     for i, ob in enumerate(value):
+        if isinstance(ob, dict):  # (a JSON copy of an Obstacle)
+            ob = dataclass_from(ob, Obstacle, f"Scenario.obstacles[{i}]")
         if not isinstance(ob, Obstacle):
             if isinstance(ob, (str, bytes)) or not 3 <= (len(ob) if hasattr(ob, "__len__") else 0) <= 4:
                 raise ValueError(f"Scenario.obstacles[{i}] must be an Obstacle or (x, y, radius[, mu]), got {ob!r}")

@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["finite_array", "finite_number", "integer", "number_array", "number_fields", "number_pair", "number_range"]
+__all__ = ["dataclass_from", "finite_array", "finite_number", "integer", "number_array", "number_fields", "number_pair",
+           "number_range"]
 
 
 def finite_number(value: Any, name: str, *, low: float | None = None, strict: bool = False, high: float | None = None,
@@ -34,6 +35,23 @@ def _requirement(low, strict, high, high_strict) -> str:
     bounds = [f"{'>' if strict else '>='} {low}"] if low is not None else []
     bounds += [f"{'<' if high_strict else '<='} {high}"] if high is not None else []
     return "a finite number" + (" " + " and ".join(bounds) if bounds else "")
+
+
+def dataclass_from(value: Any, kind: type, name: str) -> Any:
+    """``value`` as a ``kind``: a ``kind`` itself, or a dict of its fields (what
+    ``EnvSpec.to_json`` makes of a dataclass keyword, so that ``gym.make(EnvSpec.from_json(...))``
+    builds the same env), or a ``ValueError`` naming ``name``, the kind and the field at fault."""
+    if isinstance(value, kind):
+        return value
+    if isinstance(value, dict):
+        unknown = sorted(set(value) - {f.name for f in fields(kind)}, key=str)
+        if unknown:
+            raise ValueError(f"{name}: {kind.__name__} has no field {', '.join(map(repr, unknown))}")
+        try:
+            return kind(**value)
+        except TypeError as e:  # (a required field missing)
+            raise ValueError(f"{name}: {e}") from None
+    raise ValueError(f"{name} must be a {kind.__name__} (or a dict of its fields), got {type(value).__name__}")
 
 
 def integer(value: Any, name: str, low: int) -> int:

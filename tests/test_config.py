@@ -55,9 +55,9 @@ BAD_VALUES = [
     ("source_strength", (1e30, 1e30), r"source_strength up to 1e\+30 .* readings up to 1e\+32 cps .* beyond"),
     ("background", (20.0, 1e300), r"background up to 1e\+300 cps could give readings up to 1e\+300 cps"),
     ("params", None, "params must be a QuadrotorParams"),
-    ("params", {"mass": 1.0}, "params must be a QuadrotorParams"),
+    ("params", {"mas": 1.0}, "params: QuadrotorParams has no field 'mas'"),
     ("reward_weights", 3, "reward_weights must be a RewardWeights"),
-    ("reward_weights", {"bogus": 1.0}, "reward_weights: .*bogus"),
+    ("reward_weights", {"bogus": 1.0}, "reward_weights: RewardWeights has no field 'bogus'"),
     ("reward_weights", {"progress": -1.0}, "RewardWeights.progress"),
     ("reward_weights", {"crash": 1e308}, r"RewardWeights.crash must be at most 1e\+09"),  # (the reward overflowed)
     ("capture_radius", 0.0, "capture_radius must be a finite positive"),
@@ -70,7 +70,15 @@ BAD_VALUES = [
     ("arena", Arena(0.0, 10.0, 31.0), "arena is 10 m wide and 31 m high"),
     ("max_episode_steps", 0, "max_episode_steps must be an integer >= 1"),
     ("max_episode_steps", 10.0, "max_episode_steps"),
-    ("belief", {}, "belief must be a BeliefSettings"),
+    ("belief", [], "belief must be a BeliefSettings"),
+    ("belief", {"grid": (10**5, 10**5)}, "BeliefSettings.grid must be at most 256 cells each way"),
+    ("max_obstacles", 65, "max_obstacles must be at most 64"),
+    ("observed_obstacles", 10**9, "observed_obstacles must be at most 64"),
+    ("scenario", Scenario(source=(5.0, 5.0), start=(0.0, 1.0, 0.0, 1e300, 0.0, 0.0)),
+     r"the scenario's start .* moves at 1e\+300 m/s .* at most 25 m/s"),
+    ("scenario", Scenario(source=(5.0, 5.0), start=(0.0, 1.0, 0.0, 0.0, 0.0, -60.0)), r"60 rad/s.*roll rates of 50 rad/s"),
+    ("belief", {"grid": (3, 2)}, "BeliefSettings.grid"),
+    ("scenario", {"strength": 1e4}, "scenario: .*missing 1 required positional argument: 'source'"),
     ("belief", BeliefSettings(strength_margin=1e306), r"source_strength \(5000.0, 50000.0\) widened by the belief's strength_margin .* inf"),
     ("source_strength", (3e-308, 1e-300), r"source_strength .* widened by the belief's strength_margin \(2.0\) .* positive normal"),
     ("min_distance", 0.0, "min_distance must be a finite positive"),
@@ -252,3 +260,30 @@ def test_a_scene_given_at_reset_is_held_to_the_same_limits():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="the scenario's source .* could give readings"):
         env.reset(options={"scenario": Scenario(source=(5.0, 3.0), start=(0.0, 2.0), strength=1.0e4, background=1e300)})
+
+
+def test_a_spec_with_dataclass_keywords_round_trips_through_json():
+    """``EnvSpec.to_json`` writes a dataclass keyword as a dict of its fields (and a pair as a
+    list): the env made from the JSON is the same env, step for step."""
+    import gymnasium as gym
+    from gymnasium.envs.registration import EnvSpec
+
+    scene = Scenario(source=(6.0, 4.0), strength=2e4, start=(0.0, 2.0), background=30.0, arena=Arena(-4.0, 12.0, 9.0),
+                     obstacles=(Obstacle((3.0, 3.0), 0.6, mu=1.5),), name="json")
+    keywords = [dict(scenario=scene, params=QuadrotorParams(mass=0.6), reward_weights=RewardWeights(progress=2.0),
+                     belief=BeliefSettings(strength_margin=3.0)),
+                dict(arena=Arena(-6.0, 9.0, 10.0), attenuation=[3.0, 10.0])]
+    for kw in keywords:
+        env = gym.make("DroneRad-v5", **kw)
+        twin = gym.make(EnvSpec.from_json(env.spec.to_json()))
+        assert twin.unwrapped.config == env.unwrapped.config and hash(twin.unwrapped.config) == hash(env.unwrapped.config)
+        obs, _ = env.reset(seed=4)
+        twin_obs, _ = twin.reset(seed=4)
+        np.testing.assert_array_equal(obs, twin_obs)
+        for _ in range(25):
+            np.testing.assert_array_equal(env.step(np.array([0.2, -0.1], np.float32))[0],
+                                          twin.step(np.array([0.2, -0.1], np.float32))[0])
+    assert DroneRadConfig(attenuation=[3, 10]).attenuation == (3.0, 10.0)  # a pair held as a tuple: hashable, equal
+    assert DroneRadConfig(attenuation=[3, 10]) == DroneRadConfig(attenuation=(3.0, 10.0))
+    with pytest.raises(ValueError, match=r"Scenario.obstacles\[0\]: Obstacle has no field 'centre'"):
+        Scenario(source=(5.0, 5.0), obstacles=[{"centre": (1.0, 1.0), "radius": 0.5}])
