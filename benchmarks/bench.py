@@ -14,11 +14,9 @@ table, each row met or missed by the figure of this run), which the README quote
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -91,9 +89,9 @@ def _format(value: float, unit: str) -> str:
 
 
 def write_report(directory: Path, sections: list[str]) -> None:
-    """``bench.json`` and ``bench.md`` in ``directory``: this run's figures against their targets."""
-    import numba
-    import torch
+    """``bench.json`` and ``bench.md`` in ``directory``: this run's figures against their targets,
+    with what ran them (the machine, the versions, the commit: ``results.json``'s record)."""
+    from agents.evaluation.tables import run_metadata
 
     directory.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -102,11 +100,7 @@ def write_report(directory: Path, sections: list[str]) -> None:
             value, detail = MEASURED[key]
             rows.append({"key": key, "figure": target.figure, "unit": target.unit, "value": value, "detail": detail,
                          "goal": target.goal, "at_least": target.at_least, "met": target.met(value)})
-    machine = {"processor": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-               "python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
-               "torch": torch.__version__, "gymnasium": gym.__version__}
-    report = {"env_id": ENV_ID, "date": datetime.date.today().isoformat(), "sections": sections, "machine": machine,
-              "figures": rows}
+    report = {"env_id": ENV_ID, "sections": sections, "cores": os.cpu_count(), **run_metadata(), "figures": rows}
     (directory / "bench.json").write_text(json.dumps(report, indent=2) + "\n")
     lines = ["| figure | `DroneRad-v0` | this run | target | |", "|---|---|---|---|---|"]
     for row in rows:
@@ -565,8 +559,9 @@ def section_training() -> None:
               f"{same:7.0f} steps/s   ratio {ours / same:5.2f}")
         passes.append((ours, reference, same))
     record_figure("training", statistics.median(ours / same for ours, _, same in passes),
-           "; ".join(f"{ours:.0f} samples/s, {ours / reference:.2f}x SB3's default PPO on CartPole per sample"
-                     for ours, reference, _ in passes) + " (two passes)")
+                  "two passes: " + " and ".join(f"{ours:.0f}" for ours, _, _ in passes) + " samples/s, "
+                  + " and ".join(f"{ours / reference:.2f}x" for ours, reference, _ in passes)
+                  + " SB3's default PPO on CartPole per sample")
 
 
 SECTIONS = {"env": section_env, "belief": section_belief, "ilqr": section_ilqr, "experts": section_experts,
