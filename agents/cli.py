@@ -70,7 +70,7 @@ def _calibration(args: argparse.Namespace) -> int:
     from agents.evaluation.calibration import calibrate
 
     table = calibrate(Path(args.output), synthetic=args.synthetic, seeds=args.seeds, num_envs=args.num_envs,
-                      steps=args.steps, progress=not args.no_progress)
+                      steps=args.steps, synthetic_seed=args.synthetic_seed, progress=not args.no_progress)
     print(table, end="")
     return 0
 
@@ -164,6 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "calibration.json and the plot calibration.png.")
     calibration.add_argument("--output", default="calibration", help="folder for the table (default: calibration)")
     calibration.add_argument("--synthetic", type=int, default=400, help="synthetic flights of 30 readings (default: 400)")
+    calibration.add_argument("--synthetic-seed", type=int, default=0,
+                             help="seed of the synthetic flights (default: 0; --seeds are the in-env batches')")
     calibration.add_argument("--seeds", type=int, nargs="+", default=list(ENV_SEEDS),
                              help="seeds of the in-env batches (default: 13 seeds, some 5700 episodes a condition)")
     calibration.add_argument("--num-envs", type=int, default=64, help="envs of each in-env batch (default: 64)")

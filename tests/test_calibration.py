@@ -77,12 +77,21 @@ def test_the_command_prints_and_writes_the_table(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert printed == (tmp_path / "calibration.md").read_text()
     assert "reliable estimates more than 3 m off" in printed
+    # the synthetic flights' own seed (they were drawn from seed 0 whatever the command said)
+    assert main(["calibration", "--output", str(tmp_path / "other"), "--synthetic", "8", "--synthetic-seed", "11",
+                 "--seeds", "3", "--num-envs", "2", "--steps", "20", "--no-progress"]) == 0
+    written = json.loads((tmp_path / "other" / "calibration.json").read_text())["synthetic, 8 flights x 30 readings"]
+    expected = calibration_figures(judge_flights(synthetic_flights(8, seed=11), range(1, 31)))
+    assert written["figures"]["coverage"] == pytest.approx(expected["coverage"])
+    seed_zero = calibration_figures(judge_flights(synthetic_flights(8, seed=0), range(1, 31)))
+    assert expected["n reliable"] != seed_zero["n reliable"]
 
 
 @pytest.mark.parametrize("keywords, message", [
     ({"synthetic": 0}, "synthetic must be a whole number >= 1"), ({"num_envs": 0}, "num_envs must be a whole number >= 1"),
     ({"steps": 2.5}, "steps must be a whole number >= 1"), ({"seeds": ()}, "seeds must hold at least one seed"),
     ({"seeds": (1, -1)}, "seeds must be whole numbers >= 0, got -1"), ({"seeds": (3, 3)}, "seeds must be distinct"),
+    ({"synthetic_seed": -2}, "synthetic_seed must be a whole number >= 0, got -2"),
 ])
 def test_a_bad_calibration_argument_is_named(keywords, message, tmp_path):
     with pytest.raises(ValueError, match=message):

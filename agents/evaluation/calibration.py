@@ -321,13 +321,16 @@ def format_calibration(columns: dict[str, tuple[dict[str, float], dict[str, tupl
 
 
 def calibrate(output: str | Path | None = None, *, synthetic: int = 400, seeds=ENV_SEEDS, num_envs: int = 64,
-              steps: int = 300, progress: bool = True) -> str:
+              steps: int = 300, synthetic_seed: int = 0, progress: bool = True) -> str:
     """The calibration table (returned; and with ``output``, written there as ``calibration.md`` and
-    ``calibration.json``, with the plot ``calibration.png``): ``synthetic`` flights of 30 readings, and the iLQR expert in the env on
-    ``seeds``, ``num_envs`` envs for ``steps`` steps each, without and with attenuation."""
+    ``calibration.json``, with the plot ``calibration.png``): ``synthetic`` flights of 30 readings
+    drawn from ``synthetic_seed``, and the iLQR expert in the env on ``seeds``, ``num_envs`` envs
+    for ``steps`` steps each, without and with attenuation."""
     for name, value in (("synthetic", synthetic), ("num_envs", num_envs), ("steps", steps)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
+    if isinstance(synthetic_seed, bool) or not isinstance(synthetic_seed, (int, np.integer)) or synthetic_seed < 0:
+        raise ValueError(f"synthetic_seed must be a whole number >= 0, got {synthetic_seed!r}")
     seeds = tuple(seeds)
     if not seeds:
         raise ValueError("seeds must hold at least one seed")
@@ -344,7 +347,7 @@ def calibrate(output: str | Path | None = None, *, synthetic: int = 400, seeds=E
     judged: dict[str, list[Judged]] = {}
     for title, job in tqdm(jobs, desc="calibration", unit="batch", disable=not progress):
         if job is None:
-            part = judge_flights(synthetic_flights(synthetic, seed=0), range(1, 31))
+            part = judge_flights(synthetic_flights(synthetic, seed=int(synthetic_seed)), range(1, 31))
         else:
             seed, attenuation = job
             part = judge_in_env(num_envs, seed, steps, attenuation=attenuation)
