@@ -64,12 +64,17 @@ class VectorEnvAdapter(VecEnv):
 
     def _group_options(self, start: int, stop: int) -> dict:
         """The options SB3's ``set_options`` left for sub-environments ``start .. stop``, which one
-        vector env resets together: they must agree."""
+        vector env resets together: the same dict for every row, or a ``scenario`` each (the
+        vector env takes a list of them, one a row)."""
+        if len(self._options) != self.num_envs:
+            raise ValueError(f"set_options gave {len(self._options)} option dicts for {self.num_envs} sub-environments")
         options = self._options[start:stop]
-        if any(option != options[0] for option in options):
-            raise ValueError(f"sub-environments {start}-{stop - 1} are rows of one vector env, reset together with one "
-                             f"options dict; set_options gave them different ones: {options}")
-        return dict(options[0]) if options else {}
+        if all(option == options[0] for option in options):
+            return dict(options[0])
+        if all(set(option) == {"scenario"} for option in options):
+            return {"scenario": [option["scenario"] for option in options]}
+        raise ValueError(f"sub-environments {start}-{stop - 1} are rows of one vector env, reset together: set_options "
+                         f"must give them the same options, or each a 'scenario' alone (one a row), got {options}")
 
     def seed(self, seed: int | None = None):
         self._seed = seed
@@ -190,6 +195,9 @@ class IntervalVecEnv(VectorEnvAdapter):
         from agents.guidance import GoalLayer
 
         super().__init__(envs, seed)
+        if isinstance(self.observation_space, gym.spaces.Dict):
+            raise ValueError("an IntervalVecEnv needs the flat observation (observation='features'): the goal layer "
+                             "decodes it, and has no use for the belief_map's image")
         self.layers = [GoalLayer(env, settings) for env in self.envs]
         intervals = {int(env.unwrapped.config.steps_per_measurement) for env in self.envs}
         if len(intervals) != 1:
@@ -227,7 +235,10 @@ class IntervalVecEnv(VectorEnvAdapter):
             batch_infos = _info_rows(info, n)  # the interval's last step's, or an ended row's last
             batch_infos = [endings.get(i, {**row, "TimeLimit.truncated": False}) for i, row in enumerate(batch_infos)]
             if ended.any():
-                obs, _ = env.reset(options={"reset_mask": ended})
+                obs, reset_info = env.reset(options={"reset_mask": ended})
+                reset_rows = _info_rows(reset_info, n)
+                for i in np.flatnonzero(ended):
+                    self.reset_infos[start + i] = reset_rows[i]
             self._observations[g] = obs
             observations.append(obs)
             rewards.append(total)

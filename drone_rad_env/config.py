@@ -18,7 +18,7 @@ from drone_rad_env.belief import MAX_READING, BeliefSettings
 from drone_rad_env.dynamics import QuadrotorParams
 from drone_rad_env.observation import check_arena, check_start
 from drone_rad_env.radiation import MIN_DISTANCE, NOISE_MODELS
-from drone_rad_env.scenarios import PRESETS, Arena, Scenario, ScenarioGenerator
+from drone_rad_env.scenarios import MAX_OBSTACLES, PRESETS, Arena, Scenario, ScenarioGenerator
 from drone_rad_env.task import RewardWeights
 from drone_rad_env.validation import dataclass_from, finite_number, integer, number_range
 
@@ -65,12 +65,6 @@ MAX_EPISODE_STEPS = 1_000_000
 """The longest time limit in steps (a day at 0.1 s a step): one step of it still changes the
 observation's ``time_left`` (float32) by more than :data:`~drone_rad_env.observation.EPISODE_START`
 leaves to rounding."""
-
-
-MAX_OBSTACLES = 64
-"""The most obstacles a scene may hold and the observation may carry slots for: a reading costs
-the belief cells x obstacles, and every obstacle's row is held per env (the cluttered tier's
-scenes hold 5-8)."""
 
 
 MAX_PHYSICS_SUBSTEPS = 10_000
@@ -154,10 +148,10 @@ class DroneRadConfig:
         source_strength: the generator's source strength range [cps m^2], log-uniform.
         background: the generator's background range [cps].
         min_obstacles, max_obstacles: the range of the obstacle count (uniform); ``max_obstacles``
-            is also the most obstacles a scene may hold.
+            is also the most obstacles a scene may hold (at most :data:`MAX_OBSTACLES`, 64).
         obstacle_gap: the generator's smallest gap [m] between two obstacles' surfaces.
-        observed_obstacles: obstacle slots of the observation (nearest first); the sensor, the
-            belief and the scene interface see every obstacle whatever this is.
+        observed_obstacles: obstacle slots of the observation (nearest first, at most 64); the
+            sensor, the belief and the scene interface see every obstacle whatever this is.
         observation: one of :data:`OBSERVATIONS`.
         measurement_interval: seconds per reading, a whole multiple of ``control_period``.
         control_period: seconds per step (zero-order hold).

@@ -17,7 +17,13 @@ from numba import njit
 from drone_rad_env.validation import dataclass_from, finite_number, number_pair
 
 __all__ = ["Arena", "Obstacle", "Scenario", "ScenarioBatch", "ScenarioGenerator", "PRESETS", "make_preset", "sample_scene",
-           "MAX_UNIFORMS_PER_SCENE"]
+           "MAX_OBSTACLES", "MAX_UNIFORMS_PER_SCENE"]
+
+
+MAX_OBSTACLES = 64
+"""The most obstacles a scene may hold (and the observation carry slots for): a reading costs
+the belief cells x obstacles, and every obstacle's row is held per env (the cluttered tier's
+scenes hold 5-8)."""
 
 
 @dataclass(frozen=True)
@@ -87,15 +93,16 @@ class Scenario:
         strength: source strength ``k`` [cps m^2] (the count rate 1 m from the bare source).
         start: the drone's initial state ``(x, y, theta, xdot, ydot, thetadot)``, or just ``(x, y)``
             for a drone at rest.
-        obstacles: the obstacles, a sequence of :class:`Obstacle` or ``(x, y, radius[, mu])`` rows.
+        obstacles: the obstacles, a sequence of :class:`Obstacle`, ``(x, y, radius[, mu])`` rows or
+            dicts of an Obstacle's fields.
         background: background count rate [cps].
-        arena: the flight area, an :class:`Arena`.
+        arena: the flight area, an :class:`Arena` (or a dict of its fields).
         name: a label for tables and plots, a string.
 
     Raises:
         ValueError: a field of the wrong kind (a number that is not one, a start of other than 2
             or 6 numbers, obstacles that are not a sequence of rows, an arena that is not an
-            :class:`Arena`, a name that is not a string) or a non-finite number, a start or source
+            :class:`Arena` or a dict of its fields, a name that is not a string) or a non-finite number, a start or source
             outside the arena, a start or source inside an obstacle, a non-positive strength or a
             negative background; each message names the field (``Scenario.start``, ...).
     """
@@ -411,6 +418,8 @@ class ScenarioGenerator:
             if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise ValueError(f"ScenarioGenerator.{name} must be a non-negative integer, got {value!r}")
             object.__setattr__(self, name, int(value))
+        if self.max_obstacles > MAX_OBSTACLES:
+            raise ValueError(f"ScenarioGenerator.max_obstacles must be at most {MAX_OBSTACLES}, got {self.max_obstacles}")
         if self.min_obstacles > self.max_obstacles:
             raise ValueError(f"ScenarioGenerator.min_obstacles ({self.min_obstacles}) must not exceed max_obstacles ({self.max_obstacles})")
         for name in ("radius_range", "mu_range", "strength_range", "background_range", "start_height_range"):

@@ -51,7 +51,8 @@ def dataclass_from(value: Any, kind: type, name: str) -> Any:
             return kind(**value)
         except TypeError as e:  # (a required field missing)
             raise ValueError(f"{name}: {e}") from None
-    raise ValueError(f"{name} must be a {kind.__name__} (or a dict of its fields), got {type(value).__name__}")
+    article = "an" if kind.__name__[0] in "AEIOU" else "a"
+    raise ValueError(f"{name} must be {article} {kind.__name__} (or a dict of its fields), got {type(value).__name__}")
 
 
 def integer(value: Any, name: str, low: int) -> int:

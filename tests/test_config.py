@@ -63,7 +63,7 @@ BAD_VALUES = [
     ("capture_radius", 0.0, "capture_radius must be a finite positive"),
     ("capture_radius", np.bool_(True), "capture_radius must be a number"),
     ("capture_speed", math.inf, "capture_speed"),
-    ("arena", (0.0, 1.0, 2.0), "arena must be a Arena"),
+    ("arena", (0.0, 1.0, 2.0), "arena must be an Arena"),
     ("arena", Arena(0.0, 1.5, 10.0), "arena .* too small"),
     ("arena", Arena(0.0, 30.0, 3.0), r"arena .* does not fit the scene generator: .*start_height_range \(1.0, 3.0\)"),
     ("arena", Arena(-100.0, 100.0, 10.0), "arena is 200 m wide and 10 m high; the observation encodes arenas of at most 30 m"),

@@ -258,6 +258,7 @@ def test_generated_scenes_validate_as_scenarios(attenuating_batch):
         (lambda: ScenarioGenerator(start_height_range=(0.0, 2.0)), "ScenarioGenerator.start_height_range"),
         (lambda: ScenarioGenerator(max_obstacles=-1), "ScenarioGenerator.max_obstacles"),
         (lambda: ScenarioGenerator(max_obstacles=2.5), "ScenarioGenerator.max_obstacles"),
+        (lambda: ScenarioGenerator(max_obstacles=10**10), "ScenarioGenerator.max_obstacles must be at most 64"),
         (lambda: ScenarioGenerator(min_obstacles=True), "ScenarioGenerator.min_obstacles"),
         (lambda: ScenarioGenerator(min_obstacles=3, max_obstacles=2), "ScenarioGenerator.min_obstacles"),
         (lambda: ScenarioGenerator(min_source_distance=-1.0), "ScenarioGenerator.min_source_distance"),

@@ -1,6 +1,7 @@
 """agents.evaluation.tables: Wilson and paired bootstrap intervals, the summaries, results.json and the commit."""
 
 import json
+from pathlib import Path
 import math
 import re
 import subprocess
@@ -103,6 +104,8 @@ def test_results_json_records_the_versions_the_commit_and_the_protocol(tmp_path)
     meta = document["metadata"]
     assert meta["package_version"] == drone_rad_env.__version__
     assert meta["git_commit"] is None or re.fullmatch(r"[0-9a-f]{40}", meta["git_commit"])
+    assert (meta["git_modified"] is None) == (meta["git_commit"] is None)
+    assert meta["git_modified"] is None or all(isinstance(path, str) for path in meta["git_modified"])
     assert set(meta["libraries"]) >= {"numpy", "numba", "gymnasium", "stable-baselines3", "torch"}
     assert all(meta["libraries"][name] for name in ("numpy", "numba", "gymnasium", "stable-baselines3", "torch"))
     assert meta["protocol"] == protocol.as_dict()
@@ -134,4 +137,17 @@ def test_git_commit_is_none_without_git(monkeypatch):
         raise FileNotFoundError("git")
 
     monkeypatch.setattr(subprocess, "run", no_git)
-    assert tables.git_commit() is None
+    assert tables.git_commit() is None and tables.git_modified() is None
+
+
+def test_git_modified_names_the_tracked_files_that_differ_from_the_commit(tmp_path, monkeypatch):
+    """A run on uncommitted code says which files differ (``git status --porcelain``'s paths)."""
+    outputs = {"--show-toplevel": str(Path(tables.__file__).resolve().parents[2]) + "\n",
+               "status": " M benchmarks/bench.py\nM  README.md\n"}
+
+    def fake_git(command, **kwargs):
+        out = next(text for key, text in outputs.items() if key in command)
+        return subprocess.CompletedProcess(command, 0, stdout=out, stderr="")
+
+    monkeypatch.setattr(subprocess, "run", fake_git)
+    assert tables.git_modified() == ["README.md", "benchmarks/bench.py"]

@@ -74,9 +74,16 @@ def test_adapter_stacks_dict_observations_honours_set_options_and_tiles_its_fram
     assert ended >= 1
     ours.reset()  # the options were for one reset: a random scene now
     assert not np.any(np.all(np.concatenate(ours.env_method("true_source")) == [5.0, 5.0], axis=1))
+    each = make_vec_env(2)  # a scenario a row: the vector env takes one per row
+    each.set_options([{"scenario": "paper_open"}, {"scenario": "paper_obstacle"}])
+    each.reset()
+    assert [int((scene.obstacles[..., 2] > 0).sum()) for scene in each.env_method("known_scene")] == [0, 1]
     mixed = make_vec_env(2)
     mixed.set_options([{"scenario": "paper_open"}, {}])
-    with pytest.raises(ValueError, match="rows of one vector env, reset together with one options dict"):
+    with pytest.raises(ValueError, match="rows of one vector env, reset together: set_options must give them the same"):
+        mixed.reset()
+    mixed.set_options([{"scenario": "paper_open"}])  # (DummyVecEnv: an IndexError)
+    with pytest.raises(ValueError, match="set_options gave 1 option dicts for 2 sub-environments"):
         mixed.reset()
 
 
@@ -148,20 +155,32 @@ def test_an_interval_step_is_a_measurement_interval_flown_by_the_goal_layer():
         assert (obs[:, phase] == 0).all()
         total, finished = np.zeros(3, dtype=np.float32), np.zeros(3, dtype=bool)
         for _ in range(10):
-            hand_obs, r, terminated, truncated, _ = hand.step(layer.act(hand_obs, commands[:3]))
+            hand_obs, r, terminated, truncated, hand_info = hand.step(layer.act(hand_obs, commands[:3]))
             total += r.astype(np.float32)  # (the adapter sums as SB3 reads: float32)
             for i in np.flatnonzero(terminated | truncated):
                 np.testing.assert_array_equal(infos[i]["terminal_observation"], hand_obs[i])
+                assert infos[i]["cause"] == hand_info["cause"][i] and infos[i]["distance"] == hand_info["distance"][i]
+                assert infos[i]["TimeLimit.truncated"] == bool(truncated[i] and not terminated[i])
             finished |= terminated | truncated
             if finished.all():
                 break
+        for i in np.flatnonzero(~finished):  # the interval's last step's info
+            np.testing.assert_array_equal(infos[i]["estimate"], hand_info["estimate"][i])
+            assert infos[i]["TimeLimit.truncated"] is False
         if finished.any():
-            hand_obs, _ = hand.reset(options={"reset_mask": finished})
+            hand_obs, hand_reset = hand.reset(options={"reset_mask": finished})
+            for i in np.flatnonzero(finished):  # the reset's info, as SB3 keeps it
+                assert venv.reset_infos[i]["distance"] == hand_reset["distance"][i]
         np.testing.assert_array_equal(obs[:3], hand_obs)
         np.testing.assert_array_equal(reward[:3], total)
         np.testing.assert_array_equal(done[:3], finished)
         ended += int(done.sum())
     assert ended >= 5
+
+
+def test_the_interval_vec_env_refuses_the_belief_map_observation_by_name():
+    with pytest.raises(ValueError, match="IntervalVecEnv needs the flat observation"):
+        make_vec_env(2, goals=GuidanceSettings(layer="goal"), observation="belief_map")
 
 
 def test_the_interval_vec_env_needs_envs_that_do_not_reset_themselves():

@@ -36,13 +36,13 @@ __all__ = ["PairedRatio", "Summary", "format_comparisons", "format_table", "git_
            "pairwise_ratios", "run_metadata", "summarise", "wilson_interval", "write_results"]
 
 CONFIDENCE = 0.95
+"""The level of every interval in the tables."""
 
 MIN_BOOTSTRAP_PAIRS = 10
 """The fewest shared episodes a paired ratio is given a bootstrap interval for: below that the
 resamples' medians take a handful of values and the percentiles are the sample's own extremes
 (two episodes give three values, the "interval" the range of their two ratios), not an interval
 of ``CONFIDENCE``."""
-"""The level of every interval in the tables."""
 
 
 def wilson_interval(successes: int, trials: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
@@ -307,6 +307,7 @@ def run_metadata(protocol: Protocol | None = None, checkpoint: str | Path | None
     return {
         "package_version": drone_rad_env.__version__,
         "git_commit": git_commit(),
+        "git_modified": git_modified(),
         "libraries": versions,
         "python": platform.python_version(),
         "platform": platform.platform(),
@@ -361,14 +362,28 @@ def numpy_simd() -> list[str] | None:
 
 def git_commit() -> str | None:
     """The commit of the checkout the code runs from, or None (an installed copy, no git)."""
+    output = _git("rev-parse", "HEAD")
+    return output.strip() or None if output is not None else None
+
+
+def git_modified() -> list[str] | None:
+    """The tracked files of that checkout that differ from its commit (a run on uncommitted code
+    says so), or None where :func:`git_commit` is None."""
+    output = _git("status", "--porcelain", "--untracked-files=no")
+    return None if output is None else sorted(line[3:] for line in output.splitlines() if line.strip())
+
+
+def _git(*command: str) -> str | None:
+    """``git command``'s output in the checkout the code runs from, or None (no git, or the code
+    is not that checkout's own, e.g. installed inside another repository)."""
     root = Path(__file__).resolve().parents[2]
     try:
         top = subprocess.run(["git", "-C", str(root), "rev-parse", "--show-toplevel"], capture_output=True, text=True,
                              timeout=10, check=True).stdout.strip()
-        if Path(top).resolve() != root:  # the code is not the checkout's own (e.g. installed inside another repository)
+        if Path(top).resolve() != root:
             return None
-        return subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              timeout=10, check=True).stdout.strip() or None
+        return subprocess.run(["git", "-C", str(root), *command], capture_output=True, text=True, timeout=10,
+                              check=True).stdout
     except (OSError, subprocess.SubprocessError):
         return None
 
