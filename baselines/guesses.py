@@ -6,6 +6,9 @@ iLQR converges to a local optimum near its guess, and how fast depends on the gu
   the paper's take-off, and it may stop in a poorer plan, far from the goal).
 - :func:`tracking_guess`: the hover LQR (:func:`hover_lqr_gain`) flown towards the goal, a far
   better cold start (5-6 iterations).
+- :func:`steadying_guess`: the hover LQR about the drone's own position, which rights a drone
+  far from hover (tilted, spinning) where the tracking guess would flip it; the iLQR expert's
+  second chance at a replan that did not converge.
 - :func:`warm_start`: in receding-horizon use, the previous plan advanced by the steps flown and
   tracked from the current state by its own gains (1-2 iterations); it stays robust when the
   state has drifted off the plan, unlike the open-loop shifted controls.
@@ -36,6 +39,7 @@ __all__ = [
     "hover_guess",
     "hover_lqr_gain",
     "tracking_guess",
+    "steadying_guess",
     "warm_start",
     "detour_waypoints",
     "detour_guess",
@@ -266,6 +270,21 @@ def tracking_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.n
     out = np.empty((settings.horizon, _NU))
     _tracking_into(x0, goal, *_flight(dynamics, settings), float(max_position_error), *_model(dynamics), out)
     return out
+
+
+def steadying_guess(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray) -> np.ndarray:
+    """A cold-start guess ``[T, 2]`` for a drone far from hover: the hover LQR about ``x0``'s own
+    position, at rest and level, flown from ``x0 [6]``, so that it rights the drone where it is.
+
+    From a tilted, spinning state the :func:`tracking_guess` toward a goal metres away asks for
+    the attitude error and the position error at once; the LQR's roll-out saturates and flips
+    the drone, and iLQR stops at its iteration cap in a plan that tumbles out of the arena.
+    Righting the drone first is the local optimum's neighbourhood iLQR needs there.
+    """
+    x0 = _as_vector(x0, "x0")
+    here = np.zeros(_NX)
+    here[:2] = x0[:2]
+    return tracking_guess(dynamics, settings, x0, here)
 
 
 def warm_start(dynamics: QuadrotorDynamics, settings: ILQRSettings, x0: np.ndarray, previous: ILQRSolution,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines.guesses import replan_guesses
+from baselines.guesses import replan_guesses, steadying_guess
 from baselines.ilqr import ILQRSettings, ILQRSolution, PaperCost, ilqr
 from baselines.replanning import ReplanningExpert
 from drone_rad_env.interface import Frame
@@ -73,7 +73,15 @@ class ILQRExpert(ReplanningExpert):
             guesses = replan_guesses(self.dynamics, self.settings, x0, goal, previous=self.last_results[i],
                                      steps_flown=int(plan_steps[i]), obstacles=obstacles, detours=self.detours)
             cost = PaperCost(self.settings.weights, goal, hover, obstacles, frame.bounds[i])
-            self.last_results[i] = ilqr(cost, self.dynamics, x0, guesses, self.settings.options)
+            result = ilqr(cost, self.dynamics, x0, guesses, self.settings.options)
+            if result.status == "max_iterations":
+                # no guess converged: from a state far from hover (tilted, spinning) the guesses'
+                # roll-outs flip the drone and the plan tumbles out of the arena; a second chance
+                # from the guess that rights the drone where it is, kept where it costs less
+                retry = ilqr(cost, self.dynamics, x0, steadying_guess(self.dynamics, self.settings, x0)[None],
+                             self.settings.options)
+                result = retry if retry.cost < result.cost else result
+            self.last_results[i] = result
         super()._replan(slots, frame)
 
     def _control(self, frame: Frame) -> np.ndarray:

@@ -89,6 +89,34 @@ def test_experts_find_the_source_in_hard_scenes(scenario, make):
     assert info["cause"] == "capture", (info["cause"], info["estimate"])
 
 
+@pytest.mark.parametrize("make, seed", [(ILQRExpert, 45000007), (InfoExpert, 46000018)], ids=["iLQR", "Info"])
+def test_experts_right_a_tilted_spinning_start_and_capture(make, seed):
+    """From 0.8 rad of roll spinning at 2 rad/s, the hover LQR's roll-out toward a goal metres away
+    flips the drone, and the first plan, stopped at its iteration cap, flew it out of the arena
+    (these seeds did); the replan's second chance from the guess that rights the drone where it
+    is captures."""
+    env = gym.make("DroneRad-v5", scenario=Scenario(source=(5.0, 5.0), start=(0.0, 3.0, 0.8, 0.0, 0.0, 2.0),
+                                                    strength=2e4, background=50.0))
+    info, _ = fly(env, make(env), seed=seed)
+    assert info["cause"] == "capture", info["cause"]
+
+
+def test_the_steadying_guess_rights_the_drone_where_it_is():
+    from baselines.guesses import steadying_guess, tracking_guess
+    from baselines.ilqr import ILQRSettings
+
+    settings = ILQRSettings.paper_high_cost()
+    dynamics = settings.make_dynamics()
+    x0 = np.array([0.0, 3.0, 0.8, 0.0, 0.0, 2.0])
+    guess = steadying_guess(dynamics, settings, x0)
+    assert guess.shape == (settings.horizon, 2) and np.isfinite(guess).all()
+    states = dynamics.rollout(x0, guess)
+    assert abs(states[-1, 2]) < 0.05 and np.abs(states[:, 2]).max() < 1.0  # righted, never flipped
+    assert np.linalg.norm(states[-1, :2] - x0[:2]) < 1.5 and np.linalg.norm(states[-1, 3:5]) < 0.2
+    toward = dynamics.rollout(x0, tracking_guess(dynamics, settings, x0, np.array([2.73, 5.19, 0.0, 0.0, 0.0, 0.0])))
+    assert np.abs(toward[:, 2]).max() > np.pi  # (the tracking guess toward the first goal flips it)
+
+
 def test_experts_see_every_obstacle_beyond_the_observations_slots():
     """Eight obstacles, one observation slot: the iLQR still plans around all of them."""
     env = gym.make("DroneRad-v5", tier="cluttered", observed_obstacles=1)
