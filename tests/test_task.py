@@ -94,13 +94,13 @@ def test_a_nan_position_is_outside_the_arena():
 
 
 @pytest.mark.parametrize("make, start, action", [
-    (dict(), (0.0, 1.0, 0.0, 0.0, 0.0, 1.7e308), (0.0, 0.0)),  # a start spinning at the largest float
-    (dict(), (0.0, 1.0, 0.0, 1.7e308, 0.0, 0.0), (0.0, 0.0)),  # or flying at it
+    (dict(params=drone_rad_env.QuadrotorParams(max_moment=1.7e308)), (0.0, 1.0), (0.0, 1.0)),  # a spin at the largest float
+    (dict(params=drone_rad_env.QuadrotorParams(gravity=1.7e308, max_thrust=1.7e308)), (0.0, 1.0), (1.0, 0.0)),  # a fall
     (dict(params=drone_rad_env.QuadrotorParams(inertia=1e-310)), (0.0, 1.0), (0.0, 1.0)),  # a moment on no inertia
 ])
 def test_a_step_that_overflows_the_floats_leaves_the_arena_with_nothing_non_finite(make, start, action):
-    """Floats overflowing in a step (extreme parameters, a start of extreme speed) end the episode
-    as leaving the arena, the drone held where the step began: no NaN in the observation, the
+    """Floats overflowing in a step (extreme parameters; a start of extreme speed is refused when
+    the scenario is given) end the episode as leaving the arena, the drone held where the step began: no NaN in the observation, the
     reward or the info."""
     env = gym.make("DroneRad-v5", **make)
     obs, info = env.reset(seed=0, options={"scenario": Scenario(source=(5.0, 5.0), start=start)})
