@@ -61,7 +61,7 @@ Example:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from types import MappingProxyType
 from typing import Any, Mapping, NamedTuple
 
@@ -346,6 +346,19 @@ class ILQRSettings:
     def options(self) -> SolverOptions:
         """The solver parameters of these settings, for :func:`ilqr`."""
         return self._options
+
+    def for_control_period(self, period: float) -> "ILQRSettings":
+        """These settings with a plan step the env's control ``period`` [s] divides: ``dt`` unchanged
+        where the period divides it (the default 0.1 s does 0.2 s), else the nearest whole number
+        of periods (at least one), the horizon keeping the plan's duration (``horizon x dt``) as
+        near as whole steps allow. The experts' default and frozen presets fly any control period
+        this way; settings given to an expert are flown as given."""
+        period = _number(period, "period", low=0.0, strict=True)
+        ratio = self.dt / period
+        if abs(ratio - round(ratio)) <= 1e-9 and round(ratio) >= 1:
+            return self
+        dt = max(1, round(ratio)) * period
+        return replace(self, dt=dt, horizon=max(1, round(self.horizon * self.dt / dt)))
 
     def make_dynamics(self, params: QuadrotorParams | None = None) -> "QuadrotorDynamics":
         """The discrete model of these settings' step: ``QuadrotorDynamics(params, dt, substeps)``."""

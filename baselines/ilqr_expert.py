@@ -26,7 +26,10 @@ class ILQRExpert(ReplanningExpert):
 
     Args:
         env: the DroneRad environment it will act in.
-        settings: the iLQR settings; the paper's high-cost preset by default.
+        settings: the iLQR settings, flown as given (their ``dt`` a whole multiple of the env's
+            control period); by default the paper's high-cost preset, its plan step fitted to
+            the control period (:meth:`~baselines.ilqr.ILQRSettings.for_control_period`: 0.2 s
+            at the default 0.1 s).
         detours: try the detour guesses.
         **kwargs: the replanning loop's settings (:class:`~baselines.replanning.ReplanningExpert`).
 
@@ -37,20 +40,28 @@ class ILQRExpert(ReplanningExpert):
 
     def __init__(self, env, settings: ILQRSettings | None = None, detours: bool = True, **kwargs):
         super().__init__(env, **kwargs)
-        self.settings = ILQRSettings.paper_high_cost() if settings is None else settings
+        if settings is None:  # the default preset, its plan step fitted to the env's control period
+            settings = self.default_settings().for_control_period(self.config.control_period)
+        self.settings = settings
         if not isinstance(self.settings, ILQRSettings):
             raise ValueError(f"settings must be an ILQRSettings, got {type(self.settings).__name__}")
         ratio = self.settings.dt / self.config.control_period
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ValueError(
                 f"the plan step dt ({self.settings.dt} s) must be a whole multiple of the env's "
-                f"control_period ({self.config.control_period} s)"
+                f"control_period ({self.config.control_period} s); settings.for_control_period("
+                f"{self.config.control_period}) gives the nearest that is"
             )
         self._hold = round(ratio)
         if not isinstance(detours, (bool, np.bool_)):
             raise ValueError(f"detours must be a bool, got {detours!r}")
         self.detours = bool(detours)
         self.dynamics = self.settings.make_dynamics(self.params)
+
+    @staticmethod
+    def default_settings() -> ILQRSettings:
+        """The settings flown when none are given: the paper's high-cost preset."""
+        return ILQRSettings.paper_high_cost()
 
     def _allocate(self, n: int) -> None:
         super()._allocate(n)

@@ -192,7 +192,7 @@ class InfoExpert(ILQRExpert):
 
     Args:
         env: the DroneRad environment it will act in (its posterior is read every reading).
-        settings: the iLQR settings; the paper's high-cost preset by default.
+        settings: the iLQR settings; the paper's high-cost preset by default (as the iLQR expert's).
         reach: the candidate points lie ``reach * (1/2, 1)`` [m] in 16 directions from where the
             drone's momentum carries it in one interval: where the next reading can be taken.
         progress_weight: nats of information a metre of progress toward the posterior's mass is
@@ -316,7 +316,12 @@ class OracleExpert(ILQRExpert):
     """
 
     def __init__(self, env, **kwargs):
-        super().__init__(env, ILQRSettings.preset("oracle"), **{**ORACLE_LOOP, **kwargs})
+        super().__init__(env, None, **{**ORACLE_LOOP, **kwargs})
+
+    @staticmethod
+    def default_settings() -> ILQRSettings:
+        """The frozen ``"oracle"`` preset (its plan step fitted to the env's control period)."""
+        return ILQRSettings.preset("oracle")
 
     def _target(self, slots: np.ndarray, frame: Frame) -> np.ndarray:
         return self.view.true_source()[slots]

@@ -138,3 +138,25 @@ def test_experts_plan_within_the_thrust_the_action_gives(params):
     for make in (OracleExpert, ILQRExpert):
         _, causes = run_batch(make, 12, 1000, params=params)
         assert set(causes) == {"capture"}, (make.__name__, causes)
+
+
+@pytest.mark.parametrize("make", [ILQRExpert, InfoExpert, OracleExpert], ids=["iLQR", "Info", "Oracle"])
+def test_the_default_settings_fit_their_plan_step_to_any_control_period(make):
+    """A control period that does not divide the presets' 0.2 s plan step (0.15 s) gets the
+    nearest whole number of periods, the plan still 5 s long; one that does keeps the preset as
+    it is. Settings given to an expert are flown as given, and refused where they do not fit."""
+    from baselines.ilqr import ILQRSettings
+
+    env = gym.make("DroneRad-v5", control_period=0.15, measurement_interval=0.9)
+    expert = make(env)
+    assert expert.settings.dt == pytest.approx(0.15) and expert.settings.horizon == 33
+    info, _ = fly(env, expert, seed=3)
+    assert info["cause"] == "capture"
+    default = make(gym.make("DroneRad-v5"))
+    assert default.settings.dt == 0.2 and default.settings.horizon == 25
+    preset = ILQRSettings.paper_high_cost()
+    assert preset.for_control_period(0.1) is preset and preset.for_control_period(0.05) is preset
+    assert (preset.for_control_period(0.3).dt, preset.for_control_period(0.3).horizon) == (0.3, 17)
+    if make is not OracleExpert:  # (the oracle takes no settings)
+        with pytest.raises(ValueError, match=r"control_period \(0.15 s\); settings.for_control_period\(0.15\)"):
+            make(env, settings=preset)
