@@ -16,13 +16,16 @@ class ILQRExpert(ReplanningExpert):
     """Plans a 5 s trajectory to the goal by iLQR at every reading and tracks it until the next.
 
     Each replan starts from several initial guesses (:func:`~baselines.guesses.replan_guesses`)
-    and keeps the cheapest result: the hover LQR flown toward the goal, the previous plan
+    and keeps the cheapest result (the cheapest collision-free one, where the cheapest collides):
+    the hover LQR flown toward the goal, the previous plan
     advanced by the time flown (the warm start), and, when an obstacle's safety disc lies across
     the straight way to the goal, the hover LQR flown to a waypoint beside it on either side for
     half the horizon and on to the goal for the rest (detours that keep iLQR out of the local
     minimum of pushing straight into the obstacle's penalty). Between replans the plan is tracked
     with its own feedback gains, ``u = u_k + K_k (s - s_k)``, each correction held for one plan
-    step (``settings.dt``), the plan's own zero-order hold.
+    step (``settings.dt``), the plan's own zero-order hold. A plan that stops at the iteration
+    cap, or leaves the arena or enters an obstacle, is solved again from the steadying guess
+    (:func:`~baselines.guesses.steadying_guess`), and the two are chosen between by the same rule.
 
     Args:
         env: the DroneRad environment it will act in.
@@ -85,13 +88,15 @@ class ILQRExpert(ReplanningExpert):
                                      steps_flown=int(plan_steps[i]), obstacles=obstacles, detours=self.detours)
             cost = PaperCost(self.settings.weights, goal, hover, obstacles, frame.bounds[i])
             result = ilqr(cost, self.dynamics, x0, guesses, self.settings.options)
-            if result.status == "max_iterations":
-                # no guess converged: from a state far from hover (tilted, spinning) the guesses'
-                # roll-outs flip the drone and the plan tumbles out of the arena; a second chance
-                # from the guess that rights the drone where it is, kept where it costs less
+            if result.status == "max_iterations" or not result.collision_free:
+                # the plan stopped at the iteration cap, or leaves the arena or enters an obstacle:
+                # from a state far from hover (tilted, spinning) the guesses' roll-outs flip the
+                # drone and the plan tumbles out of the arena. A second chance from the guess that
+                # rights the drone where it is, chosen as ilqr chooses among guesses: collision-free
+                # first, then the cheaper
                 retry = ilqr(cost, self.dynamics, x0, steadying_guess(self.dynamics, self.settings, x0)[None],
                              self.settings.options)
-                result = retry if retry.cost < result.cost else result
+                result = min((result, retry), key=lambda plan: (not plan.collision_free, plan.cost))
             self.last_results[i] = result
         super()._replan(slots, frame)
 

@@ -306,8 +306,9 @@ class OracleExpert(ILQRExpert):
 
     A reference, not a policy: it reads ``env.unwrapped.true_source()``. Its settings are frozen,
     so that a faster or slower iLQR elsewhere does not move the yardstick: the ``"oracle"`` preset
-    of :data:`baselines.ilqr.PRESETS` (the paper's high-cost weights with the speed limit) and the
-    loop's settings of :data:`ORACLE_LOOP`.
+    of :data:`baselines.ilqr.PRESETS` (the paper's high-cost weights with the speed limit; its plan
+    step fitted to a control period that does not divide it) and the loop's settings of
+    :data:`ORACLE_LOOP`.
 
     Args:
         env: the DroneRad environment it will act in.
