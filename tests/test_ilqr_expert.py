@@ -160,3 +160,29 @@ def test_the_default_settings_fit_their_plan_step_to_any_control_period(make):
     if make is not OracleExpert:  # (the oracle takes no settings)
         with pytest.raises(ValueError, match=r"control_period \(0.15 s\); settings.for_control_period\(0.15\)"):
             make(env, settings=preset)
+
+
+def test_the_second_chance_is_chosen_as_ilqr_chooses_collision_free_first(monkeypatch):
+    """A capped plan's retry from the steadying guess is kept only by ilqr's own rule among guesses:
+    a collision-free plan over a cheaper one that collides, else the cheaper."""
+    import dataclasses
+
+    from baselines import ilqr_expert
+
+    real = ilqr_expert.ilqr
+    env = gym.make("DroneRad-v5")
+    for first, retry, kept in (((True, 100.0), (False, 50.0), 0), ((False, 100.0), (True, 500.0), 1),
+                               ((True, 100.0), (True, 50.0), 1), ((True, 100.0), (True, 150.0), 0)):
+        plans = []
+
+        def fake(cost, dynamics, x0, guesses, options, plans=plans, spec=(first, retry)):
+            solution = real(cost, dynamics, x0, guesses, options)
+            free, value = spec[len(plans) % 2]
+            plans.append(dataclasses.replace(solution, status="max_iterations", collision_free=free, cost=value))
+            return plans[-1]
+
+        monkeypatch.setattr(ilqr_expert, "ilqr", fake)
+        expert = ILQRExpert(env)
+        obs, _ = env.reset(seed=0)
+        expert.predict(obs, deterministic=True)  # the first reading's replan, and its second chance
+        assert len(plans) == 2 and expert.last_results[0] is plans[kept], (first, retry)
