@@ -154,6 +154,7 @@ class ReplanningExpert:
         self.stop_criterion_met = np.zeros(n, dtype=bool)
         self._readings = np.zeros(n, dtype=np.int64)
         self._reading_positions = np.full((n, self.config.history_capacity, 2), np.nan)  # where readings were taken
+        self._reading_faint = np.zeros((n, self.config.history_capacity), dtype=bool)  # and whether each was faint
         self._steps = np.zeros(n, dtype=np.int64)  # the control step of the plan the last observation was at
         self._time_left = np.full(n, np.nan)  # the last observation's time left: a step's stamp
 
@@ -162,12 +163,15 @@ class ReplanningExpert:
         self.stop_criterion_met[slots] = False
         self._readings[slots] = 0
         self._reading_positions[slots] = np.nan
+        self._reading_faint[slots] = False
 
     def _update_goal(self, slots: np.ndarray, frame: Frame) -> None:
         """Read the new estimate, set the goal, test the stop criterion."""
         position = frame.state[slots, :2]
-        # a ring of the latest readings' positions (the env's own history holds no more)
-        self._reading_positions[slots, self._readings[slots] % self._reading_positions.shape[1]] = position
+        # a ring of the latest readings' positions and faintness (the env's own history holds no more)
+        ring = self._readings[slots] % self._reading_positions.shape[1]
+        self._reading_positions[slots, ring] = position
+        self._reading_faint[slots, ring] = self._faint(slots, frame)
         self._readings[slots] += 1
         goal = self._safe_goal(self._target(slots, frame), frame.bounds[slots], frame.obstacles[slots])
         reliable = frame.estimate_reliable[slots]
@@ -180,16 +184,17 @@ class ReplanningExpert:
         """Where to fly next ``[m, 2]``: the estimate, or the sweep's waypoint where the estimate is no lead."""
         position = frame.state[slots, :2]
         estimate = frame.estimate[slots]
-        interval = self.config.measurement_interval
-        faint = frame.reading[slots] < frame.background[slots] + 5.0 * np.sqrt(frame.background[slots] / interval)
-        on_top = np.linalg.norm(estimate - position, axis=1) < self.exploration_step / 2
+        # pointing nowhere: the estimate where a reading within noise of the background was taken
+        # already (under the drone, or a place it has been), which a reading there again only repeats
+        gaps = np.linalg.norm(self._reading_positions[slots] - estimate[:, None, :], axis=2)  # NaN: no reading
+        nowhere = np.any(self._reading_faint[slots] & (gaps < self.exploration_step / 2), axis=1)
         # stalled: at the goal it cannot leave (an estimate beside an obstacle or a wall, held
         # outside their margins) with a posterior still loose; readings taken there again add
         # nothing, so it sweeps on as when lost
         goal_here = self._safe_goal(estimate, frame.bounds[slots], frame.obstacles[slots])
         stalled = (np.linalg.norm(goal_here - position, axis=1) <= self.epsilon) \
             & (np.linalg.norm(goal_here - estimate, axis=1) > self.epsilon)
-        lost = (faint & on_top | stalled) & ~frame.estimate_reliable[slots]
+        lost = (nowhere | stalled) & ~frame.estimate_reliable[slots]
         target = estimate.copy()
         if lost.any():
             far = self._farthest_from_readings(slots[lost], frame.bounds[slots[lost]])
@@ -197,6 +202,11 @@ class ReplanningExpert:
             length = np.maximum(np.linalg.norm(offset, axis=1, keepdims=True), 1e-9)
             target[lost] = position[lost] + offset / length * np.minimum(length, self.exploration_step)
         return target
+
+    def _faint(self, slots: np.ndarray, frame: Frame) -> np.ndarray:
+        """Whether each slot's new reading is within noise of the background (5 sigma of its counts)."""
+        background = frame.background[slots]
+        return frame.reading[slots] < background + 5.0 * np.sqrt(background / self.config.measurement_interval)
 
     def _farthest_from_readings(self, slots: np.ndarray, bounds: np.ndarray) -> np.ndarray:
         """Of a 7 x 7 lattice inside the wall margins, the point farthest from every reading taken."""

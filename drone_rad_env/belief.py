@@ -24,8 +24,13 @@ quadratic in ``k`` whose coefficients are sums over readings, and ``D`` a sum to
 reading adds one term to ``A``, ``B``, ``C`` and ``D`` of every position.
 
 The prior. Position uniform over the scene's own arena, outside its obstacles (a source is
-never inside one); strength log-uniform over ``[k_low, k_high]``, the environment's source
-strength range widened by ``strength_margin`` each way.
+never inside one); for a scene the environment drew, uniform over where its generator puts
+sources instead (:func:`~drone_rad_env.scenarios.source_support`: 1 m from the walls, the
+ground and the ceiling, ``min_source_distance`` from the start, ``clearance`` from every
+obstacle), as an arena-wide prior over-covers the source there (its credible discs spend mass
+where no source can be). Strength log-uniform over ``[k_low, k_high]``, the environment's
+source strength range widened by ``strength_margin`` each way. A cell stands for its centre: it
+is in the prior when its centre is.
 
 The posterior is kept on a grid of cells over the arena (30 x 20 cells, 0.5 m in the default
 15 m x 10 m arena) holding ``A``, ``B``, ``C`` and ``D``, updated incrementally (a reading costs
@@ -166,9 +171,12 @@ class BeliefSettings:
         return wide_low, wide_high
 
 
-# The per-problem constants the kernels read, by column of one row per problem.
-X_MIN, X_MAX, CEILING, LOG_K_LOW, LOG_K_HIGH, BACKGROUND, DWELL, COUNTING, REL_ERROR, R_MIN = range(10)
-N_PARAMS = 10
+# The per-problem constants the kernels read, by column of one row per problem. The last four
+# narrow the position prior to where a scene generator puts sources (:func:`outside_prior`); zero
+# for a given scene's arena-wide prior.
+(X_MIN, X_MAX, CEILING, LOG_K_LOW, LOG_K_HIGH, BACKGROUND, DWELL, COUNTING, REL_ERROR, R_MIN, PRIOR_MARGIN, EXCLUDED_X,
+ EXCLUDED_Y, EXCLUDED_RADIUS, PRIOR_CLEARANCE) = range(15)
+N_PARAMS = 15
 # The report, by column of one row per problem.
 (EST_X, EST_Y, LOG_K, COV_XX, COV_XY, COV_YY, RADIUS, ENTROPY, MODE_MASS, SECOND_X, SECOND_Y, SECOND_MASS,
  RELIABLE, CHI2, ITERATIONS, CONVERGED, N_READINGS) = range(17)
@@ -462,10 +470,34 @@ def path_average(xx, xy, yy, dx, dy, floor):
 
 
 @njit(cache=True)
+def outside_prior(x, y, params, obstacles):
+    """Whether the position prior puts no source at ``(x, y)``: inside an obstacle (a source is
+    never inside one) and, for a drawn scene (the columns ``PRIOR_MARGIN`` .. ``PRIOR_CLEARANCE``),
+    where its generator puts none: within ``PRIOR_MARGIN`` of a wall, the ground or the ceiling,
+    within ``EXCLUDED_RADIUS`` of ``(EXCLUDED_X, EXCLUDED_Y)`` (the start), or within
+    ``PRIOR_CLEARANCE`` of an obstacle's surface."""
+    margin = params[PRIOR_MARGIN]
+    if margin > 0.0 and (x < params[X_MIN] + margin or x > params[X_MAX] - margin or y < margin
+                         or y > params[CEILING] - margin):
+        return True
+    radius = params[EXCLUDED_RADIUS]
+    if radius > 0.0 and (x - params[EXCLUDED_X]) ** 2 + (y - params[EXCLUDED_Y]) ** 2 < radius * radius:
+        return True
+    clearance = params[PRIOR_CLEARANCE]
+    if clearance > 0.0:
+        for j in range(obstacles.shape[0]):
+            r = obstacles[j, 2]
+            if r > 0.0 and (x - obstacles[j, 0]) ** 2 + (y - obstacles[j, 1]) ** 2 < (r + clearance) ** 2:
+                return True
+        return False
+    return inside_obstacle(x, y, obstacles)
+
+
+@njit(cache=True)
 def clear_cells(cells, prior, params, obstacles):
     """Empty sums ``cells`` ``[4, NY, NX]`` and the prior mask ``prior`` ``[NY, NX]`` of one problem.
 
-    A cell is allowed when its centre lies outside every obstacle (a source is never inside one).
+    A cell is allowed when the position prior puts sources at its centre (:func:`outside_prior`).
     """
     ny, nx = prior.shape
     _check_cells(cells, ny, nx)
@@ -474,7 +506,7 @@ def clear_cells(cells, prior, params, obstacles):
     for iy in range(ny):
         cy = (iy + 0.5) * hy
         for ix in range(nx):
-            prior[iy, ix] = not inside_obstacle(params[X_MIN] + (ix + 0.5) * hx, cy, obstacles)
+            prior[iy, ix] = not outside_prior(params[X_MIN] + (ix + 0.5) * hx, cy, params, obstacles)
             cells[0, iy, ix] = 0.0
             cells[1, iy, ix] = 0.0
             cells[2, iy, ix] = 0.0
@@ -851,7 +883,8 @@ def linearised_guess(positions, readings, count, params, out):
 @njit(cache=True)
 def _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, attenuating, max_iterations,
             weights, result):
-    """Levenberg-Marquardt on ``(x, y, log k)`` from a start, within the arena and the strength prior.
+    """Levenberg-Marquardt on ``(x, y, log k)`` from a start, within the prior's box (the arena, or
+    ``PRIOR_MARGIN`` inside it) and the strength prior.
 
     ``result`` ``[FIT_WIDTH]`` receives ``(x, y, log k, chi2, iterations, converged, D)``: the
     iterations hold the readings' weights of the start, the chi-square, ``D`` and the normal
@@ -861,8 +894,9 @@ def _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, a
     Marquardt's diagonal scaling; a parameter on its bound whose step points outward is held
     there and the step is solved for the others (projection alone would crawl along the bound).
     """
-    low = np.array([params[X_MIN], 0.0, params[LOG_K_LOW]])
-    high = np.array([params[X_MAX], params[CEILING], params[LOG_K_HIGH]])
+    margin = params[PRIOR_MARGIN]
+    low = np.array([params[X_MIN] + margin, margin, params[LOG_K_LOW]])
+    high = np.array([params[X_MAX] - margin, params[CEILING] - margin, params[LOG_K_HIGH]])
     p = np.array([min(max(x, low[0]), high[0]), min(max(y, low[1]), high[1]), min(max(log_k, low[2]), high[2])])
     _fit_weights(p[0], p[1], positions, readings, paths, count, params, obstacles, attenuating, weights)
     normal = np.empty((3, 4))
@@ -1103,7 +1137,7 @@ def _fit_start(x, y, log_k, merge_only, positions, readings, paths, count, param
                max_iterations, weights, fits, normals, tally):
     """Refine from one start; keep the fit as a new one, or in place of a kept fit that ended
     within 0.3 m of it (one basin) when it is more likely (a smaller ``chi2 + D``). A fit that
-    ends inside an obstacle is dropped: the prior puts no source there, though the readings'
+    ends where the prior puts no source (inside an obstacle) is dropped, though the readings'
     likelihood may peak there (a source hidden by the obstacle). ``tally`` counts ``[fits, iterations]``;
     with ``merge_only`` a fit that would be new is dropped (the ring of starts about the best
     fit only polishes)."""
@@ -1111,7 +1145,7 @@ def _fit_start(x, y, log_k, merge_only, positions, readings, paths, count, param
     normal = _refine(x, y, log_k, positions, readings, paths, count, params, obstacles, attenuating, max_iterations,
                      weights, fit)
     tally[1] += int(fit[4])
-    if not math.isfinite(fit[3]) or inside_obstacle(fit[0], fit[1], obstacles):
+    if not math.isfinite(fit[3]) or outside_prior(fit[0], fit[1], params, obstacles):
         return
     for f in range(tally[0]):
         if (fits[f, 0] - fit[0]) ** 2 + (fits[f, 1] - fit[1]) ** 2 < 0.3 * 0.3:
@@ -1168,7 +1202,7 @@ def _fit_cell_finely(cell, nx, hx, hy, k_low, k_high, positions, readings, paths
         for sx in range(5):
             x = params[X_MIN] + (ix + (sx + 0.5) / 5.0) * hx
             y = (iy + (sy + 0.5) / 5.0) * hy
-            if inside_obstacle(x, y, obstacles):
+            if outside_prior(x, y, params, obstacles):
                 continue
             a = b = c = 0.0
             for i in range(count):
@@ -1404,7 +1438,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         # posterior mean stands for the estimate, or where that lies inside an obstacle (mass on an
         # arc about one) the most probable cell's centre that lies outside
         ex, ey = mean_x * inverse_total, mean_y * inverse_total
-        if inside_obstacle(ex, ey, obstacles):
+        if outside_prior(ex, ey, params, obstacles):
             top_mass = -1.0
             for c in range(n_active):
                 iy, ix = active_y[c], active_x[c]
@@ -1707,6 +1741,7 @@ def params_rows(arena, strength_range, background, dwell, counting, settings: Be
     rows[:, COUNTING] = 1.0 if counting else 0.0
     rows[:, REL_ERROR] = settings.relative_error
     rows[:, R_MIN] = min_distance
+    rows[:, PRIOR_MARGIN:] = 0.0  # the arena-wide prior
     return rows
 
 

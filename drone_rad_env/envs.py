@@ -1,4 +1,4 @@
-"""``DroneRad-v5``: the scalar environment and its natively batched vector environment."""
+"""``DroneRad-v6``: the scalar environment and its natively batched vector environment."""
 
 from __future__ import annotations
 
@@ -181,7 +181,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     counting noise; every ``measurement_interval`` seconds a reading integrated over the
     interval arrives and the environment updates a Bayesian posterior of the source
     (:mod:`drone_rad_env.belief`) whose refined maximum is the paper's Levenberg-Marquardt fit
-    (eq. 1 / eq. 10). The goal is to reach the source: to come within ``capture_radius`` of it,
+    (eq. 1 / eq. 10). Its prior on the position is where the scene generator puts sources (1 m
+    from the walls, ``min_source_distance`` from the start, ``clearance`` from every obstacle)
+    for a drawn scene, and the arena outside the obstacles for a given one. The goal is to reach the source: to come within ``capture_radius`` of it,
     slowly.
 
     ## Action Space
@@ -288,7 +290,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ```python
     >>> import gymnasium as gym
     >>> import drone_rad_env
-    >>> env = gym.make("DroneRad-v5", scenario="paper_obstacle", noise="none")
+    >>> env = gym.make("DroneRad-v6", scenario="paper_obstacle", noise="none")
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape, info["cause"]
     ((49,), '')
@@ -317,9 +319,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ## Vectorized environment
 
     ```python
-    >>> envs = gym.make_vec("DroneRad-v5", num_envs=3)
+    >>> envs = gym.make_vec("DroneRad-v6", num_envs=3)
     >>> envs
-    DroneRadVectorEnv(DroneRad-v5, num_envs=3)
+    DroneRadVectorEnv(DroneRad-v6, num_envs=3)
 
     ```
 
@@ -328,6 +330,13 @@ class DroneRadEnv(_SearchEnv, gym.Env):
 
     ## Version History
 
+    * v6: The belief's position prior for a scene the environment draws is where its generator
+      puts sources (1 m from the walls, the ground and the ceiling, ``min_source_distance`` from
+      the start, ``clearance`` from every obstacle) instead of the whole arena: the arena-wide
+      prior spent the broad posteriors' mass where no source can be, and their 90 % credible
+      discs held the source in 96 % of in-flight readings, not 90 %. A given scene keeps the
+      arena-wide prior. The experts' sweep also starts where the estimate lies where a faint
+      reading was taken already (not only under the drone).
     * v5: The observation encodes an obstacle's ``mu`` as ``log10(1 + mu)`` (it was clipped at
       10 /m, below a lead shield's) and its radius up to 30 m (clipped at 10 m). The belief's
       closed-form guess scales its ridge per column (one ridge of the trace swamped the
@@ -378,7 +387,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
 
     @property
     def scenario(self) -> Scenario:
-        """The current episode's scenario."""
+        """The current episode's scenario. Given back at reset (``options={"scenario": ...}``) it
+        flies the same scene, but a drawn scene's belief then starts from the arena-wide prior,
+        not its generator's (a given scene's prior knows no generator)."""
         self._require_reset()
         return self._sim.scenario(0)
 
@@ -428,7 +439,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
         if self.render_mode is None:
             gym.logger.warn(
                 "You are calling render method without specifying any render mode. "
-                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v5", render_mode="rgb_array")'
+                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v6", render_mode="rgb_array")'
             )
             return None
         if not self._started:

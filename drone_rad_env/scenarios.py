@@ -262,6 +262,12 @@ class ScenarioBatch:
 
 
 _SOURCE_PROPOSALS = 16
+WALL_MARGIN = 1.0
+"""A drawn start's and source's least distance [m] from the walls (and the source's from the ground and the ceiling)."""
+FALLBACK_CHANCE = 1.0e-6
+"""The largest chance that a drawn source falls back inside the start's exclusion disc (every one of
+its proposals too close: :func:`sample_scene`) for which the belief's prior still excludes the disc
+(:func:`source_support`)."""
 _OBSTACLE_PROPOSALS = 240
 _SCENE_ATTEMPTS = 4
 UNIFORMS_PER_SCENE = 2 + 2 * _SOURCE_PROPOSALS + 1 + 4 * _OBSTACLE_PROPOSALS + 2
@@ -280,6 +286,36 @@ def _next(pool, cursor):
     u = pool[cursor[0]]
     cursor[0] += 1
     return u
+
+
+@njit(cache=True)
+def source_support(g, start_x, start_y):
+    """Where the generator ``g`` (a parameter row) puts the source of a scene that starts at
+    ``(start_x, start_y)``, as ``(margin, excluded_radius, clearance)``: at least ``margin`` from
+    the walls, the ground and the ceiling, ``excluded_radius`` from the start and ``clearance``
+    from every obstacle's surface, uniformly over that region (:func:`sample_scene`).
+
+    The source is the first of its proposals at least ``min_source_distance`` from the start, or
+    the farthest when none is, so it lies inside that disc with the chance ``p^16``, ``p`` the
+    share of the source's box within the disc. Where that chance exceeds
+    :data:`FALLBACK_CHANCE` (a disc that covers much of a small arena) the disc is not excluded:
+    ``excluded_radius`` is 0. ``p`` is the midpoint rule's over 128 columns of the box (the
+    disc's chord length in each), within a few thousandths.
+    """
+    x_low, x_high = g[_G_X_MIN] + WALL_MARGIN, g[_G_X_MAX] - WALL_MARGIN
+    y_low, y_high = WALL_MARGIN, g[_G_CEILING] - WALL_MARGIN
+    radius = g[_G_SOURCE_DISTANCE]
+    columns = 128
+    width = (x_high - x_low) / columns
+    inside = 0.0
+    for c in range(columns):
+        dx = x_low + (c + 0.5) * width - start_x
+        if abs(dx) < radius:
+            half = math.sqrt(radius * radius - dx * dx)
+            inside += max(min(start_y + half, y_high) - max(start_y - half, y_low), 0.0)
+    share = inside * width / ((x_high - x_low) * (y_high - y_low))
+    excluded = radius if share ** _SOURCE_PROPOSALS <= FALLBACK_CHANCE else 0.0
+    return WALL_MARGIN, excluded, g[_G_CLEARANCE]
 
 
 @njit(cache=True)
@@ -307,13 +343,13 @@ def sample_scene(pool, cursor, g, start, source, obstacles):
     for attempt in range(_SCENE_ATTEMPTS):
         for i in range(6):
             start[i] = 0.0
-        start[0] = g[_G_X_MIN] + 1.0 + (g[_G_X_MAX] - g[_G_X_MIN] - 2.0) * _next(pool, cursor)
+        start[0] = g[_G_X_MIN] + WALL_MARGIN + (g[_G_X_MAX] - g[_G_X_MIN] - 2.0 * WALL_MARGIN) * _next(pool, cursor)
         start[1] = g[_G_H_LOW] + (g[_G_H_HIGH] - g[_G_H_LOW]) * _next(pool, cursor)
         found, farthest = False, -1.0
         sx = sy = 0.0
         for j in range(_SOURCE_PROPOSALS):  # all drawn, the first far enough kept (else the farthest)
-            px = g[_G_X_MIN] + 1.0 + (g[_G_X_MAX] - g[_G_X_MIN] - 2.0) * _next(pool, cursor)
-            py = 1.0 + (g[_G_CEILING] - 2.0) * _next(pool, cursor)
+            px = g[_G_X_MIN] + WALL_MARGIN + (g[_G_X_MAX] - g[_G_X_MIN] - 2.0 * WALL_MARGIN) * _next(pool, cursor)
+            py = WALL_MARGIN + (g[_G_CEILING] - 2.0 * WALL_MARGIN) * _next(pool, cursor)
             if found:
                 continue
             distance = math.hypot(px - start[0], py - start[1])
@@ -375,7 +411,7 @@ def _sample_batch(pools, g, starts, sources, obstacles, counts):
 
 @dataclass(frozen=True)
 class ScenarioGenerator:
-    """Seeded random scenarios: the family behind ``DroneRad-v5``'s default resets.
+    """Seeded random scenarios: the family behind ``DroneRad-v6``'s default resets.
 
     The drone starts at rest, airborne, low in the arena; the source lies at least
     ``min_source_distance`` away; the obstacle count is drawn uniform in ``min_obstacles ..

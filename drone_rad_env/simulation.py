@@ -32,7 +32,7 @@ from drone_rad_env.dynamics import QuadrotorParams, rk4_step
 from drone_rad_env.observation import ObservationLayout, encode
 from drone_rad_env.parallel import PARALLEL_BATCH, parallel_is_safe, serial_and_parallel
 from drone_rad_env.radiation import expected_rate
-from drone_rad_env.scenarios import Scenario, ScenarioBatch, sample_scene
+from drone_rad_env.scenarios import Scenario, ScenarioBatch, sample_scene, source_support
 from drone_rad_env.streams import RandomStreams
 from drone_rad_env.task import (CAPTURE, CAUSES, OUT_OF_ARENA, REWARD_TERMS, RUNNING, finite_state, information_term,
                                 outcome, reward_terms)
@@ -211,6 +211,11 @@ def _start_episode(i, generate, given_start, given_source, given_obstacles, give
     bp[_belief.BACKGROUND], bp[_belief.DWELL] = scene[i, 3], dwell
     bp[_belief.COUNTING] = 1.0 if poisson else 0.0
     bp[_belief.REL_ERROR], bp[_belief.R_MIN] = relative_error, r_min
+    # the position prior: where the generator puts sources for a drawn scene, the arena for a given one
+    bp[_belief.PRIOR_MARGIN] = bp[_belief.EXCLUDED_RADIUS] = bp[_belief.PRIOR_CLEARANCE] = 0.0
+    bp[_belief.EXCLUDED_X], bp[_belief.EXCLUDED_Y] = x, y
+    if generate:
+        bp[_belief.PRIOR_MARGIN], bp[_belief.EXCLUDED_RADIUS], bp[_belief.PRIOR_CLEARANCE] = source_support(generator, x, y)
     _belief.clear_cells(cells[i], prior[i], bp, obstacles[i])
     counts[i] = 0
     # the first interval: at rest at the start, before take-off

@@ -12,7 +12,7 @@ from agents.evaluation.calibration import (ARENA_ROW, ENV_SEEDS, Judged, calibra
                                            path_row, synthetic_flights)
 from drone_rad_env import belief
 from drone_rad_env.belief import BeliefSettings, SourceEstimate, estimate_source, estimate_sources, log_strength_integral
-from drone_rad_env.radiation import dose_rate, transmission
+from drone_rad_env.radiation import dose_rate, inside_obstacle, transmission
 from flights import noiseless_problems
 
 
@@ -28,9 +28,11 @@ def assert_same(a: SourceEstimate, b: SourceEstimate):
 
 
 def cells_posterior(positions, readings, *, background, obstacles=np.zeros((0, 4)), paths=None, strength_range=(5e3, 5e4),
-                    noise="poisson", settings=BeliefSettings()):
+                    noise="poisson", settings=BeliefSettings(), support=None):
     """The belief of one problem through the kernels the environment runs (the cells updated one reading
-    at a time, then summarised): its report and the cells' normalised log masses ``[NY, NX]``."""
+    at a time, then summarised): its report and the cells' normalised log masses ``[NY, NX]``. ``support``:
+    the prior's columns ``PRIOR_MARGIN .. PRIOR_CLEARANCE`` (margin, excluded x, y, radius, clearance) of a
+    drawn scene's prior (default: the arena-wide prior)."""
     n = len(readings)
     positions = np.ascontiguousarray(positions, dtype=np.float64)
     readings = np.ascontiguousarray(readings, dtype=np.float64)
@@ -38,6 +40,8 @@ def cells_posterior(positions, readings, *, background, obstacles=np.zeros((0, 4
         paths = np.array([path_row(np.array([p, p]), p) for p in positions])
     obstacles = np.ascontiguousarray(obstacles, dtype=np.float64).reshape(-1, 4)
     params = belief.params_rows(ARENA_ROW, strength_range, background, 1.0, noise == "poisson", settings)[0]
+    if support is not None:
+        params[belief.PRIOR_MARGIN:] = support
     nx, ny = settings.grid
     cells, prior = np.zeros((belief.CELL_SUMS, ny, nx)), np.zeros((ny, nx), dtype=np.bool_)
     attenuating = bool(np.any((obstacles[:, 2] > 0) & (obstacles[:, 3] > 0)))
@@ -166,7 +170,7 @@ def env_calibration(request):
 @pytest.mark.slow
 def test_calibration_on_flights_in_the_env(env_calibration):
     # The iLQR expert flying 64 envs for 300 steps, 13 seeds (about 5700 episodes, 27000 readings).
-    # Measured (DroneRad-v5; drone-rad calibration prints these figures), default / attenuation=True:
+    # Measured (DroneRad-v6; drone-rad calibration prints these figures), default / attenuation=True:
     # coverage 0.940 / 0.939; < 1 m 0.901 (n = 6324) / 0.887 (5322); 1-3 m 0.927 (4838) / 0.942 (5602);
     # > 3 m 0.959 (15858) / 0.955 (16194); among the reliable (90 % radius within 2 m) 0.907 / 0.907;
     # far-off reliable 0.39 % (36 of 9247) / 0.56 % (47 of 8352). (DroneRad-v2, without the likelihood's
@@ -273,6 +277,45 @@ def test_an_estimate_never_lies_inside_an_obstacle(radius, seed):
     assert_finite(est)
     assert np.hypot(*(est.position - cover[0, :2])) >= radius
     assert not est.reliable
+
+
+def test_the_prior_s_support_is_the_obstacles_alone_or_a_drawn_scene_s_region():
+    """Without a drawn scene's columns the prior excludes the obstacles alone (the arena-wide prior);
+    with them, also the wall band, the start's disc and the obstacles' clearance."""
+    rng = np.random.default_rng(0)
+    obstacles = np.array([[5.0, 5.0, 0.5, 0.0], [-2.0, 7.0, 0.8, 2.0]])
+    points = np.column_stack([rng.uniform(ARENA_ROW[0], ARENA_ROW[1], 4000), rng.uniform(0.0, ARENA_ROW[2], 4000)])
+    params = belief.params_rows(ARENA_ROW, (5e3, 5e4), 30.0, 1.0, True, BeliefSettings())[0]
+    arena_wide = np.array([belief.outside_prior(x, y, params, obstacles) for x, y in points])
+    np.testing.assert_array_equal(arena_wide, [inside_obstacle(x, y, obstacles) for x, y in points])
+    params[belief.PRIOR_MARGIN:] = [1.0, 0.0, 3.0, 4.0, 1.0]
+    drawn = np.array([belief.outside_prior(x, y, params, obstacles) for x, y in points])
+    x, y = points.T
+    band = (x < ARENA_ROW[0] + 1) | (x > ARENA_ROW[1] - 1) | (y < 1) | (y > ARENA_ROW[2] - 1)
+    disc = np.hypot(x, y - 3.0) < 4.0
+    clear = np.any(np.hypot(x[:, None] - obstacles[:, 0], y[:, None] - obstacles[:, 1]) < obstacles[:, 2] + 1.0, axis=1)
+    np.testing.assert_array_equal(drawn, band | disc | clear)
+    assert 0.2 < drawn.mean() < 0.8  # (every region is sampled)
+
+
+def test_a_drawn_scene_s_prior_holds_no_mass_and_no_estimate_outside_its_region():
+    # readings of a source inside the start's disc (which the generator never draws): the likelihood peaks
+    # there, the prior does not allow it, and neither the cells nor the fits put the source there
+    rng = np.random.default_rng(4)
+    source, start = np.array([1.5, 4.0]), np.array([0.0, 3.0])
+    points = np.column_stack([rng.uniform(-3.0, 8.0, 10), rng.uniform(1.0, 9.0, 10)])
+    readings = rng.poisson(dose_rate(points, source, 2.0e4, np.zeros((0, 4)), 30.0)).astype(float)
+    support = [1.0, *start, 4.0, 1.0]
+    est, log_mass = cells_posterior(points, readings, background=30.0, support=support)
+    x, y = cell_centres()
+    excluded = (np.hypot(x - start[0], y - start[1]) < 4.0) | (x < ARENA_ROW[0] + 1) | (x > ARENA_ROW[1] - 1) \
+        | (y < 1) | (y > ARENA_ROW[2] - 1)
+    assert np.all(log_mass[excluded] == -np.inf)
+    assert np.exp(log_mass[~excluded]).sum() == pytest.approx(1.0)
+    assert np.hypot(*(est.position - start)) >= 4.0
+    # the arena-wide prior finds it
+    wide, _ = cells_posterior(points, readings, background=30.0)
+    assert np.hypot(*(wide.position - source)) < 0.5
 
 
 def subsampled_radius(log_mass, centre, mass=0.9, n=24, settings=BeliefSettings()):

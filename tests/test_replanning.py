@@ -1,6 +1,8 @@
 """baselines.replanning, Algorithm 1 as the PD and iLQR experts run it: captures, scalar = vector, the stop
 criterion, and the observations and arguments the experts refuse."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -21,7 +23,7 @@ EXPERTS = {
 
 @pytest.mark.parametrize("name", list(EXPERTS))
 def test_experts_capture_the_source_on_paper_open_without_noise(name):
-    env = gym.make("DroneRad-v5", scenario="paper_open", noise="none")
+    env = gym.make("DroneRad-v6", scenario="paper_open", noise="none")
     info, steps = fly(env, EXPERTS[name](env))
     assert info["is_success"], f"{name}: {info['cause']} after {steps} steps"
     assert info["cause"] == "capture"
@@ -30,11 +32,11 @@ def test_experts_capture_the_source_on_paper_open_without_noise(name):
 
 
 def test_an_expert_held_off_a_loose_estimate_by_an_obstacle_sweeps_on():
-    # DroneRad-v5, tier weak, seed 1,000,049 (a scene of the benchmark): from 9 s on the estimate,
+    # DroneRad-v6, tier weak, seed 1,000,049 (a scene of the benchmark): from 9 s on the estimate,
     # (2.65, 3.61), lies inside an obstacle's safety disc and its 90 % radius stays near 3 m; the
     # iLQR expert hovered at the disc's edge, reading the same point, until the time limit. Held
     # there with a loose posterior, it now sweeps on and captures (in 7.7 s).
-    env = gym.make("DroneRad-v5", tier="weak")
+    env = gym.make("DroneRad-v6", tier="weak")
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=1_000_049)
     for step in range(env.spec.max_episode_steps):
@@ -45,6 +47,35 @@ def test_an_expert_held_off_a_loose_estimate_by_an_obstacle_sweeps_on():
     assert step < 150
 
 
+def test_an_estimate_where_a_faint_reading_was_taken_already_is_no_lead():
+    # A weak source's broad posterior puts its maximum on the prior's edge and moves it from corner
+    # to corner as readings come in (DroneRad-v6, tier weak, seeds 1,000,017 and 1,000,105 of the
+    # benchmark: the iLQR expert timed out flying between corners it had read already). An
+    # estimate within half a sweep step of a faint reading taken before is no lead: the expert
+    # sweeps on toward the point farthest from its readings. Where the reading there was not
+    # faint, or the estimate is reliable, the estimate stays the goal.
+    env = gym.make("DroneRad-v6", tier="weak")
+    expert = ILQRExpert(env)
+    obs, _ = env.reset(seed=3)
+    frame = expert.view.frame(obs)
+    expert.act(frame)
+    slots = np.array([0])
+    visited = frame.state[0, :2] + np.array([3.0, 0.0])  # a place read before, 3 m from the drone
+    expert._reading_positions[0, 1] = visited
+    moved = dataclasses.replace(frame, estimate=(visited + 0.4)[None], estimate_reliable=np.array([False]))
+    for faint in (True, False):
+        expert._reading_faint[0, 1] = faint
+        target = expert._target(slots, moved)[0]
+        if faint:  # a sweep step: exploration_step toward the point farthest from the readings
+            assert np.linalg.norm(target - moved.estimate[0]) > 1.0
+            assert np.linalg.norm(target - frame.state[0, :2]) == pytest.approx(expert.exploration_step)
+        else:
+            np.testing.assert_array_equal(target, moved.estimate[0])
+    expert._reading_faint[0, 1] = True
+    reliable = dataclasses.replace(moved, estimate_reliable=np.array([True]))
+    np.testing.assert_array_equal(expert._target(slots, reliable)[0], moved.estimate[0])
+
+
 # -- scalar and vector envs ----------------------------------------------------------------------------------
 
 
@@ -52,8 +83,8 @@ def test_an_expert_held_off_a_loose_estimate_by_an_obstacle_sweeps_on():
 def test_experts_act_the_same_in_the_scalar_and_the_vector_env(name):
     seed, n, steps = 7, 3, 40
     make = EXPERTS[name]
-    vec_env = gym.make_vec("DroneRad-v5", num_envs=n)
-    scalar_envs = [gym.make("DroneRad-v5") for _ in range(n)]
+    vec_env = gym.make_vec("DroneRad-v6", num_envs=n)
+    scalar_envs = [gym.make("DroneRad-v6") for _ in range(n)]
     vec_expert, scalar_experts = make(vec_env), [make(env) for env in scalar_envs]
     vec_obs, _ = vec_env.reset(seed=seed)
     scalar_obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(scalar_envs)]
@@ -78,7 +109,7 @@ def test_predict_twice_on_one_observation_acts_the_same_and_flies_the_same(make)
     # a second call on one step (to render it, to log it) must not advance the plan or set the goal again
     # (it did: the expert counted calls, not steps, and a second call at a reading replanned as if the
     # readings had come twice)
-    env_once, env_twice = gym.make_vec("DroneRad-v5", num_envs=2), gym.make_vec("DroneRad-v5", num_envs=2)
+    env_once, env_twice = gym.make_vec("DroneRad-v6", num_envs=2), gym.make_vec("DroneRad-v6", num_envs=2)
     once, twice = make(env_once), make(env_twice)
     obs_once, _ = env_once.reset(seed=3)
     obs_twice, _ = env_twice.reset(seed=3)
@@ -97,7 +128,7 @@ def test_predict_twice_on_one_observation_acts_the_same_and_flies_the_same(make)
 def test_an_expert_stepped_past_the_time_limit_flies_on_as_before_it():
     # a scalar env steps on past its limit, where every observation's time left is 0: each is a new step
     # (not a repeat of the last), so the expert flies on as if the limit were farther
-    env = gym.make("DroneRad-v5")
+    env = gym.make("DroneRad-v6")
     time_left = env.unwrapped.layout.time_start
     past, within = ILQRExpert(env), ILQRExpert(env)
     obs, _ = env.reset(seed=2)
@@ -120,7 +151,7 @@ def test_stop_criterion_is_reported_during_the_approach_on_paper_open():
     With the default 0.5 m capture radius the episode ends by capture before this stricter test
     holds, so the approach is continued with a 0.1 m capture radius.
     """
-    env = gym.make("DroneRad-v5", scenario="paper_open", noise="none", capture_radius=0.1)
+    env = gym.make("DroneRad-v6", scenario="paper_open", noise="none", capture_radius=0.1)
     expert = PDExpert(env)
     obs, info = env.reset(seed=0)
     met = []
@@ -144,7 +175,7 @@ def test_stop_criterion_is_reported_during_the_approach_on_paper_open():
 
 
 def test_experts_refuse_observations_that_are_not_the_environments_own():
-    env = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v5"))
+    env = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v6"))
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=0)
     for _ in range(3):
@@ -154,9 +185,9 @@ def test_experts_refuse_observations_that_are_not_the_environments_own():
 
 
 def test_experts_refuse_observations_that_are_not_real_numbers_or_not_flat():
-    env = gym.make("DroneRad-v5")
+    env = gym.make("DroneRad-v6")
     obs, _ = env.reset(seed=0)
-    belief_map = gym.make("DroneRad-v5", observation="belief_map")
+    belief_map = gym.make("DroneRad-v6", observation="belief_map")
     observation, _ = belief_map.reset(seed=0)
     for make in (PDExpert, ILQRExpert, InfoExpert):
         expert = make(env)
@@ -169,7 +200,7 @@ def test_experts_refuse_observations_that_are_not_real_numbers_or_not_flat():
 
 
 def test_bad_arguments_raise_value_errors_that_name_them():
-    env = gym.make("DroneRad-v5")
+    env = gym.make("DroneRad-v6")
     for name in ("epsilon", "delta", "exploration_step", "wall_margin", "obstacle_margin"):
         with pytest.raises(ValueError, match=name):
             PDExpert(env, **{name: -1.0})
@@ -213,7 +244,7 @@ def test_safe_goal_keeps_goals_inside_the_margins_and_outside_every_safety_disc(
     """Random goals, many inside an obstacle's safety disc or past the walls (an empty slot
     beside it): a goal clear of the disc is the goal clipped to the wall margins; one inside it
     lands on the disc's edge, on the ray from the centre through the clipped goal."""
-    env = gym.make("DroneRad-v5")
+    env = gym.make("DroneRad-v6")
     env.reset(seed=0)
     expert = PDExpert(env)
     rng = np.random.default_rng(7)
@@ -243,7 +274,7 @@ def test_safe_goal_keeps_goals_inside_the_margins_and_outside_every_safety_disc(
 
 
 def test_safe_goal_refuses_goals_bounds_and_obstacles_that_do_not_match():
-    env = gym.make("DroneRad-v5")
+    env = gym.make("DroneRad-v6")
     env.reset(seed=0)
     expert = PDExpert(env)
     bounds, none = np.array([[-5.0, 10.0, 0.0, 10.0]]), np.zeros((1, 0, 4))

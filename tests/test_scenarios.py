@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from drone_rad_env import belief
 from drone_rad_env.radiation import chord_length
 from drone_rad_env.scenarios import (
     MAX_UNIFORMS_PER_SCENE,
@@ -15,8 +16,10 @@ from drone_rad_env.scenarios import (
     Scenario,
     ScenarioBatch,
     ScenarioGenerator,
+    FALLBACK_CHANCE,
     make_preset,
     sample_scene,
+    source_support,
 )
 
 
@@ -94,6 +97,52 @@ def test_generated_starts_and_sources_respect_their_constraints(attenuating_batc
     low, high = gen.background_range
     assert stats.kstest((batch.background - low) / (high - low), "uniform").pvalue > 1e-3
     np.testing.assert_array_equal(batch.arena, np.tile([arena.x_min, arena.x_max, arena.ceiling], (len(batch), 1)))
+
+
+def test_every_drawn_source_lies_where_the_belief_s_prior_puts_sources(attenuating_batch):
+    """The belief's prior of a drawn scene (:func:`source_support` into ``belief.outside_prior``)
+    allows every source the generator draws, and the sources fill the region it allows: their
+    distances from the start are those of points uniform over it."""
+    gen, batch = attenuating_batch
+    g = gen.parameters()
+    params = belief.params_rows(batch.arena[0], gen.strength_range, 30.0, 1.0, True, belief.BeliefSettings())[0]
+    rng = np.random.default_rng(1)
+    drawn, uniform = [], []
+    for i in range(len(batch)):
+        margin, radius, clearance = source_support(g, *batch.start[i, :2])
+        assert (margin, radius, clearance) == (1.0, gen.min_source_distance, gen.clearance)  # (the default arena: always)
+        params[belief.PRIOR_MARGIN:] = [margin, *batch.start[i, :2], radius, clearance]
+        assert not belief.outside_prior(*batch.source[i], params, batch.obstacles[i])
+        drawn.append(np.hypot(*(batch.source[i] - batch.start[i, :2])))
+        while True:  # a point uniform over the region (apart from the obstacles, which depend on the source)
+            p = rng.uniform([gen.arena.x_min, 0.0], [gen.arena.x_max, gen.arena.ceiling])
+            if not belief.outside_prior(*p, params, np.zeros((0, 4))):
+                uniform.append(np.hypot(*(p - batch.start[i, :2])))
+                break
+    assert stats.ks_2samp(drawn, uniform).pvalue > 1e-3
+
+
+@pytest.mark.parametrize("distance", [2.0, 4.0, 6.0, 8.0])
+def test_the_start_s_disc_is_excluded_only_where_the_fallback_is_rarer_than_its_bound(distance):
+    """The source falls back inside the start's disc when all 16 proposals do: ``p^16``, ``p`` the
+    share of the source's box the disc covers (here by Monte Carlo). The prior excludes the disc
+    when that is below FALLBACK_CHANCE, and not otherwise (a wide disc in a small arena)."""
+    gen = ScenarioGenerator(min_source_distance=distance)
+    g = gen.parameters()
+    rng = np.random.default_rng(2)
+    box = rng.uniform([gen.arena.x_min + 1, 1.0], [gen.arena.x_max - 1, gen.arena.ceiling - 1], (200_000, 2))
+    decided = 0
+    for start in [(-4.0, 1.0), (0.0, 2.0), (2.5, 3.0), (9.0, 3.0), (5.0, 1.5)]:
+        share = np.mean(np.hypot(box[:, 0] - start[0], box[:, 1] - start[1]) < distance)
+        margin, radius, clearance = source_support(g, *start)
+        assert (margin, clearance) == (1.0, gen.clearance)
+        if share ** 16 < 0.5 * FALLBACK_CHANCE:
+            assert radius == distance, (start, share)
+            decided += 1
+        elif share ** 16 > 2.0 * FALLBACK_CHANCE:
+            assert radius == 0.0, (start, share)
+            decided += 1
+    assert decided >= 4
 
 
 def test_generated_obstacles_keep_their_clearances_and_gaps(attenuating_batch):
