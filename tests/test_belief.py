@@ -131,14 +131,13 @@ def test_the_docstring_example():
 # -- calibration on synthetic flights ------------------------------------------------------------------
 
 
-def assert_calibrated(figures, *, broad_high=0.95):
+def assert_calibrated(figures):
     """Issue 7's figures: the truth inside the 90 % credible radius in 85-95 % overall, per radius band and
     among the reliable; at most 1 % of reliable estimates more than 3 m off (the share flagged reliable has its
     own tests)."""
     message = {k: round(float(v), 4) for k, v in figures.items()}
-    for key in ("coverage", "coverage < 1 m", "coverage 1-3 m", "coverage reliable"):
+    for key in ("coverage", "coverage < 1 m", "coverage 1-3 m", "coverage > 3 m", "coverage reliable"):
         assert 0.85 <= figures[key] <= 0.95, (key, message)
-    assert 0.85 <= figures["coverage > 3 m"] <= broad_high, message
     assert figures["far reliable"] <= 0.01, message
     for band in ("< 1 m", "1-3 m", "> 3 m"):
         assert figures[f"n {band}"] >= 500, message  # every band is measured
@@ -169,22 +168,21 @@ def env_calibration(request):
 
 @pytest.mark.slow
 def test_calibration_on_flights_in_the_env(env_calibration):
-    # The iLQR expert flying 64 envs for 300 steps, 13 seeds (about 5700 episodes, 27000 readings).
+    # The iLQR expert flying 64 envs for 300 steps, 13 seeds (about 5900 episodes, 27000 readings).
     # Measured (DroneRad-v6; drone-rad calibration prints these figures), default / attenuation=True:
-    # coverage 0.940 / 0.939; < 1 m 0.901 (n = 6324) / 0.887 (5322); 1-3 m 0.927 (4838) / 0.942 (5602);
-    # > 3 m 0.959 (15858) / 0.955 (16194); among the reliable (90 % radius within 2 m) 0.907 / 0.907;
-    # far-off reliable 0.39 % (36 of 9247) / 0.56 % (47 of 8352). (DroneRad-v2, without the likelihood's
-    # normalisation D: 0.53 % / 0.91 %.)
-    # Broad posteriors cover more than 95 % in the env by design: the prior is uniform over the arena
-    # (issue 7), the generator keeps the source 1 m from the walls and 4 m from the start; on the
-    # synthetic flights, whose sources follow the prior, the same band is 0.903.
+    # coverage 0.907 / 0.903; < 1 m 0.911 (n = 7074) / 0.891 (5997); 1-3 m 0.906 (5442) / 0.927 (6886);
+    # > 3 m 0.906 (14604) / 0.897 (14297); among the reliable (90 % radius within 2 m) 0.923 / 0.908;
+    # far-off reliable 0.51 % (49 of 9545) / 0.56 % (51 of 9139). With the arena-wide prior of
+    # DroneRad-v5 the > 3 m band was 0.959 / 0.955: the generator keeps the source 1 m from the walls
+    # and 4 m from the start, which that prior did not know. (DroneRad-v2, without the likelihood's
+    # normalisation D: far-off reliable 0.53 % / 0.91 %.)
     _, figures = env_calibration
-    assert_calibrated(figures, broad_high=0.98)  # far-off reliable <= 1 % among its checks
+    assert_calibrated(figures)  # far-off reliable <= 1 % among its checks
 
 
 @pytest.mark.slow
 def test_a_quarter_of_the_readings_in_the_env_are_reliable(env_calibration):
-    # Measured: 0.342 (default), 0.308 (attenuation). The experts capture about one reading after
+    # Measured: 0.352 (default), 0.336 (attenuation). The experts capture about one reading after
     # the belief turns tight, so the flag's 2 m (not 1 m: 0.212 / 0.158 in v2) is what lets a
     # quarter of a flight's readings be flagged.
     _, figures = env_calibration

@@ -50,14 +50,14 @@ guidance:
 eval:
   every_timesteps: 90112
   episodes: 64
-env_id: DroneRad-v5
+env_id: DroneRad-v6
 seed: 0
 observed_obstacles: 4
 trained_timesteps: 360448
-wall_time_s: 1179.1
-steps_per_s: 305.7
+wall_time_s: 944.5
+steps_per_s: 381.6
 versions:
-  drone-rad: 0.2.0
+  drone-rad: 0.3.0.dev0
   gymnasium: 1.4.0
   numba: 0.68.1
   numpy: 2.4.6
