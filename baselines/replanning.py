@@ -11,8 +11,9 @@ vectorised wrappers, and refuse observations that are not the environment's own.
 
 The goal. The posterior's maximum is a lead from the first reading on: flying to it, and
 re-reading it every second, is the search (a reading near the maximum either confirms it or
-moves it). Where it is no lead, the estimate on top of the drone while the reading is within
-noise of the background (readings that point nowhere), or the drone already at a goal that an
+moves it). Where it is no lead, the estimate where the drone has already taken a reading within
+noise of the background (under it now, or a place it has been: readings that point nowhere, a
+reading there again only repeats), or the drone already at a goal that an
 obstacle's or a wall's margin holds off a loose estimate (readings there again add nothing), the
 goal is the point of the arena farthest from every reading taken so far, a coarse sweep until
 the source's signal shows or the posterior tightens.
