@@ -26,9 +26,10 @@ reading adds one term to ``A``, ``B``, ``C`` and ``D`` of every position.
 The prior. Position uniform over the scene's own arena, outside its obstacles (a source is
 never inside one); for a scene the environment drew, uniform over where its generator puts
 sources instead (:func:`~drone_rad_env.scenarios.source_support`: 1 m from the walls, the
-ground and the ceiling, ``min_source_distance`` from the start, ``clearance`` from every
-obstacle), as an arena-wide prior over-covers the source there (its credible discs spend mass
-where no source can be). Strength log-uniform over ``[k_low, k_high]``, the environment's
+ground and the ceiling, ``min_source_distance`` from the start where the generator's fallback
+into that disc is rarer than 1e-6, ``clearance`` from every obstacle), as an arena-wide prior
+over-covers the source there (its credible discs spend mass where no source can be); where
+that region holds no cell's centre, the arena-wide prior. Strength log-uniform over ``[k_low, k_high]``, the environment's
 source strength range widened by ``strength_margin`` each way. A cell stands for its centre: it
 is in the prior when its centre is.
 
@@ -498,19 +499,30 @@ def clear_cells(cells, prior, params, obstacles):
     """Empty sums ``cells`` ``[4, NY, NX]`` and the prior mask ``prior`` ``[NY, NX]`` of one problem.
 
     A cell is allowed when the position prior puts sources at its centre (:func:`outside_prior`).
+    Where a drawn scene's region holds no cell's centre (a region narrower than a cell: an arena
+    barely wider than the wall margins, or a coarse grid), its columns in ``params`` are zeroed:
+    the arena-wide prior, whose cells the region lies among, stands in for it.
     """
     ny, nx = prior.shape
     _check_cells(cells, ny, nx)
     hx = (params[X_MAX] - params[X_MIN]) / nx
     hy = params[CEILING] / ny
+    allowed = 0
     for iy in range(ny):
         cy = (iy + 0.5) * hy
         for ix in range(nx):
             prior[iy, ix] = not outside_prior(params[X_MIN] + (ix + 0.5) * hx, cy, params, obstacles)
+            allowed += prior[iy, ix]
             cells[0, iy, ix] = 0.0
             cells[1, iy, ix] = 0.0
             cells[2, iy, ix] = 0.0
             cells[3, iy, ix] = 0.0
+    if allowed == 0 and (params[PRIOR_MARGIN] > 0.0 or params[EXCLUDED_RADIUS] > 0.0 or params[PRIOR_CLEARANCE] > 0.0):
+        for c in range(PRIOR_MARGIN, N_PARAMS):
+            params[c] = 0.0
+        for iy in range(ny):
+            for ix in range(nx):
+                prior[iy, ix] = not outside_prior(params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy, params, obstacles)
 
 
 MAX_EXCESS = 1.0e6
@@ -1137,8 +1149,9 @@ def _fit_start(x, y, log_k, merge_only, positions, readings, paths, count, param
                max_iterations, weights, fits, normals, tally):
     """Refine from one start; keep the fit as a new one, or in place of a kept fit that ended
     within 0.3 m of it (one basin) when it is more likely (a smaller ``chi2 + D``). A fit that
-    ends where the prior puts no source (inside an obstacle) is dropped, though the readings'
-    likelihood may peak there (a source hidden by the obstacle). ``tally`` counts ``[fits, iterations]``;
+    ends where the prior puts no source (:func:`outside_prior`: inside an obstacle, or outside a
+    drawn scene's region) is dropped, though the readings' likelihood may peak there (a source
+    hidden by an obstacle). ``tally`` counts ``[fits, iterations]``;
     with ``merge_only`` a fit that would be new is dropped (the ring of starts about the best
     fit only polishes)."""
     fit = np.empty(FIT_WIDTH)
@@ -1265,7 +1278,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     for iy in range(ny):
         for ix in range(nx):
             q = q_cells[iy, ix]
-            if q > cut:
+            if q > cut or not prior[iy, ix]:  # (out of the running, or out of the prior: a prior of no cell leaves none)
                 log_mass[iy, ix] = -np.inf
                 continue
             value = -0.5 * (c_cells[iy, ix] + d_cells[iy, ix]) + log_strength_integral(a_cells[iy, ix], b_cells[iy, ix],
@@ -1434,9 +1447,9 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         components[m, 0] = math.exp(components[m, 0] - log_total)  # now the mode's posterior mass
     if fitted:
         ex, ey, log_k, chi2, converged = fits[best, 0], fits[best, 1], fits[best, 2], fits[best, 3], fits[best, 5]
-    else:  # too few readings to fit three parameters, or every fit ended inside an obstacle: the
-        # posterior mean stands for the estimate, or where that lies inside an obstacle (mass on an
-        # arc about one) the most probable cell's centre that lies outside
+    else:  # too few readings to fit three parameters, or every fit ended where the prior puts no
+        # source: the posterior mean stands for the estimate, or where that lies there too (mass on
+        # an arc about an obstacle) the most probable allowed cell's centre
         ex, ey = mean_x * inverse_total, mean_y * inverse_total
         if outside_prior(ex, ey, params, obstacles):
             top_mass = -1.0

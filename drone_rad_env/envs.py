@@ -182,8 +182,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     interval arrives and the environment updates a Bayesian posterior of the source
     (:mod:`drone_rad_env.belief`) whose refined maximum is the paper's Levenberg-Marquardt fit
     (eq. 1 / eq. 10). Its prior on the position is where the scene generator puts sources (1 m
-    from the walls, ``min_source_distance`` from the start, ``clearance`` from every obstacle)
-    for a drawn scene, and the arena outside the obstacles for a given one. The goal is to reach the source: to come within ``capture_radius`` of it,
+    from the walls, ``min_source_distance`` from the start where the generator's fallback into
+    that disc is rarer than 1e-6, ``clearance`` from every obstacle) for a drawn scene, and the
+    arena outside the obstacles for a given one. The goal is to reach the source: to come within ``capture_radius`` of it,
     slowly.
 
     ## Action Space
@@ -332,8 +333,10 @@ class DroneRadEnv(_SearchEnv, gym.Env):
 
     * v6: The belief's position prior for a scene the environment draws is where its generator
       puts sources (1 m from the walls, the ground and the ceiling, ``min_source_distance`` from
-      the start, ``clearance`` from every obstacle) instead of the whole arena: the arena-wide
-      prior spent the broad posteriors' mass where no source can be, and their 90 % credible
+      the start where the generator's fallback into that disc is rarer than 1e-6, ``clearance``
+      from every obstacle; the arena where that region holds no cell) instead of the whole
+      arena: the arena-wide prior spent the broad posteriors' mass where no source can be, and
+      their 90 % credible
       discs held the source in 96 % of in-flight readings, not 90 %. A given scene keeps the
       arena-wide prior. The experts' sweep also starts where the estimate lies where a faint
       reading was taken already (not only under the drone).

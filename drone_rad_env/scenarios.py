@@ -299,7 +299,8 @@ def source_support(g, start_x, start_y):
     the farthest when none is, so it lies inside that disc with the chance ``p^16``, ``p`` the
     share of the source's box within the disc. Where that chance exceeds
     :data:`FALLBACK_CHANCE` (a disc that covers much of a small arena) the disc is not excluded:
-    ``excluded_radius`` is 0. ``p`` is the midpoint rule's over 128 columns of the box (the
+    ``excluded_radius`` is 0, and the prior is uniform over the margins' box, though the
+    fallback's sources crowd the disc's edge. ``p`` is the midpoint rule's over 128 columns of the box (the
     disc's chord length in each), within a few thousandths.
     """
     x_low, x_high = g[_G_X_MIN] + WALL_MARGIN, g[_G_X_MAX] - WALL_MARGIN

@@ -316,6 +316,24 @@ def test_a_drawn_scene_s_prior_holds_no_mass_and_no_estimate_outside_its_region(
     assert np.hypot(*(wide.position - source)) < 0.5
 
 
+def test_a_prior_of_no_cell_reports_nothing_and_a_drawn_region_of_no_cell_gives_the_arena_s():
+    # an obstacle over the whole arena: no cell the prior allows, so no mass anywhere and nothing reliable
+    rng = np.random.default_rng(6)
+    points = np.column_stack([rng.uniform(-4.0, 9.0, 8), rng.uniform(1.0, 9.0, 8)])
+    readings = rng.poisson(dose_rate(points, np.array([2.0, 5.0]), 2.0e4, np.zeros((0, 4)), 30.0)).astype(float)
+    est, log_mass = cells_posterior(points, readings, background=30.0, obstacles=np.array([[2.5, 5.0, 20.0, 0.0]]))
+    assert np.all(log_mass == -np.inf)
+    assert not est.reliable and est.credible_radius >= 10.0
+    np.testing.assert_array_equal(est.position, [2.5, 5.0])  # (the arena's centre)
+    # a drawn scene's region narrower than a cell (a margin that leaves a 0.2 m strip between the cells'
+    # centres): the arena-wide prior stands in
+    params = belief.params_rows(ARENA_ROW, (5e3, 5e4), 30.0, 1.0, True, BeliefSettings())[0]
+    params[belief.PRIOR_MARGIN:] = [4.9, 0.0, 0.0, 0.0, 0.0]
+    prior = np.zeros((20, 30), dtype=np.bool_)
+    belief.clear_cells(np.zeros((belief.CELL_SUMS, 20, 30)), prior, params, np.zeros((0, 4)))
+    assert prior.all() and np.all(params[belief.PRIOR_MARGIN:] == 0.0)
+
+
 def subsampled_radius(log_mass, centre, mass=0.9, n=24, settings=BeliefSettings()):
     """The radius about ``centre`` of the disc holding ``mass`` of the cells' masses, each cell's mass spread
     over ``n x n`` points of its square."""
