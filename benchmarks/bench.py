@@ -163,11 +163,14 @@ def vector_steps_per_second(env_id: str, num_envs: int) -> float:
     return median_rate(work)
 
 
-def fly_circles(num_envs: int, seed: int, steps: int = 300, **keywords) -> list[tuple[float, bool, int, float]]:
+def fly_circles(num_envs: int, seed: int, steps: int = 300, watch: Callable[[object, bool], None] | None = None,
+                **keywords) -> list[tuple[float, bool, int, float]]:
     """A vector env flown by a scripted PD pilot that circles each drone's start (0.5 m, 6 s a
     turn) for whole episodes, so that every reading and every refit happens: per step, its wall
     time, whether every sub-environment took a reading in it, the median readings held after it,
-    and the mean Levenberg-Marquardt iterations of the summaries in it."""
+    and the mean Levenberg-Marquardt iterations of the summaries in it. ``watch(sim, after)``, if
+    given, is called with the env's simulation before (``after`` False) and after each step,
+    outside the timing (``benchmarks/profile_belief.py`` records the belief's updates so)."""
     from baselines.pd import pd_control
     from drone_rad_env.belief import ITERATIONS
     from drone_rad_env.simulation import control_to_action
@@ -181,21 +184,27 @@ def fly_circles(num_envs: int, seed: int, steps: int = 300, **keywords) -> list[
         t = k * env.unwrapped.config.control_period
         goal = hold + 0.5 * np.array([np.cos(2 * np.pi * t / 6) - 1.0, np.sin(2 * np.pi * t / 6)])
         action = control_to_action(pd_control(env.unwrapped.state, goal, params), params).astype(np.float32)
+        if watch is not None:
+            watch(sim, False)
         start = time.perf_counter()
         _, _, _, _, info = env.step(action)
+        seconds = time.perf_counter() - start
+        if watch is not None:
+            watch(sim, True)
         new = info["new_reading"]
-        record.append((time.perf_counter() - start, bool(new.all()), int(np.median(sim.counts)),
+        record.append((seconds, bool(new.all()), int(np.median(sim.counts)),
                        float(np.mean(sim.report[new, ITERATIONS])) if new.any() else 0.0))
     return record
 
 
-def fly_expert(num_envs: int, seed: int, steps: int = 150, **keywords) -> list[tuple[float, int, float]]:
+def fly_expert(num_envs: int, seed: int, steps: int = 150, watch: Callable[[object, bool], None] | None = None,
+               **keywords) -> list[tuple[float, int, float]]:
     """A vector env of the default scenes flown by the iLQR expert (its own time not counted): per
     step, the env's wall time, how many sub-environments took a reading in it (an episode's first,
     at its reset, not counted), and the sum of their belief summaries' Levenberg-Marquardt
     iterations. The PD circles of :func:`fly_circles` keep each drone near its start, where few
     fits are needed; an expert searching the arena, episodes ending and starting apart, is the
-    belief's usual load."""
+    belief's usual load. ``watch`` as :func:`fly_circles`'s."""
     from baselines import ILQRExpert
     from drone_rad_env.belief import ITERATIONS
 
@@ -207,9 +216,13 @@ def fly_expert(num_envs: int, seed: int, steps: int = 150, **keywords) -> list[t
     ended = np.zeros(num_envs, dtype=bool)  # rows the next step resets (next-step autoreset), whose first reading is no update
     for _ in range(steps):
         action, _ = policy.predict(obs, deterministic=True)
+        if watch is not None:
+            watch(sim, False)
         start = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(action)
         seconds = time.perf_counter() - start
+        if watch is not None:
+            watch(sim, True)
         new = info["new_reading"] & ~ended
         ended = terminated | truncated
         record.append((seconds, int(new.sum()), float(sim.report[new, ITERATIONS].sum())))
