@@ -3,7 +3,7 @@
     import gymnasium as gym
     import drone_rad_env
     from agents import PPOAgent
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     agent = PPOAgent.load(env)            # the shipped checkpoint
     action, _ = agent.predict(obs)        # stable-baselines3's predict, like the experts
 

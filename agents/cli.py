@@ -136,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     train = commands.add_parser("train", help="train the PPO agent (stable-baselines3, or RLlib with --engine rllib)")
     train.add_argument("--engine", choices=("sb3", "rllib"), default="sb3",
                        help="stable-baselines3 (the shipped checkpoint) or Ray RLlib (pip install \"drone-rad[rllib]\")")
-    train.add_argument("--env", default=None, help="environment id, the key into the hyperparameter file (default: DroneRad-v6)")
+    train.add_argument("--env", default=None, help="environment id, the key into the hyperparameter file (default: DroneRad-v7)")
     train.add_argument("--config", default=None,
                        help="hyperparameter YAML (default: agents/hyperparams/ppo.yml, or rllib_ppo.yml for --engine rllib)")
     train.add_argument("--env-runners", type=int, default=None, help="RLlib env runners, one CPU each (default: the file's)")

@@ -51,7 +51,7 @@ def _require_rllib():
         raise ValueError('the RLlib engine needs Ray RLlib: pip install "drone-rad[rllib]"') from None
 
 
-def load_rllib_hyperparams(env_id: str = "DroneRad-v6", path: str | Path | None = None) -> dict[str, Any]:
+def load_rllib_hyperparams(env_id: str = "DroneRad-v7", path: str | Path | None = None) -> dict[str, Any]:
     """The RLlib hyperparameters of ``env_id`` from a YAML file keyed by env id (the shipped one by default)."""
     path = RLLIB_HYPERPARAMS if path is None else Path(path)
     config = hyperparameters_of(path, env_id)
@@ -87,7 +87,7 @@ def make_guided_vector_env(env_config: dict) -> Any:
     from agents.guidance import GuidanceSettings, GuidanceVectorWrapper
 
     keywords = {k: v for k, v in dict(env_config).items() if k not in ("num_envs", "env_id", "guidance")}
-    env = gym.make_vec(env_config.get("env_id", "DroneRad-v6"), num_envs=int(env_config.get("num_envs", 1)),
+    env = gym.make_vec(env_config.get("env_id", "DroneRad-v7"), num_envs=int(env_config.get("num_envs", 1)),
                        vectorization_mode="vector_entry_point", **keywords)
     return GuidanceVectorWrapper(env, GuidanceSettings.from_mapping(env_config.get("guidance")))
 

@@ -1,4 +1,4 @@
-"""Training the agent on DroneRad-v6.
+"""Training the agent on DroneRad-v7.
 
     from agents.train import train, load_hyperparams
     run = train(load_hyperparams(), "runs/ppo", seed=0)
@@ -50,7 +50,7 @@ HYPERPARAMS = Path(__file__).with_name("hyperparams") / "ppo.yml"
 _PPO_KEYS = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
              "ent_coef", "vf_coef", "max_grad_norm")
 _REQUIRED = ("n_timesteps", "n_envs", "policy", *_PPO_KEYS)
-_ENV_ID = "DroneRad-v6"
+_ENV_ID = "DroneRad-v7"
 
 
 def load_hyperparams(env_id: str = _ENV_ID, path: str | Path | None = None) -> dict[str, Any]:

@@ -291,7 +291,7 @@ def _row(result, i: int):
     return result
 
 
-def make_vec_env(num_envs: int | list[tuple[int, dict]], seed: int | None = None, env_id: str = "DroneRad-v6",
+def make_vec_env(num_envs: int | list[tuple[int, dict]], seed: int | None = None, env_id: str = "DroneRad-v7",
                  wrap=None, goals=None, **env_kwargs) -> VectorEnvAdapter:
     """Sub-environments of ``env_id`` as one SB3 ``VecEnv``, each group stepped in one compiled call.
 

@@ -26,7 +26,7 @@ class PDExpert(ReplanningExpert):
     Example:
         >>> import gymnasium as gym, drone_rad_env
         >>> from baselines import PDExpert
-        >>> env = gym.make("DroneRad-v6", scenario="paper_open", noise="none")
+        >>> env = gym.make("DroneRad-v7", scenario="paper_open", noise="none")
         >>> expert = PDExpert(env)
         >>> obs, _ = env.reset(seed=0)
         >>> action, _ = expert.predict(obs)

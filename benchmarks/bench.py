@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 from numba import njit, prange
 
-import drone_rad_env  # (registers DroneRad-v6)
+import drone_rad_env  # (registers DroneRad-v7)
 from drone_rad_env.belief import BeliefSettings
 from drone_rad_env.caching import refresh_stale_kernels
 from drone_rad_env.radiation import MIN_DISTANCE, transmission_at
@@ -36,7 +36,7 @@ from drone_rad_env.radiation import MIN_DISTANCE, transmission_at
 # this script's own kernel (the belief's floor) calls the radiation model's
 refresh_stale_kernels(Path(__file__).parent, below=(Path(drone_rad_env.__file__).parent,))
 
-ENV_ID = "DroneRad-v6"
+ENV_ID = "DroneRad-v7"
 GRID = BeliefSettings().grid
 REPEATS = 5
 
@@ -491,7 +491,7 @@ def section_experts() -> None:
               ("random, median of 10", {}, list(range(10)))]
     one_a_batch: dict[tuple[str, str], float] = {}
     for label, kwargs, seeds in setups:
-        env = gym.make("DroneRad-v6", **kwargs)
+        env = gym.make("DroneRad-v7", **kwargs)
         for name, make in experts.items():
             runs = [run_chunk(Chunk(label, kwargs, name, seed, 1), make)[0] for seed in seeds]
             simulated = statistics.median(r.time_s for r in runs)

@@ -1,12 +1,12 @@
 """DroneRad: a Gymnasium benchmark for drone-based radioactive source search.
 
-Importing the package registers ``DroneRad-v6`` and one id per difficulty tier::
+Importing the package registers ``DroneRad-v7`` and one id per difficulty tier::
 
     import gymnasium as gym
     import drone_rad_env
 
-    env = gym.make("DroneRad-v6")                      # or gym.make("DroneRad-v6", tier="weak")
-    envs = gym.make_vec("DroneRad-v6", num_envs=64)    # natively batched
+    env = gym.make("DroneRad-v7")                      # or gym.make("DroneRad-v7", tier="weak")
+    envs = gym.make_vec("DroneRad-v7", num_envs=64)    # natively batched
 """
 
 from pathlib import Path
@@ -59,14 +59,14 @@ __all__ = [
 
 __version__ = "0.3.0.dev0"
 
-TIER_IDS = {tier: f"DroneRad-{tier.capitalize()}-v6" for tier in TIERS if tier != "default"}
-"""The registered id of each non-default tier (``DroneRad-Weak-v6`` ...)."""
-ENV_IDS = ("DroneRad-v6", *TIER_IDS.values())
+TIER_IDS = {tier: f"DroneRad-{tier.capitalize()}-v7" for tier in TIERS if tier != "default"}
+"""The registered id of each non-default tier (``DroneRad-Weak-v7`` ...)."""
+ENV_IDS = ("DroneRad-v7", *TIER_IDS.values())
 """The registered environment ids."""
 
 _MAX_STEPS = DroneRadConfig().max_episode_steps
 register(
-    id="DroneRad-v6",
+    id="DroneRad-v7",
     entry_point="drone_rad_env.envs:DroneRadEnv",
     vector_entry_point="drone_rad_env.envs:DroneRadVectorEnv",
     max_episode_steps=_MAX_STEPS,

@@ -29,9 +29,9 @@ sources instead (:func:`~drone_rad_env.scenarios.source_support`: 1 m from the w
 ground and the ceiling, ``min_source_distance`` from the start where the generator's fallback
 into that disc is rarer than 1e-6, ``clearance`` from every obstacle), as an arena-wide prior
 over-covers the source there (its credible discs spend mass where no source can be); where
-that region holds no cell's centre, the arena-wide prior. Strength log-uniform over ``[k_low, k_high]``, the environment's
-source strength range widened by ``strength_margin`` each way. A cell stands for its centre: it
-is in the prior when its centre is.
+that region holds no part of any cell, the arena-wide prior. Strength log-uniform over ``[k_low, k_high]``, the environment's
+source strength range widened by ``strength_margin`` each way. A cell stands for its centre,
+with the prior mass of the share of its area the position prior holds (:func:`prior_share`).
 
 The posterior is kept on a grid of cells over the arena (30 x 20 cells, 0.5 m in the default
 15 m x 10 m arena) holding ``A``, ``B``, ``C`` and ``D``, updated incrementally (a reading costs
@@ -73,7 +73,7 @@ import numpy as np
 from numba import njit, prange
 
 from drone_rad_env.parallel import PARALLEL_BATCH, parallel_is_safe, serial_and_parallel
-from drone_rad_env.radiation import MIN_DISTANCE, chord_with_gradient, inside_obstacle
+from drone_rad_env.radiation import MIN_DISTANCE, chord_with_gradient, inside_disc
 from drone_rad_env.validation import number_array, number_range
 
 __all__ = [
@@ -470,59 +470,252 @@ def path_average(xx, xy, yy, dx, dy, floor):
 # -- the grid ---------------------------------------------------------------------------------------
 
 
+@njit(cache=True, inline="always")
+def _outside_margins(x, y, params):
+    """Whether ``(x, y)`` lies within a drawn scene's ``PRIOR_MARGIN`` of a wall, the ground or the ceiling."""
+    margin = params[PRIOR_MARGIN]
+    return margin > 0.0 and (x < params[X_MIN] + margin or x > params[X_MAX] - margin or y < margin
+                             or y > params[CEILING] - margin)
+
+
+@njit(cache=True, inline="always")
+def _excluded_disc(params, obstacles, d):
+    """The prior's ``d``-th excluded disc ``(x, y, radius)``: 0 the start's (radius 0 where none),
+    ``j + 1`` obstacle ``j``'s, widened by a drawn scene's ``PRIOR_CLEARANCE`` (radius 0: no obstacle)."""
+    if d == 0:
+        return params[EXCLUDED_X], params[EXCLUDED_Y], max(params[EXCLUDED_RADIUS], 0.0)
+    r = obstacles[d - 1, 2]
+    clearance = params[PRIOR_CLEARANCE]
+    return obstacles[d - 1, 0], obstacles[d - 1, 1], (r + clearance if clearance > 0.0 else r) if r > 0.0 else 0.0
+
+
 @njit(cache=True)
 def outside_prior(x, y, params, obstacles):
     """Whether the position prior puts no source at ``(x, y)``: inside an obstacle (a source is
     never inside one) and, for a drawn scene (the columns ``PRIOR_MARGIN`` .. ``PRIOR_CLEARANCE``),
     where its generator puts none: within ``PRIOR_MARGIN`` of a wall, the ground or the ceiling,
     within ``EXCLUDED_RADIUS`` of ``(EXCLUDED_X, EXCLUDED_Y)`` (the start), or within
-    ``PRIOR_CLEARANCE`` of an obstacle's surface."""
-    margin = params[PRIOR_MARGIN]
-    if margin > 0.0 and (x < params[X_MIN] + margin or x > params[X_MAX] - margin or y < margin
-                         or y > params[CEILING] - margin):
+    ``PRIOR_CLEARANCE`` of an obstacle's surface: inside one of its excluded discs."""
+    if _outside_margins(x, y, params):
         return True
-    radius = params[EXCLUDED_RADIUS]
-    if radius > 0.0 and (x - params[EXCLUDED_X]) ** 2 + (y - params[EXCLUDED_Y]) ** 2 < radius * radius:
-        return True
-    clearance = params[PRIOR_CLEARANCE]
-    if clearance > 0.0:
-        for j in range(obstacles.shape[0]):
-            r = obstacles[j, 2]
-            if r > 0.0 and (x - obstacles[j, 0]) ** 2 + (y - obstacles[j, 1]) ** 2 < (r + clearance) ** 2:
-                return True
-        return False
-    return inside_obstacle(x, y, obstacles)
+    for d in range(obstacles.shape[0] + 1):
+        cx, cy, radius = _excluded_disc(params, obstacles, d)
+        if radius > 0.0 and inside_disc(x, y, cx, cy, radius):
+            return True
+    return False
+
+
+PRIOR_SPACING = 0.125
+"""The spacing [m] of the midpoint lattice that measures the share of a cell the position prior
+holds where its support's edge crosses the cell (at least two points each way: 4 x 4 in the
+default 0.5 m cells); a sliver of the support narrower than half of it may be missed."""
+
+
+@njit(cache=True, inline="always")
+def _lattice_size(low, high):
+    """Points of :func:`prior_share`'s lattice across ``[low, high]``: spaced ``PRIOR_SPACING`` or finer, two at least."""
+    return max(int(math.ceil((high - low) / PRIOR_SPACING - 1e-9)), 2)
+
+
+@njit(cache=True)
+def _excluded_discs(params, obstacles):
+    """Every excluded disc of the prior (:func:`_excluded_disc`) as rows ``(x, y, radius)`` ``[K + 1, 3]``."""
+    discs = np.empty((obstacles.shape[0] + 1, 3))
+    for d in range(discs.shape[0]):
+        discs[d, 0], discs[d, 1], discs[d, 2] = _excluded_disc(params, obstacles, d)
+    return discs
+
+
+@njit(cache=True, inline="always")
+def _against_disc(x0, x1, y0, y1, cx, cy, radius):
+    """Where the rectangle ``[x0, x1] x [y0, y1]`` lies against the disc: 0 apart from it, 1
+    held by it, 2 crossed by its edge."""
+    near_x, near_y = min(max(cx, x0), x1) - cx, min(max(cy, y0), y1) - cy
+    if not near_x * near_x + near_y * near_y < radius * radius:
+        return 0
+    far_x, far_y = max(cx - x0, x1 - cx), max(cy - y0, y1 - cy)
+    return 1 if far_x * far_x + far_y * far_y <= radius * radius else 2
+
+
+@njit(cache=True)
+def _cell_share(x0, x1, y0, y1, params, discs, candidates, n_candidates, crossing):
+    """:func:`prior_share` of one cell, testing only the ``n_candidates`` discs (rows of
+    ``discs``) listed in ``candidates``; ``crossing`` is scratch space as long."""
+    margins = False
+    if params[PRIOR_MARGIN] > 0.0:
+        margin = params[PRIOR_MARGIN]
+        low_x, high_x, high_y = params[X_MIN] + margin, params[X_MAX] - margin, params[CEILING] - margin
+        if x1 <= low_x or x0 >= high_x or y1 <= margin or y0 >= high_y:
+            return 0.0  # (the cell's inside lies within a margin)
+        margins = x0 < low_x or x1 > high_x or y0 < margin or y1 > high_y
+    n_crossing = 0
+    for k in range(n_candidates):
+        d = candidates[k]
+        where = _against_disc(x0, x1, y0, y1, discs[d, 0], discs[d, 1], discs[d, 2])
+        if where == 1:
+            return 0.0  # (the disc holds the cell)
+        if where == 2:
+            crossing[n_crossing] = d
+            n_crossing += 1
+    if not margins and n_crossing == 0:
+        return 1.0
+    return _lattice_share(x0, x1, y0, y1, params, margins, discs, crossing, n_crossing)
+
+
+@njit(cache=True, inline="always")
+def _margin_share(x0, x1, y0, y1, params, discs, crossing, n_crossing):
+    """The share of a cell that no excluded disc holds, given the ``n_crossing`` discs whose
+    edges cross it (``crossing``): 0 within a margin, 1 where nothing crosses it, else its
+    lattice's share."""
+    margins = False
+    if params[PRIOR_MARGIN] > 0.0:
+        margin = params[PRIOR_MARGIN]
+        low_x, high_x, high_y = params[X_MIN] + margin, params[X_MAX] - margin, params[CEILING] - margin
+        if x1 <= low_x or x0 >= high_x or y1 <= margin or y0 >= high_y:
+            return 0.0  # (the cell's inside lies within a margin)
+        margins = x0 < low_x or x1 > high_x or y0 < margin or y1 > high_y
+    if not margins and n_crossing == 0:
+        return 1.0
+    return _lattice_share(x0, x1, y0, y1, params, margins, discs, crossing, n_crossing)
+
+
+@njit(cache=True)
+def _lattice_share(x0, x1, y0, y1, params, margins, discs, crossing, n_crossing):
+    """The share of the cell's lattice points (:func:`prior_share`) that the margins (where
+    ``margins``) and the ``n_crossing`` discs listed in ``crossing`` allow."""
+    kx, ky = _lattice_size(x0, x1), _lattice_size(y0, y1)
+    step_x, step_y = (x1 - x0) / kx, (y1 - y0) / ky
+    allowed = 0
+    for sy in range(ky):
+        y = y0 + (sy + 0.5) * step_y
+        for sx in range(kx):
+            x = x0 + (sx + 0.5) * step_x
+            inside = not (margins and _outside_margins(x, y, params))
+            for c in range(n_crossing):
+                d = crossing[c]
+                inside = inside and not inside_disc(x, y, discs[d, 0], discs[d, 1], discs[d, 2])
+            allowed += inside
+    return allowed / (kx * ky)
+
+
+@njit(cache=True)
+def prior_share(x0, x1, y0, y1, params, obstacles):
+    """The share of the rectangle ``[x0, x1] x [y0, y1]`` (a cell) where the position prior puts
+    sources (:func:`outside_prior`): 0 where a margin or an excluded disc holds all of it, 1 where
+    none holds any, else the share of the points of a midpoint lattice of spacing
+    ``PRIOR_SPACING`` or finer that the margins and the discs whose edges cross it allow (a
+    source may lie in a cell whose centre the prior excludes)."""
+    discs = _excluded_discs(params, obstacles)
+    candidates = np.empty(discs.shape[0], dtype=np.int64)
+    n_candidates = 0
+    for d in range(discs.shape[0]):
+        if discs[d, 2] > 0.0:
+            candidates[n_candidates] = d
+            n_candidates += 1
+    return _cell_share(x0, x1, y0, y1, params, discs, candidates, n_candidates, np.empty(discs.shape[0], dtype=np.int64))
+
+
+@njit(cache=True)
+def _allowed_point(x0, x1, y0, y1, params, obstacles):
+    """A point of the cell ``[x0, x1] x [y0, y1]`` where the prior puts sources: its centre, or
+    else the nearest to it of :func:`prior_share`'s lattice; ``(x, y, found)``."""
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    if not outside_prior(cx, cy, params, obstacles):
+        return cx, cy, True
+    kx, ky = _lattice_size(x0, x1), _lattice_size(y0, y1)
+    step_x, step_y = (x1 - x0) / kx, (y1 - y0) / ky
+    best, bx, by = np.inf, cx, cy
+    for sy in range(ky):
+        y = y0 + (sy + 0.5) * step_y
+        for sx in range(kx):
+            x = x0 + (sx + 0.5) * step_x
+            d = (x - cx) ** 2 + (y - cy) ** 2
+            if d < best and not outside_prior(x, y, params, obstacles):
+                best, bx, by = d, x, y
+    return bx, by, best < np.inf
+
+
+@njit(cache=True)
+def _prior_shares(prior, params, obstacles):
+    """Each cell's :func:`prior_share` into ``prior`` ``[NY, NX]``; returns their sum. A row at a
+    time: of each excluded disc that reaches into the row, the cells it certainly holds (those
+    within its chord at the row's far edge, a cell short each end) are held without a test, and
+    only the cells about its ends (a cell beyond each, for the rounding) are tested."""
+    ny, nx = prior.shape
+    hx = (params[X_MAX] - params[X_MIN]) / nx
+    hy = params[CEILING] / ny
+    x_min = params[X_MIN]
+    discs = _excluded_discs(params, obstacles)
+    k = discs.shape[0]
+    held = np.empty(nx, dtype=np.bool_)
+    n_crossing = np.empty(nx, dtype=np.int64)
+    crossing = np.empty((nx, k), dtype=np.int64)
+    total = 0.0
+    for iy in range(ny):
+        y0, y1 = iy * hy, (iy + 1) * hy
+        held[:] = False
+        n_crossing[:] = 0
+        for d in range(k):
+            cx, cy, radius = discs[d, 0], discs[d, 1], discs[d, 2]
+            near_y = min(max(cy, y0), y1) - cy
+            if not (radius > 0.0 and near_y * near_y < radius * radius):
+                continue
+            reach = math.sqrt(radius * radius - near_y * near_y)
+            first = max(int(math.floor((cx - reach - x_min) / hx)) - 1, 0)
+            last = min(int(math.floor((cx + reach - x_min) / hx)) + 1, nx - 1)
+            inner_first, inner_last = last + 1, last  # (none)
+            far_y = max(cy - y0, y1 - cy)
+            if far_y < radius:
+                inner = math.sqrt(radius * radius - far_y * far_y)
+                inner_first = int(math.ceil((cx - inner - x_min) / hx)) + 1
+                inner_last = int(math.floor((cx + inner - x_min) / hx)) - 2
+            for ix in range(first, last + 1):
+                if held[ix]:
+                    continue
+                if inner_first <= ix <= inner_last:
+                    held[ix] = True
+                    continue
+                x0 = x_min + ix * hx
+                where = _against_disc(x0, x0 + hx, y0, y1, cx, cy, radius)
+                if where == 1:
+                    held[ix] = True
+                elif where == 2:
+                    crossing[ix, n_crossing[ix]] = d
+                    n_crossing[ix] += 1
+        for ix in range(nx):
+            x0 = x_min + ix * hx
+            share = 0.0
+            if not held[ix]:
+                share = _margin_share(x0, x0 + hx, y0, y1, params, discs, crossing[ix], n_crossing[ix])
+            prior[iy, ix] = share
+            total += share
+    return total
 
 
 @njit(cache=True)
 def clear_cells(cells, prior, params, obstacles):
-    """Empty sums ``cells`` ``[4, NY, NX]`` and the prior mask ``prior`` ``[NY, NX]`` of one problem.
+    """Empty sums ``cells`` ``[4, NY, NX]`` and each cell's prior ``prior`` ``[NY, NX]`` of one problem.
 
-    A cell is allowed when the position prior puts sources at its centre (:func:`outside_prior`).
-    Where a drawn scene's region holds no cell's centre (a region narrower than a cell: an arena
-    barely wider than the wall margins, or a coarse grid), its columns in ``params`` are zeroed:
+    A cell's prior is the share of its area where the position prior puts sources
+    (:func:`prior_share`): 1 inside the support, 0 outside, between on its edges, so that a source
+    near an edge (a wall's margin, the start's disc, an obstacle's clearance) has the mass of the
+    part of its cell the support holds. Where a drawn scene's region holds no part of any cell
+    (an arena barely wider than the wall margins, say), its columns in ``params`` are zeroed:
     the arena-wide prior, whose cells the region lies among, stands in for it.
     """
     ny, nx = prior.shape
     _check_cells(cells, ny, nx)
-    hx = (params[X_MAX] - params[X_MIN]) / nx
-    hy = params[CEILING] / ny
-    allowed = 0
     for iy in range(ny):
-        cy = (iy + 0.5) * hy
         for ix in range(nx):
-            prior[iy, ix] = not outside_prior(params[X_MIN] + (ix + 0.5) * hx, cy, params, obstacles)
-            allowed += prior[iy, ix]
             cells[0, iy, ix] = 0.0
             cells[1, iy, ix] = 0.0
             cells[2, iy, ix] = 0.0
             cells[3, iy, ix] = 0.0
-    if allowed == 0 and (params[PRIOR_MARGIN] > 0.0 or params[EXCLUDED_RADIUS] > 0.0 or params[PRIOR_CLEARANCE] > 0.0):
+    if _prior_shares(prior, params, obstacles) == 0.0 and (
+            params[PRIOR_MARGIN] > 0.0 or params[EXCLUDED_RADIUS] > 0.0 or params[PRIOR_CLEARANCE] > 0.0):
         for c in range(PRIOR_MARGIN, N_PARAMS):
             params[c] = 0.0
-        for iy in range(ny):
-            for ix in range(nx):
-                prior[iy, ix] = not outside_prior(params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy, params, obstacles)
+        _prior_shares(prior, params, obstacles)
 
 
 MAX_EXCESS = 1.0e6
@@ -1033,7 +1226,7 @@ def _profile_chi_square(cells, prior, k_low, k_high, q_cells):
             a, b, c = cells[0, iy, ix], cells[1, iy, ix], cells[2, iy, ix]
             k = min(max(b / max(a, 1e-300), k_low), k_high)
             q = a * k * k - 2.0 * b * k + c + cells[3, iy, ix]
-            q = q if prior[iy, ix] else 1e300
+            q = q if prior[iy, ix] > 0.0 else 1e300
             q_cells[iy, ix] = q
             best = min(best, q)
     return best
@@ -1239,7 +1432,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
               settings, log_mass, report):
     """The posterior's report of one problem (the columns of ``report``) from its cells and readings.
 
-    ``modes`` ``[MODES, 3]`` holds the distinct fits of the last summary ``(x, y, log k)``, best
+    ``prior`` ``[NY, NX]`` holds each cell's share of the position prior (:func:`clear_cells`); ``modes`` ``[MODES, 3]`` holds the distinct fits of the last summary ``(x, y, log k)``, best
     first (NaN rows for none): the warm starts of the refinement, and on return this summary's
     fits; ``settings`` is ``[credible_mass, reliable_radius, mode_separation,
     max_iterations]``; ``log_mass`` ``[NY, NX]`` receives the normalised log posterior mass of
@@ -1278,11 +1471,14 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
     for iy in range(ny):
         for ix in range(nx):
             q = q_cells[iy, ix]
-            if q > cut or not prior[iy, ix]:  # (out of the running, or out of the prior: a prior of no cell leaves none)
+            share = prior[iy, ix]
+            if q > cut or not share > 0.0:  # (out of the running, or out of the prior: a prior of no cell leaves none)
                 log_mass[iy, ix] = -np.inf
                 continue
             value = -0.5 * (c_cells[iy, ix] + d_cells[iy, ix]) + log_strength_integral(a_cells[iy, ix], b_cells[iy, ix],
                                                                                         k_low, k_high)
+            if share < 1.0:  # a cell on the support's edge: the prior mass of its part inside
+                value += math.log(share)
             log_mass[iy, ix] = value
             peak = max(peak, value)
             active_y[n_active], active_x[n_active] = iy, ix
@@ -1449,28 +1645,31 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         ex, ey, log_k, chi2, converged = fits[best, 0], fits[best, 1], fits[best, 2], fits[best, 3], fits[best, 5]
     else:  # too few readings to fit three parameters, or every fit ended where the prior puts no
         # source: the posterior mean stands for the estimate, or where that lies there too (mass on
-        # an arc about an obstacle) the most probable allowed cell's centre
+        # an arc about an obstacle) the most probable cell's allowed point (its centre, or on a cell
+        # straddling the support's edge the point of its share's lattice nearest the centre)
         ex, ey = mean_x * inverse_total, mean_y * inverse_total
         if outside_prior(ex, ey, params, obstacles):
             top_mass = -1.0
             for c in range(n_active):
-                iy, ix = active_y[c], active_x[c]
-                cx, cy = params[X_MIN] + (ix + 0.5) * hx, (iy + 0.5) * hy
-                if mass[c] > top_mass and prior[iy, ix]:
-                    top_mass, ex, ey = mass[c], cx, cy
+                if mass[c] > top_mass:
+                    x0 = params[X_MIN] + active_x[c] * hx
+                    px, py, found = _allowed_point(x0, x0 + hx, active_y[c] * hy, (active_y[c] + 1) * hy, params,
+                                                   obstacles)
+                    if found:
+                        top_mass, ex, ey = mass[c], px, py
         log_k, chi2, converged = 0.5 * (params[LOG_K_LOW] + params[LOG_K_HIGH]), 0.0, 0.0
     if not (math.isfinite(ex) and math.isfinite(ey) and math.isfinite(log_total)):
         # (masses that over- or underflow every float: a prior spanning some 1e300 with readings from
         # the ground's own surface) no estimate to report, and none reliable; the image the prior
         _report_nothing(params, report)
         modes[:, :] = np.nan
-        allowed = 0
+        allowed = 0.0
         for iy in range(ny):
             for ix in range(nx):
                 allowed += prior[iy, ix]
         for iy in range(ny):
             for ix in range(nx):
-                log_mass[iy, ix] = -math.log(allowed) if prior[iy, ix] else -np.inf
+                log_mass[iy, ix] = math.log(prior[iy, ix] / allowed) if prior[iy, ix] > 0.0 else -np.inf
         return
     # 6. moments, entropy, the modes and the radial distribution of the mass about the estimate
     separation = settings[2]
@@ -1493,8 +1692,8 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
         cxx += m_c * (dx * dx + hx * hx / 12.0)
         cxy += m_c * dx * dy
         cyy += m_c * (dy * dy + hy * hy / 12.0)
-        if m_c > 0.0:
-            entropy -= m_c * (log_mass[iy, ix] - log_area)
+        if m_c > 0.0:  # (the density over the part of the cell the prior holds)
+            entropy -= m_c * (log_mass[iy, ix] - log_area - (math.log(prior[iy, ix]) if prior[iy, ix] < 1.0 else 0.0))
         if dx * dx + dy * dy <= sep_sq:
             mode_mass += m_c
         elif m_c > second_best:
@@ -1658,7 +1857,7 @@ def _estimate_batch(positions, readings, paths, counts, params, obstacles, previ
     n = positions.shape[0]
     for e in prange(n):
         cells = np.empty((CELL_SUMS, grid_y, grid_x))
-        prior = np.empty((grid_y, grid_x), dtype=np.bool_)
+        prior = np.empty((grid_y, grid_x))
         attenuating = False
         for j in range(obstacles.shape[1]):
             if obstacles[e, j, 3] > 0.0 and obstacles[e, j, 2] > 0.0:

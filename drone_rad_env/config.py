@@ -1,9 +1,9 @@
 """One configuration for DroneRad: every constructor keyword of both environments, with its default.
 
-:class:`DroneRadConfig`'s field names are the keywords of ``gym.make("DroneRad-v6", ...)`` and
+:class:`DroneRadConfig`'s field names are the keywords of ``gym.make("DroneRad-v7", ...)`` and
 ``gym.make_vec(...)``; both environments and the registration read their defaults here and
 nowhere else. A *tier* is a named set of keyword values (:data:`TIERS`), applied before the
-keywords given explicitly, so ``gym.make("DroneRad-v6", tier="weak", background=(50, 50))`` is
+keywords given explicitly, so ``gym.make("DroneRad-v7", tier="weak", background=(50, 50))`` is
 the weak tier with a fixed background.
 """
 

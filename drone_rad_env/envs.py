@@ -1,4 +1,4 @@
-"""``DroneRad-v6``: the scalar environment and its natively batched vector environment."""
+"""``DroneRad-v7``: the scalar environment and its natively batched vector environment."""
 
 from __future__ import annotations
 
@@ -184,7 +184,8 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     (eq. 1 / eq. 10). Its prior on the position is where the scene generator puts sources (1 m
     from the walls, ``min_source_distance`` from the start where the generator's fallback into
     that disc is rarer than 1e-6, ``clearance`` from every obstacle) for a drawn scene, and the
-    arena outside the obstacles for a given one. The goal is to reach the source: to come within ``capture_radius`` of it,
+    arena outside the obstacles for a given one; each cell of the posterior's grid carries the
+    share of its area the prior holds. The goal is to reach the source: to come within ``capture_radius`` of it,
     slowly.
 
     ## Action Space
@@ -291,7 +292,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ```python
     >>> import gymnasium as gym
     >>> import drone_rad_env
-    >>> env = gym.make("DroneRad-v6", scenario="paper_obstacle", noise="none")
+    >>> env = gym.make("DroneRad-v7", scenario="paper_obstacle", noise="none")
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape, info["cause"]
     ((49,), '')
@@ -320,9 +321,9 @@ class DroneRadEnv(_SearchEnv, gym.Env):
     ## Vectorized environment
 
     ```python
-    >>> envs = gym.make_vec("DroneRad-v6", num_envs=3)
+    >>> envs = gym.make_vec("DroneRad-v7", num_envs=3)
     >>> envs
-    DroneRadVectorEnv(DroneRad-v6, num_envs=3)
+    DroneRadVectorEnv(DroneRad-v7, num_envs=3)
 
     ```
 
@@ -331,6 +332,12 @@ class DroneRadEnv(_SearchEnv, gym.Env):
 
     ## Version History
 
+    * v7: Each cell of the belief's grid carries the share of its area where the position prior
+      puts sources (measured on a lattice of 0.125 m), not all or nothing by its centre: a
+      source near an edge of the prior's support (a wall's margin, the start's disc, an
+      obstacle's clearance or surface) lay in a cell the prior excluded in 2 % of default scenes,
+      6 % of cluttered ones, 15 % on a 10 x 10 grid and 42 % in a 2.5 m x 3.5 m arena, and the
+      posterior then held no mass where the source was.
     * v6: The belief's position prior for a scene the environment draws is where its generator
       puts sources (1 m from the walls, the ground and the ceiling, ``min_source_distance`` from
       the start where the generator's fallback into that disc is rarer than 1e-6, ``clearance``
@@ -442,7 +449,7 @@ class DroneRadEnv(_SearchEnv, gym.Env):
         if self.render_mode is None:
             gym.logger.warn(
                 "You are calling render method without specifying any render mode. "
-                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v6", render_mode="rgb_array")'
+                'You can specify the render_mode at initialization, e.g. gym.make("DroneRad-v7", render_mode="rgb_array")'
             )
             return None
         if not self._started:

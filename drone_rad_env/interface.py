@@ -299,7 +299,7 @@ class EnvView:
         except AttributeError:
             hint = ""
             if isinstance(getattr(env, "unwrapped", env), gym.vector.VectorEnv):  # sync/async: each copy apart, no batch scene
-                hint = ('; for a batch, gym.make_vec("DroneRad-v6", n, vectorization_mode="vector_entry_point") (the '
+                hint = ('; for a batch, gym.make_vec("DroneRad-v7", n, vectorization_mode="vector_entry_point") (the '
                         "DroneRad vector env) or an SB3 VecEnv of DroneRad envs, not gymnasium's sync or async vector env")
             raise ValueError(f"a DroneRad environment is needed, got {env!r}{hint}") from None
         if self._vec:

@@ -32,6 +32,7 @@ __all__ = [
     "MIN_DISTANCE",
     "NOISE_MODELS",
     "chord",
+    "inside_disc",
     "inside_obstacle",
     "chord_with_gradient",
     "transmission_at",
@@ -80,17 +81,24 @@ def chord(px, py, sx, sy, cx, cy, r):
     return d if d > 0.0 else 0.0
 
 
+@njit(cache=True, inline="always")
+def inside_disc(x, y, cx, cy, radius):
+    """Whether ``(x, y)`` lies strictly within ``radius`` of ``(cx, cy)``: the test of
+    :func:`inside_obstacle`, and of the belief's prior, which widens an obstacle's disc by a drawn
+    scene's clearance (:func:`~drone_rad_env.belief.outside_prior`)."""
+    dx, dy = x - cx, y - cy
+    return dx * dx + dy * dy < radius * radius
+
+
 @njit(cache=True)
 def inside_obstacle(x, y, obstacles):
     """Whether the point ``(x, y)`` lies inside one of ``obstacles`` ``[K, 4]`` (strictly: a surface
-    point is outside; a zero-radius row is no obstacle). The one test of collision and of the
-    belief's prior, which puts no source inside an obstacle."""
+    point is outside; a zero-radius row is no obstacle). The one test of collision; the belief's
+    prior, which puts no source inside an obstacle, tests the same discs (:func:`inside_disc`)."""
     for j in range(obstacles.shape[0]):
         r = obstacles[j, 2]
-        if r > 0.0:
-            dx, dy = x - obstacles[j, 0], y - obstacles[j, 1]
-            if dx * dx + dy * dy < r * r:
-                return True
+        if r > 0.0 and inside_disc(x, y, obstacles[j, 0], obstacles[j, 1], r):
+            return True
     return False
 
 

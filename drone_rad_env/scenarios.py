@@ -412,7 +412,7 @@ def _sample_batch(pools, g, starts, sources, obstacles, counts):
 
 @dataclass(frozen=True)
 class ScenarioGenerator:
-    """Seeded random scenarios: the family behind ``DroneRad-v6``'s default resets.
+    """Seeded random scenarios: the family behind ``DroneRad-v7``'s default resets.
 
     The drone starts at rest, airborne, low in the arena; the source lies at least
     ``min_source_distance`` away; the obstacle count is drawn uniform in ``min_obstacles ..

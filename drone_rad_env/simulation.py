@@ -264,7 +264,7 @@ class BatchSimulation:
         self.counts = np.zeros(n, dtype=np.int64)
         self.last_reading = np.zeros(n)
         self.cells = np.zeros((n, _belief.CELL_SUMS, ny, nx))
-        self.prior = np.zeros((n, ny, nx), dtype=np.bool_)
+        self.prior = np.zeros((n, ny, nx))  # each cell's share of the position prior
         self.belief_params = np.zeros((n, _belief.N_PARAMS))
         self.log_mass = np.full((n, ny, nx), -np.inf)
         self.report = np.zeros((n, _belief.N_REPORT))

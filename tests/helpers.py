@@ -55,7 +55,7 @@ def fly(env, expert, seed=0, on_step=None):
 
 def run_batch(make, n, seed, **keywords):
     """Episodes of the policy ``make(env)`` in one vector env: the time to capture per episode (NaN if not) and the causes."""
-    env = gym.make_vec("DroneRad-v6", num_envs=n, vectorization_mode="vector_entry_point", **keywords)
+    env = gym.make_vec("DroneRad-v7", num_envs=n, vectorization_mode="vector_entry_point", **keywords)
     policy = make(env)
     obs, info = env.reset(seed=seed)
     done = np.zeros(n, dtype=bool)

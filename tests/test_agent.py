@@ -14,7 +14,7 @@ from helpers import causes_of_flight
 
 
 def test_policy_features_without_the_belief():
-    layout = gym.make("DroneRad-v6").unwrapped.layout
+    layout = gym.make("DroneRad-v7").unwrapped.layout
     names = [layout.features[i][0] for i in policy_features(layout, "belief_free")]
     assert "reading" in names and "obstacle0_dx" in names and "time_left" in names
     assert not any(name.startswith(("estimate", "credible", "mode_mass", "second_mode", "entropy")) for name in names)
@@ -25,22 +25,22 @@ def test_policy_features_without_the_belief():
 
 def test_an_agent_runs_in_every_tier_and_refuses_another_slot_count(short_run):
     for keywords in ({"tier": "cluttered"}, {"max_obstacles": 0}):
-        env = gym.make("DroneRad-v6", **keywords)
+        env = gym.make("DroneRad-v7", **keywords)
         obs, _ = env.reset(seed=1)
         assert PPOAgent.load(env, short_run).predict(obs)[0].shape == (2,)
     with pytest.raises(ValueError, match="observed_obstacles"):
-        PPOAgent.load(gym.make("DroneRad-v6", observed_obstacles=6), short_run)
+        PPOAgent.load(gym.make("DroneRad-v7", observed_obstacles=6), short_run)
 
 
 def test_the_agent_refuses_observations_that_are_not_the_environments_own(short_run):
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     agent = PPOAgent.load(env, short_run)
     obs, _ = env.reset(seed=0)
     with pytest.raises(ValueError, match="finite"):
         agent.predict(np.full_like(obs, np.nan))
     with pytest.raises(ValueError, match="shape"):
         agent.predict(obs[:-1])
-    wrapped = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v6"))
+    wrapped = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v7"))
     normalized, _ = wrapped.reset(seed=0)
     normalized, *_ = wrapped.step(np.zeros(2, dtype=np.float32))
     with pytest.raises(ValueError, match="NormalizeObservation"):
@@ -49,7 +49,7 @@ def test_the_agent_refuses_observations_that_are_not_the_environments_own(short_
         agent.predict(obs + 0j)
     with pytest.raises(ValueError, match="real numbers"):
         agent.predict(obs.astype(str))
-    belief_map = gym.make("DroneRad-v6", observation="belief_map")
+    belief_map = gym.make("DroneRad-v7", observation="belief_map")
     observation, _ = belief_map.reset(seed=0)
     with pytest.raises(ValueError, match="flat observation"):
         PPOAgent.load(belief_map, short_run).predict(observation)
@@ -97,12 +97,12 @@ def test_a_damaged_checkpoint_is_refused_naming_the_file(short_run, tmp_path, da
     shutil.copytree(short_run, run)
     damage(run)
     with pytest.raises(ValueError, match=match):
-        PPOAgent.load(gym.make("DroneRad-v6"), run)
+        PPOAgent.load(gym.make("DroneRad-v7"), run)
 
 
 def test_a_checkpoint_that_is_not_a_path_is_a_type_error_that_says_so():
     with pytest.raises(TypeError, match="checkpoint must be a path .* got NoneType"):
-        PPOAgent.load(gym.make("DroneRad-v6"), None)
+        PPOAgent.load(gym.make("DroneRad-v7"), None)
 
 
 def _garble_zip(path):
@@ -148,7 +148,7 @@ def test_the_normalizer_saves_plain_arrays(tmp_path):
 @pytest.mark.parametrize("tier", ["default", "weak", "shielded", "cluttered"])
 def test_shipped_checkpoint_reaches_its_success_rate_in_every_tier(tier):
     """Sixteen fixed held-out scenes per tier: at least 90 % captured, no collision."""
-    env = gym.make_vec("DroneRad-v6", num_envs=16, tier=tier, vectorization_mode="vector_entry_point")
+    env = gym.make_vec("DroneRad-v7", num_envs=16, tier=tier, vectorization_mode="vector_entry_point")
     agent = PPOAgent.load(env)
     causes = causes_of_flight(env, lambda obs: agent.predict(obs)[0], seed=4_300_000)
     assert (causes == "capture").mean() >= 0.9, causes
@@ -178,8 +178,8 @@ def test_a_recurrent_agent_infers_each_row_alone_with_its_own_memory():
         model = RecurrentPPO("MlpLstmPolicy", _Spaces(space), n_steps=8, batch_size=8, seed=0, device="cpu")
         return PPOAgent(model, None, layer, features)
 
-    together = gym.make_vec("DroneRad-v6", num_envs=3, vectorization_mode="vector_entry_point")
-    alone = [gym.make_vec("DroneRad-v6", num_envs=1, vectorization_mode="vector_entry_point") for _ in range(3)]
+    together = gym.make_vec("DroneRad-v7", num_envs=3, vectorization_mode="vector_entry_point")
+    alone = [gym.make_vec("DroneRad-v7", num_envs=1, vectorization_mode="vector_entry_point") for _ in range(3)]
     agent, agents = agent_for(together), [agent_for(env) for env in alone]
     assert agent.recurrent
     obs, _ = together.reset(seed=0)
@@ -211,7 +211,7 @@ class _Spaces(gym.Env):
 def test_the_agent_acts_the_same_on_an_observation_given_twice():
     # a second call on one step gets the same actions and advances nothing (the expert's plan, the shield's
     # committed backup): the flight is the one of a single call per step
-    env_once, env_twice = gym.make_vec("DroneRad-v6", num_envs=2), gym.make_vec("DroneRad-v6", num_envs=2)
+    env_once, env_twice = gym.make_vec("DroneRad-v7", num_envs=2), gym.make_vec("DroneRad-v7", num_envs=2)
     once, twice = PPOAgent.load(env_once), PPOAgent.load(env_twice)
     obs_once, obs_twice = env_once.reset(seed=5)[0], env_twice.reset(seed=5)[0]
     for _ in range(25):

@@ -43,7 +43,7 @@ def cells_posterior(positions, readings, *, background, obstacles=np.zeros((0, 4
     if support is not None:
         params[belief.PRIOR_MARGIN:] = support
     nx, ny = settings.grid
-    cells, prior = np.zeros((belief.CELL_SUMS, ny, nx)), np.zeros((ny, nx), dtype=np.bool_)
+    cells, prior = np.zeros((belief.CELL_SUMS, ny, nx)), np.zeros((ny, nx))
     attenuating = bool(np.any((obstacles[:, 2] > 0) & (obstacles[:, 3] > 0)))
     belief.clear_cells(cells, prior, params, obstacles)
     for i in range(n):
@@ -169,7 +169,7 @@ def env_calibration(request):
 @pytest.mark.slow
 def test_calibration_on_flights_in_the_env(env_calibration):
     # The iLQR expert flying 64 envs for 300 steps, 13 seeds (about 5900 episodes, 27000 readings).
-    # Measured (DroneRad-v6; drone-rad calibration prints these figures), default / attenuation=True:
+    # Measured (DroneRad-v7; drone-rad calibration prints these figures), default / attenuation=True:
     # coverage 0.907 / 0.903; < 1 m 0.911 (n = 7074) / 0.891 (5997); 1-3 m 0.906 (5442) / 0.927 (6886);
     # > 3 m 0.906 (14604) / 0.897 (14297); among the reliable (90 % radius within 2 m) 0.923 / 0.908;
     # far-off reliable 0.51 % (49 of 9545) / 0.56 % (51 of 9139). With the arena-wide prior of
@@ -305,11 +305,21 @@ def test_a_drawn_scene_s_prior_holds_no_mass_and_no_estimate_outside_its_region(
     readings = rng.poisson(dose_rate(points, source, 2.0e4, np.zeros((0, 4)), 30.0)).astype(float)
     support = [1.0, *start, 4.0, 1.0]
     est, log_mass = cells_posterior(points, readings, background=30.0, support=support)
+
+    def outside(x, y):
+        return (np.hypot(x - start[0], y - start[1]) < 4.0) | (x < ARENA_ROW[0] + 1) | (x > ARENA_ROW[1] - 1) \
+            | (y < 1) | (y > ARENA_ROW[2] - 1)
+
+    # a cell wholly outside the region (every point of it, on a lattice of 8 x 8) holds no mass; one
+    # the region's edge crosses holds some (its share), though its centre be outside
+    points_per = (np.arange(8) + 0.5) / 8 - 0.5
     x, y = cell_centres()
-    excluded = (np.hypot(x - start[0], y - start[1]) < 4.0) | (x < ARENA_ROW[0] + 1) | (x > ARENA_ROW[1] - 1) \
-        | (y < 1) | (y > ARENA_ROW[2] - 1)
-    assert np.all(log_mass[excluded] == -np.inf)
-    assert np.exp(log_mass[~excluded]).sum() == pytest.approx(1.0)
+    sub_x, sub_y = x[..., None, None] + 0.5 * points_per[:, None], y[..., None, None] + 0.5 * points_per[None, :]
+    wholly = outside(sub_x, sub_y).all(axis=(-2, -1))
+    assert np.all(log_mass[wholly] == -np.inf)
+    assert np.exp(log_mass[~wholly]).sum() == pytest.approx(1.0)
+    straddling = ~wholly & outside(x, y)
+    assert straddling.any() and np.isfinite(log_mass[straddling]).any()
     assert np.hypot(*(est.position - start)) >= 4.0
     # the arena-wide prior finds it
     wide, _ = cells_posterior(points, readings, background=30.0)
@@ -325,13 +335,13 @@ def test_a_prior_of_no_cell_reports_nothing_and_a_drawn_region_of_no_cell_gives_
     assert np.all(log_mass == -np.inf)
     assert not est.reliable and est.credible_radius >= 10.0
     np.testing.assert_array_equal(est.position, [2.5, 5.0])  # (the arena's centre)
-    # a drawn scene's region narrower than a cell (a margin that leaves a 0.2 m strip between the cells'
-    # centres): the arena-wide prior stands in
+    # a drawn scene's region that holds no part of a cell (a margin that leaves a 0.1 m strip between the
+    # points that measure the cells' shares, at 4.9375 and 5.0625 m): the arena-wide prior stands in
     params = belief.params_rows(ARENA_ROW, (5e3, 5e4), 30.0, 1.0, True, BeliefSettings())[0]
-    params[belief.PRIOR_MARGIN:] = [4.9, 0.0, 0.0, 0.0, 0.0]
-    prior = np.zeros((20, 30), dtype=np.bool_)
+    params[belief.PRIOR_MARGIN:] = [4.95, 0.0, 0.0, 0.0, 0.0]
+    prior = np.zeros((20, 30))
     belief.clear_cells(np.zeros((belief.CELL_SUMS, 20, 30)), prior, params, np.zeros((0, 4)))
-    assert prior.all() and np.all(params[belief.PRIOR_MARGIN:] == 0.0)
+    assert np.all(prior == 1.0) and np.all(params[belief.PRIOR_MARGIN:] == 0.0)
 
 
 def subsampled_radius(log_mass, centre, mass=0.9, n=24, settings=BeliefSettings()):
@@ -651,7 +661,7 @@ def test_the_cells_and_the_fits_weigh_a_reading_by_one_rule(attenuating):
     net, variance = belief.reading_terms(1269.0, 1.0, 30.0, True, params[belief.REL_ERROR])
     floor, k_high = params[belief.R_MIN] ** 2, np.exp(params[belief.LOG_K_HIGH])
     for path in SHADOWED_PATHS[1:]:
-        cells, prior = np.zeros((belief.CELL_SUMS, 20, 30)), np.zeros((20, 30), dtype=np.bool_)
+        cells, prior = np.zeros((belief.CELL_SUMS, 20, 30)), np.zeros((20, 30))
         belief.clear_cells(cells, prior, params, obstacles)
         belief.add_reading(cells, params, obstacles, attenuating, 1269.0, path)
         for iy, ix in [(0, 0), (6, 9), (10, 3), (13, 22), (19, 29)]:
@@ -669,7 +679,7 @@ def test_the_cells_and_the_fits_weigh_a_reading_by_one_rule(attenuating):
 def test_the_kernels_refuse_cells_of_another_shape():
     # (numba does not check bounds: a grid of three sums, as before D, would be written past its end)
     params = belief.params_rows(ARENA_ROW, (5e3, 5e4), 30.0, 1.0, True, BeliefSettings())[0]
-    cells, prior = np.zeros((3, 20, 30)), np.zeros((20, 30), dtype=np.bool_)
+    cells, prior = np.zeros((3, 20, 30)), np.zeros((20, 30))
     with pytest.raises(ValueError, match="cells must have shape"):
         belief.clear_cells(cells, prior, params, np.zeros((0, 4)))
     with pytest.raises(ValueError, match="cells must have shape"):

@@ -104,7 +104,7 @@ def test_the_endgames_misses_are_drones_at_a_wrong_estimate_for_more_than_a_read
     spec = importlib.util.spec_from_file_location("endgame", Path(__file__).parents[1] / "benchmarks" / "endgame.py")
     endgame = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(endgame)
-    flights = endgame.fly_with_misses("DroneRad-v6", {}, "Info", 1_000_000, 40)
+    flights = endgame.fly_with_misses("DroneRad-v7", {}, "Info", 1_000_000, 40)
     missed = ~np.isnan(flights["miss"])
     assert flights["captured"].all() and 0 < missed.sum() < 40
     assert (flights["distance"][missed] > flights["capture_radius"]).all()

@@ -50,7 +50,7 @@ def test_version_and_help_have_no_restructuredtext(capsys):
 
     with pytest.raises(SystemExit) as exit_:
         main(["--version"])
-    assert exit_.value.code == 0 and capsys.readouterr().out.strip() == f"drone-rad {drone_rad_env.__version__} (DroneRad-v6)"
+    assert exit_.value.code == 0 and capsys.readouterr().out.strip() == f"drone-rad {drone_rad_env.__version__} (DroneRad-v7)"
     for run, command in ((main, []), (main, ["compare"]), (main, ["paper"]), (main, ["train"]), (main, ["calibration"]), (drone_rad_env_main, [])):
         with pytest.raises(SystemExit):
             run([*command, "--help"])

@@ -198,14 +198,14 @@ def test_a_preset_flies_in_the_arena_asked_for_and_a_scenario_in_its_own():
     import gymnasium as gym
 
     wide = Arena(-10.0, 20.0, 15.0)
-    env = gym.make("DroneRad-v6", scenario="paper_open", arena=wide)
+    env = gym.make("DroneRad-v7", scenario="paper_open", arena=wide)
     env.reset(seed=0)
     assert env.unwrapped.scenario.arena == wide
     np.testing.assert_array_equal(env.unwrapped.known_scene().arena, [[-10.0, 20.0, 15.0]])
     with pytest.raises(ValueError, match=r"the preset 'paper_open' does not fit arena .* Scenario.source \(5.0, 5.0\) lies outside"):
         DroneRadConfig.from_keywords(scenario="paper_open", arena=Arena(-3.0, 3.0, 6.0))
     with pytest.raises(ValueError, match="the preset 'paper_obstacle' does not fit"):  # a preset given at reset too
-        gym.make("DroneRad-v6", arena=Arena(-3.0, 3.0, 6.0)).reset(seed=0, options={"scenario": "paper_obstacle"})
+        gym.make("DroneRad-v7", arena=Arena(-3.0, 3.0, 6.0)).reset(seed=0, options={"scenario": "paper_obstacle"})
     own = Scenario(source=(5.0, 5.0), arena=Arena(0.0, 20.0, 10.0))
     for arena in (Arena(), own.arena):
         assert DroneRadConfig.from_keywords(scenario=own, arena=arena).fixed_scenario().arena == own.arena
@@ -256,7 +256,7 @@ def test_a_given_scene_is_held_to_the_readings_the_belief_counts_and_the_stand_o
 def test_a_scene_given_at_reset_is_held_to_the_same_limits():
     import gymnasium as gym
 
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     env.reset(seed=0)
     with pytest.raises(ValueError, match="the scenario's source .* could give readings"):
         env.reset(options={"scenario": Scenario(source=(5.0, 3.0), start=(0.0, 2.0), strength=1.0e4, background=1e300)})
@@ -274,7 +274,7 @@ def test_a_spec_with_dataclass_keywords_round_trips_through_json():
                      belief=BeliefSettings(strength_margin=3.0)),
                 dict(arena=Arena(-6.0, 9.0, 10.0), attenuation=[3.0, 10.0])]
     for kw in keywords:
-        env = gym.make("DroneRad-v6", **kw)
+        env = gym.make("DroneRad-v7", **kw)
         twin = gym.make(EnvSpec.from_json(env.spec.to_json()))
         assert twin.unwrapped.config == env.unwrapped.config and hash(twin.unwrapped.config) == hash(env.unwrapped.config)
         obs, _ = env.reset(seed=4)

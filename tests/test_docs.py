@@ -9,6 +9,7 @@ README = ROOT / "README.md"
 GENERATED = {
     "docs/performance/bench.md": "python benchmarks/bench.py --output docs/performance",
     "docs/calibration/calibration.md": "drone-rad calibration --output docs/calibration",
+    "docs/performance/profile.md": "python benchmarks/profile_belief.py --output docs/performance",
 }
 
 

@@ -10,12 +10,12 @@ from drone_rad_env import ENV_IDS, TIER_IDS
 
 
 def test_the_registered_ids():
-    assert ENV_IDS == ("DroneRad-v6", "DroneRad-Weak-v6", "DroneRad-Shielded-v6", "DroneRad-Cluttered-v6")
+    assert ENV_IDS == ("DroneRad-v7", "DroneRad-Weak-v7", "DroneRad-Shielded-v7", "DroneRad-Cluttered-v7")
     assert set(TIER_IDS) == {"weak", "shielded", "cluttered"}
     for env_id in ENV_IDS:
         spec = gym.spec(env_id)
         assert spec.max_episode_steps == 300 and spec.vector_entry_point == "drone_rad_env.envs:DroneRadVectorEnv"
-    assert gym.make("DroneRad-Weak-v6").unwrapped.config.tier == "weak"
+    assert gym.make("DroneRad-Weak-v7").unwrapped.config.tier == "weak"
 
 
 def test_the_package_exports():

@@ -16,6 +16,7 @@ from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from drone_rad_env import ENV_IDS, Arena, DroneRadEnv, DroneRadVectorEnv, Obstacle, Scenario
+from drone_rad_env import belief
 from helpers import random_actions
 
 
@@ -46,13 +47,13 @@ SETTINGS = [
 
 @pytest.mark.parametrize("keywords", SETTINGS, ids=lambda k: ",".join(f"{n}={v}" for n, v in k.items()))
 def test_both_checkers_pass_across_settings(keywords):
-    env = gym.make("DroneRad-v6", **keywords)
+    env = gym.make("DroneRad-v7", **keywords)
     gym_check_env(env.unwrapped)
     sb3_check_env(env.unwrapped)
 
 
 def test_the_belief_map_observation_passes_gymnasiums_checker():
-    env = gym.make("DroneRad-v6", observation="belief_map")
+    env = gym.make("DroneRad-v7", observation="belief_map")
     assert isinstance(env.observation_space, gym.spaces.Dict) and env.observation_space["belief"].shape == (600,)
     gym_check_env(env.unwrapped)
     obs, _ = env.reset(seed=0)
@@ -63,7 +64,7 @@ def test_the_belief_map_observation_passes_gymnasiums_checker():
 def test_the_belief_map_observation_passes_sb3s_checker():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # SB3's checker warns, it does not raise
-        sb3_check_env(gym.make("DroneRad-v6", observation="belief_map").unwrapped)
+        sb3_check_env(gym.make("DroneRad-v7", observation="belief_map").unwrapped)
 
 
 # -- determinism and vector = scalar -------------------------------------------------------------------------
@@ -81,19 +82,19 @@ def rollout(env, seed, steps, action_seed=0):
 
 
 def test_the_same_seed_gives_the_same_episodes_bit_for_bit():
-    a = rollout(gym.make("DroneRad-v6", attenuation=True), seed=3, steps=300)
-    b = rollout(gym.make("DroneRad-v6", attenuation=True), seed=3, steps=300)
-    c = rollout(gym.make("DroneRad-v6", attenuation=True), seed=4, steps=300)
+    a = rollout(gym.make("DroneRad-v7", attenuation=True), seed=3, steps=300)
+    b = rollout(gym.make("DroneRad-v7", attenuation=True), seed=3, steps=300)
+    c = rollout(gym.make("DroneRad-v7", attenuation=True), seed=4, steps=300)
     assert sum(len(step) == 2 for step in a) >= 4  # several episodes
     assert data_equivalence(a, b, exact=True)
     assert not data_equivalence(a, c)
 
 
 def test_reset_without_a_seed_continues_the_stream():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     first = env.reset(seed=5)
     second = env.reset()
-    env2 = gym.make("DroneRad-v6")
+    env2 = gym.make("DroneRad-v7")
     assert data_equivalence(env2.reset(seed=5), first, exact=True)
     assert data_equivalence(env2.reset(), second, exact=True)
     assert not data_equivalence(first, second)
@@ -113,11 +114,11 @@ def assert_info_row(vector_info, i, scalar_info):
 
 
 def compare_vector_with_scalars(mode, keywords, n=4, seed=17, steps=250, actions_of=random_actions):
-    envs = gym.make_vec("DroneRad-v6", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode=mode, **keywords)
+    envs = gym.make_vec("DroneRad-v7", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode=mode, **keywords)
     mode = {"next_step": AutoresetMode.NEXT_STEP, "same_step": AutoresetMode.SAME_STEP}.get(mode, mode)
     assert envs.metadata["autoreset_mode"] == mode
     # (gym.make's max_episode_steps is its TimeLimit's: another limit is the env's own keyword, as documented)
-    singles = [DroneRadEnv(**keywords) if "max_episode_steps" in keywords else gym.make("DroneRad-v6", **keywords) for _ in range(n)]
+    singles = [DroneRadEnv(**keywords) if "max_episode_steps" in keywords else gym.make("DroneRad-v7", **keywords) for _ in range(n)]
     obs, info = envs.reset(seed=seed)
     for i, env in enumerate(singles):
         single_obs, single_info = env.reset(seed=seed + i)
@@ -174,7 +175,7 @@ def test_the_vector_env_equals_scalar_envs_through_truncations(mode):
 
 
 def make(scenario, **keywords):
-    return gym.make("DroneRad-v6", scenario=scenario, noise="none", **keywords)
+    return gym.make("DroneRad-v7", scenario=scenario, noise="none", **keywords)
 
 
 def run_until_done(env, action, limit=400):
@@ -186,7 +187,7 @@ def run_until_done(env, action, limit=400):
 
 
 def test_the_time_limit_truncates():
-    env = gym.make("DroneRad-v6", scenario=Scenario(source=(8.0, 8.0), start=(0.0, 3.0)))
+    env = gym.make("DroneRad-v7", scenario=Scenario(source=(8.0, 8.0), start=(0.0, 3.0)))
     env.reset(seed=0)
     for step in range(1, 301):
         obs, _, terminated, truncated, info = env.step(np.zeros(2, dtype=np.float32))  # hover holds exactly
@@ -239,7 +240,7 @@ def test_leaving_the_arena_terminates(start, action, check):
 
 
 def test_pickling_before_and_after_render():
-    env = gym.make("DroneRad-v6", render_mode="rgb_array")
+    env = gym.make("DroneRad-v7", render_mode="rgb_array")
     env.reset(seed=2)
     for _ in range(5):
         env.step(np.array([0.1, 0.0], dtype=np.float32))
@@ -248,7 +249,7 @@ def test_pickling_before_and_after_render():
     action = np.array([0.2, 0.1], dtype=np.float32)
     assert data_equivalence(env.step(action), clone.step(action), exact=True)
     np.testing.assert_array_equal(clone.render().shape, frame.shape)  # the clone draws afresh
-    envs = gym.make_vec("DroneRad-v6", num_envs=2, render_mode="rgb_array")
+    envs = gym.make_vec("DroneRad-v7", num_envs=2, render_mode="rgb_array")
     envs.reset(seed=0)
     envs.render()
     clone = pickle.loads(pickle.dumps(envs))
@@ -256,19 +257,19 @@ def test_pickling_before_and_after_render():
 
 
 def test_spec_to_json_and_back():
-    env = gym.make("DroneRad-v6", tier="weak", noise="none", observed_obstacles=2)
+    env = gym.make("DroneRad-v7", tier="weak", noise="none", observed_obstacles=2)
     spec = gym.envs.registration.EnvSpec.from_json(env.spec.to_json())
     assert spec == env.spec
     assert gym.make(spec).unwrapped.config == env.unwrapped.config
 
 
 def test_close_twice():
-    env = gym.make("DroneRad-v6", render_mode="rgb_array")
+    env = gym.make("DroneRad-v7", render_mode="rgb_array")
     env.reset(seed=0)
     env.render()
     env.close()
     env.close()
-    envs = gym.make_vec("DroneRad-v6", num_envs=2, render_mode="rgb_array")
+    envs = gym.make_vec("DroneRad-v7", num_envs=2, render_mode="rgb_array")
     envs.reset(seed=0)
     envs.render()
     envs.close()
@@ -276,7 +277,7 @@ def test_close_twice():
 
 
 def test_render_without_a_mode_warns():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     env.reset(seed=0)
     with pytest.warns(UserWarning, match="render method without specifying any render mode"):
         assert env.unwrapped.render() is None
@@ -285,7 +286,7 @@ def test_render_without_a_mode_warns():
 @pytest.mark.parametrize("period", [0.1, 2.5])
 def test_record_video(tmp_path, period):
     pytest.importorskip("moviepy")
-    env = gym.make("DroneRad-v6", render_mode="rgb_array", scenario="paper_obstacle", control_period=period,
+    env = gym.make("DroneRad-v7", render_mode="rgb_array", scenario="paper_obstacle", control_period=period,
                    measurement_interval=2 * period, max_episode_steps=12)
     assert env.metadata["render_fps"] == max(1, round(1 / period))
     folder = tmp_path / "videos"
@@ -312,7 +313,7 @@ BAD_ACTIONS = [
 
 @pytest.mark.parametrize("action", BAD_ACTIONS, ids=lambda a: repr(a)[:30])
 def test_bad_actions_raise_and_leave_the_env_usable(action):
-    env, reference = gym.make("DroneRad-v6"), gym.make("DroneRad-v6")
+    env, reference = gym.make("DroneRad-v7"), gym.make("DroneRad-v7")
     env.reset(seed=0)
     reference.reset(seed=0)
     with pytest.raises(ValueError, match="action"):
@@ -334,7 +335,7 @@ def test_bad_vector_actions_raise_and_leave_the_env_usable(actions):
 
 
 def test_an_action_s_wrong_shape_is_named_as_given():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"action must have shape \(2,\), got \(\)"):
         env.step(0.5)
@@ -348,7 +349,7 @@ def test_an_action_s_wrong_shape_is_named_as_given():
 def test_a_bad_seed_is_refused_by_name_and_changes_nothing(seed):
     """A seed is None or a non-negative integer; any other is a ``ValueError`` (not Gymnasium's own
     error type), in a list too, for every row whether the reset starts it or not."""
-    env, reference = gym.make("DroneRad-v6"), gym.make("DroneRad-v6")
+    env, reference = gym.make("DroneRad-v7"), gym.make("DroneRad-v7")
     env.reset(seed=1)
     reference.reset(seed=1)
     with pytest.raises(ValueError, match="seed must be None or a non-negative integer"):
@@ -365,7 +366,7 @@ def test_a_bad_seed_is_refused_by_name_and_changes_nothing(seed):
 
 
 def test_numpy_integer_seeds_are_seeds():
-    ours, python = gym.make("DroneRad-v6"), gym.make("DroneRad-v6")
+    ours, python = gym.make("DroneRad-v7"), gym.make("DroneRad-v7")
     assert data_equivalence(ours.reset(seed=np.int64(7)), python.reset(seed=7), exact=True)
     envs, reference = DroneRadVectorEnv(2), DroneRadVectorEnv(2)
     assert data_equivalence(envs.reset(seed=np.uint8(7)), reference.reset(seed=7), exact=True)
@@ -373,7 +374,7 @@ def test_numpy_integer_seeds_are_seeds():
 
 
 def test_a_refused_reset_does_not_reseed():
-    env, reference = gym.make("DroneRad-v6"), gym.make("DroneRad-v6")
+    env, reference = gym.make("DroneRad-v7"), gym.make("DroneRad-v7")
     env.reset(seed=1)
     reference.reset(seed=1)
     with pytest.raises(ValueError, match="bogus"):
@@ -397,7 +398,7 @@ def test_a_refused_reset_does_not_reseed():
      "the scenario's arena is 100 m wide .* at most 30 m"),
 ])
 def test_bad_reset_options_are_named(options, match):
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     with pytest.raises(ValueError, match=match):
         env.reset(seed=0, options=options)
 
@@ -420,7 +421,7 @@ def test_vector_reset_options():
 
 
 def test_a_scenario_given_at_reset_runs_once():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     env.reset(seed=0, options={"scenario": "paper_obstacle"})
     assert env.unwrapped.scenario.name == "paper_obstacle"
     env.reset()
@@ -443,26 +444,71 @@ def test_a_scenario_read_back_replays_its_episode_from_a_moving_start():
     assert env.unwrapped.scenario.start[2:] == (0.0, 0.0, 0.0, 0.0)  # a drawn scene starts at rest
 
 
+def _lattice_shares(arena, grid, outside, points):
+    """Each cell's share of ``points x points`` midpoint-lattice points where ``outside(x, y)`` is False."""
+    nx, ny = grid
+    hx, hy = (arena.x_max - arena.x_min) / nx, arena.ceiling / ny
+    offsets = (np.arange(points) + 0.5) / points
+    x = arena.x_min + (np.arange(nx)[:, None] + offsets).ravel() * hx  # [nx * points]
+    y = (np.arange(ny)[:, None] + offsets).ravel() * hy
+    inside = ~outside(*np.meshgrid(x, y))  # [ny * points, nx * points]
+    return inside.reshape(ny, points, nx, points).mean(axis=(1, 3))
+
+
 def test_a_drawn_scene_s_belief_has_its_generator_s_prior_and_a_given_one_the_arena_s():
     """The belief's position prior: where the generator puts sources for a drawn scene (1 m from the
     walls, min_source_distance from the start, clearance from the obstacles), the whole arena outside
-    the obstacles for a given one, also the same scene read back."""
-    env = gym.make("DroneRad-v6")
+    the obstacles for a given one, also the same scene read back. Each cell carries the share of its
+    area the prior holds, measured on the belief's lattice (4 x 4 points in a 0.5 m cell): the
+    geometry's share of those points in every cell."""
+    env = gym.make("DroneRad-v7")
     env.reset(seed=5)
     unwrapped = env.unwrapped
     scene, config = unwrapped.scenario, unwrapped.config
     assert scene.obstacles
-    nx, ny = config.belief.grid
     arena = config.arena
-    x, y = np.meshgrid(arena.x_min + (np.arange(nx) + 0.5) * (arena.x_max - arena.x_min) / nx,
-                       (np.arange(ny) + 0.5) * arena.ceiling / ny)
     centres, radii = np.array([o.center for o in scene.obstacles]), np.array([o.radius for o in scene.obstacles])
-    gaps = np.hypot(x[..., None] - centres[:, 0], y[..., None] - centres[:, 1]) - radii
-    band = (x < arena.x_min + 1) | (x > arena.x_max - 1) | (y < 1) | (y > arena.ceiling - 1)
-    near_start = np.hypot(x - scene.start[0], y - scene.start[1]) < config.generator.min_source_distance
-    np.testing.assert_array_equal(unwrapped._sim.prior[0], ~(band | near_start | np.any(gaps < config.generator.clearance, axis=2)))
+
+    def gaps(x, y):
+        return np.hypot(x[..., None] - centres[:, 0], y[..., None] - centres[:, 1]) - radii
+
+    def outside_region(x, y):
+        band = (x < arena.x_min + 1) | (x > arena.x_max - 1) | (y < 1) | (y > arena.ceiling - 1)
+        near_start = np.hypot(x - scene.start[0], y - scene.start[1]) < config.generator.min_source_distance
+        return band | near_start | np.any(gaps(x, y) < config.generator.clearance, axis=-1)
+
+    points = int(np.ceil(0.5 / belief.PRIOR_SPACING))
+    assert (arena.x_max - arena.x_min) / config.belief.grid[0] == arena.ceiling / config.belief.grid[1] == 0.5
+    drawn = unwrapped._sim.prior[0].copy()
+    np.testing.assert_array_equal(drawn, _lattice_shares(arena, config.belief.grid, outside_region, points))
+    assert 0.02 < np.mean((drawn > 0) & (drawn < 1)) < 0.3  # the cells an edge crosses
     env.reset(options={"scenario": scene})
-    np.testing.assert_array_equal(unwrapped._sim.prior[0], ~np.any(gaps < 0.0, axis=2))
+    given = unwrapped._sim.prior[0]
+    np.testing.assert_array_equal(given, _lattice_shares(arena, config.belief.grid,
+                                                         lambda x, y: np.any(gaps(x, y) < 0.0, axis=-1), points))
+    assert given.sum() > drawn.sum()
+
+
+@pytest.mark.parametrize("keywords", [{}, {"tier": "cluttered"}, {"belief": {"grid": (10, 10)}},
+                                      {"arena": {"x_min": 0.0, "x_max": 2.5, "ceiling": 3.5}, "max_obstacles": 0}],
+                         ids=["default", "cluttered", "coarse grid", "small arena"])
+def test_the_true_source_s_cell_holds_prior_mass(keywords):
+    """A drawn source lies where the prior puts sources, and so its cell has a share of the prior,
+    also where the source is near an edge of the support and the cell's centre beyond it (a
+    cell-centre rule left the truth's cell out in 2 % of default scenes, 15 % on a 10 x 10 grid
+    and 42 % in a small arena). A sliver of the support thinner than half the share's lattice
+    spacing can be missed: 3 of 1000 cluttered scenes."""
+    env = gym.make("DroneRad-v7", **keywords)
+    sim = env.unwrapped._sim
+    nx, ny = env.unwrapped.config.belief.grid
+    missed = 0
+    for seed in range(150):
+        env.reset(seed=seed)
+        arena = sim.arena[0]
+        ix = min(int((sim.scene[0, 0] - arena[0]) / ((arena[1] - arena[0]) / nx)), nx - 1)
+        iy = min(int(sim.scene[0, 1] / (arena[2] / ny)), ny - 1)
+        missed += not sim.prior[0, iy, ix] > 0.0
+    assert missed <= (2 if keywords.get("tier") == "cluttered" else 0)
 
 
 def test_a_very_strong_source_runs_and_one_beyond_the_readings_the_belief_counts_is_refused():
@@ -470,7 +516,7 @@ def test_a_very_strong_source_runs_and_one_beyond_the_readings_the_belief_counts
     that could exceed it at the stand-off is refused, by name, before an episode starts (the belief
     would count its readings as 1e15 and its posterior would be confidently wrong)."""
     scene = dict(source=(1.0, 4.0), start=(0.0, 3.0), background=30.0)
-    env = gym.make("DroneRad-v6", scenario=Scenario(**scene, strength=1.0e12), source_strength=(1.0e12, 1.0e12))  # (a prior that holds it)
+    env = gym.make("DroneRad-v7", scenario=Scenario(**scene, strength=1.0e12), source_strength=(1.0e12, 1.0e12))  # (a prior that holds it)
     obs, info = env.reset(seed=0)
     for _ in range(40):
         obs, reward, terminated, _, info = env.step(np.array([0.15, 0.0], dtype=np.float32))
@@ -480,13 +526,13 @@ def test_a_very_strong_source_runs_and_one_beyond_the_readings_the_belief_counts
     assert info["reading"] > 1e10
     for strength in (1.0e15, 1.0e300):
         with pytest.raises(ValueError, match=r"the scenario's source .* could give readings up to .* beyond the 1e\+15 cps"):
-            gym.make("DroneRad-v6", scenario=Scenario(**scene, strength=strength), source_strength=(strength, strength))
+            gym.make("DroneRad-v7", scenario=Scenario(**scene, strength=strength), source_strength=(strength, strength))
 
 
 # -- the documented interface --------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("make_env, n", [(lambda: gym.make("DroneRad-v6", max_obstacles=6), 1), (lambda: DroneRadVectorEnv(3, max_obstacles=6), 3)],
+@pytest.mark.parametrize("make_env, n", [(lambda: gym.make("DroneRad-v7", max_obstacles=6), 1), (lambda: DroneRadVectorEnv(3, max_obstacles=6), 3)],
                          ids=["scalar", "vector"])
 def test_scene_posterior_and_truth_need_a_reset(make_env, n):
     env = make_env().unwrapped
@@ -506,7 +552,7 @@ def test_scene_posterior_and_truth_need_a_reset(make_env, n):
 
 
 def test_the_reset_info_and_observation_describe_the_start():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     obs, info = env.reset(seed=3)
     assert info["new_reading"] and info["cause"] == "" and not info["is_success"]
     assert info["distance"] == pytest.approx(np.linalg.norm(env.unwrapped.state[:2] - env.unwrapped.true_source()[0]))
@@ -527,7 +573,7 @@ def test_a_refused_constructor_is_closed_cleanly(monkeypatch):
                      {"num_envs": 2, "autoreset_mode": "sometimes"}, {"num_envs": 2, "colour": "red"}):
         refuse(**keywords)
     with pytest.raises(ValueError):
-        gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="vector_entry_point", noise="bogus")
+        gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point", noise="bogus")
     gc.collect()
     assert not unraisable, [(u.exc_type, u.exc_value) for u in unraisable]
 
@@ -537,8 +583,8 @@ def test_with_autoreset_disabled_an_ended_env_waits_until_the_mask_resets_it():
     no second end) until ``reset(options={"reset_mask": ...})``, which starts only the masked ones;
     before the end, every sub-environment steps as with NEXT_STEP."""
     n = 6
-    ours = gym.make_vec("DroneRad-v6", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
-    theirs = gym.make_vec("DroneRad-v6", num_envs=n, vectorization_mode="vector_entry_point")
+    ours = gym.make_vec("DroneRad-v7", num_envs=n, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
+    theirs = gym.make_vec("DroneRad-v7", num_envs=n, vectorization_mode="vector_entry_point")
     obs, _ = ours.reset(seed=3)
     reference, _ = theirs.reset(seed=3)
     rng = np.random.default_rng(0)
@@ -570,7 +616,7 @@ def test_with_autoreset_disabled_an_ended_env_waits_until_the_mask_resets_it():
                         (np.ones(n, dtype=int), "bool")):
         with pytest.raises(ValueError, match=match):
             ours.reset(options={"reset_mask": mask})
-    first = gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
+    first = gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
     with pytest.raises(ValueError, match="first reset"):
         first.reset(options={"reset_mask": np.array([True, False])})
 
@@ -580,12 +626,12 @@ def test_a_none_among_the_seeds_continues_that_rows_stream():
     scene from its own stream, as a scalar ``reset(seed=None)`` does (never from fresh entropy)."""
     scenes = []
     for _ in range(2):
-        envs = gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="vector_entry_point")
+        envs = gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point")
         envs.reset(seed=0)
         envs.reset(seed=[None, 5])
         scenes.append(envs.unwrapped.true_source().copy())
     np.testing.assert_array_equal(scenes[0], scenes[1])
-    scalar = gym.make("DroneRad-v6")
+    scalar = gym.make("DroneRad-v7")
     scalar.reset(seed=0)
     scalar.reset()
     np.testing.assert_array_equal(scenes[0][0], scalar.unwrapped.true_source()[0])
@@ -596,7 +642,7 @@ def test_a_none_among_the_seeds_continues_that_rows_stream():
 def test_a_given_scene_outside_the_belief_s_strength_prior_is_refused():
     """A scene the belief's prior gives no mass (its strength outside ``source_strength`` widened by
     the margin) is refused, naming the strength and the prior; the env is left as it was."""
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     obs, _ = env.reset(seed=0)
     source = env.unwrapped.true_source().copy()
     for strength in (1.0e6, 1.0e3):
@@ -605,5 +651,5 @@ def test_a_given_scene_outside_the_belief_s_strength_prior_is_refused():
         np.testing.assert_array_equal(env.unwrapped.true_source(), source)
     env.reset(options={"scenario": Scenario(source=(5.0, 5.0), strength=9.0e4)})  # inside the margin: flown
     with pytest.raises(ValueError, match="source_strength"):
-        gym.make("DroneRad-v6", tier="weak", scenario="paper_open")  # the paper's 1e4 among weak sources
-    gym.make("DroneRad-v6", tier="weak", scenario="paper_open", source_strength=(200.0, 1.0e4))
+        gym.make("DroneRad-v7", tier="weak", scenario="paper_open")  # the paper's 1e4 among weak sources
+    gym.make("DroneRad-v7", tier="weak", scenario="paper_open", source_strength=(200.0, 1.0e4))

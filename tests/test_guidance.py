@@ -15,7 +15,7 @@ from helpers import causes_of_flight
 
 def frame_at(state, obstacles=()):
     """A one-row Frame (world coordinates, every obstacle) for a drone in the given state."""
-    env = gym.make("DroneRad-v6", noise="none")
+    env = gym.make("DroneRad-v7", noise="none")
     scenario = Scenario(source=(8.0, 8.0), start=tuple(state), obstacles=tuple(obstacles))
     obs, _ = env.reset(options={"scenario": scenario})
     return EnvView(env).frame(obs[None]), env
@@ -84,7 +84,7 @@ def test_the_action_layer_keeps_the_drone_clear_whatever_it_is_commanded(tier, s
     defaults and with the shipped agent's settings (the command a correction of the chase)."""
     n = 128
     layer_settings = GuidanceSettings() if settings == "defaults" else _shipped_settings()
-    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v6", num_envs=n, tier=tier, vectorization_mode="vector_entry_point"),
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v7", num_envs=n, tier=tier, vectorization_mode="vector_entry_point"),
                                 layer_settings)
     env.reset(seed=5)
     rng = np.random.default_rng(5)
@@ -123,7 +123,7 @@ def test_the_shield_leaves_a_safe_command_alone_and_brakes_before_a_wall():
 def test_the_action_layer_keeps_a_greedy_pilot_out_of_obstacles_it_does_not_observe():
     """Commands aimed straight at the true source through whatever is in the way, in cluttered
     scenes with a single observation slot: the filter sees every obstacle, no collision."""
-    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v6", num_envs=16, tier="cluttered", observed_obstacles=1,
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v7", num_envs=16, tier="cluttered", observed_obstacles=1,
                                              noise="none", vectorization_mode="vector_entry_point"))
     env.reset(seed=11)
     source = env.unwrapped.true_source()
@@ -140,7 +140,7 @@ def test_the_action_layer_keeps_a_greedy_pilot_out_of_obstacles_it_does_not_obse
 def test_a_residual_layer_with_no_correction_chases_the_belief_to_the_source():
     """The chase alone (a zero command) flies the paper's scenes, noiseless, to a capture; the
     chase accelerates toward the estimate and brakes on it."""
-    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v6", num_envs=2, scenario="paper_obstacle", noise="none",
+    env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v7", num_envs=2, scenario="paper_obstacle", noise="none",
                                              vectorization_mode="vector_entry_point"), GuidanceSettings(residual=True))
     causes = causes_of_flight(env, lambda obs: np.zeros((2, 2)), seed=0)
     assert causes.tolist() == ["capture", "capture"]
@@ -174,7 +174,7 @@ def test_the_shipped_layer_told_the_source_captures_every_tier_without_a_collisi
 
     settings = GuidanceSettings.from_mapping(load_hyperparams()["guidance"])
     for tier in ("default", "cluttered"):
-        base = gym.make_vec("DroneRad-v6", num_envs=32, tier=tier, vectorization_mode="vector_entry_point")
+        base = gym.make_vec("DroneRad-v7", num_envs=32, tier=tier, vectorization_mode="vector_entry_point")
         causes = causes_of_flight(GuidanceVectorWrapper(TellTheSource(base), settings), lambda obs: np.zeros((32, 2)), seed=123)
         assert (causes == "capture").all(), (tier, causes)
 
@@ -211,7 +211,7 @@ def test_the_chase_told_the_source_captures_it_beside_an_obstacle(source):
     from agents.evaluation.told import TellTheSource
 
     scene = Scenario(source=source, start=(5.0, 1.0, 0.0, 0.0, 0.0, 0.0), obstacles=((5.0, 5.0, 0.5),))
-    base = gym.make_vec("DroneRad-v6", num_envs=1, scenario=scene, noise="none", vectorization_mode="vector_entry_point")
+    base = gym.make_vec("DroneRad-v7", num_envs=1, scenario=scene, noise="none", vectorization_mode="vector_entry_point")
     envs = GuidanceVectorWrapper(TellTheSource(base), GuidanceSettings(residual=True))
     envs.reset(seed=0)
     for _ in range(300):
@@ -223,7 +223,7 @@ def test_the_chase_told_the_source_captures_it_beside_an_obstacle(source):
 
 
 def test_the_layers_attitude_law_takes_the_settings_tilt_bound_and_gains():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     layer = GuidanceLayer(env, GuidanceSettings(max_tilt=0.9, attitude_kp=100.0, attitude_kv=20.0))
     assert (layer.gains.max_tilt, layer.gains.kp_theta, layer.gains.kv_theta) == (0.9, 100.0, 20.0)
     assert GuidanceLayer(env).gains == PDGains()  # by default the PD expert's own
@@ -237,8 +237,8 @@ def test_the_goal_layer_with_no_command_is_its_expert(goal_expert):
     from baselines import ILQRExpert, InfoExpert
 
     n = 16
-    ours = gym.make_vec("DroneRad-v6", num_envs=n, tier="cluttered", vectorization_mode="vector_entry_point")
-    theirs = gym.make_vec("DroneRad-v6", num_envs=n, tier="cluttered", vectorization_mode="vector_entry_point")
+    ours = gym.make_vec("DroneRad-v7", num_envs=n, tier="cluttered", vectorization_mode="vector_entry_point")
+    theirs = gym.make_vec("DroneRad-v7", num_envs=n, tier="cluttered", vectorization_mode="vector_entry_point")
     layer = GoalLayer(ours, GuidanceSettings(layer="goal", goal_expert=goal_expert, safety=False))
     expert = {"ilqr": ILQRExpert, "info": InfoExpert}[goal_expert](theirs)
     obs, _ = ours.reset(seed=31)
@@ -257,7 +257,7 @@ def test_the_goal_layer_with_no_command_is_its_expert(goal_expert):
 def test_the_goal_layer_moves_the_goal_by_its_reach_at_readings_only(goal_expert):
     from baselines import ILQRExpert, InfoExpert
 
-    env = gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="vector_entry_point")
+    env = gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point")
     layer = GoalLayer(env, GuidanceSettings(layer="goal", goal_reach=2.0, goal_expert=goal_expert))
     obs, _ = env.reset(seed=4)
     action = layer.act(obs, np.array([[0.0, 0.0], [0.5, -0.25]]))
@@ -278,7 +278,7 @@ def test_a_lazy_command_is_asked_for_only_when_a_row_replans_and_flies_the_same(
     """A command given as a function is called only at the steps where some row replans (a
     reading, an episode's start), and the flight is the same as with the commands given every step."""
     n = 6
-    envs = [gym.make_vec("DroneRad-v6", num_envs=n, vectorization_mode="vector_entry_point") for _ in range(2)]
+    envs = [gym.make_vec("DroneRad-v7", num_envs=n, vectorization_mode="vector_entry_point") for _ in range(2)]
     eager, lazy = (GoalLayer(env, GuidanceSettings(layer="goal", goal_expert="ilqr")) for env in envs)
     rng = np.random.default_rng(3)
     obs_eager, _ = envs[0].reset(seed=8)
@@ -316,7 +316,7 @@ def test_the_goal_layer_leaves_an_obstacle_it_starts_beside(scene):
     from agents.evaluation.told import TellTheSource
 
     for follow in (0.0, None):
-        env = TellTheSource(gym.make_vec("DroneRad-v6", num_envs=1, scenario=scene, vectorization_mode="vector_entry_point"))
+        env = TellTheSource(gym.make_vec("DroneRad-v7", num_envs=1, scenario=scene, vectorization_mode="vector_entry_point"))
         settings = _shipped_settings()
         settings = settings if follow is None else dataclasses.replace(settings, shield_follow=follow)
         wrapped = GuidanceVectorWrapper(env, settings)
@@ -332,7 +332,7 @@ def test_the_goal_layers_shield_follows_the_plan_where_braking_straight_on_would
     changed = {}
     for follow in (0.0, 2.0):
         settings = dataclasses.replace(_shipped_settings(), shield_follow=follow)
-        env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v6", num_envs=32, tier="cluttered",
+        env = GuidanceVectorWrapper(gym.make_vec("DroneRad-v7", num_envs=32, tier="cluttered",
                                                  vectorization_mode="vector_entry_point"), settings)
         causes = causes_of_flight(env, lambda obs: np.zeros((32, 2)), seed=9_000_000)
         assert "collision" not in causes.tolist() and "out_of_arena" not in causes.tolist()
@@ -348,7 +348,7 @@ def test_the_shields_tracking_law_is_the_experts():
     from baselines import ILQRExpert
     from drone_rad_env.simulation import action_to_control
 
-    env = gym.make_vec("DroneRad-v6", num_envs=1, tier="cluttered", vectorization_mode="vector_entry_point")
+    env = gym.make_vec("DroneRad-v7", num_envs=1, tier="cluttered", vectorization_mode="vector_entry_point")
     expert = ILQRExpert(env)
     view = EnvView(env)
     params = expert.params
@@ -384,7 +384,7 @@ def test_the_shields_tracking_law_is_the_experts():
 
 
 def test_layers_are_made_by_the_settings():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     assert type(make_layer(env, GuidanceSettings())) is GuidanceLayer
     assert type(make_layer(env, GuidanceSettings(layer="goal"))) is GoalLayer
     with pytest.raises(ValueError, match="layer"):
@@ -408,14 +408,14 @@ def test_guidance_layer_validation():
     with pytest.raises(ValueError, match="DroneRad"):
         GuidanceLayer(gym.make("CartPole-v1"))
     with pytest.raises(ValueError, match="gains must be a PDGains, got dict"):
-        GuidanceLayer(gym.make("DroneRad-v6"), gains={"max_tilt": 0.3})
+        GuidanceLayer(gym.make("DroneRad-v7"), gains={"max_tilt": 0.3})
 
 
 @pytest.mark.parametrize("layer", ["acceleration", "goal"])
 def test_a_layer_refuses_a_command_that_is_not_finite_or_not_one_per_observation(layer):
     """As the env refuses a non-finite action, a layer refuses a non-finite command: a NaN would
     otherwise become the expert's goal, or a hover, silently. Its state is left as it was."""
-    env = gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="vector_entry_point")
+    env = gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point")
     obs, _ = env.reset(seed=4)
     bad, good = make_layer(env, GuidanceSettings(layer=layer)), make_layer(env, GuidanceSettings(layer=layer))
     for command, match in (([[np.nan, 0.0], [0.0, 0.0]], "must be finite"), ([[np.inf, 0.0], [0.0, 0.0]], "must be finite"),

@@ -15,7 +15,7 @@ from helpers import fly, run_batch
 
 
 def test_ilqr_captures_on_paper_obstacle_without_entering_the_obstacle():
-    env = gym.make("DroneRad-v6", scenario="paper_obstacle", noise="none")
+    env = gym.make("DroneRad-v7", scenario="paper_obstacle", noise="none")
     (obstacle,) = make_preset("paper_obstacle").obstacles
     clearances = []
 
@@ -35,9 +35,9 @@ def test_ilqr_captures_on_paper_obstacle_without_entering_the_obstacle():
 
 @pytest.mark.slow
 def test_ilqr_success_rate_on_random_noisy_scenes_through_evaluate_policy():
-    """The default DroneRad-v6 (0-4 obstacles, Poisson counts), 80 episodes over 4 envs."""
+    """The default DroneRad-v7 (0-4 obstacles, Poisson counts), 80 episodes over 4 envs."""
     n_envs, episodes, seed = 4, 80, 0
-    vec_env = DummyVecEnv([lambda: Monitor(gym.make("DroneRad-v6")) for _ in range(n_envs)])
+    vec_env = DummyVecEnv([lambda: Monitor(gym.make("DroneRad-v7")) for _ in range(n_envs)])
     vec_env.seed(seed)
     causes = []
 
@@ -84,7 +84,7 @@ FAINT_BEHIND_SHIELDS = Scenario(
 @pytest.mark.parametrize("make", [ILQRExpert, InfoExpert], ids=["iLQR", "Info"])
 @pytest.mark.parametrize("scenario", [BLOCKED_LINE_OF_SIGHT, FAINT_BEHIND_SHIELDS], ids=["blocked", "shielded"])
 def test_experts_find_the_source_in_hard_scenes(scenario, make):
-    env = gym.make("DroneRad-v6", scenario=scenario, noise="none")
+    env = gym.make("DroneRad-v7", scenario=scenario, noise="none")
     info, steps = fly(env, make(env))
     assert info["cause"] == "capture", (info["cause"], info["estimate"])
 
@@ -95,7 +95,7 @@ def test_experts_right_a_tilted_spinning_start_and_capture(make, seed):
     flips the drone, and the first plan, stopped at its iteration cap, flew it out of the arena
     (these seeds did); the replan's second chance from the guess that rights the drone where it
     is captures."""
-    env = gym.make("DroneRad-v6", scenario=Scenario(source=(5.0, 5.0), start=(0.0, 3.0, 0.8, 0.0, 0.0, 2.0),
+    env = gym.make("DroneRad-v7", scenario=Scenario(source=(5.0, 5.0), start=(0.0, 3.0, 0.8, 0.0, 0.0, 2.0),
                                                     strength=2e4, background=50.0))
     info, _ = fly(env, make(env), seed=seed)
     assert info["cause"] == "capture", info["cause"]
@@ -119,7 +119,7 @@ def test_the_steadying_guess_rights_the_drone_where_it_is():
 
 def test_experts_see_every_obstacle_beyond_the_observations_slots():
     """Eight obstacles, one observation slot: the iLQR still plans around all of them."""
-    env = gym.make("DroneRad-v6", tier="cluttered", observed_obstacles=1)
+    env = gym.make("DroneRad-v7", tier="cluttered", observed_obstacles=1)
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=3)
     frame = expert.view.frame(obs)
@@ -147,12 +147,12 @@ def test_the_default_settings_fit_their_plan_step_to_any_control_period(make):
     it is. Settings given to an expert are flown as given, and refused where they do not fit."""
     from baselines.ilqr import ILQRSettings
 
-    env = gym.make("DroneRad-v6", control_period=0.15, measurement_interval=0.9)
+    env = gym.make("DroneRad-v7", control_period=0.15, measurement_interval=0.9)
     expert = make(env)
     assert expert.settings.dt == pytest.approx(0.15) and expert.settings.horizon == 33
     info, _ = fly(env, expert, seed=3)
     assert info["cause"] == "capture"
-    default = make(gym.make("DroneRad-v6"))
+    default = make(gym.make("DroneRad-v7"))
     assert default.settings.dt == 0.2 and default.settings.horizon == 25
     preset = ILQRSettings.paper_high_cost()
     assert preset.for_control_period(0.1) is preset and preset.for_control_period(0.05) is preset
@@ -170,7 +170,7 @@ def test_the_second_chance_is_chosen_as_ilqr_chooses_collision_free_first(monkey
     from baselines import ilqr_expert
 
     real = ilqr_expert.ilqr
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     for first, retry, kept in (((True, 100.0), (False, 50.0), 0), ((False, 100.0), (True, 500.0), 1),
                                ((True, 100.0), (True, 50.0), 1), ((True, 100.0), (True, 150.0), 0)):
         plans = []

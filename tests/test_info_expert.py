@@ -102,7 +102,7 @@ def test_cells_without_mass_change_nothing_even_where_their_weights_underflow():
 
 
 def test_the_expert_scores_each_candidate_by_gain_progress_and_the_spread_left():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     shipped = InfoExpert(env)
     spread_only = InfoExpert(env, spread_weight=1e6, estimate_weight=0.0)
     gain_only = InfoExpert(env, progress_weight=0.0, estimate_weight=0.0)
@@ -135,7 +135,7 @@ def test_the_expert_scores_each_candidate_by_gain_progress_and_the_spread_left()
 
 
 def test_information_seeking_expert_measures_where_the_posterior_is_uncertain_then_chases():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     expert = InfoExpert(env)
     obs, info = env.reset(seed=5)
     gains, chased = [], []
@@ -173,7 +173,7 @@ def test_information_seeking_expert_and_oracle_capture_in_every_tier(tier):
 
 
 def test_oracle_reads_the_truth_with_frozen_settings_and_is_the_fastest():
-    env = gym.make_vec("DroneRad-v6", num_envs=2)
+    env = gym.make_vec("DroneRad-v7", num_envs=2)
     oracle = OracleExpert(env)
     frozen = ILQRSettings.preset("oracle")
     for f in dataclasses.fields(frozen):
@@ -193,7 +193,7 @@ def test_the_oracles_loop_settings_do_not_follow_the_loops_defaults(monkeypatch)
     from baselines.info_expert import ORACLE_LOOP
     from baselines.replanning import ReplanningExpert
 
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     before = OracleExpert(env)
     assert {name: getattr(before, name) for name in ORACLE_LOOP} == dict(ORACLE_LOOP)
     changed = {name: value * 2 for name, value in ReplanningExpert.__init__.__kwdefaults__.items()}
@@ -240,7 +240,7 @@ def test_the_expert_flies_a_collision_free_plan_where_a_guess_has_one():
     """Where the cheapest plan of the guesses collides (its obstacle penalty traded against the
     goal), the cheapest collision-free one is flown: weak seed 9,100,095 collided with the
     cheapest plan, and is captured with every flown plan free."""
-    env = gym.make("DroneRad-v6", tier="weak")
+    env = gym.make("DroneRad-v7", tier="weak")
     expert = InfoExpert(env)
     obs, _ = env.reset(seed=9_100_095)
     start = True

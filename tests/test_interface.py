@@ -13,7 +13,7 @@ KEYWORDS = {"tier": "cluttered", "min_obstacles": 7, "observed_obstacles": 4}  #
 
 
 def scalar():
-    return gym.make("DroneRad-v6", **KEYWORDS)
+    return gym.make("DroneRad-v7", **KEYWORDS)
 
 
 def vector():
@@ -138,7 +138,7 @@ def test_env_view_refuses_other_envs():
         EnvView(gym.make("CartPole-v1"))
     with pytest.raises(ValueError, match="a DroneRad environment is needed"):
         EnvView(DummyVecEnv([lambda: gym.make("CartPole-v1")]))
-    sync = gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="sync")  # each copy apart: no batch scene
+    sync = gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="sync")  # each copy apart: no batch scene
     with pytest.raises(ValueError, match="vector_entry_point"):
         EnvView(sync)
     sync.close()
@@ -149,14 +149,14 @@ def test_an_expert_refuses_the_observation_of_another_environment():
     different background, another arena) is refused, not flown into the other scene's obstacles."""
     from baselines import ILQRExpert
 
-    built_on, other = gym.make("DroneRad-v6", tier="cluttered"), gym.make("DroneRad-v6", tier="cluttered")
+    built_on, other = gym.make("DroneRad-v7", tier="cluttered"), gym.make("DroneRad-v7", tier="cluttered")
     own, _ = built_on.reset(seed=100)
     foreign, _ = other.reset(seed=200)
     expert = ILQRExpert(built_on)
     with pytest.raises(ValueError, match="not of this environment's scene"):
         expert.predict(foreign)
     expert.predict(own, episode_start=np.array([True]))
-    wide = gym.make("DroneRad-v6", arena=drone_rad_env.Arena(-8.0, 12.0, 10.0))
+    wide = gym.make("DroneRad-v7", arena=drone_rad_env.Arena(-8.0, 12.0, 10.0))
     foreign, _ = wide.reset(seed=100)
     with pytest.raises(ValueError, match="walls 20 m apart"):
         ILQRExpert(built_on).predict(foreign)
@@ -169,7 +169,7 @@ def test_another_environment_s_observation_is_refused_by_its_obstacles_alone():
     from baselines import ILQRExpert
 
     keywords = dict(background=(50.0, 50.0), min_obstacles=4, max_obstacles=4)
-    built_on, other = gym.make("DroneRad-v6", **keywords), gym.make("DroneRad-v6", **keywords)
+    built_on, other = gym.make("DroneRad-v7", **keywords), gym.make("DroneRad-v7", **keywords)
     own, _ = built_on.reset(seed=1)
     foreign, _ = other.reset(seed=2)
     expert = ILQRExpert(built_on)
@@ -180,7 +180,7 @@ def test_another_environment_s_observation_is_refused_by_its_obstacles_alone():
         own, _, terminated, truncated, _ = built_on.step(action)
         if terminated or truncated:
             break
-    fewer = gym.make("DroneRad-v6", background=(50.0, 50.0), min_obstacles=2, max_obstacles=2)
+    fewer = gym.make("DroneRad-v7", background=(50.0, 50.0), min_obstacles=2, max_obstacles=2)
     foreign, _ = fewer.reset(seed=1)
     with pytest.raises(ValueError, match="2 obstacle slot"):
         expert.predict(foreign)
@@ -191,11 +191,11 @@ def test_a_batch_whose_sub_environments_fly_differently_is_refused_by_name():
     setting it flies by are refused, naming it; sub-environments of other tiers (other scenes) are not."""
     from baselines import ILQRExpert, PDExpert
 
-    mixed = DummyVecEnv([lambda: gym.make("DroneRad-v6"), lambda: gym.make("DroneRad-v6", control_period=0.05)])
+    mixed = DummyVecEnv([lambda: gym.make("DroneRad-v7"), lambda: gym.make("DroneRad-v7", control_period=0.05)])
     with pytest.raises(ValueError, match=r"sub-environment 1's control_period is 0.05, sub-environment 0's 0.1"):
         PDExpert(mixed)
-    tiers = DummyVecEnv([lambda: gym.make("DroneRad-v6"), lambda: gym.make("DroneRad-v6", tier="cluttered"),
-                         lambda: gym.make("DroneRad-v6", tier="weak", noise="none")])
+    tiers = DummyVecEnv([lambda: gym.make("DroneRad-v7"), lambda: gym.make("DroneRad-v7", tier="cluttered"),
+                         lambda: gym.make("DroneRad-v7", tier="weak", noise="none")])
     expert = ILQRExpert(tiers)
     action, _ = expert.predict(tiers.reset())
     assert action.shape == (3, 2)

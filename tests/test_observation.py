@@ -33,7 +33,7 @@ def test_the_layout_names_bounds_and_sizes_every_feature(slots):
 
 def flown_env(**keywords):
     """An env flown a few seconds with random actions (a reading and a posterior to decode)."""
-    env = gym.make("DroneRad-v6", **keywords)
+    env = gym.make("DroneRad-v7", **keywords)
     obs, info = env.reset(seed=3)
     rng = np.random.default_rng(0)
     frames = [(obs, info, env.unwrapped.state)]
@@ -105,7 +105,7 @@ def test_decode_keeps_batch_axes():
 
 def test_slots_hold_the_nearest_obstacles_whatever_max_obstacles():
     # 8 obstacles in the scene, 4 slots: 49 features, holding the 4 nearest
-    env = gym.make("DroneRad-v6", tier="cluttered", min_obstacles=8, observed_obstacles=4)
+    env = gym.make("DroneRad-v7", tier="cluttered", min_obstacles=8, observed_obstacles=4)
     assert env.observation_space.shape == (49,)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (49,)
@@ -121,18 +121,18 @@ def test_slots_hold_the_nearest_obstacles_whatever_max_obstacles():
 
 
 def test_empty_slots_are_zero_and_no_slots_at_all():
-    env = gym.make("DroneRad-v6", max_obstacles=0, observed_obstacles=6)
+    env = gym.make("DroneRad-v7", max_obstacles=0, observed_obstacles=6)
     obs, _ = env.reset(seed=0)
     layout = env.unwrapped.layout
     assert obs.shape == (23 + 36 + 2,)
     np.testing.assert_array_equal(obs[OBSTACLES_START : layout.time_start], 0.0)
-    env = gym.make("DroneRad-v6", observed_obstacles=0)
+    env = gym.make("DroneRad-v7", observed_obstacles=0)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (25,) and env.unwrapped.layout.decode(obs).obstacles.shape == (0, 4)
 
 
 def test_features_are_clipped_to_their_bounds():
-    env = gym.make("DroneRad-v6", scenario="paper_obstacle", noise="none")
+    env = gym.make("DroneRad-v7", scenario="paper_obstacle", noise="none")
     env.reset(seed=0)
     layout = env.unwrapped.layout
     for _ in range(300):  # full thrust sideways: it flies far out, fast
@@ -153,7 +153,7 @@ def test_check_passes_the_envs_own_observations_as_a_batch():
 
 
 def test_check_refuses_a_normalized_observation_and_says_why():
-    env = NormalizeObservation(gym.make("DroneRad-v6"))
+    env = NormalizeObservation(gym.make("DroneRad-v7"))
     layout = env.unwrapped.layout
     obs, _ = env.reset(seed=0)
     for _ in range(5):
@@ -173,7 +173,7 @@ def test_check_refuses_a_normalized_observation_and_says_why():
     (lambda o: np.where(np.arange(49) == 9, 3.0, o), "outside their bounds"),
 ])
 def test_check_refuses_short_nan_and_foreign_observations(change, match):
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     obs, _ = env.reset(seed=0)
     layout = env.unwrapped.layout
     with pytest.raises(ValueError, match=match):
@@ -184,7 +184,7 @@ def test_check_refuses_short_nan_and_foreign_observations(change, match):
 
 @pytest.mark.parametrize("observation", [np.float64(1.0), np.zeros(48), np.zeros((2, 50))], ids=lambda o: str(np.shape(o)))
 def test_decode_refuses_a_wrong_shape_by_name(observation):
-    layout = gym.make("DroneRad-v6").unwrapped.layout
+    layout = gym.make("DroneRad-v7").unwrapped.layout
     with pytest.raises(ValueError, match=r"observations must have 49 features, got shape"):
         layout.decode(observation)
 
@@ -197,7 +197,7 @@ def test_a_dense_shield_and_a_large_obstacle_are_observed_as_they_are():
     arena = Arena(x_min=-15.0, x_max=15.0, ceiling=28.0)
     scenario = Scenario(source=(13.0, 26.0), start=(-13.0, 1.0), arena=arena,
                         obstacles=((0.0, 13.0, 11.0, 0.0), (-13.0, 20.0, 0.5, 120.0), (13.0, 5.0, 0.5, 1.0e5)))
-    env = gym.make("DroneRad-v6", scenario=scenario, observed_obstacles=3)
+    env = gym.make("DroneRad-v7", scenario=scenario, observed_obstacles=3)
     obs, _ = env.reset(seed=0)
     d = env.unwrapped.layout.decode(obs)
     assert env.observation_space.contains(obs)

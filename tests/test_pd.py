@@ -81,10 +81,10 @@ def test_the_hold_radius_is_the_closed_loops_own():
 
 def test_the_pd_expert_refuses_a_hold_its_law_cannot_survive():
     """A 0.3 s hold flung 19 of 20 PD drones out of an empty arena; the iLQR experts refuse it too."""
-    env = gym.make("DroneRad-v6", control_period=0.3, measurement_interval=1.2)
+    env = gym.make("DroneRad-v7", control_period=0.3, measurement_interval=1.2)
     with pytest.raises(ValueError, match=r"unstable under the env's 0.3 s hold .* hold at most 0.216 s"):
         PDExpert(env)
-    PDExpert(gym.make("DroneRad-v6", control_period=0.2, measurement_interval=1.0))  # within the hold
+    PDExpert(gym.make("DroneRad-v7", control_period=0.2, measurement_interval=1.0))  # within the hold
 
 
 def test_the_pd_law_clips_its_thrust_to_the_range_the_action_gives():

@@ -10,7 +10,7 @@ from helpers import ROOT
 
 def test_the_shipped_protocol_is_the_benchmark():
     protocol = load_protocol()
-    assert protocol.env_id == "DroneRad-v6" and protocol.first_seed == 1_000_000
+    assert protocol.env_id == "DroneRad-v7" and protocol.first_seed == 1_000_000
     assert protocol.policies == ("PD", "iLQR", "Info", "PPO", "Oracle") and protocol.reference == "Oracle"
     counts = {name: c.episodes for name, c in protocol.conditions.items()}
     assert all(counts[name] >= 200 for name in ("default", "weak", "shielded", "cluttered"))
@@ -40,8 +40,8 @@ def _shipped_text() -> str:
     (lambda t: t.replace("first_seed: 1000000", "first_seed: -1"), r"first_seed"),
     (lambda t: t.replace("policies: [PD, iLQR, Info, PPO, Oracle]", "policies: [PD, LQR]"), r"policies.*'LQR'"),
     (lambda t: t.replace("chunk_size: 64", "chunk_sise: 64"), r"chunk_sise"),
-    (lambda t: t.replace("env_id: DroneRad-v6", "env_id: DroneRad-v0"), r"env_id.*DroneRad-v0"),
-    (lambda t: t.replace("env_id: DroneRad-v6", "env_id: CartPole-v1"), r"env_id: must be one of DroneRad's ids.*CartPole-v1"),
+    (lambda t: t.replace("env_id: DroneRad-v7", "env_id: DroneRad-v0"), r"env_id.*DroneRad-v0"),
+    (lambda t: t.replace("env_id: DroneRad-v7", "env_id: CartPole-v1"), r"env_id: must be one of DroneRad's ids.*CartPole-v1"),
     (lambda t: t.replace("told_the_source: true", "told_the_source: yes please"), r"told_the_source"),
     (lambda t: t.replace("ranking: [default, weak, shielded, cluttered]", "ranking: [default, hard]"), r"ranking"),
 ])

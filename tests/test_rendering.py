@@ -8,14 +8,14 @@ from drone_rad_env import DroneRadEnv, DroneRadVectorEnv
 
 
 def test_rgb_array_frames():
-    env = gym.make("DroneRad-v6", render_mode="rgb_array", attenuation=True)
+    env = gym.make("DroneRad-v7", render_mode="rgb_array", attenuation=True)
     env.reset(seed=1)
     first = env.render()
     assert first.dtype == np.uint8 and first.shape == (480, 640, 3)
     for _ in range(10):
         env.step(np.array([0.2, 0.05], dtype=np.float32))
     assert not np.array_equal(env.render(), first)  # the drone moved, a reading arrived
-    envs = gym.make_vec("DroneRad-v6", num_envs=2, render_mode="rgb_array")
+    envs = gym.make_vec("DroneRad-v7", num_envs=2, render_mode="rgb_array")
     envs.reset(seed=0)
     frames = envs.render()
     assert len(frames) == 2 and all(f.shape == (480, 640, 3) for f in frames)

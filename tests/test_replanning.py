@@ -23,7 +23,7 @@ EXPERTS = {
 
 @pytest.mark.parametrize("name", list(EXPERTS))
 def test_experts_capture_the_source_on_paper_open_without_noise(name):
-    env = gym.make("DroneRad-v6", scenario="paper_open", noise="none")
+    env = gym.make("DroneRad-v7", scenario="paper_open", noise="none")
     info, steps = fly(env, EXPERTS[name](env))
     assert info["is_success"], f"{name}: {info['cause']} after {steps} steps"
     assert info["cause"] == "capture"
@@ -32,11 +32,11 @@ def test_experts_capture_the_source_on_paper_open_without_noise(name):
 
 
 def test_an_expert_held_off_a_loose_estimate_by_an_obstacle_sweeps_on():
-    # DroneRad-v6, tier weak, seed 1,000,049 (a scene of the benchmark): from 9 s on the estimate,
+    # DroneRad-v7, tier weak, seed 1,000,049 (a scene of the benchmark): from 9 s on the estimate,
     # (2.65, 3.61), lies inside an obstacle's safety disc and its 90 % radius stays near 3 m; the
     # iLQR expert hovered at the disc's edge, reading the same point, until the time limit. Held
     # there with a loose posterior, it now sweeps on and captures (in 7.7 s).
-    env = gym.make("DroneRad-v6", tier="weak")
+    env = gym.make("DroneRad-v7", tier="weak")
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=1_000_049)
     for step in range(env.spec.max_episode_steps):
@@ -49,12 +49,12 @@ def test_an_expert_held_off_a_loose_estimate_by_an_obstacle_sweeps_on():
 
 def test_an_estimate_where_a_faint_reading_was_taken_already_is_no_lead():
     # A weak source's broad posterior puts its maximum on the prior's edge and moves it from corner
-    # to corner as readings come in (DroneRad-v6, tier weak, seeds 1,000,017 and 1,000,105 of the
+    # to corner as readings come in (DroneRad-v7, tier weak, seeds 1,000,017 and 1,000,105 of the
     # benchmark: the iLQR expert timed out flying between corners it had read already). An
     # estimate within half a sweep step of a faint reading taken before is no lead: the expert
     # sweeps on toward the point farthest from its readings. Where the reading there was not
     # faint, or the estimate is reliable, the estimate stays the goal.
-    env = gym.make("DroneRad-v6", tier="weak")
+    env = gym.make("DroneRad-v7", tier="weak")
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=3)
     frame = expert.view.frame(obs)
@@ -83,8 +83,8 @@ def test_an_estimate_where_a_faint_reading_was_taken_already_is_no_lead():
 def test_experts_act_the_same_in_the_scalar_and_the_vector_env(name):
     seed, n, steps = 7, 3, 40
     make = EXPERTS[name]
-    vec_env = gym.make_vec("DroneRad-v6", num_envs=n)
-    scalar_envs = [gym.make("DroneRad-v6") for _ in range(n)]
+    vec_env = gym.make_vec("DroneRad-v7", num_envs=n)
+    scalar_envs = [gym.make("DroneRad-v7") for _ in range(n)]
     vec_expert, scalar_experts = make(vec_env), [make(env) for env in scalar_envs]
     vec_obs, _ = vec_env.reset(seed=seed)
     scalar_obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(scalar_envs)]
@@ -109,7 +109,7 @@ def test_predict_twice_on_one_observation_acts_the_same_and_flies_the_same(make)
     # a second call on one step (to render it, to log it) must not advance the plan or set the goal again
     # (it did: the expert counted calls, not steps, and a second call at a reading replanned as if the
     # readings had come twice)
-    env_once, env_twice = gym.make_vec("DroneRad-v6", num_envs=2), gym.make_vec("DroneRad-v6", num_envs=2)
+    env_once, env_twice = gym.make_vec("DroneRad-v7", num_envs=2), gym.make_vec("DroneRad-v7", num_envs=2)
     once, twice = make(env_once), make(env_twice)
     obs_once, _ = env_once.reset(seed=3)
     obs_twice, _ = env_twice.reset(seed=3)
@@ -128,7 +128,7 @@ def test_predict_twice_on_one_observation_acts_the_same_and_flies_the_same(make)
 def test_an_expert_stepped_past_the_time_limit_flies_on_as_before_it():
     # a scalar env steps on past its limit, where every observation's time left is 0: each is a new step
     # (not a repeat of the last), so the expert flies on as if the limit were farther
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     time_left = env.unwrapped.layout.time_start
     past, within = ILQRExpert(env), ILQRExpert(env)
     obs, _ = env.reset(seed=2)
@@ -151,7 +151,7 @@ def test_stop_criterion_is_reported_during_the_approach_on_paper_open():
     With the default 0.5 m capture radius the episode ends by capture before this stricter test
     holds, so the approach is continued with a 0.1 m capture radius.
     """
-    env = gym.make("DroneRad-v6", scenario="paper_open", noise="none", capture_radius=0.1)
+    env = gym.make("DroneRad-v7", scenario="paper_open", noise="none", capture_radius=0.1)
     expert = PDExpert(env)
     obs, info = env.reset(seed=0)
     met = []
@@ -175,7 +175,7 @@ def test_stop_criterion_is_reported_during_the_approach_on_paper_open():
 
 
 def test_experts_refuse_observations_that_are_not_the_environments_own():
-    env = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v6"))
+    env = gym.wrappers.NormalizeObservation(gym.make("DroneRad-v7"))
     expert = ILQRExpert(env)
     obs, _ = env.reset(seed=0)
     for _ in range(3):
@@ -185,9 +185,9 @@ def test_experts_refuse_observations_that_are_not_the_environments_own():
 
 
 def test_experts_refuse_observations_that_are_not_real_numbers_or_not_flat():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     obs, _ = env.reset(seed=0)
-    belief_map = gym.make("DroneRad-v6", observation="belief_map")
+    belief_map = gym.make("DroneRad-v7", observation="belief_map")
     observation, _ = belief_map.reset(seed=0)
     for make in (PDExpert, ILQRExpert, InfoExpert):
         expert = make(env)
@@ -200,7 +200,7 @@ def test_experts_refuse_observations_that_are_not_real_numbers_or_not_flat():
 
 
 def test_bad_arguments_raise_value_errors_that_name_them():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     for name in ("epsilon", "delta", "exploration_step", "wall_margin", "obstacle_margin"):
         with pytest.raises(ValueError, match=name):
             PDExpert(env, **{name: -1.0})
@@ -244,7 +244,7 @@ def test_safe_goal_keeps_goals_inside_the_margins_and_outside_every_safety_disc(
     """Random goals, many inside an obstacle's safety disc or past the walls (an empty slot
     beside it): a goal clear of the disc is the goal clipped to the wall margins; one inside it
     lands on the disc's edge, on the ray from the centre through the clipped goal."""
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     env.reset(seed=0)
     expert = PDExpert(env)
     rng = np.random.default_rng(7)
@@ -274,7 +274,7 @@ def test_safe_goal_keeps_goals_inside_the_margins_and_outside_every_safety_disc(
 
 
 def test_safe_goal_refuses_goals_bounds_and_obstacles_that_do_not_match():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     env.reset(seed=0)
     expert = PDExpert(env)
     bounds, none = np.array([[-5.0, 10.0, 0.0, 10.0]]), np.zeros((1, 0, 4))

@@ -34,7 +34,7 @@ def test_one_iteration_writes_a_run_folder_that_records_what_ran(rllib_run):
 
 def test_the_rllib_agent_flies_through_the_action_layer_in_any_tier(rllib_run):
     for keywords in ({}, {"tier": "cluttered"}):
-        env = gym.make_vec("DroneRad-v6", num_envs=3, vectorization_mode="vector_entry_point", **keywords)
+        env = gym.make_vec("DroneRad-v7", num_envs=3, vectorization_mode="vector_entry_point", **keywords)
         obs, _ = env.reset(seed=2)
         agent = PPOAgent.load(env, rllib_run)
         action, _ = agent.predict(obs)
@@ -58,19 +58,19 @@ def test_a_run_folder_without_its_module_is_refused(rllib_run, tmp_path):
     shutil.copytree(rllib_run, run)
     shutil.rmtree(run / "rllib_module")
     with pytest.raises(ValueError, match="rllib_module"):
-        PPOAgent.load(gym.make("DroneRad-v6"), run)
+        PPOAgent.load(gym.make("DroneRad-v7"), run)
     (run / "rllib_module").mkdir()
     with pytest.raises(ValueError, match="RLModule"):
-        PPOAgent.load(gym.make("DroneRad-v6"), run)
+        PPOAgent.load(gym.make("DroneRad-v7"), run)
 
 
 def test_bad_rllib_hyperparameters_are_named(tmp_path):
     path = tmp_path / "h.yml"
-    path.write_text(yaml.safe_dump({"DroneRad-v6": {"n_timesteps": 10}}))
+    path.write_text(yaml.safe_dump({"DroneRad-v7": {"n_timesteps": 10}}))
     with pytest.raises(ValueError, match="lack"):
         load_rllib_hyperparams(path=path)
     good = yaml.safe_load(RLLIB_HYPERPARAMS.read_text())
-    good["DroneRad-v6"]["env_kwargs"] = {"tier": "nonsense"}
+    good["DroneRad-v7"]["env_kwargs"] = {"tier": "nonsense"}
     path.write_text(yaml.safe_dump(good))
     with pytest.raises(ValueError, match="tier"):
         load_rllib_hyperparams(path=path)

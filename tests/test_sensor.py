@@ -105,7 +105,7 @@ def fly(env, steps, seed=0, climb=0.0):
 
 @pytest.mark.parametrize("interval, period", [(1.0, 0.1), (0.5, 0.1), (0.6, 0.2)])
 def test_a_reading_arrives_every_measurement_interval(interval, period):
-    env = gym.make("DroneRad-v6", scenario=SCENE, measurement_interval=interval, control_period=period)
+    env = gym.make("DroneRad-v7", scenario=SCENE, measurement_interval=interval, control_period=period)
     spm = round(interval / period)
     _, infos = fly(env, 4 * spm + 1)
     arrived = [info["new_reading"] for info in infos]
@@ -116,7 +116,7 @@ def test_a_reading_arrives_every_measurement_interval(interval, period):
 
 
 def test_the_first_reading_is_taken_at_rest_at_the_start():
-    env = gym.make("DroneRad-v6", scenario=SCENE, noise="none")
+    env = gym.make("DroneRad-v7", scenario=SCENE, noise="none")
     _, info = env.reset(seed=0)
     sim = env.unwrapped._sim
     assert sim.counts[0] == 1 and info["new_reading"]
@@ -134,7 +134,7 @@ def test_the_first_reading_is_taken_at_rest_at_the_start():
 
 @pytest.mark.parametrize("noise", ["none", "poisson"])
 def test_path_rows_are_the_path_the_drone_flew(noise):
-    env = gym.make("DroneRad-v6", scenario=SCENE, noise=noise)
+    env = gym.make("DroneRad-v7", scenario=SCENE, noise=noise)
     flown, infos = fly(env, 30)
     sim = env.unwrapped._sim
     assert sim.counts[0] == 4

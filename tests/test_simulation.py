@@ -45,14 +45,14 @@ def test_is_success_is_the_capture_cause_by_its_named_code():
 
 
 def test_actions_are_clipped_and_zero_is_hover():
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     env.reset(seed=0)
     params = env.unwrapped.config.params
     np.testing.assert_allclose(env.unwrapped.action_to_control(np.zeros(2)), [params.hover_thrust, 0.0])
     np.testing.assert_allclose(env.unwrapped.action_to_control(np.array([5.0, -5.0])), env.unwrapped.action_to_control(np.array([1.0, -1.0])))
     control = np.array([7.0, 0.02])
     np.testing.assert_allclose(env.unwrapped.action_to_control(env.unwrapped.control_to_action(control)), control)
-    reference = gym.make("DroneRad-v6")
+    reference = gym.make("DroneRad-v7")
     reference.reset(seed=0)
     assert data_equivalence(env.step(np.array([3.0, -2.0])), reference.step(np.array([1.0, -1.0])), exact=True)
 
@@ -60,7 +60,7 @@ def test_actions_are_clipped_and_zero_is_hover():
 @pytest.mark.parametrize("value, match", [([np.nan, 0.0], "must be finite"), ([1.0], r"must have shape \[\.\.\., 2\]"),
                                           (3.0, r"must have shape \[\.\.\., 2\]"), (["a", "b"], "must be real numbers")])
 def test_the_action_maps_refuse_what_is_not_pairs_of_finite_numbers(value, match):
-    env = gym.make("DroneRad-v6").unwrapped
+    env = gym.make("DroneRad-v7").unwrapped
     for method, name in ((env.control_to_action, "control"), (env.action_to_control, "action")):
         with pytest.raises(ValueError, match=f"{name} {match}"):
             method(value)

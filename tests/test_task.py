@@ -70,14 +70,14 @@ def test_the_env_counts_a_collision_between_two_steps():
 
     scene = Scenario(name="thin", arena=Arena(), source=(8.0, 8.0), strength=1.0e4, background=30.0,
                      obstacles=(Obstacle((2.0, 5.0), 0.2),), start=(0.8, 5.0, 0.0, 9.0, 0.0, 0.0))
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     env.reset(seed=0, options={"scenario": scene})
     hover = np.zeros(2, dtype=np.float32)
     _, _, terminated, _, info = env.step(hover)  # 0.9 m in 0.1 s: from x = 0.8 to 1.7, short of the disc (1.8-2.2)
     assert not terminated
     _, _, terminated, _, info = env.step(hover)  # to about 2.6: past it, the step's path through it
     assert terminated and info["cause"] == "collision"
-    vector = gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="vector_entry_point")
+    vector = gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point")
     vector.reset(seed=0, options={"scenario": scene})
     for _ in range(2):
         _, _, terminated, _, info = vector.step(np.zeros((2, 2), dtype=np.float32))
@@ -102,7 +102,7 @@ def test_a_step_that_overflows_the_floats_leaves_the_arena_with_nothing_non_fini
     """Floats overflowing in a step (extreme parameters; a start of extreme speed is refused when
     the scenario is given) end the episode as leaving the arena, the drone held where the step began: no NaN in the observation, the
     reward or the info."""
-    env = gym.make("DroneRad-v6", **make)
+    env = gym.make("DroneRad-v7", **make)
     obs, info = env.reset(seed=0, options={"scenario": Scenario(source=(5.0, 5.0), start=start)})
     for _ in range(3):
         obs, reward, terminated, truncated, info = env.step(np.array(action, dtype=np.float32))
@@ -170,7 +170,7 @@ def check_terms(info, reward):
 
 def test_reward_terms_sum_to_the_reward_in_the_env():
     weights = {"progress": 1.5, "time": 0.02, "control": 0.2, "capture": 5.0, "crash": 8.0}
-    env = gym.make("DroneRad-v6", reward_weights=weights)
+    env = gym.make("DroneRad-v7", reward_weights=weights)
     rng = np.random.default_rng(0)
     _, info = env.reset(seed=1)
     np.testing.assert_array_equal(info["reward_terms"], np.zeros(6))  # nothing earned at reset
@@ -199,7 +199,7 @@ def test_the_information_term_pays_for_the_entropy_a_reading_removes():
     to ``w (H_0 - H_end)``."""
     from baselines import ILQRExpert
 
-    env = gym.make("DroneRad-v6", reward_weights={"information": 0.7})
+    env = gym.make("DroneRad-v7", reward_weights={"information": 0.7})
     expert = ILQRExpert(env)
     obs, info = env.reset(seed=3)
     entropy = max(float(env.unwrapped.posterior().estimate.entropy[0]), ENTROPY_FLOOR)
@@ -220,7 +220,7 @@ def test_the_information_term_pays_for_the_entropy_a_reading_removes():
 
 
 def test_capture_earns_the_bonus_in_the_env():
-    env = gym.make("DroneRad-v6", scenario=Scenario(source=(5.0, 5.0), start=(5.0, 5.3)), noise="none")
+    env = gym.make("DroneRad-v7", scenario=Scenario(source=(5.0, 5.0), start=(5.0, 5.3)), noise="none")
     env.reset(seed=0)
     _, reward, terminated, _, info = env.step(np.zeros(2, dtype=np.float32))
     assert terminated and info["cause"] == "capture"
@@ -228,7 +228,7 @@ def test_capture_earns_the_bonus_in_the_env():
 
 
 def test_vector_env_rewards_are_the_sums_of_their_terms():
-    envs = gym.make_vec("DroneRad-v6", num_envs=4, scenario=Scenario(source=(8.0, 8.0), start=(1.0, 6.2), obstacles=(Obstacle((1.0, 5.0), 0.5),)))
+    envs = gym.make_vec("DroneRad-v7", num_envs=4, scenario=Scenario(source=(8.0, 8.0), start=(1.0, 6.2), obstacles=(Obstacle((1.0, 5.0), 0.5),)))
     envs.reset(seed=0)
     for _ in range(30):
         _, reward, terminated, truncated, info = envs.step(np.tile([[-1.0, 0.0]], (4, 1)))

@@ -10,7 +10,7 @@ from drone_rad_env.interface import EnvView
 
 
 def test_told_the_source_puts_the_truth_in_the_belief():
-    env = TellTheSource(gym.make_vec("DroneRad-v6", num_envs=3, vectorization_mode="vector_entry_point", tier="weak"))
+    env = TellTheSource(gym.make_vec("DroneRad-v7", num_envs=3, vectorization_mode="vector_entry_point", tier="weak"))
     layout = env.unwrapped.layout
     obs, _ = env.reset(seed=11)
     for _ in range(7):
@@ -26,7 +26,7 @@ def test_told_the_source_puts_the_truth_in_the_belief():
 
 
 def test_told_the_source_the_belief_image_is_the_truths_cell_alone():
-    env = TellTheSource(gym.make_vec("DroneRad-v6", num_envs=2, observation="belief_map", vectorization_mode="vector_entry_point"))
+    env = TellTheSource(gym.make_vec("DroneRad-v7", num_envs=2, observation="belief_map", vectorization_mode="vector_entry_point"))
     obs, _ = env.reset(seed=3)
     nx, ny = env.unwrapped.config.belief.grid
     image = obs["belief"].reshape(2, ny, nx)  # flat, row by row
@@ -52,8 +52,8 @@ def test_told_the_source_is_the_oracles_time_for_the_ilqr_expert():
 def test_told_from_a_reading_on_keeps_the_belief_before_it():
     """``from_reading=3``: the first two readings' observations are the env's own, bit for bit; from
     the third reading on the belief features are the truth's."""
-    own = gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="vector_entry_point")
-    told = TellTheSource(gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="vector_entry_point"), from_reading=3)
+    own = gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point")
+    told = TellTheSource(gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point"), from_reading=3)
     radius = told.unwrapped.layout.index("credible_radius")
     (a, _), (b, _) = own.reset(seed=5), told.reset(seed=5)
     action = np.tile([0.1, 0.0], (2, 1))
@@ -71,4 +71,4 @@ def test_told_from_a_reading_on_keeps_the_belief_before_it():
     np.testing.assert_array_equal(a[0], b[0])
     assert b[1, radius] == 0 and a[1, radius] > 0
     with pytest.raises(ValueError, match="from_reading must be an integer >= 1"):
-        TellTheSource(gym.make_vec("DroneRad-v6", num_envs=1, vectorization_mode="vector_entry_point"), from_reading=0)
+        TellTheSource(gym.make_vec("DroneRad-v7", num_envs=1, vectorization_mode="vector_entry_point"), from_reading=0)

@@ -22,7 +22,7 @@ def test_short_training_run_records_what_ran_and_reloads(short_run):
     assert record["eval"]["every_timesteps"] <= 512  # scaled to the budget: evaluations happened
     assert len(record["eval_success_rate"]) >= 2
     assert 0.0 <= record["final_success_rate"] <= 1.0  # the saved model's, after the last update
-    env = Monitor(gym.make("DroneRad-v6"))
+    env = Monitor(gym.make("DroneRad-v7"))
     agent = PPOAgent.load(env, short_run)
     obs, _ = env.reset(seed=0)
     action, _ = agent.predict(obs)
@@ -57,10 +57,10 @@ def test_hyperparameters_with_an_unknown_guidance_setting_are_refused_naming_it(
 
     config = training.load_hyperparams()
     path = tmp_path / "ppo.yml"
-    path.write_text(yaml.safe_dump({"DroneRad-v6": dict(config, guidance={**config["guidance"], "max_acel": 5.0})}))
+    path.write_text(yaml.safe_dump({"DroneRad-v7": dict(config, guidance={**config["guidance"], "max_acel": 5.0})}))
     with pytest.raises(ValueError, match=r"unknown guidance settings \['max_acel'\]"):
         training.load_hyperparams(path=path)
-    path.write_text(yaml.safe_dump({"DroneRad-v6": dict(config, n_steps="many")}))
+    path.write_text(yaml.safe_dump({"DroneRad-v7": dict(config, n_steps="many")}))
     with pytest.raises(ValueError, match="hyperparameter n_steps must be a whole number"):
         training.load_hyperparams(path=path)
 
@@ -70,7 +70,7 @@ def test_hyperparameters_for_an_observation_the_training_cannot_read_are_refused
 
     config = training.load_hyperparams()
     path = tmp_path / "ppo.yml"
-    path.write_text(yaml.safe_dump({"DroneRad-v6": dict(config, env_kwargs={"observation": "belief_map"})}))
+    path.write_text(yaml.safe_dump({"DroneRad-v7": dict(config, env_kwargs={"observation": "belief_map"})}))
     with pytest.raises(ValueError, match="observation: features"):
         training.load_hyperparams(path=path)
 
@@ -86,7 +86,7 @@ def test_hyperparameters_that_are_not_finite_numbers_are_refused_naming_them(tmp
 
     config = training.load_hyperparams()
     path = tmp_path / "ppo.yml"
-    text = yaml.safe_dump({"DroneRad-v6": dict(config, **{key: "VALUE"})}).replace("'VALUE'", str(value).lower())
+    text = yaml.safe_dump({"DroneRad-v7": dict(config, **{key: "VALUE"})}).replace("'VALUE'", str(value).lower())
     path.write_text(text)
     with pytest.raises(ValueError, match=message):
         training.load_hyperparams(path=path)
@@ -127,7 +127,7 @@ def test_hyperparameters_out_of_their_range_are_refused_naming_them(tmp_path, ch
 
     config = training.load_hyperparams()
     path = tmp_path / "ppo.yml"
-    path.write_text(yaml.safe_dump({"DroneRad-v6": dict(config, **changes)}))
+    path.write_text(yaml.safe_dump({"DroneRad-v7": dict(config, **changes)}))
     with pytest.raises(ValueError, match=message):
         training.load_hyperparams(path=path)
 
@@ -161,7 +161,7 @@ def test_a_run_on_raw_observations_has_no_normaliser_and_loads(tmp_path):
     config["eval"] = {"every_timesteps": 100_000, "episodes": 2}
     training.train(config, tmp_path, seed=2, total_timesteps=512, progress_bar=False, verbose=0)
     assert not (tmp_path / "normalizer.npz").exists()
-    PPOAgent.load(gym.make("DroneRad-v6"), tmp_path)
+    PPOAgent.load(gym.make("DroneRad-v7"), tmp_path)
 
 
 def test_a_training_checkpoint_loads_with_its_own_statistics(short_run, tmp_path):
@@ -177,7 +177,7 @@ def test_a_training_checkpoint_loads_with_its_own_statistics(short_run, tmp_path
     checkpoints = sorted((short_run / "checkpoints").glob("model_*_steps.zip"))
     assert len(checkpoints) >= 2, checkpoints
     first = checkpoints[0]
-    env = gym.make("DroneRad-v6")
+    env = gym.make("DroneRad-v7")
     agent = PPOAgent.load(env, first)
     size = len(agent.features)
     own = Normalizer.load(first.with_name(first.name.replace("model_", "model_normalizer_").replace(".zip", ".npz")), size)
@@ -210,7 +210,7 @@ def test_a_file_keyed_by_other_things_than_env_ids_is_named_not_a_type_error(tmp
 
     path = tmp_path / "ppo.yml"
     path.write_text("1: {}\nfoo: {}\n")
-    with pytest.raises(ValueError, match=r"has no hyperparameters for 'DroneRad-v6'; it has \['1', 'foo'\]"):
+    with pytest.raises(ValueError, match=r"has no hyperparameters for 'DroneRad-v7'; it has \['1', 'foo'\]"):
         training.load_hyperparams(path=path)
 
 

@@ -15,7 +15,7 @@ def test_adapter_agrees_with_dummy_vec_env_over_scalar_envs():
     groups, seed = [(2, {}), (3, {"tier": "weak"})], 21
     ours = make_vec_env(groups, seed=seed)
     keywords = [{}] * 2 + [{"tier": "weak"}] * 3
-    reference = DummyVecEnv([lambda kw=kw: gym.make("DroneRad-v6", **kw) for kw in keywords])
+    reference = DummyVecEnv([lambda kw=kw: gym.make("DroneRad-v7", **kw) for kw in keywords])
     reference.seed(seed)
     np.testing.assert_array_equal(ours.reset(), reference.reset())
     _assert_infos_equal(ours.reset_infos, reference.reset_infos)
@@ -51,7 +51,7 @@ def test_adapter_stacks_dict_observations_honours_set_options_and_tiles_its_fram
     """``observation="belief_map"`` (a ``Dict`` for ``MultiInputPolicy``), options for the next
     reset, and ``render()``: as DummyVecEnv over the scalar envs."""
     ours = make_vec_env(2, seed=3, observation="belief_map", render_mode="rgb_array")
-    reference = DummyVecEnv([lambda: gym.make("DroneRad-v6", observation="belief_map", render_mode="rgb_array")] * 2)
+    reference = DummyVecEnv([lambda: gym.make("DroneRad-v7", observation="belief_map", render_mode="rgb_array")] * 2)
     for venv in (ours, reference):
         venv.seed(3)
         venv.set_options({"scenario": "paper_obstacle"})
@@ -140,7 +140,7 @@ def test_an_interval_step_is_a_measurement_interval_flown_by_the_goal_layer():
     settings = GuidanceSettings(layer="goal")
     venv = make_vec_env([(3, {}), (2, {"tier": "weak"})], seed=8, goals=settings)
     assert isinstance(venv, IntervalVecEnv) and venv.steps_per_interval == 10
-    hand = gym.make_vec("DroneRad-v6", num_envs=3, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
+    hand = gym.make_vec("DroneRad-v7", num_envs=3, vectorization_mode="vector_entry_point", autoreset_mode="disabled")
     layer = GoalLayer(hand, settings)
     obs = venv.reset()
     hand_obs, _ = hand.reset(seed=8)
@@ -184,7 +184,7 @@ def test_the_interval_vec_env_refuses_the_belief_map_observation_by_name():
 
 
 def test_the_interval_vec_env_needs_envs_that_do_not_reset_themselves():
-    env = gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="same_step")
+    env = gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode="same_step")
     with pytest.raises(ValueError, match="DISABLED"):
         IntervalVecEnv([env], GuidanceSettings(layer="goal"))
 

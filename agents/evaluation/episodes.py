@@ -35,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 from numba import njit
 
-import drone_rad_env  # noqa: F401  (registers DroneRad-v6)
+import drone_rad_env  # noqa: F401  (registers DroneRad-v7)
 from agents.evaluation.policies import PolicyFactory, build_policy, resolve_policy
 from agents.evaluation.protocol import Condition, Protocol, load_protocol
 from agents.evaluation.told import TellTheSource
@@ -67,7 +67,7 @@ class Chunk:
     policy: str
     first_seed: int
     count: int
-    env_id: str = "DroneRad-v6"
+    env_id: str = "DroneRad-v7"
     told: bool = False
     checkpoint: str | None = None
 
@@ -293,7 +293,7 @@ def run_episodes(
     episodes: int | None = None,
     first_seed: int = 1_000_000,
     factory: PolicyFactory | None = None,
-    env_id: str = "DroneRad-v6",
+    env_id: str = "DroneRad-v7",
     chunk_size: int = 64,
     told: bool = False,
     checkpoint: str | None = None,

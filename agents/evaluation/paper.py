@@ -1,7 +1,7 @@
-"""The paper's figures 1-5, flown in ``DroneRad-v6`` by the PD and iLQR experts (``drone-rad paper``).
+"""The paper's figures 1-5, flown in ``DroneRad-v7`` by the PD and iLQR experts (``drone-rad paper``).
 
 Every run is one episode of the suite's episode loop (:func:`~agents.evaluation.episodes.run_chunk`)
-in ``DroneRad-v6`` with ``scenario=...`` and ``noise="none"`` (the paper's noiseless sensor),
+in ``DroneRad-v7`` with ``scenario=...`` and ``noise="none"`` (the paper's noiseless sensor),
 seed 0, flown by an expert until the episode ends. The drone starts at rest at (0, 0), the
 source is at (5, 5); ``paper_obstacle`` adds the non-attenuating obstacle of radius 0.5 m at
 (1, 5) of section 5.2.2.

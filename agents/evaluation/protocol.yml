@@ -1,6 +1,6 @@
 # The DroneRad benchmark protocol: what `drone-rad compare` runs, as data.
 #
-# Every condition is a set of DroneRad-v6 keywords (the fields of drone_rad_env.DroneRadConfig)
+# Every condition is a set of DroneRad-v7 keywords (the fields of drone_rad_env.DroneRadConfig)
 # and a number of episodes. Episode i of a condition is the scene the environment draws from
 # seed `first_seed + i`, the same for every policy, so that two policies are compared on the
 # same scenes (paired). The seeds are the same in every condition too, and the generator draws a
@@ -18,7 +18,7 @@
 # Load it with agents.evaluation.load_protocol(); `drone-rad compare --protocol FILE` runs
 # another file of this form.
 
-env_id: DroneRad-v6
+env_id: DroneRad-v7
 
 # Training draws its scenes from seeds below 200000; the benchmark's are far from them.
 first_seed: 1000000
@@ -62,7 +62,7 @@ conditions:
     env: {noise: none}
     episodes: 100
   default:
-    description: the DroneRad-v6 defaults, 0-4 obstacles, sources of 5e3-5e4 cps m^2, Poisson counts
+    description: the DroneRad-v7 defaults, 0-4 obstacles, sources of 5e3-5e4 cps m^2, Poisson counts
     env: {}
     episodes: 200
   attenuating:

@@ -45,7 +45,7 @@ class TellTheSource(VectorObservationWrapper):
 
     Example:
         >>> import gymnasium as gym, drone_rad_env
-        >>> envs = TellTheSource(gym.make_vec("DroneRad-v6", num_envs=2, vectorization_mode="vector_entry_point"))
+        >>> envs = TellTheSource(gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point"))
         >>> obs, _ = envs.reset(seed=0)
         >>> float(obs[0, envs.unwrapped.layout.index("credible_radius")])
         0.0

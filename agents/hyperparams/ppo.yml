@@ -1,7 +1,7 @@
 # Agent hyperparameters, keyed by environment id (the layout of rl-baselines3-zoo's ppo.yml).
-# `drone-rad train` reads the entry of its --env (default DroneRad-v6); every run copies the
+# `drone-rad train` reads the entry of its --env (default DroneRad-v7); every run copies the
 # entry it used, with what ran, into its run folder's config.yml.
-DroneRad-v6:
+DroneRad-v7:
   algorithm: PPO
   observation: all         # every feature, the belief's among them
   n_timesteps: 360000      # decisions: one per measurement interval (10 control steps), 3.6M control steps; Info's
@@ -11,7 +11,7 @@ DroneRad-v6:
   env_kwargs:              # every group's keywords: the reward is the time to capture alone (held-out default
                            # scenes: 2.09x the oracle; with the progress term 2.12x)
     reward_weights: {progress: 0.0}
-  mixture:                 # the training scenes: shares of the sub-environments, DroneRad-v6 keywords
+  mixture:                 # the training scenes: shares of the sub-environments, DroneRad-v7 keywords
     - {share: 0.35, keywords: {}}                        # default: 0-4 obstacles, 5e3-5e4 cps m^2
     - {share: 0.15, keywords: {attenuation: [0.0, 2.0]}} # obstacles of mu 0-2 /m
     - {share: 0.2, keywords: {tier: weak}}

@@ -3,7 +3,7 @@
 # has to learn its own belief from the readings, as RAD-A2C does; the same task, mixture, action
 # layer and wall-clock budget (15 min on 2 cores) as ppo.yml's agent. Not the shipped checkpoint:
 #   drone-rad train --config agents/hyperparams/ppo_lstm.yml --output runs/ppo_lstm
-DroneRad-v6:
+DroneRad-v7:
   algorithm: RecurrentPPO
   observation: belief_free
   n_timesteps: 1500000     # what 15 minutes train here (about a third of the PPO agent's steps)

@@ -1,7 +1,7 @@
 # RLlib PPO hyperparameters, keyed by environment id (`drone-rad train --engine rllib`).
 # The same task and action layer as ppo.yml's agent, on the default condition only (each env
 # runner steps one batched env; a mixture would need one vector env per condition and runner).
-DroneRad-v6:
+DroneRad-v7:
   algorithm: RLlibPPO
   observation: all
   n_timesteps: 1000000
