@@ -537,31 +537,6 @@ def _against_disc(x0, x1, y0, y1, cx, cy, radius):
     return 1 if far_x * far_x + far_y * far_y <= radius * radius else 2
 
 
-@njit(cache=True)
-def _cell_share(x0, x1, y0, y1, params, discs, candidates, n_candidates, crossing):
-    """:func:`prior_share` of one cell, testing only the ``n_candidates`` discs (rows of
-    ``discs``) listed in ``candidates``; ``crossing`` is scratch space as long."""
-    margins = False
-    if params[PRIOR_MARGIN] > 0.0:
-        margin = params[PRIOR_MARGIN]
-        low_x, high_x, high_y = params[X_MIN] + margin, params[X_MAX] - margin, params[CEILING] - margin
-        if x1 <= low_x or x0 >= high_x or y1 <= margin or y0 >= high_y:
-            return 0.0  # (the cell's inside lies within a margin)
-        margins = x0 < low_x or x1 > high_x or y0 < margin or y1 > high_y
-    n_crossing = 0
-    for k in range(n_candidates):
-        d = candidates[k]
-        where = _against_disc(x0, x1, y0, y1, discs[d, 0], discs[d, 1], discs[d, 2])
-        if where == 1:
-            return 0.0  # (the disc holds the cell)
-        if where == 2:
-            crossing[n_crossing] = d
-            n_crossing += 1
-    if not margins and n_crossing == 0:
-        return 1.0
-    return _lattice_share(x0, x1, y0, y1, params, margins, discs, crossing, n_crossing)
-
-
 @njit(cache=True, inline="always")
 def _margin_share(x0, x1, y0, y1, params, discs, crossing, n_crossing):
     """The share of a cell that no excluded disc holds, given the ``n_crossing`` discs whose
@@ -577,6 +552,22 @@ def _margin_share(x0, x1, y0, y1, params, discs, crossing, n_crossing):
     if not margins and n_crossing == 0:
         return 1.0
     return _lattice_share(x0, x1, y0, y1, params, margins, discs, crossing, n_crossing)
+
+
+@njit(cache=True)
+def _cell_share(x0, x1, y0, y1, params, discs, candidates, n_candidates, crossing):
+    """:func:`prior_share` of one cell, testing only the ``n_candidates`` discs (rows of
+    ``discs``) listed in ``candidates``; ``crossing`` is scratch space as long."""
+    n_crossing = 0
+    for k in range(n_candidates):
+        d = candidates[k]
+        where = _against_disc(x0, x1, y0, y1, discs[d, 0], discs[d, 1], discs[d, 2])
+        if where == 1:
+            return 0.0  # (the disc holds the cell)
+        if where == 2:
+            crossing[n_crossing] = d
+            n_crossing += 1
+    return _margin_share(x0, x1, y0, y1, params, discs, crossing, n_crossing)
 
 
 @njit(cache=True)

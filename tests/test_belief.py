@@ -827,3 +827,22 @@ def test_an_empty_obstacle_list_means_no_obstacles_and_a_batch_of_tables_must_ma
     with pytest.raises(ValueError, match=r"one \[K, 4\] table per problem \(2\), got 3"):
         estimate_sources(np.stack([POINTS, POINTS]), np.stack([READINGS, READINGS]), background=30.0,
                          obstacles=np.zeros((3, 1, 4)))
+
+
+def test_a_cell_s_share_of_the_prior_is_the_same_alone_and_in_its_grid():
+    """``prior_share`` of one cell (every excluded disc tested) equals the grid's share of it (a row
+    at a time, only the discs that reach the row), on drawn-scene priors with obstacles; shares lie
+    in [0, 1] and are strictly between on cells the support's edge crosses only."""
+    rng = np.random.default_rng(11)
+    nx, ny = BeliefSettings().grid
+    hx, hy = (ARENA_ROW[1] - ARENA_ROW[0]) / nx, ARENA_ROW[2] / ny
+    for _ in range(4):
+        obstacles = np.column_stack([rng.uniform(-4, 9, 3), rng.uniform(1, 9, 3), rng.uniform(0.3, 1.5, 3), np.zeros(3)])
+        params = belief.params_rows(ARENA_ROW, (5e3, 5e4), 30.0, 1.0, True, BeliefSettings())[0]
+        params[belief.PRIOR_MARGIN:] = [1.0, rng.uniform(-4, 9), rng.uniform(1, 9), 4.0, 1.0]
+        prior = np.zeros((ny, nx))
+        belief.clear_cells(np.zeros((belief.CELL_SUMS, ny, nx)), prior, params, obstacles)
+        alone = np.array([[belief.prior_share(ARENA_ROW[0] + ix * hx, ARENA_ROW[0] + (ix + 1) * hx, iy * hy, (iy + 1) * hy,
+                                              params, obstacles) for ix in range(nx)] for iy in range(ny)])
+        np.testing.assert_array_equal(prior, alone)
+        assert np.all((prior >= 0) & (prior <= 1)) and np.any((prior > 0) & (prior < 1))

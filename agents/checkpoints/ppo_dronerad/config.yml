@@ -50,15 +50,15 @@ guidance:
 eval:
   every_timesteps: 90112
   episodes: 64
-env_id: DroneRad-v6
+env_id: DroneRad-v7
 seed: 0
 observed_obstacles: 4
 trained_timesteps: 360448
-wall_time_s: 944.5
-steps_per_s: 381.6
+wall_time_s: 1182.0
+steps_per_s: 304.9
 versions:
   drone-rad: 0.3.0.dev0
-  gymnasium: 1.4.0
+  gymnasium: 1.2.2
   numba: 0.68.1
   numpy: 2.4.6
   stable-baselines3: 2.9.2
