@@ -57,7 +57,7 @@ import gymnasium as gym
 import numba
 import numpy as np
 
-from baselines.ilqr_expert import ILQRExpert
+from baselines.ilqr_expert import ILQRExpert, tracked_control
 from baselines.info_expert import InfoExpert
 from baselines.pd import PDGains, attitude_control, attitude_loop
 from drone_rad_env.interface import EnvView, Frame
@@ -458,28 +458,6 @@ def _flown_control(state, ax, ay, p, gains, low, high):
 
 
 @numba.njit(cache=True, inline="always")
-def _track(state, step, plan_states, plan_controls, plan_gains, hold, hover_thrust, held, low, high):
-    """The control the iLQR expert flies at control step ``step`` of its plan (its tracking law,
-    :meth:`~baselines.ILQRExpert._control`): at each plan step the feedforward plus the gain times
-    the state's error, ``held`` for the plan step; past the plan's end, its end held at hover."""
-    if step % hold == 0:
-        k = step // hold
-        last = plan_controls.shape[0] - 1
-        reference = plan_states[min(k, last + 1)]
-        for r in range(2):
-            if k > last:
-                value = hover_thrust if r == 0 else 0.0
-                row = plan_gains[last, r]
-            else:
-                value = plan_controls[k, r]
-                row = plan_gains[k, r]
-            for j in range(6):
-                value += row[j] * (state[j] - reference[j])
-            held[r] = value
-    return min(max(held[0], low[0]), high[0]), min(max(held[1], low[1]), high[1])
-
-
-@numba.njit(cache=True, inline="always")
 def _flight_clear(state, thrust, moment, step, follow, plan_states, plan_controls, plan_gains, hold, hover_thrust, held,
                   obstacles, bounds, required, p, gains, low, high, dt, substeps, horizon, backup_gain, max_accel, trial,
                   trial_held):
@@ -495,7 +473,7 @@ def _flight_clear(state, thrust, moment, step, follow, plan_states, plan_control
     k = 0
     while ok and k < follow + horizon - 1:
         if k < follow:
-            f, m = _track(trial, step + k, plan_states, plan_controls, plan_gains, hold, hover_thrust, trial_held, low, high)
+            f, m = tracked_control(trial, step + k, plan_states, plan_controls, plan_gains, hold, hover_thrust, trial_held, low, high)
         else:
             cx, cy = _backup_accel(trial, backup_gain, max_accel)
             f, m = _flown_control(trial, cx, cy, p, gains, low, high)
@@ -588,7 +566,7 @@ def _shield_batch(states, obstacles, bounds, commands, given_controls, p, gains,
                                     substeps, horizon, backup_gain, max_accel, trial, no_plan)
             b = 1  # (a change of the command)
         if not passed and plans and committed[i] > 0:  # the committed plan, checked at an earlier step
-            thrust, moment = _track(state, commit_steps[i], commit_states[i], commit_controls[i], commit_gains[i], hold,
+            thrust, moment = tracked_control(state, commit_steps[i], commit_states[i], commit_controls[i], commit_gains[i], hold,
                                     hover_thrust, commit_held[i], low, high)
             commit_steps[i] += 1
             committed[i] -= 1

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from baselines.guesses import replan_guesses, steadying_guess
 from baselines.ilqr import ILQRSettings, ILQRSolution, PaperCost, ilqr
@@ -60,6 +61,9 @@ class ILQRExpert(ReplanningExpert):
             raise ValueError(f"detours must be a bool, got {detours!r}")
         self.detours = bool(detours)
         self.dynamics = self.settings.make_dynamics(self.params)
+        # the tracking law's constants, once: the control limits and the action's scale
+        self._limits = np.array([self.params.control_low, self.params.control_high])
+        self._action_scale = np.array([self.params.hover_thrust, self.params.thrust_span, self.params.max_moment])
 
     @staticmethod
     def default_settings() -> ILQRSettings:
@@ -70,6 +74,10 @@ class ILQRExpert(ReplanningExpert):
         super()._allocate(n)
         self.last_results: list[ILQRSolution | None] = [None] * n
         self._held = np.zeros((n, 2))
+        horizon = self.settings.horizon  # each slot's latest plan, stacked for the compiled tracking law
+        self._plan_states = np.zeros((n, horizon + 1, 6))
+        self._plan_controls = np.zeros((n, horizon, 2))
+        self._plan_gains = np.zeros((n, horizon, 2, 6))
 
     def _restart(self, slots: np.ndarray, frame: Frame) -> None:
         super()._restart(slots, frame)
@@ -98,17 +106,58 @@ class ILQRExpert(ReplanningExpert):
                              self.settings.options)
                 result = min((result, retry), key=lambda plan: (not plan.collision_free, plan.cost))
             self.last_results[i] = result
+            self._plan_states[i], self._plan_controls[i], self._plan_gains[i] = result.states, result.controls, result.gains
         super()._replan(slots, frame)
 
     def _control(self, frame: Frame) -> np.ndarray:
-        n = len(frame.state)
-        boundary = self._steps % self._hold == 0
-        for i in np.flatnonzero(boundary):
-            plan = self.last_results[i]
-            k = min(int(self._steps[i] // self._hold), self.settings.horizon - 1)
-            if self._steps[i] // self._hold >= self.settings.horizon:  # past the plan: hold its end
-                reference, feedforward, gain = plan.states[-1], self.model.hover_control, plan.gains[-1]
-            else:
-                reference, feedforward, gain = plan.states[k], plan.controls[k], plan.gains[k]
-            self._held[i] = feedforward + gain @ (frame.state[i] - reference)
-        return self.model.clip_control(self._held[:n])
+        control = np.empty((len(frame.state), 2))
+        _track_plans(self._steps, self._hold, self._plan_states, self._plan_controls, self._plan_gains,
+                     frame.state, self._limits, self._action_scale, self._held, control, False)
+        return control
+
+    def _action(self, frame: Frame) -> np.ndarray:
+        action = np.empty((len(frame.state), 2), dtype=np.float32)
+        _track_plans(self._steps, self._hold, self._plan_states, self._plan_controls, self._plan_gains,
+                     frame.state, self._limits, self._action_scale, self._held, action, True)
+        return action
+
+
+@njit(cache=True)
+def tracked_control(state, step, plan_states, plan_controls, plan_gains, hold, hover_thrust, held, low, high):
+    """The iLQR expert's tracking law at control step ``step`` of a plan (``states [T+1, 6]``,
+    ``controls [T, 2]``, ``gains [T, 2, 6]``): at each plan step (every ``hold`` control steps)
+    ``held = u_k + K_k (s - s_k)``, past the plan's end its last state and gain about hover, held
+    between plan steps; returns ``held`` clipped to ``[low, high]`` as ``(thrust, moment)``.
+    ``np.dot`` is numpy's own product (the same BLAS): the controls are bit for bit those of
+    ``u_k + K_k @ (s - s_k)`` in numpy. The one home of the law: the expert flies it and the
+    agent's safety filter predicts the expert's flight by it."""
+    if step % hold == 0:
+        k = step // hold
+        last = plan_controls.shape[0] - 1
+        reference = plan_states[min(k, last + 1)]
+        error = np.empty(6)
+        for j in range(6):
+            error[j] = state[j] - reference[j]
+        if k > last:  # past the plan: hold its end
+            correction = np.dot(plan_gains[last], error)
+            held[0], held[1] = hover_thrust + correction[0], 0.0 + correction[1]
+        else:
+            correction = np.dot(plan_gains[k], error)
+            held[0], held[1] = plan_controls[k, 0] + correction[0], plan_controls[k, 1] + correction[1]
+    return min(max(held[0], low[0]), high[0]), min(max(held[1], low[1]), high[1])
+
+
+@njit(cache=True)
+def _track_plans(steps, hold, plan_states, plan_controls, plan_gains, state, limits, scale, held, out, as_action):
+    """:func:`tracked_control` for every row ``[n]`` of a batch into ``out``: the control, or with
+    ``as_action`` the normalised action (``scale`` = hover thrust, thrust span, largest moment;
+    clipped to [-1, 1], :func:`~drone_rad_env.simulation.control_to_action`'s map). Compiled: as
+    a loop of small array operations per row it cost a one-drone step as much as the
+    environment's own."""
+    for i in range(out.shape[0]):
+        thrust, moment = tracked_control(state[i], steps[i], plan_states[i], plan_controls[i], plan_gains[i], hold,
+                                         scale[0], held[i], limits[0], limits[1])
+        if as_action:
+            thrust, moment = (thrust - scale[0]) / scale[1], moment / scale[2]
+            thrust, moment = min(max(thrust, -1.0), 1.0), min(max(moment, -1.0), 1.0)
+        out[i, 0], out[i, 1] = thrust, moment

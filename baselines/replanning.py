@@ -120,8 +120,7 @@ class ReplanningExpert:
         if due.size:
             self._update_goal(due, frame)
             self._replan(due, frame)
-        control = self._control(frame)
-        return control_to_action(control, self.params).astype(np.float32)
+        return self._action(frame)
 
     def replans(self, frame: Frame) -> np.ndarray:
         """Which rows ``[n]`` the next :meth:`act` on ``frame`` sets a goal for and replans: a new
@@ -252,6 +251,10 @@ class ReplanningExpert:
     def _control(self, frame: Frame) -> np.ndarray:
         """Thrust and moment ``[n, 2]`` for the current observations."""
         raise NotImplementedError
+
+    def _action(self, frame: Frame) -> np.ndarray:
+        """The normalised actions ``[n, 2]`` (float32) of :meth:`_control`'s controls."""
+        return control_to_action(self._control(frame), self.params).astype(np.float32)
 
 
 @njit(cache=True)

@@ -340,13 +340,15 @@ def test_the_goal_layers_shield_follows_the_plan_where_braking_straight_on_would
     assert changed[0.0] >= 50 and changed[2.0] <= changed[0.0] / 10, changed
 
 
-def test_the_shields_tracking_law_is_the_experts():
-    """The shield follows a plan with the iLQR expert's own tracking law: at every control step of
-    a flight, and past the plan's end, it gives the expert's held control, and a plan copied at
-    a replan gives the expert's next controls while the expert keeps it."""
-    from agents.guidance import _track
+def test_the_tracking_law_is_numpys_and_the_shield_follows_the_experts_plan():
+    """The one tracking law (``tracked_control``, which the expert flies and the shield predicts
+    the expert's flight by) is numpy's ``clip(u_k + K_k @ (s - s_k))`` bit for bit at every control
+    step of a flight and past the plan's end, the expert's actions are those controls' actions
+    bit for bit, and a plan copied at a replan gives the expert's next controls while the
+    expert keeps it."""
     from baselines import ILQRExpert
-    from drone_rad_env.simulation import action_to_control
+    from baselines.ilqr_expert import tracked_control
+    from drone_rad_env.simulation import action_to_control, control_to_action
 
     env = gym.make_vec("DroneRad-v7", num_envs=1, tier="cluttered", vectorization_mode="vector_entry_point")
     expert = ILQRExpert(env)
@@ -361,17 +363,22 @@ def test_the_shields_tracking_law_is_the_experts():
         replanned = expert.replans(frame)[0]
         action = expert.act(frame)
         step, plan = int(expert._steps[0]), expert.last_results[0]  # the step this control is at
-        held = expert._held[0].copy() if step % expert._hold else np.zeros(2)  # (recomputed at a plan step)
-        _track(frame.state[0], step, plan.states, plan.controls, plan.gains, expert._hold, hover, held, low, high)
-        np.testing.assert_allclose(held, expert._held[0], rtol=1e-12, atol=1e-12)
+        k = step // expert._hold
+        if step % expert._hold == 0:
+            expected = plan.controls[k] + plan.gains[k] @ (frame.state[0] - plan.states[k])
+            np.testing.assert_array_equal(expert._held[0], expected)
+        np.testing.assert_array_equal(action[0], control_to_action(np.clip(expert._held[0], low, high), params).astype(np.float32))
+        held = np.zeros(2)
+        flown = tracked_control(frame.state[0], k * expert._hold, plan.states, plan.controls, plan.gains, expert._hold,
+                                hover, held, low, high)
+        np.testing.assert_array_equal(flown, np.clip(plan.controls[k] + plan.gains[k] @ (frame.state[0] - plan.states[k]), low, high))
         late = np.zeros(2)  # past the plan's end: its end held at hover, as the expert holds it
-        _track(frame.state[0], expert._hold * (len(plan.controls) + 3), plan.states, plan.controls, plan.gains,
-               expert._hold, hover, late, low, high)
-        np.testing.assert_allclose(late, expert.model.hover_control + plan.gains[-1] @ (frame.state[0] - plan.states[-1]),
-                                   rtol=1e-12, atol=1e-12)
+        tracked_control(frame.state[0], expert._hold * (len(plan.controls) + 3), plan.states, plan.controls, plan.gains,
+                        expert._hold, hover, late, low, high)
+        np.testing.assert_array_equal(late, expert.model.hover_control + plan.gains[-1] @ (frame.state[0] - plan.states[-1]))
         control = action_to_control(action[0], params)  # what the env flies (float32 actions)
         if copy is not None and not replanned:
-            flown = _track(frame.state[0], copy[3], *copy[:3], expert._hold, hover, copy[4], low, high)
+            flown = tracked_control(frame.state[0], copy[3], *copy[:3], expert._hold, hover, copy[4], low, high)
             np.testing.assert_allclose(flown, control, rtol=1e-5, atol=1e-5)
             copy[3] += 1
             compared += 1
