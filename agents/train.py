@@ -30,6 +30,7 @@ import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import sync_envs_normalization
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNormalize
@@ -215,10 +216,14 @@ def make_model(config: dict[str, Any], env, seed: int | None, **kwargs):
     algorithm = config.get("algorithm", "PPO")
     algorithm_class = sb3_algorithm(algorithm)
     try:
-        return algorithm_class(config["policy"], env, seed=seed, device="cpu", policy_kwargs=dict(config.get("policy_kwargs", {})),
-                               **{key: config[key] for key in _PPO_KEYS}, **kwargs)
+        model = algorithm_class(config["policy"], env, seed=seed, device="cpu", policy_kwargs=dict(config.get("policy_kwargs", {})),
+                                **{key: config[key] for key in _PPO_KEYS}, **kwargs)
     except (TypeError, AssertionError) as e:  # (SB3 and torch refuse a policy_kwargs entry so, or assert on a setting)
         raise ValueError(f"the hyperparameters make no {algorithm} model: {type(e).__name__}: {e}") from None
+    if model.tensorboard_log is None and model.verbose == 0:
+        # SB3's own logger has nothing to write then, and would still make an empty folder in the temp dir at every learn()
+        model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 STAGING = ".training"

@@ -1,5 +1,6 @@
 """agents.train: a short training run records what ran and reloads; tensorboard without its extra is named."""
 
+import tempfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -132,19 +133,23 @@ def test_hyperparameters_out_of_their_range_are_refused_naming_them(tmp_path, ch
         training.load_hyperparams(path=path)
 
 
-def test_a_run_folder_reused_keeps_none_of_the_earlier_runs_files(tmp_path):
+def test_a_run_folder_reused_keeps_none_of_the_earlier_runs_files_and_nothing_is_left_outside_it(tmp_path, monkeypatch):
     from agents import train as training
 
     config = training.load_hyperparams()
     config.update(n_envs=8, n_steps=64, batch_size=128, n_epochs=1, policy_kwargs={"net_arch": [16, 16]},
                   mixture=[{"share": 1, "keywords": {}}])
     config["eval"] = {"every_timesteps": 100_000, "episodes": 2}
-    (tmp_path / "checkpoints").mkdir()
-    (tmp_path / "checkpoints" / "model_999999_steps.zip").write_text("an earlier run's")
-    (tmp_path / "notes.txt").write_text("mine")
-    training.train(config, tmp_path, seed=1, total_timesteps=512, progress_bar=False, verbose=0)
-    assert not (tmp_path / "checkpoints" / "model_999999_steps.zip").exists()
-    assert (tmp_path / "notes.txt").read_text() == "mine" and (tmp_path / "model.zip").is_file()
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "run" / "checkpoints" / "model_999999_steps.zip").write_text("an earlier run's")
+    (tmp_path / "run" / "notes.txt").write_text("mine")
+    temp = tmp_path / "temp"  # (the process's temporary directory, where SB3's default logger makes a folder a run)
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    training.train(config, tmp_path / "run", seed=1, total_timesteps=512, progress_bar=False, verbose=0)
+    assert not (tmp_path / "run" / "checkpoints" / "model_999999_steps.zip").exists()
+    assert (tmp_path / "run" / "notes.txt").read_text() == "mine" and (tmp_path / "run" / "model.zip").is_file()
+    assert list(temp.iterdir()) == []  # a run leaves nothing outside its folder
 
 
 
