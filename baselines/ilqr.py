@@ -351,14 +351,22 @@ class ILQRSettings:
         """These settings with a plan step the env's control ``period`` [s] divides: ``dt`` unchanged
         where the period divides it (the default 0.1 s does 0.2 s), else the nearest whole number
         of periods (at least one), the horizon keeping the plan's duration (``horizon x dt``) as
-        near as whole steps allow. The experts' default and frozen presets fly any control period
-        this way; settings given to an expert are flown as given."""
+        near as whole steps allow. A longer step keeps what the plan's soundness rests on: its RK4
+        substeps no longer than these settings' (``dt / substeps``), and its points no farther
+        apart than these settings' at the speed limit (``speed_limit x dt``, 1 m by default: the
+        obstacle cost is read at the points, and a straight flight between two points outside a
+        safety disc enters its obstacle only if they lie more than twice the margin apart), so
+        the speed limit falls as the step grows. The experts' default and frozen presets fly any
+        control period this way; settings given to an expert are flown as given."""
         period = _number(period, "period", low=0.0, strict=True)
         ratio = self.dt / period
         if abs(ratio - round(ratio)) <= 1e-9 and round(ratio) >= 1:
             return self
         dt = max(1, round(ratio)) * period
-        return replace(self, dt=dt, horizon=max(1, round(self.horizon * self.dt / dt)))
+        longer = dt / self.dt
+        return replace(self, dt=dt, horizon=max(1, round(self.horizon * self.dt / dt)),
+                       substeps=max(self.substeps, math.ceil(self.substeps * longer - 1e-9)),
+                       speed_limit=self.speed_limit / max(longer, 1.0))
 
     def make_dynamics(self, params: QuadrotorParams | None = None) -> "QuadrotorDynamics":
         """The discrete model of these settings' step: ``QuadrotorDynamics(params, dt, substeps)``."""

@@ -68,12 +68,25 @@ _CUTS = (("    # 2. the log posterior", 2), ("    # 3. the fits", 3), ("    # 4.
 
 _FULL = 99  # no cut: the whole summary
 
+STARTS = (
+    ("warm", "        for m in range(modes.shape[0]):\n", "the last summary's fits (warm starts)"),
+    ("basins", "        for rank in range(3):\n", "the grid's three best basins"),
+    ("guess", "        explained = tally[0] > 0 and _explains(_best_chi2(fits, tally[0]), count, params)\n        guess",
+     "the closed-form guess"),
+    ("second", "        sharp = tally[0] > 0 and _is_sharp(", "the second round (every basin's minimum, the ring)"),
+    ("search", "        exact = params[COUNTING] < 0.5 and _point_readings(paths, count)\n",
+     "the search of noiseless point readings"),
+)
+"""The summary's kinds of start of a fit, in order, each with the line its block starts at (once in
+the summary): a fit's iterations are counted to the kind of its start."""
+
 
 def stage_source() -> str:
     """The belief module's source with ``summarize`` taking a last argument ``stop`` (it returns
     before the ``stop``-th cut of :data:`_CUTS`) and counting its fits into the report's columns
     past ``N_REPORT``: ``[kept, iterations, starts, then per iteration count 1 .. cap the fits
-    that ended after it]``; its kernels uncached. A ``ValueError`` names what of the source it
+    that ended after it, then the iterations of each kind of start of :data:`STARTS`]``; its
+    kernels uncached. A ``ValueError`` names what of the source it
     no longer finds."""
     source = Path(belief.__file__).read_text()
     head, summary = source.split("def summarize(", 1)
@@ -90,8 +103,15 @@ def stage_source() -> str:
         summary = replace(summary, "\n" + anchor, f"\n    if stop == {stop}:\n        return\n" + anchor, "summarize")
     summary = replace(summary, "tally = np.zeros(2, dtype=np.int64)", "tally = report[N_REPORT:].view(np.int64)",
                       "summarize's tally")
+    kinds = len(STARTS)
+    for k, (_, anchor, _) in enumerate(STARTS):  # each block's iterations to its kind: the count since the last block's start
+        close = f"        tally[tally.shape[0] - {kinds} + {k - 1}] += tally[1] - started\n" if k else ""
+        summary = replace(summary, "\n" + anchor, "\n" + close + "        started = tally[1]\n" + anchor, "summarize's starts")
+    summary = replace(summary, "\n    n_fits = tally[0]\n",
+                      f"\n        tally[tally.shape[0] - 1] += tally[1] - started\n    n_fits = tally[0]\n", "summarize's fits")
     head = replace(head, "    tally[1] += int(fit[4])\n",
-                   "    tally[1] += int(fit[4])\n    tally[2] += 1\n    tally[2 + min(int(fit[4]), tally.shape[0] - 3)] += 1\n",
+                   "    tally[1] += int(fit[4])\n    tally[2] += 1\n"
+                   f"    tally[2 + min(int(fit[4]), tally.shape[0] - 3 - {kinds})] += 1\n",
                    "_fit_start")
     return (head + "def summarize(" + summary + "\n@njit" + tail).replace("cache=True", "cache=False")
 
@@ -225,7 +245,7 @@ def profile(data, resets: bool, settings, stages, repeats: int) -> dict:
     replay = _replayer(stages, resets)
     cap = int(settings[3])
     m = len(data["count"])
-    report = np.zeros((m, stages.N_REPORT + 3 + cap))  # (the tally's int64 columns, viewed from the float report)
+    report = np.zeros((m, stages.N_REPORT + 3 + cap + len(STARTS)))  # (the tally's int64 columns, viewed from the float report)
     stops = ([-1] if resets else []) + [0, *(stop for _, stop in _CUTS), _FULL]
     _run(replay, data, resets, settings, report, 0, min(m, 2), _FULL)  # (compiles)
     total = dict.fromkeys(stops, 0.0)
@@ -245,6 +265,10 @@ def profile(data, resets: bool, settings, stages, repeats: int) -> dict:
     per_iterations = tally[:, 3:3 + cap].sum(axis=0)  # fits that ended after 1 .. cap iterations
     fits = int(tally[:, 2].sum())
     iterations = float((per_iterations * np.arange(1, cap + 1)).sum())
+    by_start = tally[:, 3 + cap:].sum(axis=0)
+    if int(by_start.sum()) != int(tally[:, 1].sum()):  # (every fit starts in one of the blocks)
+        raise RuntimeError(f"the fits' iterations by start ({int(by_start.sum())}) are not all of them "
+                           f"({int(tally[:, 1].sum())}): a start outside the blocks of STARTS")
     return {
         "updates": m,
         "readings": float(np.mean(data["count"])),
@@ -255,6 +279,7 @@ def profile(data, resets: bool, settings, stages, repeats: int) -> dict:
         "iterations_per_fit": iterations / max(fits, 1),
         "fits_at_cap": float(per_iterations[-1] / max(fits, 1)),
         "iterations_at_cap": float(per_iterations[-1] * cap / max(iterations, 1.0)),
+        "iterations_by_start": {name: float(value) / m for (name, _, _), value in zip(STARTS, by_start)},
     }
 
 
@@ -283,6 +308,9 @@ def markdown(results: dict, envs: int, cap: int) -> str:
         lines.append(f"| {label} | " + " | ".join(
             f"{value:.0f}" if key == "updates" else f"{100 * value:.1f} %" if "cap" in key else f"{value:.2f}"
             for value in values) + " |")
+    for name, _, label in STARTS:
+        lines.append(f"| iterations a summary from {label} | " + " | ".join(
+            f"{results[load]['iterations_by_start'][name]:.2f}" for load in loads) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -162,6 +162,32 @@ def test_the_default_settings_fit_their_plan_step_to_any_control_period(make):
             make(env, settings=preset)
 
 
+def test_a_longer_plan_step_keeps_its_substeps_and_its_points_spacing():
+    """Fitted to a longer control period, the presets keep their RK4 substep (``dt / substeps``)
+    and the spacing of their plan's points at the speed limit (``speed_limit x dt``), on which
+    reading the obstacle cost at the points rests; a shorter step keeps both settings."""
+    from baselines.ilqr import ILQRSettings
+
+    preset = ILQRSettings.preset("oracle")
+    for period, substeps, speed in ((1.0, 5, 1.0), (0.3, 2, 5.0 / 1.5), (0.5, 3, 2.0), (0.15, 1, 5.0)):
+        fitted = preset.for_control_period(period)
+        assert fitted.substeps == substeps and fitted.speed_limit == pytest.approx(speed), period
+        assert fitted.dt / fitted.substeps <= preset.dt / preset.substeps + 1e-12
+        assert fitted.speed_limit * fitted.dt <= preset.speed_limit * preset.dt + 1e-12
+
+
+@pytest.mark.parametrize("make", [ILQRExpert, OracleExpert], ids=["iLQR", "Oracle"])
+def test_at_a_long_control_period_the_plans_go_round_the_obstacles(make):
+    """At a 1 s control period the plan's points were 5 m apart at the 5 m/s speed limit and the
+    plans flew through obstacles between them (13 and 15 of these 30 cluttered scenes collided);
+    with the spacing kept every scene is captured and none collides."""
+    from agents.evaluation import Chunk, run_chunk
+
+    runs = run_chunk(Chunk("cluttered", {"tier": "cluttered", "control_period": 1.0, "measurement_interval": 1.0},
+                           make.__name__, 0, 30), make)
+    assert [r.cause for r in runs] == ["capture"] * 30
+
+
 def test_the_second_chance_is_chosen_as_ilqr_chooses_collision_free_first(monkeypatch):
     """A capped plan's retry from the steadying guess is kept only by ilqr's own rule among guesses:
     a collision-free plan over a cheaper one that collides, else the cheaper."""

@@ -30,6 +30,12 @@ def test_the_stage_copy_cuts_the_summary_once_at_each_anchor_and_counts_its_fits
     assert "tally[2] += 1" in text and "cache=True" not in text
     assert "stop" not in Path(belief.__file__).read_text().split("def summarize(", 1)[1].split(":", 1)[0]
     assert len(profile_belief.STAGES) == 2 + len(profile_belief._CUTS) + 1  # clear, add, one per cut, the rest
+    kinds = len(profile_belief.STARTS)  # each kind of start's block opens its count once, in order, and the last is closed
+    opened = [body.index("started = tally[1]\n" + anchor) for _, anchor, _ in profile_belief.STARTS]
+    closed = [body.index(f"tally[tally.shape[0] - {kinds} + {k}] += tally[1] - started") for k in range(kinds - 1)]
+    closed.append(body.index("tally[tally.shape[0] - 1] += tally[1] - started\n    n_fits = tally[0]"))
+    assert opened == sorted(opened) and all(o < c for o, c in zip(opened, closed))
+    assert all(c < o for c, o in zip(closed[:-1], opened[1:]))  # (a block is closed where the next one opens)
 
 
 def test_an_anchor_the_source_no_longer_holds_is_named():
