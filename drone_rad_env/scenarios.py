@@ -471,10 +471,12 @@ class ScenarioGenerator:
             object.__setattr__(self, name, finite_number(getattr(self, name), f"ScenarioGenerator.{name}", low=0.0))
         if self.start_height_range[1] >= self.arena.ceiling or self.start_height_range[0] <= 0:
             raise ValueError(
-                f"ScenarioGenerator.start_height_range {self.start_height_range} must lie between the ground and the ceiling {self.arena.ceiling}"
+                f"ScenarioGenerator.start_height_range {self.start_height_range} must lie between the ground and the ceiling "
+                f"{self.arena.ceiling} (drawn scenes start between those heights: the ceiling must be above "
+                f"{self.start_height_range[1]} m)"
             )
         if self.arena.width <= 2.0 or self.arena.ceiling <= 2.0:
-            raise ValueError(f"the arena {self.arena} is too small for random scenarios (at least 2 m each way)")
+            raise ValueError(f"the arena {self.arena} is too small for random scenarios (it must be more than 2 m wide and high)")
 
     def parameters(self) -> np.ndarray:
         """The generator as the parameter row :func:`sample_scene` reads."""
