@@ -167,7 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
     calibration.add_argument("--synthetic-seed", type=int, default=0,
                              help="seed of the synthetic flights (default: 0; --seeds are the in-env batches')")
     calibration.add_argument("--seeds", type=int, nargs="+", default=list(ENV_SEEDS),
-                             help="seeds of the in-env batches (default: 13 seeds, some 5700 episodes a condition)")
+                             help="seeds of the in-env batches, at least --num-envs apart (a batch at seed s flies "
+                                  "sub-environments seeded s to s + num_envs - 1; default: 13 seeds, some 5700 episodes a condition)")
     calibration.add_argument("--num-envs", type=int, default=64, help="envs of each in-env batch (default: 64)")
     calibration.add_argument("--steps", type=int, default=300, help="steps of each in-env batch (default: 300)")
     calibration.add_argument("--no-progress", action="store_true", help="no progress bar")

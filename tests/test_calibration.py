@@ -90,7 +90,9 @@ def test_the_command_prints_and_writes_the_table(tmp_path, capsys):
 @pytest.mark.parametrize("keywords, message", [
     ({"synthetic": 0}, "synthetic must be a whole number >= 1"), ({"num_envs": 0}, "num_envs must be a whole number >= 1"),
     ({"steps": 2.5}, "steps must be a whole number >= 1"), ({"seeds": ()}, "seeds must hold at least one seed"),
-    ({"seeds": (1, -1)}, "seeds must be whole numbers >= 0, got -1"), ({"seeds": (3, 3)}, "seeds must be distinct"),
+    ({"seeds": (1, -1)}, "seeds must be whole numbers >= 0, got -1"), ({"seeds": (3, 3)}, "seeds 3 and 3 are 0 apart"),
+    ({"seeds": (1, 2)}, r"seeds 1 and 2 are 1 apart, less than num_envs \(64\).*the same episodes"),
+    ({"num_envs": 101}, r"seeds 100 and 200 are 100 apart, less than num_envs \(101\)"),
     ({"synthetic_seed": -2}, "synthetic_seed must be a whole number >= 0, got -2"),
 ])
 def test_a_bad_calibration_argument_is_named(keywords, message, tmp_path):

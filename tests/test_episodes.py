@@ -57,6 +57,20 @@ def test_a_policy_returning_actions_of_the_wrong_shape_is_named():
         run_chunk(Chunk("default", {}, "mine:wrong", 1_000_000, 2), WrongShape)
 
 
+class ActionsOnly(Hover):
+    """A user's policy whose predict returns the actions alone, not SB3's (actions, state)."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return np.zeros((len(observation), 2))
+
+
+@pytest.mark.parametrize("count", [1, 2, 3])
+def test_a_policy_returning_no_state_is_named(count):
+    with pytest.raises(ValueError, match=r"policy 'mine:bare'.s predict\(\) returned ndarray \(%d, 2\); it must return "
+                                         r"\(actions, state\)" % count):
+        run_chunk(Chunk("default", {}, "mine:bare", 1_000_000, count), ActionsOnly)
+
+
 class NotFinite(Hover):
     """A user's policy whose last row's action is NaN."""
 

@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agents.evaluation import load_protocol
@@ -44,6 +45,12 @@ def _shipped_text() -> str:
     (lambda t: t.replace("env_id: DroneRad-v7", "env_id: CartPole-v1"), r"env_id: must be one of DroneRad's ids.*CartPole-v1"),
     (lambda t: t.replace("told_the_source: true", "told_the_source: yes please"), r"told_the_source"),
     (lambda t: t.replace("ranking: [default, weak, shielded, cluttered]", "ranking: [default, hard]"), r"ranking"),
+    (lambda t: t.replace("  weak:\n", "  we/ak:\n").replace("ranking: [default, weak, shielded, cluttered]", "ranking: [default]"),
+     r"conditions\.we/ak: a condition's name must be letters.*'we/ak'"),
+    (lambda t: t.replace("ranking: [default, weak, shielded, cluttered]", "ranking: [default, weak, default]"), r"ranking"),
+    (lambda t: t.replace("chunk_size: 64", "chunk_size: 64\nfirst_seed: 5"), r"not valid YAML: .*'first_seed' is given twice"),
+    (lambda t: t.replace("scenarios: [paper_open, paper_obstacle]", "scenarios: [paper_open, paper_open]"),
+     r"conditions\.paper: condition 'paper' lists a preset twice"),
 ])
 def test_protocol_errors_name_the_file_and_the_key(tmp_path, edit, key):
     path = _write(tmp_path / "mine.yml", edit(_shipped_text()))
@@ -62,3 +69,32 @@ def test_a_protocol_that_cannot_be_read_or_parsed_is_an_error_naming_the_file(tm
         load_protocol(tmp_path / "binary.yml")
     with pytest.raises(ValueError, match=r"list\.yml: a protocol is a mapping"):
         load_protocol(_write(tmp_path / "list.yml", "- 1\n- 2\n"))
+
+
+def test_a_condition_or_protocol_made_in_code_is_checked_as_a_files_is():
+    """Made by hand (as ``run_episodes`` makes one), a condition named so that it cannot name a
+    run's files, with a preset twice or no episodes, and a protocol of a chunk size below one, are
+    refused before anything runs; numpy integers are integers; a string selects one condition."""
+    from dataclasses import replace
+
+    from agents.evaluation import Condition, run_episodes
+
+    for name in ("a/b", "../x", "", ".hidden"):
+        with pytest.raises(ValueError, match="a condition's name must be"):
+            Condition(name, {}, 1)
+    with pytest.raises(ValueError, match="lists a preset twice"):
+        Condition("c", {}, 1, scenarios=("paper_open", "paper_open"))
+    for episodes in (0, "2", 1.5):
+        with pytest.raises(ValueError, match="episodes must be an integer >= 1"):
+            Condition("c", {}, episodes)
+    assert Condition("c", {}, np.int64(3)).episodes == 3
+    for size in (0, -1, 1.5):
+        with pytest.raises(ValueError, match="chunk_size must be an integer >= 1"):
+            run_episodes("default", "PD", episodes=2, chunk_size=size)
+    protocol = load_protocol()
+    with pytest.raises(ValueError, match="a protocol is read from a file path"):
+        load_protocol(protocol.as_dict())
+    with pytest.raises(ValueError, match="chunk_size must be an integer >= 1"):
+        replace(protocol, chunk_size=0)
+    assert list(protocol.select("weak").conditions) == ["weak"]
+    assert protocol.select(["weak"], episodes=np.int64(5), first_seed=np.int64(7)).conditions["weak"].episodes == 5

@@ -337,8 +337,12 @@ def calibrate(output: str | Path | None = None, *, synthetic: int = 400, seeds=E
     for seed in seeds:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seeds must be whole numbers >= 0, got {seed!r}")
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"seeds must be distinct (a seed given twice counts its episodes twice), got {seeds}")
+    ordered = sorted(int(seed) for seed in seeds)  # a batch at seed s flies sub-environments seeded s .. s + num_envs - 1
+    close = next(((a, b) for a, b in zip(ordered, ordered[1:]) if b - a < num_envs), None)
+    if close is not None:
+        raise ValueError(f"seeds {close[0]} and {close[1]} are {close[1] - close[0]} apart, less than num_envs ({num_envs}): a "
+                         f"batch at seed s flies sub-environments seeded s to s + {num_envs - 1}, so the two batches would fly "
+                         f"the same episodes and count them twice; space the seeds at least {num_envs} apart")
     folder = None if output is None else Path(output)
     if folder is not None:  # (before the flights: a folder that cannot be made fails at once)
         folder.mkdir(parents=True, exist_ok=True)

@@ -189,12 +189,12 @@ class EpisodeRecord:
 
 
 def plan_chunks(protocol: Protocol, policies: Sequence[str] | None = None, checkpoint: str | None = None) -> list[Chunk]:
-    """Every chunk of ``protocol`` for ``policies`` (the protocol's by default).
+    """Every chunk of ``protocol`` for ``policies`` (the protocol's by default; a string is one policy).
 
     Each condition's seeds are cut into chunks of at most ``protocol.chunk_size`` episodes, of
     near-equal size; each preset of a condition with ``scenarios`` is its own set of chunks.
     """
-    policies = list(protocol.policies if policies is None else policies)
+    policies = list(protocol.policies if policies is None else [policies] if isinstance(policies, str) else policies)
     chunks = []
     for condition in protocol.conditions.values():
         for _, env in condition.groups():
@@ -355,10 +355,14 @@ def _fly(chunk: Chunk, factory: PolicyFactory, *, told: bool, keep: set[int], fr
         position = base.state[:, :2]
         while active.any():
             try:
-                action, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+                returned = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
             except ValueError as e:  # (which policy, where: a suite runs many)
                 raise ValueError(f"policy {chunk.policy!r} refused to act in condition {chunk.condition!r} (seeds "
                                  f"{chunk.first_seed}-{chunk.first_seed + chunk.count - 1}): {e}") from e
+            if not (isinstance(returned, tuple) and len(returned) == 2):
+                raise ValueError(f"policy {chunk.policy!r}'s predict() returned {type(returned).__name__} "
+                                 f"{getattr(returned, 'shape', '')}; it must return (actions, state), as SB3's predict does")
+            action, state = returned
             action = np.clip(_actions(action, n, chunk.policy), -1.0, 1.0)
             obs, _, terminated, truncated, info = env.step(action)
             previous, position = position, base.state[:, :2]

@@ -10,11 +10,13 @@ written back (:meth:`Protocol.as_dict`, recorded in ``results.json``) and narrow
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 import drone_rad_env  # registers the DroneRad ids
@@ -31,6 +33,8 @@ _TOP_KEYS = ("env_id", "first_seed", "chunk_size", "policies", "reference", "tol
 _OPTIONAL_TOP_KEYS = ("ranking",)
 _CONDITION_KEYS = ("description", "env", "episodes", "scenarios")
 _BOOTSTRAP_KEYS = ("resamples", "seed")
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+"""What a condition's name may be: it names files of a run."""
 _FORBIDDEN_ENV_KEYS = {
     "max_episode_steps": "the time limit is the environment's own (30 s) in every condition",
     "scenario": "name presets under the condition's 'scenarios' instead",
@@ -54,6 +58,23 @@ class Condition:
     episodes: int
     scenarios: tuple[str, ...] = ()
     description: str = ""
+
+    def __post_init__(self) -> None:
+        # (a name becomes part of the files a run writes, trajectories_<name>.png among them)
+        if not isinstance(self.name, str) or not _NAME.fullmatch(self.name):
+            raise ValueError(f"a condition's name must be letters, digits, '_', '-' or '.', not starting with '.' or "
+                             f"'-' (it names the run's files), got {self.name!r}")
+        object.__setattr__(self, "episodes", _integer(self.episodes, f"condition {self.name!r}'s episodes", 1))
+        if not isinstance(self.env, Mapping):
+            raise ValueError(f"condition {self.name!r}'s env must be a mapping of environment keywords, got {self.env!r}")
+        scenarios = (self.scenarios,) if isinstance(self.scenarios, str) else tuple(self.scenarios)
+        unknown = [s for s in scenarios if not isinstance(s, str) or s not in PRESETS]
+        if unknown:
+            raise ValueError(f"condition {self.name!r}'s scenarios must be presets of {sorted(PRESETS)}, got {unknown}")
+        if len(set(scenarios)) != len(scenarios):
+            raise ValueError(f"condition {self.name!r} lists a preset twice: {list(scenarios)} (a preset is one scene, "
+                             "its episodes one per seed)")
+        object.__setattr__(self, "scenarios", scenarios)
 
     def groups(self) -> list[tuple[str | None, dict[str, Any]]]:
         """``(preset or None, env keywords)`` for each set of scenes the condition flies."""
@@ -102,16 +123,22 @@ class Protocol:
     ranking: tuple[str, ...] = ()
     source: str = field(default="", compare=False)
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "first_seed", _integer(self.first_seed, "first_seed", 0))
+        object.__setattr__(self, "chunk_size", _integer(self.chunk_size, "chunk_size", 1))
+        if not isinstance(self.conditions, Mapping) or not all(isinstance(c, Condition) for c in self.conditions.values()):
+            raise ValueError(f"a protocol's conditions must be a mapping of names to Conditions, got {self.conditions!r}")
+
     def select(self, conditions: Sequence[str] | None = None, *, episodes: int | None = None,
                first_seed: int | None = None) -> Protocol:
-        """This protocol narrowed to some ``conditions`` (in the order given), with every
+        """This protocol narrowed to some ``conditions`` (in the order given; a string is one), with every
         condition's episode count set to ``episodes`` (presets keep theirs: a preset is one
         scene) and the seeds starting at ``first_seed``.
 
         Raises:
             ValueError: an unknown condition, or a count or seed that is not a valid integer.
         """
-        names = list(self.conditions) if conditions is None else list(conditions)
+        names = list(self.conditions) if conditions is None else [conditions] if isinstance(conditions, str) else list(conditions)
         unknown = [name for name in names if name not in self.conditions]
         if unknown:
             raise ValueError(f"unknown condition(s) {unknown}; the protocol has {list(self.conditions)}")
@@ -145,6 +172,9 @@ def load_protocol(path: str | Path | None = None) -> Protocol:
         ValueError: the file cannot be read or is not YAML, or an entry is missing, unknown or
             invalid; the message names the file and the key.
     """
+    if path is not None and not isinstance(path, (str, Path)):
+        raise ValueError(f"a protocol is read from a file path (a str or Path), got {type(path).__name__}; "
+                         "protocol_from_dict takes one as data")
     path = PROTOCOL if path is None else Path(path)
     try:
         text = path.read_text()
@@ -153,11 +183,23 @@ def load_protocol(path: str | Path | None = None) -> Protocol:
     except UnicodeDecodeError as e:
         raise ValueError(f"the protocol {path} is not a text file, as a YAML file is: {e}") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
     except yaml.YAMLError as e:
         detail = " ".join(str(e).split())
         raise ValueError(f"the protocol {path} is not valid YAML: {detail}") from None
     return protocol_from_dict(data, source=str(path))
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader, refusing a key given twice in one mapping (plain YAML keeps the last:
+    a second ``first_seed`` would silently be the benchmark's)."""
+
+    def construct_mapping(self, node, deep=False):
+        keys = [self.construct_object(key, deep=deep) for key, _ in node.value]
+        twice = next((key for i, key in enumerate(keys) if key in keys[:i]), None)
+        if twice is not None:
+            raise yaml.constructor.ConstructorError(None, None, f"the key {twice!r} is given twice", node.start_mark)
+        return super().construct_mapping(node, deep=deep)
 
 
 def protocol_from_dict(data: Any, source: str = "<dict>") -> Protocol:
@@ -194,7 +236,7 @@ def protocol_from_dict(data: Any, source: str = "<dict>") -> Protocol:
         raise fail("conditions", f"must be a non-empty mapping of condition names to conditions, got {raw!r}")
     conditions = {str(name): _condition(str(name), value, fail) for name, value in raw.items()}
     ranking = data.get("ranking", []) or []
-    if not isinstance(ranking, list) or any(name not in conditions for name in ranking):
+    if not isinstance(ranking, list) or any(name not in conditions for name in ranking) or len(set(ranking)) != len(ranking):
         raise fail("ranking", f"must list conditions of this protocol ({list(conditions)}), got {ranking!r}")
     return Protocol(
         env_id=env_id, first_seed=first_seed, chunk_size=chunk_size, policies=policies, reference=reference,
@@ -226,7 +268,10 @@ def _condition(name: str, value: Any, fail) -> Condition:
         DroneRadConfig.from_keywords(**env, **({"scenario": scenarios[0]} if scenarios else {}))
     except (ValueError, TypeError) as e:  # TypeError: a value of a kind the dataclass itself refuses
         raise fail(f"{where}.env", str(e)) from None
-    return Condition(name=name, env=env, episodes=episodes, scenarios=tuple(scenarios), description=description)
+    try:
+        return Condition(name=name, env=env, episodes=episodes, scenarios=tuple(scenarios), description=description)
+    except ValueError as e:  # (the name, or a preset listed twice)
+        raise fail(where, str(e)) from None
 
 
 def _policies(value: Any, key: str, fail) -> tuple[str, ...]:
@@ -254,7 +299,7 @@ def _known(mapping: Mapping, keys: Sequence[str], prefix: str, fail, optional: S
 
 
 def _integer(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
 
