@@ -64,6 +64,13 @@ class ActionsOnly(Hover):
         return np.zeros((len(observation), 2))
 
 
+def test_a_chunk_of_no_environment_or_of_another_is_refused_naming_it():
+    with pytest.raises(ValueError, match="Chunk.env must be a mapping"):
+        Chunk("default", None, "PD", 0, 1)
+    with pytest.raises(ValueError, match=r"Chunk.env_id must be one of DroneRad's ids .*'CartPole-v1'"):
+        Chunk("default", {}, "PD", 0, 1, env_id="CartPole-v1")
+
+
 @pytest.mark.parametrize("count", [1, 2, 3])
 def test_a_policy_returning_no_state_is_named(count):
     with pytest.raises(ValueError, match=r"policy 'mine:bare'.s predict\(\) returned ndarray \(%d, 2\); it must return "

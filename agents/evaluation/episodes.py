@@ -35,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 from numba import njit
 
-import drone_rad_env  # noqa: F401  (registers DroneRad-v7)
+import drone_rad_env  # registers DroneRad-v7 (and its ids, which a chunk is flown in)
 from agents.evaluation.policies import PolicyFactory, build_policy, resolve_policy
 from agents.evaluation.protocol import Condition, Protocol, load_protocol
 from agents.evaluation.told import TellTheSource
@@ -76,6 +76,10 @@ class Chunk:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
                 raise ValueError(f"Chunk.{name} must be an integer >= {minimum}, got {value!r}")
+        if not isinstance(self.env, Mapping):
+            raise ValueError(f"Chunk.env must be a mapping of environment keywords, got {self.env!r}")
+        if self.env_id not in drone_rad_env.ENV_IDS:
+            raise ValueError(f"Chunk.env_id must be one of DroneRad's ids {list(drone_rad_env.ENV_IDS)}, got {self.env_id!r}")
         object.__setattr__(self, "env", dict(self.env))
 
     @property
