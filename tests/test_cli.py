@@ -24,9 +24,11 @@ def test_compare_errors_are_one_line_and_exit_code_2(tmp_path, capsys, arguments
 def test_an_output_that_is_a_file_is_named_and_an_interrupt_ends_in_one_line(tmp_path, capsys, monkeypatch):
     afile = tmp_path / "afile"
     afile.write_text("")
-    code = main(["compare", "--policies", "PD", "--conditions", "paper", "--output", str(afile), "--no-progress"])
-    error = capsys.readouterr().err
-    assert code == 2 and f"the output {afile} is a file; give a folder" in error
+    for command in (["compare", "--policies", "PD", "--conditions", "paper", "--no-progress"], ["paper"],
+                    ["calibration", "--synthetic", "1", "--seeds", "0", "--num-envs", "1", "--steps", "1", "--no-progress"]):
+        code = main([*command, "--output", str(afile)])
+        error = capsys.readouterr().err
+        assert code == 2 and f"drone-rad {command[0]}: the output {afile} is a file; give a folder" in error, error
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

@@ -39,7 +39,7 @@ def test_wilson_interval_holds_its_point_and_ends_exactly_at_zero_and_one():
 
 
 def test_wilson_interval_refuses_impossible_counts():
-    for successes, trials in ((1, 0), (-1, 5), (6, 5)):
+    for successes, trials in ((1, 0), (-1, 5), (6, 5), (1.5, 3), (1, 3.0), (True, 2)):
         with pytest.raises(ValueError, match="successes"):
             wilson_interval(successes, trials)
 

@@ -28,7 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from agents.evaluation.plots import plot_calibration
-from agents.evaluation.tables import wilson_interval
+from agents.evaluation.tables import output_folder, wilson_interval
 from drone_rad_env import belief
 from drone_rad_env.belief import estimate_sources
 from drone_rad_env.radiation import chord_length, dose_rate
@@ -343,9 +343,7 @@ def calibrate(output: str | Path | None = None, *, synthetic: int = 400, seeds=E
         raise ValueError(f"seeds {close[0]} and {close[1]} are {close[1] - close[0]} apart, less than num_envs ({num_envs}): a "
                          f"batch at seed s flies sub-environments seeded s to s + {num_envs - 1}, so the two batches would fly "
                          f"the same episodes and count them twice; space the seeds at least {num_envs} apart")
-    folder = None if output is None else Path(output)
-    if folder is not None:  # (before the flights: a folder that cannot be made fails at once)
-        folder.mkdir(parents=True, exist_ok=True)
+    folder = None if output is None else output_folder(output)  # (before the flights: a folder that cannot be made fails at once)
     jobs = [("synthetic", None)] + [(title, (seed, attenuation)) for title, attenuation in
                                     (("in the env, default", False), ("in the env, attenuating", True)) for seed in seeds]
     judged: dict[str, list[Judged]] = {}

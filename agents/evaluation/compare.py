@@ -37,7 +37,7 @@ from agents.evaluation.plots import plot_ranking, plot_trajectories, save_gif
 from agents.evaluation.policies import build_policy, check_policy_spec, resolve_policy
 from agents.evaluation.protocol import Protocol, load_protocol
 from agents.evaluation.tables import (MIN_BOOTSTRAP_PAIRS, PairedRatio, Summary, format_comparisons, format_table,
-                                      pairwise_ratios, summarise, write_results)
+                                      output_folder, pairwise_ratios, summarise, write_results)
 from drone_rad_env.rendering import require_pygame
 
 __all__ = ["CompareResult", "compare"]
@@ -140,10 +140,7 @@ def compare(
             raise ValueError(f"the PPO flight's GIF needs pygame: {e}, or leave the GIF out (--no-gif)") from None
     factories = {spec: resolve_policy(spec, checkpoint) for spec in rows}
     _preflight(protocol, factories)
-    output = Path(output)
-    if output.exists() and not output.is_dir():
-        raise ValueError(f"the output {output} is a file; give a folder (it is made if it does not exist)")
-    output.mkdir(parents=True, exist_ok=True)
+    output = output_folder(output)
 
     chunks = plan_chunks(protocol, rows, checkpoint)
     if ray:

@@ -41,6 +41,7 @@ import numpy as np  # noqa: E402
 
 from agents.evaluation.episodes import Chunk, Trace, run_chunk  # noqa: E402
 from agents.evaluation.plots import draw_scene, plot_controls  # noqa: E402
+from agents.evaluation.tables import output_folder  # noqa: E402
 from baselines.ilqr import ILQRSettings  # noqa: E402
 from baselines.ilqr_expert import ILQRExpert  # noqa: E402
 from baselines.pd_expert import PDExpert  # noqa: E402
@@ -182,8 +183,7 @@ def reproduce_figures(output: Path) -> dict[str, float | None]:
         ``{run name: time to capture [s] or None}`` for the runs ``pd_open``, ``ilqr_high_open``,
         ``ilqr_low_open`` and ``ilqr_high_obstacle``.
     """
-    output = Path(output)
-    output.mkdir(parents=True, exist_ok=True)
+    output = output_folder(output)
     high, low = ILQRSettings.paper_high_cost(), ILQRSettings.paper_low_cost()
     pd = fly("paper_open", PDExpert, PD_LABEL)
     ilqr_high = fly("paper_open", lambda env: ILQRExpert(env, settings=high), HIGH_COST)

@@ -54,8 +54,9 @@ def wilson_interval(successes: int, trials: int, confidence: float = CONFIDENCE)
     Raises:
         ValueError: ``trials < 1`` or ``successes`` outside ``0..trials``.
     """
-    if trials < 1 or not 0 <= successes <= trials:
-        raise ValueError(f"need 0 <= successes <= trials and trials >= 1, got {successes} of {trials}")
+    counts = all(isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) for v in (successes, trials))
+    if not counts or trials < 1 or not 0 <= successes <= trials:
+        raise ValueError(f"need whole numbers 0 <= successes <= trials and trials >= 1, got {successes!r} of {trials!r}")
     z = float(norm.ppf(0.5 + confidence / 2))
     p = successes / trials
     z2n = z * z / trials
@@ -288,6 +289,16 @@ def format_comparisons(ratios: Sequence[PairedRatio], condition: str) -> str:
 
 LIBRARIES = ("numpy", "numba", "gymnasium", "stable-baselines3", "torch", "scipy")
 """The libraries whose versions ``results.json`` records."""
+
+
+def output_folder(output: str | Path) -> Path:
+    """``output`` made as a folder (with its parents) for a command's files, or a ``ValueError``
+    where it is a file: before anything runs, so that a run is not flown for nothing."""
+    output = Path(output)
+    if output.exists() and not output.is_dir():
+        raise ValueError(f"the output {output} is a file; give a folder (it is made if it does not exist)")
+    output.mkdir(parents=True, exist_ok=True)
+    return output
 
 
 def run_metadata(protocol: Protocol | None = None, checkpoint: str | Path | None = None) -> dict[str, Any]:
