@@ -538,6 +538,7 @@ def section_training() -> None:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import Logger
 
     from agents.train import load_hyperparams, make_model, make_training_env
 
@@ -548,15 +549,20 @@ def section_training() -> None:
     def dronerad():
         return make_model(config, make_training_env(config, config["n_envs"], seed=0), seed=0)
 
+    def quiet(model):
+        # a logger that writes nothing: SB3's default makes an empty SB3-<date> folder in the temp dir at every learn()
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        return model
+
     def cartpole():
-        return PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), seed=0, device="cpu")
+        return quiet(PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), seed=0, device="cpu"))
 
     def cartpole_same_updates():
         # the shipped config's update schedule and network on CartPole: the same rollout size,
         # epochs, minibatch and net, so the ratio is the environment's, not fewer gradient steps
-        return PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), n_steps=rollout // 4,
-                   batch_size=config["batch_size"], n_epochs=config["n_epochs"],
-                   policy_kwargs=dict(net_arch=list(config["policy_kwargs"]["net_arch"])), seed=0, device="cpu")
+        return quiet(PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=4, seed=0), n_steps=rollout // 4,
+                         batch_size=config["batch_size"], n_epochs=config["n_epochs"],
+                         policy_kwargs=dict(net_arch=list(config["policy_kwargs"]["net_arch"])), seed=0, device="cpu"))
 
     updates = config["n_epochs"] * rollout // config["batch_size"] / rollout
     default_updates = 10 * 8192 // 64 / 8192
