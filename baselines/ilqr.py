@@ -63,12 +63,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields, replace
 from types import MappingProxyType
-from typing import Any, Mapping, NamedTuple
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from drone_rad_env.dynamics import QuadrotorParams, rk4_step, rk4_step_jacobians
+from drone_rad_env.parallel import parallel_is_safe, serial_and_parallel
 from drone_rad_env.validation import finite_number as _number
 from drone_rad_env.validation import integer as _integer
 
@@ -82,6 +83,8 @@ __all__ = [
     "QuadrotorDynamics",
     "ILQRSolution",
     "ilqr",
+    "ilqr_batch",
+    "PARALLEL_SOLVES",
 ]
 
 _NX = 6  # state dimension
@@ -726,6 +729,40 @@ def _run_kernel(cost: PaperCost, dynamics: QuadrotorDynamics, x0: np.ndarray, gu
     return run
 
 
+PARALLEL_SOLVES = 4
+""":func:`ilqr_batch` spreads its problems over numba's threads from this many on (a solve takes
+a few tenths of a millisecond, the threads' start some microseconds)."""
+
+
+def _run_batch_kernel(costs: Sequence[PaperCost], dynamics: QuadrotorDynamics, x0s: Sequence[np.ndarray],
+                      guesses: Sequence[np.ndarray], options: SolverOptions) -> list[_KernelRun]:
+    """:func:`_run_kernel` of every problem (one horizon) in one call of :func:`_ilqr_batch_kernel`:
+    the problems' inputs stacked, guesses and obstacles padded, and each problem's outputs its own
+    slices of the stacked outputs."""
+    n = len(costs)
+    n_guess = np.array([len(g) for g in guesses], dtype=np.int64)
+    n_obstacles = np.array([len(cost._arrays[4]) for cost in costs], dtype=np.int64)
+    most, horizon = int(n_guess.max()), guesses[0].shape[1]
+    padded = np.zeros((n, most, horizon, _NU))
+    obstacles = np.zeros((n, max(int(n_obstacles.max()), 1), 4))
+    for i, (cost, g) in enumerate(zip(costs, guesses)):
+        padded[i, : len(g)] = g
+        obstacles[i, : n_obstacles[i]] = cost._arrays[4]
+    weights, r, goal, u_ref, _, bounds, penalty = (np.stack([cost._arrays[k] for cost in costs]) if k != 4 else None
+                                                   for k in range(7))
+    run = _KernelRun(
+        states=np.empty((n, most, horizon + 1, _NX)), controls=np.empty((n, most, horizon, _NU)),
+        gains=np.zeros((n, most, horizon, _NU, _NX)), costs=np.empty((n, most)), status=np.empty((n, most), dtype=np.int64),
+        iterations=np.zeros((n, most), dtype=np.int64), regularization=np.empty((n, most)),
+        history=np.empty((n, most, options.max_iterations + 1)), history_len=np.empty((n, most), dtype=np.int64),
+    )
+    kernel = _ilqr_batch_parallel if n >= PARALLEL_SOLVES and parallel_is_safe() else _ilqr_batch_serial
+    kernel(np.ascontiguousarray(np.stack(x0s)), padded, n_guess, dynamics._low, dynamics._high, dynamics._p, dynamics.dt,
+           dynamics.substeps, weights, r, goal, u_ref, obstacles, n_obstacles, bounds, penalty, options._steps,
+           options._reals, options.max_iterations, options.prune_guesses, *run)
+    return [_KernelRun(*(field[i, : n_guess[i]] for field in run)) for i in range(n)]
+
+
 def ilqr(cost: PaperCost, dynamics: QuadrotorDynamics, x0: np.ndarray, controls: np.ndarray,
          options: SolverOptions | None = None) -> ILQRSolution:
     """Minimise ``cost`` over the controls of ``dynamics`` from ``x0`` by iLQR; return the best guess's plan.
@@ -750,20 +787,87 @@ def ilqr(cost: PaperCost, dynamics: QuadrotorDynamics, x0: np.ndarray, controls:
             :class:`QuadrotorDynamics` (the compiled kernel is specialised to them), or on a
             malformed ``x0``, ``controls`` or ``options``.
     """
-    if not isinstance(cost, PaperCost):
-        raise ValueError(f"cost must be a PaperCost (the compiled kernel is specialised to it), got {type(cost).__name__}")
+    options = _check_solver(dynamics, options)
+    x0, guesses, valid_problem, bad_guess = _problem(cost, dynamics, x0, controls)
+    run = _run_kernel(cost, dynamics, x0, guesses, options, optimise=True) if valid_problem else None
+    return _best_plan(cost, dynamics, x0, guesses, options, run, valid_problem, bad_guess)
+
+
+def ilqr_batch(costs: Sequence[PaperCost], dynamics: QuadrotorDynamics, x0s: Sequence[np.ndarray],
+               controls: Sequence[np.ndarray], options: SolverOptions | None = None) -> list[ILQRSolution]:
+    """:func:`ilqr` of several problems of one ``dynamics`` in one compiled call.
+
+    The plans are ``[ilqr(cost, dynamics, x0, guesses, options) for ...]`` bit for bit (each
+    problem is solved by the same kernel, alone); the problems are spread over numba's threads
+    when there are at least :data:`PARALLEL_SOLVES` of them and the threading layer can be called
+    from several Python threads at once (:func:`~drone_rad_env.parallel.parallel_is_safe`). The
+    experts replan every sub-environment that has a new reading with it.
+
+    Args:
+        costs: one :class:`PaperCost` per problem.
+        dynamics: the discrete model, shared.
+        x0s: one initial state ``[6]`` per problem.
+        controls: one guess ``[T, 2]`` or guesses ``[G, T, 2]`` per problem (their numbers may
+            differ; problems of another horizon than the first are solved one at a time).
+        options: solver parameters, shared; :class:`SolverOptions` defaults when None.
+
+    Raises:
+        ValueError: as :func:`ilqr`, naming the problem; or the three sequences differ in length.
+    """
+    options = _check_solver(dynamics, options)
+    if not len(costs) == len(x0s) == len(controls):
+        raise ValueError(f"costs, x0s and controls must have one entry per problem, got {len(costs)}, {len(x0s)} "
+                         f"and {len(controls)}")
+    problems = []
+    for index, (cost, x0, guesses) in enumerate(zip(costs, x0s, controls)):
+        try:
+            problems.append(_problem(cost, dynamics, x0, guesses))
+        except ValueError as error:
+            raise ValueError(f"problem {index}: {error}") from None
+    horizon = problems[0][1].shape[1] if problems else 0
+    batched = [i for i, (_, guesses, valid, _) in enumerate(problems) if valid and guesses.shape[1] == horizon]
+    runs: list[_KernelRun | None] = [None] * len(problems)
+    if batched:
+        for i, run in zip(batched, _run_batch_kernel([costs[i] for i in batched], dynamics,
+                                                     [problems[i][0] for i in batched],
+                                                     [problems[i][1] for i in batched], options)):
+            runs[i] = run
+    plans = []
+    for i, (cost, (x0, guesses, valid, bad_guess)) in enumerate(zip(costs, problems)):
+        if valid and runs[i] is None:  # (another horizon than the batch's)
+            runs[i] = _run_kernel(cost, dynamics, x0, guesses, options, optimise=True)
+        plans.append(_best_plan(cost, dynamics, x0, guesses, options, runs[i], valid, bad_guess))
+    return plans
+
+
+def _check_solver(dynamics: QuadrotorDynamics, options: SolverOptions | None) -> SolverOptions:
+    """The options (the defaults for None), once the dynamics and the options are the kernel's classes."""
     if not isinstance(dynamics, QuadrotorDynamics):
         raise ValueError(f"dynamics must be a QuadrotorDynamics (the compiled kernel is specialised to it), "
                          f"got {type(dynamics).__name__}")
     options = _DEFAULT_OPTIONS if options is None else options
     if not isinstance(options, SolverOptions):
         raise ValueError(f"options must be a SolverOptions, got {type(options).__name__}")
+    return options
+
+
+def _problem(cost: PaperCost, dynamics: QuadrotorDynamics, x0: Any, controls: Any) -> tuple[np.ndarray, np.ndarray, bool, bool]:
+    """``(x0, guesses, valid_problem, bad_guess)`` of one problem, checked: non-finite guesses replaced
+    by the hover guess, and whether ``x0`` and the goal are finite (else a flagged hover plan)."""
+    if not isinstance(cost, PaperCost):
+        raise ValueError(f"cost must be a PaperCost (the compiled kernel is specialised to it), got {type(cost).__name__}")
     x0 = _as_vector(x0, "x0")
     guesses = _as_guesses(controls)
     bad_guess = ~np.isfinite(guesses).all(axis=(1, 2))
     guesses[bad_guess] = dynamics._hover
     valid_problem = bool(np.isfinite(x0).all()) and cost.goal_is_finite
-    run = _run_kernel(cost, dynamics, x0, guesses, options, optimise=True) if valid_problem else None
+    return x0, guesses, valid_problem, bool(bad_guess.any())
+
+
+def _best_plan(cost: PaperCost, dynamics: QuadrotorDynamics, x0: np.ndarray, guesses: np.ndarray, options: SolverOptions,
+               run: _KernelRun | None, valid_problem: bool, bad_guess: bool) -> ILQRSolution:
+    """The :class:`ILQRSolution` of a kernel run (None: an invalid problem): the cheapest guess
+    whose plan is collision-free, else the cheapest; hover plans where no guess has a finite cost."""
     if run is None or not np.isfinite(run.costs).any():
         # hover plans from x0 (non-finite entries read as 0), evaluated but not optimised
         hover_guesses = np.array(np.broadcast_to(dynamics._hover, guesses.shape))
@@ -776,7 +880,7 @@ def ilqr(cost: PaperCost, dynamics: QuadrotorDynamics, x0: np.ndarray, controls:
         free = np.array([finite[g] and _plan_metrics(run.states[g], obstacles, bounds)[2] for g in range(len(finite))])
         if free.any():
             best = int(np.argmin(np.where(free, run.costs, np.inf)))
-    return _solution(cost, run, best, valid_problem, bool(bad_guess.any()))
+    return _solution(cost, run, best, valid_problem, bad_guess)
 
 
 def _solution(cost: PaperCost, run: _KernelRun, best: int, valid_problem: bool, bad_guess: bool) -> ILQRSolution:
@@ -1284,3 +1388,20 @@ def _ilqr_kernel(x0, guesses, problem, steps, reals, max_iterations, prune, opti
     for g in range(n_guess):
         if status[g] == _RUNNING:
             status[g] = _MAX_ITER
+
+
+def _ilqr_batch_kernel(x0, guesses, n_guess, low, high, p, dt, substeps, weights, r, goal, u_ref, obstacles, n_obstacles,
+                       bounds, penalty, steps, reals, max_iterations, prune, states, controls, gains, costs, status,
+                       iterations, regularization, history, history_len):
+    """:func:`_ilqr_kernel` of problem ``i`` for every ``i`` of the stacked inputs (``x0 [P, 6]``,
+    ``guesses [P, G, T, 2]`` of which the first ``n_guess[i]``, the cost's arrays stacked, its
+    obstacles ``[P, K, 4]`` of which the first ``n_obstacles[i]``), into the stacked outputs."""
+    for i in prange(x0.shape[0]):
+        g = n_guess[i]
+        cost = (weights[i], r[i], goal[i], u_ref[i], obstacles[i, : n_obstacles[i]], bounds[i], penalty[i])
+        _ilqr_kernel(x0[i], guesses[i, :g], (low, high, p, dt, substeps, cost), steps, reals, max_iterations, prune, True,
+                     states[i, :g], controls[i, :g], gains[i, :g], costs[i, :g], status[i, :g], iterations[i, :g],
+                     regularization[i, :g], history[i, :g], history_len[i, :g])
+
+
+_ilqr_batch_serial, _ilqr_batch_parallel = serial_and_parallel(_ilqr_batch_kernel)

@@ -6,7 +6,7 @@ import numpy as np
 from numba import njit
 
 from baselines.guesses import replan_guesses, steadying_guess
-from baselines.ilqr import ILQRSettings, ILQRSolution, PaperCost, ilqr
+from baselines.ilqr import ILQRSettings, ILQRSolution, PaperCost, ilqr_batch
 from baselines.replanning import ReplanningExpert
 from drone_rad_env.interface import Frame
 
@@ -87,24 +87,27 @@ class ILQRExpert(ReplanningExpert):
     def _replan(self, slots: np.ndarray, frame: Frame) -> None:
         plan_steps = self._steps // self._hold  # plan steps flown since each slot's last replan
         hover = self.dynamics.hover_control
+        costs, guesses = [], []
         for i in slots:
-            x0 = frame.state[i]
             goal = np.zeros(6)
             goal[:2] = self.goal[i]
             obstacles = frame.obstacles[i, frame.obstacle_present[i], :3]
-            guesses = replan_guesses(self.dynamics, self.settings, x0, goal, previous=self.last_results[i],
-                                     steps_flown=int(plan_steps[i]), obstacles=obstacles, detours=self.detours)
-            cost = PaperCost(self.settings.weights, goal, hover, obstacles, frame.bounds[i])
-            result = ilqr(cost, self.dynamics, x0, guesses, self.settings.options)
-            if result.status == "max_iterations" or not result.collision_free:
-                # the plan stopped at the iteration cap, or leaves the arena or enters an obstacle:
-                # from a state far from hover (tilted, spinning) the guesses' roll-outs flip the
-                # drone and the plan tumbles out of the arena. A second chance from the guess that
-                # rights the drone where it is, chosen as ilqr chooses among guesses: collision-free
-                # first, then the cheaper
-                retry = ilqr(cost, self.dynamics, x0, steadying_guess(self.dynamics, self.settings, x0)[None],
-                             self.settings.options)
-                result = min((result, retry), key=lambda plan: (not plan.collision_free, plan.cost))
+            guesses.append(replan_guesses(self.dynamics, self.settings, frame.state[i], goal, previous=self.last_results[i],
+                                          steps_flown=int(plan_steps[i]), obstacles=obstacles, detours=self.detours))
+            costs.append(PaperCost(self.settings.weights, goal, hover, obstacles, frame.bounds[i]))
+        results = ilqr_batch(costs, self.dynamics, frame.state[slots], guesses, self.settings.options)
+        # a plan that stopped at the iteration cap, or leaves the arena or enters an obstacle: from a
+        # state far from hover (tilted, spinning) the guesses' roll-outs flip the drone and the plan
+        # tumbles out of the arena. A second chance from the guess that rights the drone where it
+        # is, chosen as ilqr chooses among guesses: collision-free first, then the cheaper
+        again = [row for row, result in enumerate(results) if result.status == "max_iterations" or not result.collision_free]
+        if again:
+            retries = ilqr_batch([costs[row] for row in again], self.dynamics, frame.state[slots[again]],
+                                 [steadying_guess(self.dynamics, self.settings, frame.state[slots[row]])[None] for row in again],
+                                 self.settings.options)
+            for row, retry in zip(again, retries):
+                results[row] = min((results[row], retry), key=lambda plan: (not plan.collision_free, plan.cost))
+        for i, result in zip(slots, results):
             self.last_results[i] = result
             self._plan_states[i], self._plan_controls[i], self._plan_gains[i] = result.states, result.controls, result.gains
         super()._replan(slots, frame)

@@ -16,8 +16,10 @@ from baselines.ilqr import (
     PaperCost,
     QuadrotorDynamics,
     SolverOptions,
+    PARALLEL_SOLVES,
     _box_qp,
     ilqr,
+    ilqr_batch,
 )
 from drone_rad_env import PlanarQuadrotor, QuadrotorParams
 from helpers import BOUNDS, GOAL, OBSTACLE, assert_valid_solution, plan
@@ -570,6 +572,57 @@ def test_same_inputs_give_identical_outputs(settings, dynamics):
     first, second = (plan(settings, x0, guesses, obstacles=OBSTACLE) for _ in range(2))
     for f in dataclasses.fields(ILQRSolution):
         np.testing.assert_array_equal(getattr(first, f.name), getattr(second, f.name))
+
+
+# Several problems at once
+
+
+def _batch_problems(settings, dynamics, n, seed=3):
+    """``n`` varied problems: random starts and goals, 0-2 obstacles, 1-4 guesses, one with a NaN
+    start (a flagged hover plan) and one of another horizon (solved alone)."""
+    rng = np.random.default_rng(seed)
+    costs, x0s, guesses = [], [], []
+    for i in range(n):
+        x0 = np.concatenate([rng.uniform([-2, 1], [2, 6]), rng.normal(0, [0.2, 1.0, 1.0, 0.5])])
+        goal = np.concatenate([rng.uniform([3, 2], [8, 8]), np.zeros(4)])
+        obstacles = OBSTACLES[: i % 3]
+        g = replan_guesses(dynamics, settings, x0, goal, obstacles=obstacles)
+        g = g[: 1 + i % len(g)]
+        if i == 1:
+            x0[0] = np.nan
+        if i == 2:
+            g = g[:, :10]
+        costs.append(PaperCost(settings.weights, goal, dynamics.hover_control, obstacles, BOUNDS))
+        x0s.append(x0)
+        guesses.append(g)
+    return costs, x0s, guesses
+
+
+@pytest.mark.parametrize("n", [1, 3, PARALLEL_SOLVES + 5])
+def test_batch_equals_one_problem_at_a_time(settings, dynamics, n):
+    """ilqr_batch is ilqr of each problem, bit for bit, in the serial and the parallel build."""
+    costs, x0s, guesses = _batch_problems(settings, dynamics, n)
+    batch = ilqr_batch(costs, dynamics, x0s, guesses, settings.options)
+    assert len(batch) == n
+    for cost, x0, g, result in zip(costs, x0s, guesses, batch):
+        alone = ilqr(cost, dynamics, x0, g, settings.options)
+        for f in dataclasses.fields(ILQRSolution):
+            np.testing.assert_array_equal(getattr(result, f.name), getattr(alone, f.name), err_msg=f.name)
+    if n > 1:
+        assert batch[1].status == "invalid_input" and batch[2].controls.shape == (10, 2)
+
+
+def test_batch_refuses_bad_problems_naming_them(settings, dynamics):
+    costs, x0s, guesses = _batch_problems(settings, dynamics, 3)
+    assert ilqr_batch([], dynamics, [], []) == []
+    with pytest.raises(ValueError, match="one entry per problem, got 3, 2 and 3"):
+        ilqr_batch(costs, dynamics, x0s[:2], guesses)
+    with pytest.raises(ValueError, match="problem 2: x0"):
+        ilqr_batch(costs, dynamics, x0s[:2] + [np.zeros(5)], guesses)
+    with pytest.raises(ValueError, match="problem 0: cost must be a PaperCost"):
+        ilqr_batch([None] + costs[1:], dynamics, x0s, guesses)
+    with pytest.raises(ValueError, match="dynamics"):
+        ilqr_batch(costs, PlanarQuadrotor(), x0s, guesses)
 
 
 # Several guesses

@@ -195,19 +195,19 @@ def test_the_second_chance_is_chosen_as_ilqr_chooses_collision_free_first(monkey
 
     from baselines import ilqr_expert
 
-    real = ilqr_expert.ilqr
+    real = ilqr_expert.ilqr_batch
     env = gym.make("DroneRad-v7")
     for first, retry, kept in (((True, 100.0), (False, 50.0), 0), ((False, 100.0), (True, 500.0), 1),
                                ((True, 100.0), (True, 50.0), 1), ((True, 100.0), (True, 150.0), 0)):
         plans = []
 
-        def fake(cost, dynamics, x0, guesses, options, plans=plans, spec=(first, retry)):
-            solution = real(cost, dynamics, x0, guesses, options)
+        def fake(costs, dynamics, x0s, guesses, options, plans=plans, spec=(first, retry)):
+            (solution,) = real(costs, dynamics, x0s, guesses, options)  # (one env: one problem a call)
             free, value = spec[len(plans) % 2]
             plans.append(dataclasses.replace(solution, status="max_iterations", collision_free=free, cost=value))
-            return plans[-1]
+            return [plans[-1]]
 
-        monkeypatch.setattr(ilqr_expert, "ilqr", fake)
+        monkeypatch.setattr(ilqr_expert, "ilqr_batch", fake)
         expert = ILQRExpert(env)
         obs, _ = env.reset(seed=0)
         expert.predict(obs, deterministic=True)  # the first reading's replan, and its second chance

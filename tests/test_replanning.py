@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from baselines import ILQRExpert, ILQRSettings, InfoExpert, OracleExpert, PDExpert, PDGains
+from baselines.ilqr import PARALLEL_SOLVES
 from helpers import fly
 
 
@@ -81,7 +82,7 @@ def test_an_estimate_where_a_faint_reading_was_taken_already_is_no_lead():
 
 @pytest.mark.parametrize("name", ["PD", "iLQR high cost"])
 def test_experts_act_the_same_in_the_scalar_and_the_vector_env(name):
-    seed, n, steps = 7, 3, 40
+    seed, n, steps = 7, PARALLEL_SOLVES + 1, 40  # (the iLQR's replans of every row at once: ilqr_batch's parallel build)
     make = EXPERTS[name]
     vec_env = gym.make_vec("DroneRad-v7", num_envs=n)
     scalar_envs = [gym.make("DroneRad-v7") for _ in range(n)]
