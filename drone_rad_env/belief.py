@@ -125,7 +125,7 @@ class BeliefSettings:
     def __post_init__(self) -> None:
         try:
             nx, ny = (int(v) for v in self.grid)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):  # (OverflowError: an infinite size)
             raise ValueError(f"BeliefSettings.grid must be two whole numbers (across, up), got {self.grid!r}") from None
         if nx < 4 or ny < 4 or (nx, ny) != tuple(self.grid):
             raise ValueError(f"BeliefSettings.grid must be two whole numbers of at least 4 cells, got {self.grid!r}")
@@ -343,6 +343,11 @@ def log_strength_integral(a, b, k_low, k_high):
     root = math.sqrt(a)
     beta = b / root
     t_low, t_high = k_low * root, k_high * root
+    if beta < _BETA_LOW:
+        # readings far below what the cell's source would add to the background (a background
+        # stated too high): below the tables, the integrand is largest at k_low and falls as
+        # exp(beta tau); integrated over the range, not read at the tables' edge
+        return _log_range(beta, t_low, t_high)
     first = _log_tail(beta, t_low)
     if t_high > max(beta, 0.0) + 9.0:
         return first  # the integrand beyond k_high is below e^-40 of its peak
@@ -1521,7 +1526,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
             _fit_start(guess[0], guess[1], guess[2], False, positions, readings, paths, count, params, obstacles,
                        attenuating, settings[3], weights, fits, normals, tally)
             explained = _explains(_best_chi2(fits, tally[0]), count, params)
-        sharp = tally[0] > 0 and _is_sharp(normals[_best_fit(fits, tally[0])], 0.5 * min(hx, hy))
+        sharp = tally[0] > 0 and _is_sharp(normals[_best_fit(fits, tally[0])], 0.5 * max(hx, hy))
         if (sharp or (not explained and count >= 6)) and tally[0] > 0:
             # A sharp posterior can rank a cell centre in a wrong basin far above every centre of
             # the right one (out of the running: its peak falls between centres), but the right
@@ -1587,7 +1592,7 @@ def summarize(cells, prior, params, obstacles, attenuating, positions, readings,
                 + covariance3[0, 2] * (covariance3[0, 1] * covariance3[1, 2] - covariance3[1, 1] * covariance3[0, 2]))
         log_laplace = -0.5 * _fit_score(fits[f]) + 3.0 * _LOG_SQRT_2PI + 0.5 * math.log(max(det3, 1e-300)) - peak
         # (a mode of no weight beside the best cell, e^-30 of it, neither counts nor holds cells)
-        if half_trace - root > 0.0 and det3 > 0.0 and math.sqrt(half_trace + root) < 0.5 * min(hx, hy) \
+        if half_trace - root > 0.0 and det3 > 0.0 and math.sqrt(half_trace + root) < 0.5 * max(hx, hy) \
                 and log_laplace > log_area - 30.0:
             row = components[n_components]
             row[0] = log_laplace
@@ -1986,6 +1991,34 @@ _PSD_TOLERANCE = 1.0e-9
 """How far ``xy^2`` may exceed ``xx yy`` in a path covariance, relative to the larger variance squared (rounding)."""
 
 
+def _held_covariances(spread: np.ndarray, used: np.ndarray, name: str, slack: np.ndarray | float = 0.0) -> np.ndarray:
+    """The covariances ``(xx, xy, yy)`` of ``spread`` ``[B, n, 3]``, held within 1e12 m^2 and still
+    semi-definite (a clamped ``xy`` within ``sqrt(xx yy)`` of the clamped variances), once those of
+    the ``used`` readings are checked positive semi-definite (:func:`_positive_semidefinite`), or
+    their ``|xy|`` within ``slack`` [m^2] of ``sqrt(xx yy)``: the rounding of a covariance computed
+    as ``E[xy] - E[x] E[y]`` (a hover's is zero up to some ``1e-15 x y``).
+
+    Raises:
+        ValueError: a used reading's covariance is not positive semi-definite, naming ``name``,
+            the reading and its problem.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        rounded = np.abs(spread[..., 1]) <= np.sqrt(np.maximum(spread[..., 0], 0.0) * np.maximum(spread[..., 2], 0.0)) + slack
+    semidefinite = (_positive_semidefinite(spread) | (rounded & (spread[..., 0] >= 0) & (spread[..., 2] >= 0))) | ~used
+    if not semidefinite.all():
+        b, i = np.argwhere(~semidefinite)[0]
+        raise ValueError(f"{name} must be positive semi-definite covariances (xx, xy, yy): xx >= 0, yy >= 0 and "
+                         f"xy^2 <= xx * yy (to {_PSD_TOLERANCE:g} of the larger variance squared), got "
+                         f"{tuple(float(v) for v in spread[b, i])} for reading {int(i)} of problem {int(b)}")
+    held = np.minimum(spread, 1e12)
+    clamped = (spread[..., 0] > 1e12) | (spread[..., 2] > 1e12) | (np.abs(spread[..., 1]) > 1e12)
+    if clamped.any():
+        with np.errstate(under="ignore"):  # (a tiny variance beside a clamped one: the bound is 0, as it should be)
+            bound = np.sqrt(np.maximum(held[..., 0], 0.0) * np.maximum(held[..., 2], 0.0))
+        held[..., 1] = np.where(clamped, np.clip(spread[..., 1], -bound, bound), held[..., 1])
+    return held
+
+
 def _positive_semidefinite(spread: np.ndarray) -> np.ndarray:
     """Whether each covariance ``(xx, xy, yy)`` of ``spread`` ``[..., 3]`` is positive semi-definite:
     ``xx >= 0``, ``yy >= 0`` and ``xy^2 <= xx yy`` up to :data:`_PSD_TOLERANCE` of ``max(xx, yy)^2``
@@ -2050,7 +2083,7 @@ def estimate_sources(
             covariances and the ends, as the environment's sensor records them); they replace
             ``path_variance`` and ``path_ends``.
         noise: ``"poisson"`` (counting statistics) or ``"none"`` (noiseless readings).
-        initial: a warm start ``[B, 2]`` of the refinement (the previous estimate); NaN rows none.
+        initial: a warm start ``[B, 2]`` of the refinement (the previous estimate); rows not finite (NaN) none.
         settings: the grid and thresholds; :class:`BeliefSettings` defaults when None.
         min_distance: the sensor's stand-off ``r_min`` [m].
 
@@ -2119,19 +2152,8 @@ def estimate_sources(
             raise ValueError(f"path_variance must have shape [B, n] (the variance) or [B, n, 3] (xx, xy, yy), got {spread.shape}")
         if np.isnan(spread).any() or (spread[..., 0] < 0).any() or (spread[..., 2] < 0).any():
             raise ValueError("path_variance must be non-negative numbers (no NaN)")
-        semidefinite = _positive_semidefinite(spread)
-        if not semidefinite.all():
-            b, i = np.argwhere(~semidefinite)[0]
-            raise ValueError("path_variance must be positive semi-definite covariances (xx, xy, yy): xx >= 0, yy >= 0 and "
-                             f"xy^2 <= xx * yy (to {_PSD_TOLERANCE:g} of the larger variance squared), got {tuple(float(v) for v in spread[b, i])} "
-                             f"for reading {int(i)} of problem {int(b)}")
-        held = np.minimum(spread, 1e12)
-        clamped = (spread[..., 0] > 1e12) | (spread[..., 2] > 1e12) | (np.abs(spread[..., 1]) > 1e12)
-        if clamped.any():  # a clamped covariance stays semi-definite: its xy within sqrt(xx yy) of the clamped variances
-            with np.errstate(under="ignore"):  # (a tiny variance beside a clamped one: the bound is 0, as it should be)
-                bound = np.sqrt(held[..., 0] * held[..., 2])
-            held[..., 1] = np.where(clamped, np.clip(spread[..., 1], -bound, bound), held[..., 1])
-        paths[..., PATH_A + PATH_XX : PATH_A + PATH_YY + 1] = held
+        paths[..., PATH_A + PATH_XX : PATH_A + PATH_YY + 1] = _held_covariances(spread, np.ones(spread.shape[:2], dtype=bool),
+                                                                                 "path_variance")
     if path_ends is None:
         paths[..., PATH_START_X:PATH_END_Y + 1] = np.concatenate([positions, positions], axis=-1)
     else:
@@ -2156,8 +2178,10 @@ def estimate_sources(
             raise ValueError("path_rows must have halves' weights that are non-negative and sum to 1 and non-negative "
                              "variances (xx, yy) in each row of a used reading")
         paths = np.array(rows)
-        for column in (PATH_A + PATH_XX, PATH_B + PATH_XX):  # as path_variance's: at most 1e12 m^2
-            paths[..., column : column + 3] = np.clip(paths[..., column : column + 3], -1e12, 1e12)
+        for half in (PATH_A, PATH_B):  # as path_variance's, with the rounding of the moments the sensor keeps
+            slack = 1e-12 * (1.0 + np.abs(rows[..., half + PATH_X]) + np.abs(rows[..., half + PATH_Y])) ** 2
+            paths[..., half + PATH_XX : half + PATH_YY + 1] = _held_covariances(rows[..., half + PATH_XX : half + PATH_YY + 1],
+                                                                                 use, "path_rows", slack)
     # positions far outside the arena carry no information either way: held at _FAR, the squares stay finite
     far_low = np.stack([arena[:, 0] - _FAR, np.full(n_problems, -_FAR)], axis=-1)[:, None]
     far_high = np.stack([arena[:, 1] + _FAR, arena[:, 2] + _FAR], axis=-1)[:, None]

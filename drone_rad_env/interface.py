@@ -120,6 +120,8 @@ class Posterior:
 
     @staticmethod
     def concatenate(parts: list[Posterior]) -> Posterior:
+        if not parts:
+            raise ValueError("Posterior.concatenate needs at least one posterior (the grid's shape is theirs)")
         first = parts[0]
         return Posterior(*(np.concatenate([getattr(p, name) for p in parts])
                            for name in ("log_mass", "cell_x", "cell_y", "strength", "strength_sd")),

@@ -401,8 +401,7 @@ def dose_rate(
     try:  # (the errors are named on the way out: a valid call pays nothing for the names)
         points, sources = _flat_points(detector, source)
         rows = _flat_obstacles(obstacles, ())
-        strengths = np.asarray(strength, dtype=np.float64)
-        backgrounds = np.asarray(background, dtype=np.float64)
+        strengths, backgrounds = _numbers(strength), _numbers(background)
         batch = np.broadcast_shapes(points.shape[:-1], sources.shape[:-1], rows.shape[:-2], strengths.shape, backgrounds.shape)
         r_min = float(min_distance)
     except (TypeError, ValueError) as error:
@@ -423,13 +422,23 @@ def dose_rate(
     return out.reshape(batch)
 
 
+def _numbers(value) -> np.ndarray:
+    """``value`` as a float64 array; ``None`` is no number (numpy would read it as NaN)."""
+    if value is None:
+        raise TypeError("None is not a number")
+    return np.asarray(value, dtype=np.float64)
+
+
 def _named_dose_rate_error(error: Exception, arguments: dict) -> ValueError:
     """The ``ValueError`` that names the argument of :func:`dose_rate` behind ``error``: one that is
     no array of numbers, else the shapes (which :func:`_flat_points` and :func:`_flat_obstacles`
     name themselves, or which do not broadcast)."""
     for name, value in arguments.items():
         try:
-            float(value) if name == "min_distance" else np.asarray(value, dtype=np.float64)
+            if name == "min_distance":
+                float(value)
+            elif name != "obstacles" or value is not None:  # (no obstacles: None)
+                _numbers(value)
         except (TypeError, ValueError):
             if name == "min_distance":
                 return ValueError(f"min_distance must be a finite positive number of metres, got {value!r}")

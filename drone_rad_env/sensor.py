@@ -60,11 +60,21 @@ def close_interval(interval, end_x, end_y, dwell, poisson, u1, u2, positions, re
     ``readings`` ``[C]`` and ``paths`` ``[C, PATH_WIDTH]`` (the halves' weights, means and
     covariances, the interval's ends: :mod:`drone_rad_env.belief`) are the sub-environment's
     history, ``counts[i]`` its length.
+
+    Raises:
+        ValueError: an interval of no step, a history that holds no reading, or an ``i`` outside
+            ``counts`` (numba checks no bounds: they would be written past).
     """
     steps = interval[HALF_A + HALF_STEPS] + interval[HALF_B + HALF_STEPS]
+    if not steps > 0.0:
+        raise ValueError("close_interval: the interval holds no step (accumulate into it before closing it)")
+    capacity = readings.shape[0]
+    if capacity < 1 or positions.shape[0] != capacity or paths.shape[0] != capacity:
+        raise ValueError("close_interval: positions, readings and paths must hold the same number of readings, at least one")
+    if i < 0 or i >= counts.shape[0] or counts[i] < 0:
+        raise ValueError("close_interval: i must index counts, and counts[i] be a length")
     mean_rate = interval[RATE_SUM] / steps
     reading = poisson_count(mean_rate * dwell, u1, u2) / dwell if poisson else mean_rate
-    capacity = readings.shape[0]
     n = counts[i]
     if n >= capacity:  # past the time limit (no TimeLimit): keep the most recent readings
         for j in range(capacity - 1):

@@ -500,6 +500,24 @@ def test_invalid_arguments_are_value_errors_that_name_them(keywords, match):
         estimate_source(arguments.pop("positions"), arguments.pop("readings"), **arguments)
 
 
+def test_path_rows_covariances_are_checked_as_path_variances_are():
+    """A half's covariance of a path row that is not positive semi-definite was taken silently (and
+    moved the estimate by metres), while the same as ``path_variance`` was refused."""
+    rows = np.zeros((len(POINTS), belief.PATH_WIDTH))
+    for column in (belief.PATH_A, belief.PATH_B):
+        rows[:, column + belief.PATH_WEIGHT] = 0.5
+        rows[:, column + belief.PATH_X : column + belief.PATH_Y + 1] = POINTS
+        rows[:, column + belief.PATH_XX], rows[:, column + belief.PATH_YY] = 1e-3, 1e-3
+    rows[:, belief.PATH_START_X : belief.PATH_START_Y + 1] = rows[:, belief.PATH_END_X : belief.PATH_END_Y + 1] = POINTS
+    sound = estimate_source(POINTS, READINGS, background=30.0, path_rows=rows)
+    assert np.isfinite(sound.position).all()
+    rows[4, belief.PATH_B + belief.PATH_XY] = 10.0
+    with pytest.raises(ValueError, match=r"path_rows must be positive semi-definite .* for reading 4 of problem 0"):
+        estimate_source(POINTS, READINGS, background=30.0, path_rows=rows)
+    with pytest.raises(ValueError, match=r"path_variance must be positive semi-definite"):
+        estimate_source(POINTS, READINGS, background=30.0, path_variance=np.tile([1e-3, 10.0, 1e-3], (len(POINTS), 1)))
+
+
 def test_shapes_are_named_in_the_callers_own_terms():
     """A batch's arena rows must be one or one per problem, and a single problem's arrays are
     named by its own shapes (no readings at all, ``[]``, are a problem of no readings)."""
@@ -514,7 +532,7 @@ def test_shapes_are_named_in_the_callers_own_terms():
 
 
 def test_bad_settings_are_named():
-    for keywords, name in (({"grid": (3, 10)}, "grid"), ({"grid": (10.5, 10)}, "grid"), ({"strength_margin": 0.5}, "strength_margin"),
+    for keywords, name in (({"grid": (3, 10)}, "grid"), ({"grid": (10.5, 10)}, "grid"), ({"grid": (math.inf, 10)}, "grid"), ({"strength_margin": 0.5}, "strength_margin"),
                            ({"credible_mass": 1.0}, "credible_mass"), ({"reliable_radius": 0.0}, "reliable_radius"),
                            ({"mode_separation": -1.0}, "mode_separation"), ({"relative_error": -0.1}, "relative_error"),
                            ({"max_iterations": 0}, "max_iterations"), ({"relative_error": math.nan}, "relative_error"),
@@ -753,6 +771,31 @@ def test_the_strength_integral_matches_quad_at_random_points():
     assert log_strength_integral(0.0, 0.0, 2.0, 8.0) == pytest.approx(math.log(math.log(4.0)))  # nothing learnt: the prior
 
 
+def test_the_strength_integral_holds_below_the_tables():
+    """Readings far below the background a source would add to (beta = B / sqrt(A) < -30, a
+    background stated too high): the integral falls with beta; it was read at the tables' edge,
+    the same for every beta below -30 (off by 10 of the log at -40, 71 at -100)."""
+    rng = np.random.default_rng(2)
+    for _ in range(300):
+        beta, t_low = -math.exp(rng.uniform(math.log(30.0), math.log(3000.0))), math.exp(rng.uniform(math.log(1e-6), math.log(60)))
+        k_low = math.exp(rng.uniform(math.log(10), math.log(1e4)))
+        k_high = k_low * math.exp(rng.uniform(0.01, math.log(1e4)))
+        a = (t_low / k_low) ** 2
+        b = beta * math.sqrt(a)
+        # the reference: the integrand falls from k_low over a width 1 / (t (t - beta)) in log k, quad told so
+        low, width = math.log(k_low), 1.0 / (t_low * (t_low - beta))
+        high = min(math.log(k_high), low + 80.0 * width)
+        exponent = lambda u: -0.5 * (a * math.exp(2 * u) - 2 * b * math.exp(u))  # noqa: E731 (in u = log k)
+        top = exponent(low)
+        inner = [low + f * width for f in (0.1, 1.0, 5.0, 20.0) if low + f * width < high]
+        reference = top + math.log(integrate.quad(lambda u: math.exp(exponent(u) - top), low, high, points=inner or None,
+                                                  limit=500, epsabs=0.0, epsrel=1e-12)[0])
+        assert log_strength_integral(a, b, k_low, k_high) == pytest.approx(reference, rel=1e-6, abs=1e-3), \
+            (beta, t_low, k_low, k_high)
+    values = [log_strength_integral(1.0, beta, 1.0, 10.0) for beta in (-29.0, -31.0, -40.0, -100.0)]
+    assert np.all(np.diff(values) < -0.9)  # falling by about |d beta| k_low
+
+
 # -- batches ------------------------------------------------------------------------------------------------------
 
 
@@ -827,6 +870,22 @@ def test_an_empty_obstacle_list_means_no_obstacles_and_a_batch_of_tables_must_ma
     with pytest.raises(ValueError, match=r"one \[K, 4\] table per problem \(2\), got 3"):
         estimate_sources(np.stack([POINTS, POINTS]), np.stack([READINGS, READINGS]), background=30.0,
                          obstacles=np.zeros((3, 1, 4)))
+
+
+@pytest.mark.parametrize("seed", [13, 14, 15])
+def test_a_sharp_posterior_is_as_sharp_on_cells_of_unequal_sides(seed):
+    """A fit narrower than half a cell's longer side is the Laplace mode, not the cells' blur: on
+    cells 1.9 m x 0.08 m (and 0.06 m x 2.5 m) a 0.05 m posterior was judged by the shorter side,
+    left to the cells, and reported 11-15 times too wide."""
+    rng = np.random.default_rng(seed)
+    points = rng.uniform([-5, 0], [10, 10], (10, 2))
+    readings = rng.poisson(dose_rate(points, [4.1, 6.3], 2e4)).astype(float)
+    square = estimate_source(points, readings, settings=BeliefSettings(grid=(30, 20)))
+    assert square.credible_radius < 0.2
+    for grid in [(8, 120), (256, 4), (60, 10)]:
+        unequal = estimate_source(points, readings, settings=BeliefSettings(grid=grid))
+        assert unequal.credible_radius == pytest.approx(square.credible_radius, rel=0.1), grid
+        np.testing.assert_allclose(unequal.position, square.position, atol=1e-4)
 
 
 def test_a_cell_s_share_of_the_prior_is_the_same_alone_and_in_its_grid():

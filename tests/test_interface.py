@@ -119,6 +119,8 @@ def test_rows_and_concatenation_of_scenes_and_posteriors():
     for name in ("log_mass", "cell_x", "cell_y", "strength", "strength_sd"):
         np.testing.assert_array_equal(getattr(joined, name), getattr(posterior, name))
     np.testing.assert_array_equal(joined.estimate.credible_radius, posterior.estimate.credible_radius)
+    with pytest.raises(ValueError, match="at least one posterior"):  # (not an IndexError)
+        Posterior.concatenate([])
 
 
 def test_the_posterior_describes_the_cells():

@@ -144,6 +144,8 @@ def test_no_stand_off_at_the_source_is_a_named_error_not_a_division_by_zero():
     (lambda: dose_rate("ab", np.zeros(2), 1.0), "detector must be an array of real numbers"),
     (lambda: dose_rate(np.zeros(2), np.zeros(2), "strong"), "strength must be an array of real numbers"),
     (lambda: dose_rate(np.zeros(2), np.ones(2), 1.0, background="none"), "background must be an array of real numbers"),
+    (lambda: dose_rate(np.zeros(2), np.zeros(2), None), "strength must be an array of real numbers, got None"),  # (was NaN)
+    (lambda: dose_rate(np.zeros(2), np.ones(2), 1.0, background=None), "background must be an array of real numbers"),
     (lambda: dose_rate(np.zeros((3, 2)), np.ones((2, 2)), 1.0), "detector, source, obstacles, strength and background must have batch shapes"),
     (lambda: chord_length(np.array([math.nan, 0.0]), np.ones(2), circle(0.5, 0.5, 0.3)), "detector must be finite"),
     (lambda: chord_length(np.zeros(2), np.array([1.0, math.inf]), circle(0.5, 0.5, 0.3)), "source must be finite"),

@@ -40,6 +40,25 @@ def close(points, rates, split, *, poisson=False, uniforms=(0.3, 0.7), dwell=1.0
     return reading, (positions, readings, paths, counts)
 
 
+def test_closing_an_interval_refuses_what_it_would_write_past():
+    """numba checks no bounds: an empty history wrote before its first row (the process aborted
+    at exit), an ``i`` past ``counts`` read and wrote out of range, an empty interval divided by 0."""
+    points, rates = np.zeros((3, 2)), np.full(3, 10.0)
+    with pytest.raises(ValueError, match="at least one"):
+        close(points, rates, 1, capacity=0)
+    with pytest.raises(ValueError, match="the same number of readings"):
+        close(points, rates, 1, history=(np.zeros((2, 2)), np.zeros(3), np.zeros((3, b.PATH_WIDTH)), np.zeros(1, dtype=np.int64)))
+    with pytest.raises(ValueError, match="i must index counts"):
+        close(points, rates, 1, history=(np.zeros((3, 2)), np.zeros(3), np.zeros((3, b.PATH_WIDTH)), np.zeros(0, dtype=np.int64)))
+    with pytest.raises(ValueError, match="holds no step"):
+        interval = np.zeros(INTERVAL_WIDTH)
+        clear_interval(interval, 0.0, 0.0)
+        close_interval(interval, 0.0, 0.0, 1.0, False, 0.5, 0.5, np.zeros((2, 2)), np.zeros(2), np.zeros((2, b.PATH_WIDTH)),
+                       np.zeros(1, dtype=np.int64), 0)
+    reading, (_, readings, _, counts) = close(points, rates, 1, capacity=1)  # one reading's history holds one
+    assert counts[0] == 1 and readings[0] == reading == pytest.approx(10.0)
+
+
 def test_an_interval_closes_into_the_halves_moments_and_its_ends():
     rng = np.random.default_rng(0)
     points, rates = rng.uniform(0, 5, (10, 2)), rng.uniform(10, 100, 10)
