@@ -518,6 +518,9 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
         self._ended = np.zeros(self.num_envs, dtype=np.bool_)  # DISABLED: ended, held until reset
         self._started = False
+        # each sub-environment's path since its episode started, drawn as the scalar env draws its
+        # own; kept only with a render mode (no cost otherwise)
+        self._trajectories: list[list[np.ndarray]] = [[] for _ in range(self.num_envs)]
 
     @property
     def state(self) -> np.ndarray:
@@ -555,6 +558,8 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         self._autoreset[mask] = False
         self._ended[mask] = False
         self._started = True
+        if self.render_mode is not None:
+            self._track(mask, ~mask)  # (the rows not reset keep their paths as they are)
         return self._observe(), self._info(np.zeros(self.num_envs, dtype=np.bool_), mask.copy(), present=mask)
 
     def _reset_mask(self, mask) -> np.ndarray:
@@ -600,6 +605,8 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
         if self.metadata["autoreset_mode"] == AutoresetMode.DISABLED:
             self._ended |= ended
             ended = np.zeros(self.num_envs, dtype=np.bool_)
+        if self.render_mode is not None:  # (restarted rows, and SAME_STEP's ended ones, begin a new path)
+            self._track((restart | final[2]) if final is not None else restart, hold)
         self._autoreset = ended
         # (with SAME_STEP the ended ones have started their next episode: their info is its first)
         info = self._info(truncated & ~restart if final is None else truncated & ~final[2], measured)
@@ -626,6 +633,16 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
             info[f"_{key}"] = mask
         return info
 
+    def _track(self, started: np.ndarray, hold: np.ndarray | None = None) -> None:
+        """The paths drawn: the rows that ``started`` an episode begin one at their first position,
+        the others (but those held, which did not move) add their new one."""
+        positions = self._sim.state[:, :2]
+        for i in range(self.num_envs):
+            if started[i]:
+                self._trajectories[i] = [positions[i].copy()]
+            elif hold is None or not hold[i]:
+                self._trajectories[i].append(positions[i].copy())
+
     def render(self):
         if self.render_mode is None:
             gym.logger.warn("You are calling render method without specifying any render mode.")
@@ -635,7 +652,8 @@ class DroneRadVectorEnv(_SearchEnv, VectorEnv):
 
         if self._renderers is None:
             self._renderers = [Renderer("rgb_array", fps=self.metadata["render_fps"]) for _ in range(self.num_envs)]
-        return tuple(renderer.draw(picture(self._sim, i)) for i, renderer in enumerate(self._renderers))
+        return tuple(renderer.draw(picture(self._sim, i, np.array(self._trajectories[i])))
+                     for i, renderer in enumerate(self._renderers))
 
     def close_extras(self, **kwargs):
         if getattr(self, "_renderers", None) is not None:

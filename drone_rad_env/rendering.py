@@ -74,7 +74,14 @@ def require_pygame():
 
 
 class Renderer:
-    """Draws :class:`Scene` frames headless (``"rgb_array"``) or in a window (``"human"``)."""
+    """Draws :class:`Scene` frames headless (``"rgb_array"``) or in a window (``"human"``).
+
+    pygame has one display per process, which every ``"human"`` renderer shares: closing one
+    quits the display only when it is the last one open (:attr:`_windows` counts them), so that
+    closing one env leaves another's window drawing."""
+
+    _windows = 0
+    """The ``"human"`` renderers open in this process."""
 
     def __init__(self, mode: str, fps: int = 10, width: int = 640, height: int = 480):
         pygame = require_pygame()
@@ -88,6 +95,7 @@ class Renderer:
             pygame.display.init()
             self._screen = pygame.display.set_mode(self.size)
             pygame.display.set_caption("DroneRad")
+            Renderer._windows += 1
         else:  # an off-screen surface: no window, no display needed
             self._screen = pygame.Surface(self.size)
         self._clock = pygame.time.Clock()
@@ -190,4 +198,6 @@ class Renderer:
         if not self._closed:
             self._closed = True
             if self.mode == "human":
-                self._pygame.display.quit()
+                Renderer._windows -= 1
+                if Renderer._windows == 0:  # (the display is the process's: quit with the last window alone)
+                    self._pygame.display.quit()
