@@ -26,13 +26,14 @@ from typing import Any
 
 import numpy as np
 
-from agents.files import read_yaml
+from agents.files import mixture_shares, read_yaml
 from drone_rad_env import ENV_IDS, DroneRadConfig
 from drone_rad_env.config import POLICY_FIELDS
 from drone_rad_env.observation import EPISODE_START
 from agents.guidance import GoalLayer, GuidanceLayer, GuidanceSettings, make_layer
 
-__all__ = ["SHIPPED_CHECKPOINT", "PPOAgent", "Normalizer", "checkpoint_files", "read_run_config", "RUN_FILES", "policy_features"]
+__all__ = ["SHIPPED_CHECKPOINT", "PPOAgent", "Normalizer", "checkpoint_files", "loaded_files", "read_run_config", "RUN_FILES",
+           "policy_features"]
 
 SHIPPED_CHECKPOINT = Path(__file__).with_name("checkpoints") / "ppo_dronerad"
 """The checkpoint that ships with the package: ``model.zip``, ``normalizer.npz``, ``config.yml``."""
@@ -158,6 +159,22 @@ def checkpoint_files(path: Path) -> tuple[Path, Path, Path]:
     return path.parent, path, path.parent / "normalizer.npz"
 
 
+def loaded_files(checkpoint: Path) -> dict[str, Path]:
+    """Every file of a checkpoint that :meth:`PPOAgent.load` reads, by its path relative to the run
+    folder, sorted: ``config.yml``, and the model and normaliser (those present) or, for an RLlib
+    run (``algorithm: RLlibPPO``), every file under ``rllib_module/``; what identifies the model."""
+    folder, model, normalizer = checkpoint_files(Path(checkpoint))
+    config_path = folder / "config.yml"
+    config = read_yaml(config_path) if config_path.is_file() else None
+    algorithm = config.get("algorithm", "PPO") if isinstance(config, dict) else "PPO"
+    files = [config_path]
+    if algorithm == "RLlibPPO":
+        files += [path for path in (folder / "rllib_module").rglob("*") if path.is_file()]
+    else:
+        files += [model, normalizer]
+    return {path.relative_to(folder).as_posix(): path for path in sorted(files) if path.is_file()}
+
+
 def _check_trained_environment(config: dict[str, Any], config_path: Path, env_config: DroneRadConfig) -> None:
     """A ``ValueError`` where a run was trained on another environment than ``env_config``'s: an id
     of another version (its observations or dynamics differ: the README's Version History), or
@@ -235,6 +252,10 @@ class PPOAgent:
         if slots != layer.layout.observed_obstacles:
             raise ValueError(f"{folder} was trained with observed_obstacles={slots}, the environment observes "
                              f"{layer.layout.observed_obstacles}: make the environment with observed_obstacles={slots}")
+        try:
+            mixture_shares(config.get("mixture"))  # (as training checked it)
+        except ValueError as e:
+            raise ValueError(f"{config_path}: {e}") from None
         _check_trained_environment(config, config_path, layer.config)
         try:
             features = policy_features(layer.layout, config.get("observation", "all"))

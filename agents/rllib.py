@@ -8,7 +8,9 @@ sub-environments as one compiled batch (``gym_env_vectorize_mode="vector_entry_p
 creator returns the natively batched vector env rather than RLlib wrapping scalar envs).
 
 The run folder holds ``rllib_module/`` (the trained RLModule, RLlib's checkpoint of it) and
-``config.yml`` with ``algorithm: RLlibPPO``; :meth:`agents.agent.PPOAgent.load` runs such a
+``config.yml`` with ``algorithm: RLlibPPO``; as with the sb3 engine, the run is written into a
+staging folder while it trains and then replaces an earlier run's files in the folder (of
+either engine: an sb3 run's ``model.zip`` beside it would make neither load); :meth:`agents.agent.PPOAgent.load` runs such a
 folder like any other, so ``drone-rad compare --checkpoint RUN`` ranks it in the same suite.
 The observation is not normalised (its features are already of order one), so there are no
 statistics to carry. An RLModule checkpoint is unpickled when loaded: load only runs you trust.
@@ -28,7 +30,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from agents.files import hyperparameters_of, real_hyperparameter, whole_hyperparameter
+from agents.files import check_output_folder, hyperparameters_of, real_hyperparameter, whole_hyperparameter
 
 __all__ = ["RLLIB_HYPERPARAMS", "RLlibPolicy", "load_rllib_hyperparams", "train_rllib"]
 
@@ -151,8 +153,13 @@ def train_rllib(
         config["env_runners"] = whole_hyperparameter(env_runners, "env_runners", minimum=0)
     budget = whole_hyperparameter(config["n_timesteps"] if total_timesteps is None else total_timesteps,
                                   "n_timesteps" if total_timesteps is None else "total_timesteps")
-    run_dir = Path(run_dir)
+    from agents.train import make_staging, move_run_into_place
+
+    run_dir = check_output_folder(run_dir)  # (before Ray starts)
     run_dir.mkdir(parents=True, exist_ok=True)
+    # as the sb3 engine's: the run is written into a staging folder and moved into place once it
+    # has trained, replacing an earlier run's files (of either engine), which would not load beside it
+    staging = make_staging(run_dir, verbose)
     threads = int(config.get("torch_threads", 1))
     torch.set_num_threads(threads)
     started = not ray.is_initialized()
@@ -172,13 +179,14 @@ def train_rllib(
                 bar.update(now - sampled)
                 sampled = now
                 episode_return = result.get("env_runners", {}).get("episode_return_mean", math.nan)
-                if episode_return is not None and math.isfinite(episode_return):
+                finished = episode_return is not None and math.isfinite(episode_return)
+                if finished:
                     returns.append(round(float(episode_return), 3))
-                if verbose:
-                    tqdm.write(f"  {sampled:>9d} steps: mean episode return {episode_return:.2f}")
+                if verbose:  # (RLlib's mean is NaN, or absent, while no episode has ended)
+                    tqdm.write(f"  {sampled:>9d} steps: " + (f"mean episode return {episode_return:.2f}" if finished
+                                                              else "no episode has finished yet"))
         wall = time.perf_counter() - start
-        module_dir = run_dir / MODULE_DIR
-        algo.get_module().save_to_path(str(module_dir.resolve()))
+        algo.get_module().save_to_path(str((staging / MODULE_DIR).resolve()))
     finally:
         algo.stop()
         if started:
@@ -186,7 +194,8 @@ def train_rllib(
     record = dict(config, seed=seed, n_timesteps=budget, trained_timesteps=sampled, wall_time_s=round(wall, 1),
                   steps_per_s=round(sampled / wall, 1), normalize={"norm_obs": False}, observed_obstacles=_slots(config),
                   episode_return_mean=returns, versions=_versions())
-    (run_dir / "config.yml").write_text(yaml.safe_dump(record, sort_keys=False))
+    (staging / "config.yml").write_text(yaml.safe_dump(record, sort_keys=False))
+    move_run_into_place(staging, run_dir, verbose)
     return run_dir
 
 

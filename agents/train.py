@@ -39,11 +39,13 @@ from gymnasium import spaces
 import drone_rad_env
 from drone_rad_env.interface import EnvView, check_alike
 from agents.agent import Normalizer, normalize_settings, policy_features, sb3_algorithm
-from agents.files import hyperparameters_of, real_hyperparameter, whole_hyperparameter
+from agents.files import (check_output_folder, hyperparameters_of, mixture_shares, move_into_place, output_files,
+                          real_hyperparameter, report_replaced, whole_hyperparameter)
 from agents.guidance import GuidanceSettings, GuidanceVectorWrapper
 from agents.vec_env import make_vec_env
 
-__all__ = ["HYPERPARAMS", "load_hyperparams", "make_model", "make_training_env", "train", "mixture_groups"]
+__all__ = ["HYPERPARAMS", "load_hyperparams", "make_model", "make_training_env", "train", "mixture_groups", "make_staging",
+           "move_run_into_place"]
 
 HYPERPARAMS = Path(__file__).with_name("hyperparams") / "ppo.yml"
 """The shipped hyperparameter file."""
@@ -139,17 +141,7 @@ def mixture_groups(config: dict[str, Any], n_envs: int | None = None) -> list[tu
     if not mixture:
         _trainable(common)
         return [(n_envs, common)]
-    if not isinstance(mixture, list) or not all(isinstance(m, dict) and "share" in m for m in mixture):
-        raise ValueError(f"mixture must be a list of {{share, keywords}}, got {mixture!r}")
-    for i, m in enumerate(mixture):
-        if not set(m) <= {"share", "keywords"}:
-            raise ValueError(f"mixture group {i} has unknown keys {sorted(map(str, set(m) - {'share', 'keywords'}))}; "
-                             "a group is {share, keywords}")
-        if not isinstance(m.get("keywords") or {}, dict):
-            raise ValueError(f"mixture group {i}'s keywords must be a mapping of environment keywords, got {m['keywords']!r}")
-    shares = np.array([real_hyperparameter(m["share"], f"mixture group {i}'s share") for i, m in enumerate(mixture)])
-    if (shares <= 0).any() or not np.isfinite(shares).all():
-        raise ValueError(f"mixture shares must be positive, got {shares.tolist()}")
+    shares = np.array(mixture_shares(mixture))  # (checked as loading the run checks it)
     exact = shares / shares.sum() * n_envs
     counts = np.floor(exact).astype(int)
     # largest remainders, ties to the group with fewer sub-environments, then to the first
@@ -230,10 +222,11 @@ STAGING = ".training"
 """The folder inside a run folder that a run is written into while it trains."""
 
 RUN_OUTPUTS = ("model.zip", "normalizer.npz", "config.yml", "checkpoints/model_*_steps.zip",
-               "checkpoints/model_normalizer_*_steps.npz", "eval/evaluations.npz")
-"""The files :func:`train` writes into its run folder (glob patterns; TensorBoard's ``tb/`` adds a
-folder a run and is left): an earlier run's are removed once this one has trained and is moved
-in from :data:`STAGING`, so that no checkpoint of another run is left beside this one's."""
+               "checkpoints/model_normalizer_*_steps.npz", "eval/evaluations.npz", "rllib_module/**/*")
+"""The files :func:`train` and :func:`~agents.rllib.train_rllib` write into a run folder (glob
+patterns; TensorBoard's ``tb/`` adds a folder a run and is left): an earlier run's, of either
+engine, are removed once this one has trained and is moved in from :data:`STAGING`, so that no
+checkpoint or model of another run is left beside this one's."""
 
 
 def save_normalizer(env: VecNormalize, path: str | Path) -> None:
@@ -317,7 +310,7 @@ def train(
                                   "n_timesteps" if total_timesteps is None else "total_timesteps (--timesteps)")
     if tensorboard and importlib.util.find_spec("tensorboard") is None:
         raise ValueError('--tensorboard needs the tensorboard package: pip install "drone-rad[tensorboard]"')
-    run_dir = Path(run_dir)
+    run_dir = check_output_folder(run_dir)  # (before the envs and the model are built)
     torch.set_num_threads(int(config.get("torch_threads", 1)))
     if config.get("numba_threads"):
         numba.set_num_threads(min(int(config["numba_threads"]), numba.config.NUMBA_NUM_THREADS))
@@ -330,20 +323,7 @@ def train(
     eval_env = make_training_env(config, max(min(64, episodes), groups), seed + 100_000, training=False)
     model = make_model(config, env, seed, verbose=0, tensorboard_log=str(run_dir / "tb") if tensorboard else None)
     run_dir.mkdir(parents=True, exist_ok=True)  # (after the envs and the model: a refused config writes nothing)
-    # the run is written into a staging folder and moved into place once it has trained: an
-    # interrupted run leaves the earlier one whole, and no checkpoint of one beside the other's
-    staging = run_dir / STAGING
-    if staging.exists() or staging.is_symlink():  # an interrupted run's, and nothing else
-        foreign = staging.is_symlink() or not staging.is_dir() or any(
-            p.is_symlink() or (p.is_file() and not any(p.relative_to(staging).match(pattern) for pattern in RUN_OUTPUTS))
-            for p in staging.rglob("*"))
-        if foreign:
-            raise ValueError(f"{staging} is there and holds more than an interrupted run's files; train writes its run "
-                             "there while it trains: move it, or train into another folder")
-        shutil.rmtree(staging)
-        if verbose:
-            print(f"removed {staging}/, an interrupted run's", flush=True)
-    staging.mkdir()
+    staging = make_staging(run_dir, verbose)
     every_steps = min(int(eval_settings.get("every_timesteps", 500_000)), max(timesteps // 4, rollout))
     every = max(every_steps // n_envs, 1)
     evaluation = EvalCallback(eval_env, n_eval_episodes=episodes, eval_freq=every, log_path=str(staging / "eval"),
@@ -377,25 +357,35 @@ def train(
         yaml.safe_dump(record, f, sort_keys=False)
     env.close()
     eval_env.close()
-    replaced = _move_into_place(staging, run_dir)
-    if replaced and verbose:
-        print(f"replaced {replaced} files of an earlier run in {run_dir}/", flush=True)
+    move_run_into_place(staging, run_dir, verbose)
     return run_dir
 
 
-def _move_into_place(staging: Path, run_dir: Path) -> int:
-    """Every earlier run's output in ``run_dir`` (:data:`RUN_OUTPUTS`) removed, then the staged
-    run's files moved in; returns how many earlier files there were."""
-    earlier = [path for pattern in RUN_OUTPUTS for path in run_dir.glob(pattern) if path.is_file()]
-    for path in earlier:
-        path.unlink()
-    for path in sorted(staging.rglob("*")):
-        if path.is_file():
-            target = run_dir / path.relative_to(staging)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            path.replace(target)
-    shutil.rmtree(staging)
-    return len(earlier)
+def make_staging(run_dir: Path, verbose: int = 1) -> Path:
+    """The empty :data:`STAGING` folder in ``run_dir`` that a run (of either engine) is written into
+    while it trains, and moved into place from once it has trained (:func:`move_run_into_place`):
+    an interrupted run leaves the earlier one whole, and no checkpoint of one beside the other's.
+    An interrupted run's staging folder is removed; one that holds anything else is refused."""
+    staging = run_dir / STAGING
+    if staging.exists() or staging.is_symlink():  # an interrupted run's, and nothing else
+        foreign = staging.is_symlink() or not staging.is_dir() or any(p.is_symlink() for p in staging.rglob("*")) or (
+            {p for p in staging.rglob("*") if p.is_file()} != set(output_files(staging, RUN_OUTPUTS)))
+        if foreign:
+            raise ValueError(f"{staging} is there and holds more than an interrupted run's files; train writes its run "
+                             "there while it trains: move it, or train into another folder")
+        shutil.rmtree(staging)
+        if verbose:
+            print(f"removed {staging}/, an interrupted run's", flush=True)
+    staging.mkdir()
+    return staging
+
+
+def move_run_into_place(staging: Path, run_dir: Path, verbose: int = 1) -> None:
+    """The run trained into ``staging`` moved into ``run_dir``, every earlier run's output there
+    (:data:`RUN_OUTPUTS`) removed first, and with ``verbose`` a line saying how many files that replaced."""
+    replaced = move_into_place(staging, run_dir, RUN_OUTPUTS)
+    if verbose:
+        report_replaced(replaced, run_dir)
 
 
 def _versions() -> dict[str, str]:

@@ -220,3 +220,23 @@ def test_the_agent_acts_the_same_on_an_observation_given_twice():
         np.testing.assert_array_equal(first, second)
         np.testing.assert_array_equal(action, first)
         obs_once, obs_twice = env_once.step(action)[0], env_twice.step(first)[0]
+
+
+@pytest.mark.parametrize("mixture, message", [
+    (5, r"mixture must be a list of \{share, keywords\}, got 5"),
+    ("abc", r"mixture must be a list of \{share, keywords\}, got 'abc'"),
+    (["x"], r"mixture must be a list of \{share, keywords\}, got \['x'\]"),
+    ([{"share": 1, "keywords": {}, "weight": 2}], r"mixture group 0 has unknown keys \['weight'\]"),
+    ([{"share": -1}], r"mixture shares must be positive"),
+    ([{"share": 1, "keywords": 3}], r"mixture group 0's keywords must be a mapping"),
+])
+def test_a_run_config_with_a_bad_mixture_is_refused_naming_the_file_and_the_field(tmp_path, mixture, message):
+    """A ``mixture`` training would refuse was a TypeError at load (``5``) or accepted silently
+    (``"abc"``, ``["x"]``); it is checked as training checks it, the error naming the file."""
+    from agents.agent import SHIPPED_CHECKPOINT
+
+    run = tmp_path / "run"
+    shutil.copytree(SHIPPED_CHECKPOINT, run)
+    _edit_config(run, lambda c: c.update(mixture=mixture))
+    with pytest.raises(ValueError, match=rf"{run / 'config.yml'}: {message}"):
+        PPOAgent.load(gym.make("DroneRad-v7"), run)

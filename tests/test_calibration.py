@@ -115,3 +115,15 @@ def test_the_plot_needs_a_judged_set(tmp_path):
     with pytest.raises(ValueError, match="at least one judged set"):
         plot_calibration(tmp_path / "c.png", {})
     assert not (tmp_path / "c.png").exists()
+
+
+def test_a_folder_reused_says_how_many_files_it_replaced(tmp_path, capsys):
+    """calibration overwrote an earlier run's files silently (compare and train say "replaced N files")."""
+    arguments = ["calibration", "--output", str(tmp_path), "--synthetic", "1", "--seeds", "1", "--num-envs", "1",
+                 "--steps", "1", "--no-progress"]
+    (tmp_path / "notes.txt").write_text("mine")
+    assert main(arguments) == 0
+    assert "replaced" not in capsys.readouterr().out
+    assert main(arguments) == 0
+    assert capsys.readouterr().out.startswith(f"replaced 3 files of an earlier run in {tmp_path}/\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["calibration.json", "calibration.md", "calibration.png", "notes.txt"]

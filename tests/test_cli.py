@@ -98,3 +98,22 @@ def test_train_refuses_a_bad_budget_before_it_writes_anything(tmp_path, capsys, 
     code = main(["train", "--no-progress", "--output", str(output), *arguments])
     error = capsys.readouterr().err
     assert code == 2 and message in error and error.count("\n") == 1 and not output.exists()
+
+
+@pytest.mark.parametrize("engine", ["sb3", "rllib"])
+def test_train_into_a_file_is_refused_up_front_as_the_other_commands_refuse_it(tmp_path, capsys, monkeypatch, engine):
+    """train said only "File exists", and only once it had built the envs and the model."""
+    if engine == "rllib":
+        pytest.importorskip("ray.rllib")
+
+    def built(*args, **kwargs):
+        raise AssertionError("the envs were built before the output was checked")
+
+    monkeypatch.setattr("agents.train.make_training_env", built)
+    monkeypatch.setattr("agents.rllib._algorithm_config", built)
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    code = main(["train", "--engine", engine, "--timesteps", "1", "--no-progress", "--output", str(afile)])
+    error = capsys.readouterr().err
+    assert code == 2 and error == f"drone-rad train: the output {afile} is a file; give a folder (it is made if it does not exist)\n"
+    assert afile.read_text() == ""

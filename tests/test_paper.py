@@ -76,3 +76,33 @@ def test_a_flight_s_effort_is_its_inputs_integrated():
                     np.zeros(1, dtype=bool))
     assert _effort(flight) == (f"thrust effort {(top - hover) * 0.1:.2f} N s, moment effort {1.5 * moment * 0.1:.4f} N m s, "
                                "at a control limit 50% of steps")
+
+
+def test_a_folder_reused_says_how_many_figures_it_replaced_and_a_failure_leaves_them(tmp_path, monkeypatch, capsys):
+    """paper overwrote an earlier run's figures silently (compare and train say "replaced N
+    files"); it says so now, with the same line, and replaces them only once all five are
+    written. (The iLQR runs are flown by the PD expert here: the figures' content is not the point.)"""
+    from agents.evaluation import paper
+    from baselines.pd_expert import PDExpert
+
+    monkeypatch.setattr(paper, "ILQRExpert", lambda env, settings=None: PDExpert(env))
+    output = tmp_path / "figures"
+    output.mkdir()
+    (output / FIGURES[0]).write_text("an earlier run's")
+    (output / "notes.txt").write_text("mine")
+    real = paper.plot_controls
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a plot error")
+
+    monkeypatch.setattr(paper, "plot_controls", broken)
+    with pytest.raises(RuntimeError, match="a plot error"):
+        reproduce_figures(output)
+    assert sorted(p.name for p in output.iterdir()) == [FIGURES[0], "notes.txt"]
+    assert (output / FIGURES[0]).read_text() == "an earlier run's" and sorted(p.name for p in tmp_path.iterdir()) == ["figures"]
+    monkeypatch.setattr(paper, "plot_controls", real)
+    capsys.readouterr()
+    reproduce_figures(output)
+    assert f"replaced 1 files of an earlier run in {output}/" in capsys.readouterr().out
+    assert sorted(p.name for p in output.iterdir()) == sorted([*FIGURES, "notes.txt"])
+    assert (output / FIGURES[0]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

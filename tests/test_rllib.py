@@ -74,3 +74,50 @@ def test_bad_rllib_hyperparameters_are_named(tmp_path):
     path.write_text(yaml.safe_dump(good))
     with pytest.raises(ValueError, match="tier"):
         load_rllib_hyperparams(path=path)
+
+
+@pytest.mark.filterwarnings("ignore:.*already in registry")  # (RLlib registers its env wrapper again at a second build)
+def test_a_run_into_an_sb3_run_folder_replaces_its_files_says_so_and_loads(tmp_path, capsys):
+    """The RLlib engine wrote straight into the folder: an sb3 run's model.zip and normalizer.npz
+    were left beside its config.yml, and neither run loaded. It stages its run as the sb3 engine
+    does and replaces the earlier run's files, saying how many; an iteration in which no episode
+    has finished says so, not ``mean episode return nan``."""
+    import shutil
+
+    from agents.agent import SHIPPED_CHECKPOINT
+
+    run = tmp_path / "run"
+    shutil.copytree(SHIPPED_CHECKPOINT, run)
+    (run / "notes.txt").write_text("mine")
+    config = load_rllib_hyperparams()
+    config.update(envs_per_runner=8, rollout_fragment_length=16, minibatch_size=64, n_epochs=1)
+    train_rllib(config, run, seed=3, total_timesteps=128, env_runners=0, progress_bar=False, verbose=1)
+    out = capsys.readouterr().out
+    assert f"replaced 3 files of an earlier run in {run}/" in out
+    assert "128 steps: no episode has finished yet" in out and "nan" not in out  # (128 steps end no episode)
+    assert sorted(p.name for p in run.iterdir()) == ["config.yml", "notes.txt", "rllib_module"]
+    assert yaml.safe_load((run / "config.yml").read_text())["episode_return_mean"] == []
+    env = gym.make_vec("DroneRad-v7", num_envs=2, vectorization_mode="vector_entry_point")
+    obs, _ = env.reset(seed=0)
+    assert PPOAgent.load(env, run).predict(obs)[0].shape == (2, 2)
+    shutil.copytree(SHIPPED_CHECKPOINT, run, dirs_exist_ok=True)  # (an sb3 run back over it: the module goes)
+    from agents.train import make_staging, move_run_into_place
+
+    staging = make_staging(run)
+    for name in ("model.zip", "normalizer.npz", "config.yml"):
+        shutil.copy(SHIPPED_CHECKPOINT / name, staging / name)
+    move_run_into_place(staging, run)
+    assert sorted(p.name for p in run.iterdir()) == ["config.yml", "model.zip", "normalizer.npz", "notes.txt"]
+
+
+def test_results_json_hashes_every_file_of_the_rllib_module(rllib_run):
+    """The checkpoint record hashed model.zip and normalizer.npz only, so an RLlib run's model was
+    not identified: it hashes every file the agent loads, by its path in the run folder, sorted."""
+    import hashlib
+
+    from agents.evaluation.tables import _checkpoint_record
+
+    digests = _checkpoint_record(rllib_run)["sha256"]
+    module = sorted(p.relative_to(rllib_run).as_posix() for p in (rllib_run / "rllib_module").rglob("*") if p.is_file())
+    assert list(digests) == sorted(["config.yml", *module]) and len(module) >= 2
+    assert all(digests[name] == hashlib.sha256((rllib_run / name).read_bytes()).hexdigest() for name in digests)

@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from agents.evaluation.plots import plot_calibration
 from agents.evaluation.tables import output_folder, wilson_interval
+from agents.files import staged_output
 from drone_rad_env import belief
 from drone_rad_env.belief import estimate_sources
 from drone_rad_env.radiation import chord_length, dose_rate
@@ -325,7 +326,8 @@ def calibrate(output: str | Path | None = None, *, synthetic: int = 400, seeds=E
     """The calibration table (returned; and with ``output``, written there as ``calibration.md`` and
     ``calibration.json``, with the plot ``calibration.png``): ``synthetic`` flights of 30 readings
     drawn from ``synthetic_seed``, and the iLQR expert in the env on ``seeds``, ``num_envs`` envs
-    for ``steps`` steps each, without and with attenuation."""
+    for ``steps`` steps each, without and with attenuation. The files replace an earlier run's in
+    ``output`` once all three are written (a line says how many it replaced)."""
     for name, value in (("synthetic", synthetic), ("num_envs", num_envs), ("steps", steps)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
@@ -360,13 +362,19 @@ def calibrate(output: str | Path | None = None, *, synthetic: int = 400, seeds=E
         whole = Judged.concatenate(parts)
         columns[titles.get(title, title)] = (calibration_figures(whole), flight_bootstrap(whole))
     table = format_calibration(columns)
-    if folder is not None:
-        (folder / "calibration.md").write_text(table)
-        data = {title: {"figures": _nan_as_null(figures), "intervals": {k: _nan_as_null(v) for k, v in intervals.items()}}
-                for title, (figures, intervals) in columns.items()}
-        (folder / "calibration.json").write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
-        plot_calibration(folder / "calibration.png", columns)
+    if folder is not None:  # (written whole: an earlier run's files are replaced once all three are there)
+        with staged_output(folder, CALIBRATION_FILES) as staging:
+            (staging / "calibration.md").write_text(table)
+            data = {title: {"figures": _nan_as_null(figures), "intervals": {k: _nan_as_null(v) for k, v in intervals.items()}}
+                    for title, (figures, intervals) in columns.items()}
+            (staging / "calibration.json").write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+            plot_calibration(staging / "calibration.png", columns)
     return table
+
+
+CALIBRATION_FILES = ("calibration.md", "calibration.json", "calibration.png")
+"""The files :func:`calibrate` writes into its output folder: an earlier run's are replaced (and
+the number replaced said)."""
 
 
 def _nan_as_null(values):

@@ -14,9 +14,11 @@ merges the records, and writes into the output folder (the same files either way
   runs, ``ppo_flight.gif`` (a PPO flight in a scene with obstacles that it solves).
 
 A folder that holds an earlier run's files gets this run's alone: once the episodes have run,
-the files of those names (:data:`OUTPUT_PATTERNS`) are removed before the new ones are written,
-so that no plot or GIF of another run is left beside the tables (an interrupted run leaves the
-earlier one whole).
+every file is written into a staging folder beside the output, and only once all are there are
+the earlier files of those names (:data:`OUTPUT_PATTERNS`) removed and the new ones moved in
+(:func:`~agents.files.staged_output`), so that no plot or GIF of another run is left beside the
+tables, and a run that fails or is interrupted at any point leaves the earlier one whole. The
+output folder is made only then: a run that fails before it writes leaves none behind.
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ from agents.evaluation.plots import plot_ranking, plot_trajectories, save_gif
 from agents.evaluation.policies import build_policy, check_policy_spec, resolve_policy
 from agents.evaluation.protocol import Protocol, load_protocol
 from agents.evaluation.tables import (MIN_BOOTSTRAP_PAIRS, PairedRatio, Summary, format_comparisons, format_table,
-                                      output_folder, pairwise_ratios, summarise, write_results)
+                                      pairwise_ratios, summarise, write_results)
+from agents.files import check_output_folder, staged_output
 from drone_rad_env.rendering import require_pygame
 
 __all__ = ["CompareResult", "compare"]
@@ -140,7 +143,7 @@ def compare(
             raise ValueError(f"the PPO flight's GIF needs pygame: {e}, or leave the GIF out (--no-gif)") from None
     factories = {spec: resolve_policy(spec, checkpoint) for spec in rows}
     _preflight(protocol, factories)
-    output = output_folder(output)
+    output = check_output_folder(output)  # (made once every file is written: a failed run leaves no folder)
 
     chunks = plan_chunks(protocol, rows, checkpoint)
     if ray:
@@ -169,21 +172,19 @@ def compare(
     searchers = [p for p in rows if p != reference]
     ratios = pairwise_ratios(records, list(protocol.conditions), searchers, resamples=protocol.bootstrap_resamples,
                              seed=protocol.bootstrap_seed)
-    stale = _clear_outputs(output)
-    if stale and echo:
-        print(f"\nreplaced {stale} files of an earlier run in {output}/")
     ppo_checkpoint = None if "PPO" not in rows else (checkpoint or SHIPPED_CHECKPOINT)
-    write_results(output, records, summaries, ratios, protocol, checkpoint=ppo_checkpoint)
-    _write_summary(output / "summary.md", protocol, rows, reference, summaries, ratios, echo)
-    for condition in protocol.conditions:
-        _plot_condition(output, condition, rows, records)
-    if protocol.ranking:
-        plot_ranking(output / "ranking.png", summaries, protocol.ranking, reference=reference or protocol.reference)
-    elif echo:
-        print("\nno ranking.png: none of the conditions that run is one of the ranked tiers")
-    if gif and "PPO" in rows:
-        if _gif(output / "ppo_flight.gif", protocol, records, factories["PPO"]) is None and echo:
-            print("\nno ppo_flight.gif: the agent captured no scene with obstacles in these conditions")
+    with staged_output(output, OUTPUT_PATTERNS, echo=echo) as staging:
+        write_results(staging, records, summaries, ratios, protocol, checkpoint=ppo_checkpoint)
+        _write_summary(staging / "summary.md", protocol, rows, reference, summaries, ratios, echo)
+        for condition in protocol.conditions:
+            _plot_condition(staging, condition, rows, records)
+        if protocol.ranking:
+            plot_ranking(staging / "ranking.png", summaries, protocol.ranking, reference=reference or protocol.reference)
+        elif echo:
+            print("\nno ranking.png: none of the conditions that run is one of the ranked tiers")
+        if gif and "PPO" in rows:
+            if _gif(staging / "ppo_flight.gif", protocol, records, factories["PPO"]) is None and echo:
+                print("\nno ppo_flight.gif: the agent captured no scene with obstacles in these conditions")
     seconds = time.perf_counter() - start
     if echo:
         print(f"\n{len(records)} episodes in {seconds:.0f} s; results in {output}/")
@@ -192,15 +193,8 @@ def compare(
 
 OUTPUT_PATTERNS = ("summary.md", "summary.csv", "episodes.csv", "results.json", "ranking.png", "trajectories_*.png",
                    "ppo_flight.gif")
-"""The files :func:`compare` writes into its output folder (glob patterns)."""
-
-
-def _clear_outputs(folder: Path) -> int:
-    """Remove the files of :data:`OUTPUT_PATTERNS` from ``folder``; returns how many there were."""
-    stale = [path for pattern in OUTPUT_PATTERNS for path in folder.glob(pattern) if path.is_file()]
-    for path in stale:
-        path.unlink()
-    return len(stale)
+"""The files :func:`compare` writes into its output folder (glob patterns): an earlier run's are
+replaced by this run's."""
 
 
 def _preflight(protocol: Protocol, factories) -> None:

@@ -42,6 +42,7 @@ import numpy as np  # noqa: E402
 from agents.evaluation.episodes import Chunk, Trace, run_chunk  # noqa: E402
 from agents.evaluation.plots import draw_scene, plot_controls  # noqa: E402
 from agents.evaluation.tables import output_folder  # noqa: E402
+from agents.files import staged_output  # noqa: E402
 from baselines.ilqr import ILQRSettings  # noqa: E402
 from baselines.ilqr_expert import ILQRExpert  # noqa: E402
 from baselines.pd_expert import PDExpert  # noqa: E402
@@ -179,6 +180,9 @@ def _trajectory_figure(
 def reproduce_figures(output: Path) -> dict[str, float | None]:
     """Fly the paper's runs, write its figures 1-5 as PNG files in ``output`` and print the times to capture.
 
+    The figures are written into a staging folder and replace an earlier run's in ``output`` once
+    all five are there (a line says how many it replaced): a failure leaves the earlier ones whole.
+
     Returns:
         ``{run name: time to capture [s] or None}`` for the runs ``pd_open``, ``ilqr_high_open``,
         ``ilqr_low_open`` and ``ilqr_high_obstacle``.
@@ -192,39 +196,40 @@ def reproduce_figures(output: Path) -> dict[str, float | None]:
     runs = {"pd_open": pd, "ilqr_high_open": ilqr_high, "ilqr_low_open": ilqr_low, "ilqr_high_obstacle": ilqr_obstacle}
     start = "from (0, 0) to the source at (5, 5)"
 
-    _trajectory_figure(
-        output / FIGURES[0], [(pd.scenario, [(pd, COLORS[0], "PD expert's path", True)], f"PD expert: {_outcome(pd)}")],
-        f"Figure 1: PD control {start}",
-    )
-    _trajectory_figure(
-        output / FIGURES[1],
-        [(ilqr_high.scenario, [(ilqr_high, COLORS[0], "iLQR path", True)], f"{HIGH_COST}\n(bigger state cost): {_outcome(ilqr_high)}"),
-         (ilqr_low.scenario, [(ilqr_low, COLORS[1], "iLQR path", True)], f"{LOW_COST}\n(smaller state cost): {_outcome(ilqr_low)}")],
-        f"Figure 2: iLQR {start}\n(R = 0.1 I, horizon T = 5 s, dt = 0.2 s, replanned at every reading)",
-    )
-    plot_controls(
-        output / FIGURES[2],
-        {f"{f.label}: {_outcome(f)}": (f.times, f.controls) for f in (ilqr_high, ilqr_low)},
-        "Figure 3: iLQR controls, bigger vs smaller state cost",
-    )
-    margin = high.obstacle_margin
-    same = ilqr_obstacle.states.shape == ilqr_high.states.shape and np.allclose(ilqr_obstacle.states, ilqr_high.states)
-    open_flight = replace(ilqr_high, label=f"{HIGH_COST}, open space")
-    obstacle_flight = replace(ilqr_obstacle, label=f"{HIGH_COST}, obstacle")
-    _trajectory_figure(
-        output / FIGURES[3],
-        [(ilqr_high.scenario, [(open_flight, COLORS[0], "iLQR path, open space", True)], f"open space: {_outcome(ilqr_high)}"),
-         (ilqr_obstacle.scenario, [(open_flight, COLORS[0], "open-space path (left)", False), (obstacle_flight, COLORS[1], "iLQR path, obstacle", True)],
-          f"obstacle: {_outcome(ilqr_obstacle)}, closest {ilqr_obstacle.min_clearance():.2f} m from its surface")],
-        f"Figure 4: {HIGH_COST} (bigger state cost), open space vs obstacle" + ("\n(the paths coincide: the obstacle "
-                                                                      "penalty is never active)" if same else ""),
-        danger_margin=margin,
-    )
-    plot_controls(
-        output / FIGURES[4],
-        {f"{f.label}: {_outcome(f)}": (f.times, f.controls) for f in (open_flight, obstacle_flight)},
-        "Figure 5: iLQR controls, open space vs obstacle" + (" (the curves coincide)" if same else ""),
-    )
+    with staged_output(output, FIGURES) as staging:  # (an earlier run's figures replaced once all five are written)
+        _trajectory_figure(
+            staging / FIGURES[0], [(pd.scenario, [(pd, COLORS[0], "PD expert's path", True)], f"PD expert: {_outcome(pd)}")],
+            f"Figure 1: PD control {start}",
+        )
+        _trajectory_figure(
+            staging / FIGURES[1],
+            [(ilqr_high.scenario, [(ilqr_high, COLORS[0], "iLQR path", True)], f"{HIGH_COST}\n(bigger state cost): {_outcome(ilqr_high)}"),
+             (ilqr_low.scenario, [(ilqr_low, COLORS[1], "iLQR path", True)], f"{LOW_COST}\n(smaller state cost): {_outcome(ilqr_low)}")],
+            f"Figure 2: iLQR {start}\n(R = 0.1 I, horizon T = 5 s, dt = 0.2 s, replanned at every reading)",
+        )
+        plot_controls(
+            staging / FIGURES[2],
+            {f"{f.label}: {_outcome(f)}": (f.times, f.controls) for f in (ilqr_high, ilqr_low)},
+            "Figure 3: iLQR controls, bigger vs smaller state cost",
+        )
+        margin = high.obstacle_margin
+        same = ilqr_obstacle.states.shape == ilqr_high.states.shape and np.allclose(ilqr_obstacle.states, ilqr_high.states)
+        open_flight = replace(ilqr_high, label=f"{HIGH_COST}, open space")
+        obstacle_flight = replace(ilqr_obstacle, label=f"{HIGH_COST}, obstacle")
+        _trajectory_figure(
+            staging / FIGURES[3],
+            [(ilqr_high.scenario, [(open_flight, COLORS[0], "iLQR path, open space", True)], f"open space: {_outcome(ilqr_high)}"),
+             (ilqr_obstacle.scenario, [(open_flight, COLORS[0], "open-space path (left)", False), (obstacle_flight, COLORS[1], "iLQR path, obstacle", True)],
+              f"obstacle: {_outcome(ilqr_obstacle)}, closest {ilqr_obstacle.min_clearance():.2f} m from its surface")],
+            f"Figure 4: {HIGH_COST} (bigger state cost), open space vs obstacle" + ("\n(the paths coincide: the obstacle "
+                                                                          "penalty is never active)" if same else ""),
+            danger_margin=margin,
+        )
+        plot_controls(
+            staging / FIGURES[4],
+            {f"{f.label}: {_outcome(f)}": (f.times, f.controls) for f in (open_flight, obstacle_flight)},
+            "Figure 5: iLQR controls, open space vs obstacle" + (" (the curves coincide)" if same else ""),
+        )
 
     times = {name: flight.capture_time for name, flight in runs.items()}
     print(f"figures 1-5 in {output}/")

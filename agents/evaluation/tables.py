@@ -30,6 +30,7 @@ import numpy as np
 from scipy.stats import norm
 
 from agents.evaluation.episodes import EpisodeRecord
+from agents.files import check_output_folder
 from agents.evaluation.protocol import Protocol
 
 __all__ = ["PairedRatio", "Summary", "format_comparisons", "format_table", "git_commit", "paired_time_ratio",
@@ -293,10 +294,9 @@ LIBRARIES = ("numpy", "numba", "gymnasium", "stable-baselines3", "torch", "scipy
 
 def output_folder(output: str | Path) -> Path:
     """``output`` made as a folder (with its parents) for a command's files, or a ``ValueError``
-    where it is a file: before anything runs, so that a run is not flown for nothing."""
-    output = Path(output)
-    if output.exists() and not output.is_dir():
-        raise ValueError(f"the output {output} is a file; give a folder (it is made if it does not exist)")
+    where it is a file (:func:`~agents.files.check_output_folder`): before anything runs, so that
+    a run is not flown for nothing."""
+    output = check_output_folder(output)
     output.mkdir(parents=True, exist_ok=True)
     return output
 
@@ -334,18 +334,18 @@ def run_metadata(protocol: Protocol | None = None, checkpoint: str | Path | None
 def _checkpoint_record(folder: Path) -> dict[str, Any]:
     """A checkpoint (relative to the package's root where it lies inside it, the shipped one's
     the same on every machine; else absolute) and the SHA-256 of each of its files that decide
-    the actions (the model, the normaliser, the run's config with the action layer; those
-    present)."""
-    from agents.agent import checkpoint_files
+    the actions: every file the agent loads (:func:`~agents.agent.loaded_files`: the run's config
+    with the action layer, and the model and the normaliser, or an RLlib run's ``rllib_module/``
+    files), by its path in the run folder, sorted."""
+    from agents.agent import loaded_files
 
     folder = folder.resolve()
     try:
         path = folder.relative_to(Path(__file__).resolve().parents[2]).as_posix()
     except ValueError:
         path = str(folder)
-    run, model, normalizer = checkpoint_files(folder)  # (a run folder, or one of its checkpoints' models)
-    digests = {file.name: hashlib.sha256(file.read_bytes()).hexdigest()
-               for file in (model, normalizer, run / "config.yml") if file.is_file()}
+    # (a run folder, or one of its checkpoints' models)
+    digests = {name: hashlib.sha256(file.read_bytes()).hexdigest() for name, file in loaded_files(folder).items()}
     return {"path": path, "sha256": digests}
 
 
