@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.run(args)
     except KeyboardInterrupt:
-        print(f"\ndrone-rad {args.command}: interrupted; the output folder holds what was written until then", file=sys.stderr)
+        print(f"\ndrone-rad {args.command}: interrupted; an earlier run's files in the output folder are as they were", file=sys.stderr)
         return 130
     except (ValueError, OSError) as e:
         text = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.strerror and e.filename else str(e)

@@ -36,7 +36,8 @@ def test_an_output_that_is_a_file_is_named_and_an_interrupt_ends_in_one_line(tmp
     monkeypatch.setattr("agents.evaluation.compare.run_chunk", interrupted)
     code = main(["compare", "--policies", "PD", "--conditions", "paper", "--output", str(tmp_path / "out"), "--no-progress"])
     error = capsys.readouterr().err
-    assert code == 130 and error.strip() == "drone-rad compare: interrupted; the output folder holds what was written until then"
+    assert code == 130 and error.strip() == "drone-rad compare: interrupted; an earlier run's files in the output folder are as they were"
+    assert not (tmp_path / "out").exists()  # (a folder that was not there before is not left behind)
 
 
 def test_a_bad_ray_worker_count_is_refused_before_anything_is_made(tmp_path, capsys):
