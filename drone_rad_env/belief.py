@@ -2002,9 +2002,10 @@ def _held_covariances(spread: np.ndarray, used: np.ndarray, name: str, slack: np
         ValueError: a used reading's covariance is not positive semi-definite, naming ``name``,
             the reading and its problem.
     """
-    with np.errstate(invalid="ignore", over="ignore"):
-        rounded = np.abs(spread[..., 1]) <= np.sqrt(np.maximum(spread[..., 0], 0.0) * np.maximum(spread[..., 2], 0.0)) + slack
-    semidefinite = (_positive_semidefinite(spread) | (rounded & (spread[..., 0] >= 0) & (spread[..., 2] >= 0))) | ~used
+    with np.errstate(invalid="ignore", over="ignore", under="ignore"):
+        rounded = np.abs(spread[..., 1]) <= np.sqrt(np.maximum(spread[..., 0], 0.0)) * np.sqrt(np.maximum(spread[..., 2], 0.0)) + slack
+    rounded &= np.isfinite(spread).all(axis=-1) & (spread[..., 0] >= 0) & (spread[..., 2] >= 0)
+    semidefinite = _positive_semidefinite(spread) | rounded | ~used
     if not semidefinite.all():
         b, i = np.argwhere(~semidefinite)[0]
         raise ValueError(f"{name} must be positive semi-definite covariances (xx, xy, yy): xx >= 0, yy >= 0 and "

@@ -654,7 +654,7 @@ def test_boolean_positions_or_readings_are_refused(where):
 
 
 @pytest.mark.parametrize("row", [(0.1, 5.0, 0.1), (0.1, -5.0, 0.1), (0.1, 1e300, 0.1), (0.0, 1e-3, 0.0), (1.0, 1.001, 1.0),
-                                 (math.inf, 5.0, 0.0), (math.inf, math.inf, math.inf)])
+                                 (math.inf, 5.0, 0.0), (math.inf, math.inf, math.inf), (1e300, 2e300, 1e300)])
 def test_a_path_covariance_that_is_not_positive_semidefinite_is_refused(row):
     # (xx, xy, yy) = (0.1, 5, 0.1) once gave a reliable estimate 1 m off: no spread of points has that covariance
     with pytest.raises(ValueError, match="path_variance must be positive semi-definite"):
