@@ -52,12 +52,21 @@ class VectorEnvAdapter(VecEnv):
         self._actions: np.ndarray | None = None
 
     def reset(self):
-        self._observations, self.reset_infos = [], []
-        for env, start, stop in zip(self.envs, self._offsets[:-1], self._offsets[1:]):
+        """Reset every vector env in turn (its seed and options as ``seed`` and ``set_options`` left them).
+
+        Each group's options are checked before any env resets; a vector env that refuses its
+        reset changes nothing, and the adapter keeps mirroring its envs: the observations and
+        ``reset_infos`` of the groups reset before it are theirs, the others' as they were.
+        """
+        groups = list(zip(self.envs, self._offsets[:-1], self._offsets[1:]))
+        options = [self._group_options(start, stop) or None for _, start, stop in groups]
+        if len(getattr(self, "_observations", ())) != len(groups):
+            self._observations = [None] * len(groups)
+        for g, ((env, start, stop), group_options) in enumerate(zip(groups, options)):
             seed = None if self._seed is None else self._seed + int(start)
-            obs, info = env.reset(seed=seed, options=self._group_options(start, stop) or None)
-            self._observations.append(obs)
-            self.reset_infos += _info_rows(info, env.num_envs)
+            obs, info = env.reset(seed=seed, options=group_options)
+            self._observations[g] = obs
+            self.reset_infos[start:stop] = _info_rows(info, env.num_envs)
         self._seed = None  # like DummyVecEnv: a seed and options apply to the next reset only
         self._reset_options()
         return _stack(self._observations)
@@ -90,11 +99,15 @@ class VectorEnvAdapter(VecEnv):
                 raise ValueError(f"actions must have shape [{self.num_envs}, {int(np.prod(self.action_space.shape))}], "
                                  f"got {np.shape(actions)}")
             if actions.dtype.kind == "f":
-                # finite ones clipped to the space (as the vector envs clip them) before the cast to
-                # float32, so that a huge action is clipped rather than overflowing the cast into inf;
-                # an infinite or NaN one goes on as it is, for the env to refuse
-                actions = np.where(np.isfinite(actions), np.clip(actions, self.action_space.low.ravel(),
-                                                                 self.action_space.high.ravel()), actions)
+                # refused here, before any vector env steps (a later group's refusal came after the
+                # earlier groups had stepped); finite ones clipped to the space (as the vector envs
+                # clip them) before the cast to float32, so that a huge action is clipped rather
+                # than overflowing the cast into inf
+                finite = np.isfinite(actions).all(axis=1)
+                if not finite.all():
+                    raise ValueError(f"actions must be finite, got {actions[~finite][0].tolist()} for sub-environment "
+                                     f"{int(np.flatnonzero(~finite)[0])}")
+                actions = np.clip(actions, self.action_space.low.ravel(), self.action_space.high.ravel())
         self._actions = np.asarray(actions, dtype=np.float32)
 
     def _take_actions(self) -> np.ndarray:

@@ -149,7 +149,9 @@ def test_a_run_folder_reused_keeps_none_of_the_earlier_runs_files_and_nothing_is
     training.train(config, tmp_path / "run", seed=1, total_timesteps=512, progress_bar=False, verbose=0)
     assert not (tmp_path / "run" / "checkpoints" / "model_999999_steps.zip").exists()
     assert (tmp_path / "run" / "notes.txt").read_text() == "mine" and (tmp_path / "run" / "model.zip").is_file()
-    assert list(temp.iterdir()) == []  # a run leaves nothing outside its folder
+    # a run leaves nothing outside its folder (torch makes its own compiler cache, torchinductor_<user>, in the
+    # temp dir the first time a process imports its compiler: torch's, not the run's, and not in every order of the tests)
+    assert [path for path in temp.iterdir() if not path.name.startswith("torchinductor_")] == []
 
 
 

@@ -101,15 +101,40 @@ def test_adapter_refuses_misused_calls_by_name_and_clips_huge_actions_as_the_env
     for narrow in (np.zeros((2, 1)), np.zeros((2, 3))):  # not stretched to the space's width by the clip
         with pytest.raises(ValueError, match=r"actions must have shape \[2, 2\], got \(2, [13]\)"):
             venv.step_async(narrow)
-    venv.step_async(np.array([[np.inf, 0.0], [0.0, 0.0]]))  # an infinite action is the env's to refuse, not clipped
-    with pytest.raises(ValueError, match="finite"):
-        venv.step_wait()
+    with pytest.raises(ValueError, match=r"actions must be finite, got \[inf, 0.0\] for sub-environment 0"):
+        venv.step_async(np.array([[np.inf, 0.0], [0.0, 0.0]]))  # refused, not clipped
     venv.step_async(np.array([[1e300, -1e300], [0.5, 2.0]]))  # (no overflow in a cast to float32: warnings are errors here)
     huge = venv.step_wait()
     twin.step_async(np.array([[1.0, -1.0], [0.5, 1.0]], dtype=np.float32))
     np.testing.assert_array_equal(huge[0], twin.step_wait()[0])
     with pytest.raises(RuntimeError, match="call step_async"):  # the actions are used once
         venv.step_wait()
+
+
+def test_a_refused_step_or_reset_leaves_the_adapter_and_every_group_as_they_were():
+    """A NaN action in a later group's row was refused by that group after the earlier groups
+    had stepped; a refused reset emptied ``reset_infos``, and the next episode end raised an
+    IndexError."""
+    venv = make_vec_env([(2, {}), (2, {})], seed=0)
+    venv.reset()
+    before = [env.unwrapped.state.copy() for env in venv.envs]
+    actions = np.full((4, 2), 0.5, dtype=np.float32)
+    actions[3, 0] = np.nan
+    with pytest.raises(ValueError, match="actions must be finite, got \\[nan, 0.5\\] for sub-environment 3"):
+        venv.step(actions)
+    for env, state in zip(venv.envs, before):
+        np.testing.assert_array_equal(env.unwrapped.state, state)
+    infos = list(venv.reset_infos)
+    venv.set_options({"scenario": "nope"})
+    with pytest.raises(ValueError, match="scenario"):
+        venv.reset()
+    assert venv.reset_infos == infos
+    venv.set_options(None)
+    rng = np.random.default_rng(0)
+    ended = 0
+    for _ in range(120):  # through episode ends, which write their reset's info into reset_infos
+        ended += int(venv.step(rng.uniform(-1, 1, (4, 2)).astype(np.float32))[2].sum())
+    assert ended > 0 and len(venv.reset_infos) == 4
 
 
 def test_adapter_answers_the_environment_interface_row_by_row():
